@@ -1,0 +1,31 @@
+# The two commands a user needs: `make demo` (the main job) and `make test`.
+# Every target depends on `setup`, which is idempotent and fast when warm.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+ROOT := $(abspath $(dir $(lastword $(MAKEFILE_LIST))))
+RUN := source $(ROOT)/env.sh &&
+
+.PHONY: help setup demo test bench clean
+
+help:
+	@echo "make setup   build .venv/, install/ and env.sh (idempotent)"
+	@echo "make demo    run the main job"
+	@echo "make test    run the test suite"
+	@echo "make bench   run the benchmarks (prints figures)"
+
+setup:
+	@bash $(ROOT)/scripts/setup.sh
+
+demo: setup
+	@$(RUN) python -m era_controller.smoke
+
+test: setup
+	@$(RUN) cd $(ROOT) && python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5): failing" >&2; fi; \
+	  exit $$rc
+
+bench: setup
+	@$(RUN) for b in $(ROOT)/benchmarks/bench_*.py; do echo "== $$b"; python $$b || exit 1; done
+
+clean:
+	rm -rf $(ROOT)/build $(ROOT)/install $(ROOT)/log $(ROOT)/env.sh

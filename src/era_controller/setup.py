@@ -1,0 +1,28 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "era_controller"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={package_name: ["pretrained/*.json", "pretrained/*.safetensors"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="ERA control team",
+    maintainer_email="era@example.invalid",
+    description="ERA controllers, policy and trainer nodes, and the era command line",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "era = era_controller.cli:main",
+        ],
+    },
+)
