@@ -1,0 +1,159 @@
+"""Batched evaluation of ERA policies on the report's test protocol.
+
+Protocol: ``report_test_starts(episodes, seed)`` gives fixed ``(theta, omega,
+goal)`` starts (training distribution), clutches all zero, ``x = -r theta``.
+All episodes step together through :class:`era_sim.model.ERAModel`; finished
+ones are masked out.  An episode ends on GOAL_REACHED / ANGLE_OUT_OF_RANGE /
+SPRING_OUT_OF_RANGE or after ``max_episode_steps`` (TIMEOUT).  The return is
+the undiscounted sum of rewards.  Same seed -> same starts -> same numbers.
+
+=============  ======================================================
+field          meaning
+=============  ======================================================
+mean_return    mean undiscounted episode return
+stderr         standard error of the mean (sample std / sqrt(N))
+success_rate   fraction of episodes ending GOAL_REACHED
+mean_steps     mean control steps per episode
+outcomes       count per Outcome name
+=============  ======================================================
+
+CLI: ``era eval --policy greedy pd --n 3 5 --episodes 100 --seed 0 [--json]
+[--params-file F] [--max-episode-steps N]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict, dataclass, field
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from era_sim.model import ERAModel, Outcome, report_test_starts
+from era_sim.params import ActuatorParams, load_params
+
+from .policies import Policy, load_policy
+
+__all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate", "add_parser", "main"]
+
+
+@dataclass
+class EvalResult:
+    policy: str
+    n: int
+    episodes: int
+    seed: int
+    mean_return: float
+    stderr: float
+    success_rate: float
+    mean_steps: float
+    outcomes: Dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def run_episodes(policy: Policy, theta0, omega0, goal, params: Optional[ActuatorParams] = None,
+                 max_episode_steps: Optional[int] = None, clutches0=None):
+    """Run one episode per start, batched. Returns ``(returns, steps, outcomes)`` arrays."""
+    p = params if params is not None else policy.params
+    model = ERAModel(p)
+    T = int(max_episode_steps or p.max_episode_steps)
+    theta = np.array(theta0, dtype=np.float64)
+    omega = np.array(omega0, dtype=np.float64)
+    goal = np.array(goal, dtype=np.float64)
+    E = theta.shape[0]
+    x = -np.asarray(p.r)[None, :] * theta[:, None]
+    clutches = np.zeros(E, dtype=np.int64) if clutches0 is None else np.array(clutches0, dtype=np.int64)
+    returns = np.zeros(E)
+    steps = np.zeros(E, dtype=np.int64)
+    outcome = np.full(E, int(Outcome.TIMEOUT), dtype=np.int64)
+    active = np.ones(E, dtype=bool)
+    policy.reset()
+    for _ in range(T):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        obs = model.observation(model.action_bits[clutches[idx]], x[idx], theta[idx],
+                                omega[idx], goal[idx])
+        a = np.asarray(policy.act_batch(obs), dtype=np.int64)
+        res = model.step(x[idx], theta[idx], omega[idx], goal[idx], a)
+        x[idx], theta[idx], omega[idx], clutches[idx] = res.x, res.theta, res.omega, a
+        returns[idx] += res.reward
+        steps[idx] += 1
+        done = res.outcome != Outcome.RUNNING
+        outcome[idx[done]] = res.outcome[done]
+        active[idx[done]] = False
+    return returns, steps, outcome
+
+
+def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 0,
+                    params: Optional[ActuatorParams] = None,
+                    max_episode_steps: Optional[int] = None) -> EvalResult:
+    """Evaluate ``policy`` on the test protocol (``episodes`` starts from ``seed``)."""
+    p = params if params is not None else policy.params
+    theta, omega, goal = report_test_starts(episodes, seed, p)
+    ret, steps, out = run_episodes(policy, theta, omega, goal, p, max_episode_steps)
+    E = len(ret)
+    se = float(np.std(ret, ddof=1) / np.sqrt(E)) if E > 1 else 0.0
+    return EvalResult(
+        policy=policy.name, n=p.n, episodes=E, seed=int(seed),
+        mean_return=float(np.mean(ret)), stderr=se,
+        success_rate=float(np.mean(out == Outcome.GOAL_REACHED)),
+        mean_steps=float(np.mean(steps)),
+        outcomes={o.name: int(np.sum(out == o)) for o in Outcome if np.any(out == o)},
+    )
+
+
+def evaluate(policies: Sequence[str], ns: Sequence[int], episodes: int = 100, seed: int = 0,
+             params_file=None, max_episode_steps: Optional[int] = None,
+             policy_kwargs: Optional[dict] = None) -> List[EvalResult]:
+    """Evaluate every (policy spec, n) pair; returns results in that order."""
+    out = []
+    for spec in policies:
+        for n in ns:
+            p = load_params(n, params_file)
+            pol = load_policy(spec, n=n, params_file=params_file, **(policy_kwargs or {}))
+            out.append(evaluate_policy(pol, episodes, seed, p, max_episode_steps))
+    return out
+
+
+def format_table(results: Sequence[EvalResult]) -> str:
+    lines = [f"{'policy':<10} {'n':>3} {'episodes':>8} {'mean_return':>12} {'stderr':>8} "
+             f"{'success':>8} {'mean_steps':>10}  outcomes"]
+    for r in results:
+        oc = " ".join(f"{k}={v}" for k, v in r.outcomes.items())
+        lines.append(f"{r.policy:<10} {r.n:>3} {r.episodes:>8} {r.mean_return:>12.3f} "
+                     f"{r.stderr:>8.3f} {r.success_rate:>8.3f} {r.mean_steps:>10.2f}  {oc}")
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    results = evaluate(args.policy, args.n, args.episodes, args.seed, args.params_file,
+                       args.max_episode_steps)
+    if args.json:
+        print(json.dumps([r.as_dict() for r in results], indent=2))
+    else:
+        print(format_table(results))
+    return 0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``eval`` subcommand on an argparse subparsers object."""
+    ap = subparsers.add_parser("eval", help="evaluate policies on the report's test protocol",
+                               description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", nargs="+", default=["greedy"], help="policy specs (greedy, pd, random, ...)")
+    ap.add_argument("--n", nargs="+", type=int, default=[5], help="spring counts (presets)")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-episode-steps", type=int, default=None)
+    ap.add_argument("--params-file", default=None, help="YAML of the packaged file's shape")
+    ap.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
+    ap.set_defaults(func=_run)
+    return ap
+
+
+def main(argv=None) -> int:
+    from .cli import main as cli_main
+    return cli_main(["eval"] + list(sys.argv[1:] if argv is None else argv))

@@ -1,0 +1,72 @@
+"""ERA policies behind one loader.
+
+``load_policy(spec, n=..., params_file=None, **kw)`` returns a :class:`Policy`
+(``.name``, ``.n``, ``act(obs) -> int``, ``act_batch(obs[B, 2n+3]) -> int64[B]``).
+
+=========  ==============================================================
+spec       policy
+=========  ==============================================================
+greedy     1-step greedy (report): simulate every action for one control
+           step, take the highest reward (lowest action number on ties)
+pd         PD torque matching: target = kp (goal-theta) - kd omega; the
+           valid action (one-step reward > -200) whose start torque is
+           closest to it (lowest number on ties); greedy if none is valid
+random     uniform random action (``seed=`` kw)
+=========  ==============================================================
+
+Extension point: ``register_policy(name, factory)`` adds a spec (``factory(n=,
+params_file=, **kw) -> Policy``); ``register_spec_resolver(fn)`` adds a
+resolver tried for specs not in the registry (e.g. checkpoint paths or
+"pretrained:..."): ``fn(spec, n=, params_file=, **kw)`` returns a Policy or
+``None`` to pass.
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, List, Optional
+
+from .base import Policy
+from .greedy import GreedyPolicy, PDPolicy
+from .random_policy import RandomPolicy
+
+__all__ = ["Policy", "GreedyPolicy", "PDPolicy", "RandomPolicy", "load_policy",
+           "register_policy", "register_spec_resolver", "POLICY_REGISTRY", "known_specs"]
+
+PolicyFactory = Callable[..., Policy]
+
+#: spec -> factory(n=..., params_file=..., **kw)
+POLICY_REGISTRY: Dict[str, PolicyFactory] = {
+    "greedy": GreedyPolicy,
+    "pd": PDPolicy,
+    "random": RandomPolicy,
+}
+_RESOLVERS: List[Callable[..., Optional[Policy]]] = []
+
+
+def register_policy(name: str, factory: PolicyFactory, overwrite: bool = False) -> None:
+    """Add a named spec to :data:`POLICY_REGISTRY`."""
+    if name in POLICY_REGISTRY and not overwrite:
+        raise ValueError(f"policy spec {name!r} is already registered")
+    POLICY_REGISTRY[name] = factory
+
+
+def register_spec_resolver(fn: Callable[..., Optional[Policy]]) -> None:
+    """Add a resolver for specs that are not registry names (paths, URIs...)."""
+    _RESOLVERS.append(fn)
+
+
+def known_specs() -> List[str]:
+    return sorted(POLICY_REGISTRY)
+
+
+def load_policy(spec: str, n: int = 5, params_file=None, **kw) -> Policy:
+    """Build the policy named by ``spec`` for ``n`` springs (see the module table)."""
+    if not isinstance(spec, str):
+        raise ValueError(f"policy spec must be a string, got {spec!r}")
+    key = spec.strip().lower()
+    if key in POLICY_REGISTRY:
+        return POLICY_REGISTRY[key](n=n, params_file=params_file, **kw)
+    for fn in _RESOLVERS:
+        pol = fn(spec, n=n, params_file=params_file, **kw)
+        if pol is not None:
+            return pol
+    raise ValueError(f"unknown policy spec {spec!r}; known specs: {', '.join(known_specs())}")

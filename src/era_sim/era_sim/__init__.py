@@ -1,0 +1,31 @@
+"""ERA simulator core: parameters, dynamics model and Gymnasium environments.
+
+``import era_sim`` registers ``era_sim/ERA-v0`` (``gymnasium.make`` and
+``gymnasium.make_vec``; kwargs ``n``, ``params_file``, ``max_episode_steps``,
+``render_mode``; vector: also ``autoreset_mode``).  No ROS imports here.
+"""
+from .params import ActuatorParams, ParamsError, load_params, available_presets  # noqa: F401
+from .model import (ERAModel, Outcome, StepResult, reference_step, training_start,  # noqa: F401
+                    report_test_starts)
+
+ENV_ID = "era_sim/ERA-v0"
+
+
+def _register() -> None:
+    import gymnasium as gym
+
+    if ENV_ID in gym.registry:
+        return
+    gym.register(
+        id=ENV_ID,
+        entry_point="era_sim.env:ERAEnv",
+        vector_entry_point="era_sim.env:ERAVectorEnv",
+        kwargs={"n": 5},
+    )
+
+
+_register()
+
+__all__ = ["ActuatorParams", "ParamsError", "load_params", "available_presets", "ERAModel",
+           "Outcome", "StepResult", "reference_step", "training_start", "report_test_starts",
+           "ENV_ID"]

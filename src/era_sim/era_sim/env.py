@@ -1,0 +1,497 @@
+"""Gymnasium environments of the Energy-Recycling Actuator (ERA).
+
+``ERAEnv`` (id ``era_sim/ERA-v0``) is the report's gym environment;
+``ERAVectorEnv`` steps ``B`` of them in one numpy call.  Dynamics and end
+conditions live in :mod:`era_sim.model`.
+
+Action Space
+------------
+``Discrete(2**n)``: the action number; bit ``i`` (least significant first)
+engages spring ``i`` (``1``) or locks it (``0``).
+
+Observation Space
+-----------------
+``Box(float64, shape=(2n+3,))``
+
+=============  =====================  ===================  ==================
+index          observation            min                  max
+=============  =====================  ===================  ==================
+0 .. n-1       clutches (applied      0                    1
+               bits u_i)
+n .. 2n-1      spring_displacement x  -inf (ends outside   +inf
+               (m)                    [x_min, x_max])
+2n             angle theta (rad)      -inf (ends outside   +inf
+                                      [angle_min, max])
+2n+1           velocity omega (rad/s) -inf                 +inf
+2n+2           goal (rad)             angle_min            angle_max
+=============  =====================  ===================  ==================
+
+The unbounded entries keep a terminal observation (which may lie just past
+a limit) inside the box.
+
+Rewards
+-------
+``-200`` when the angle or any spring leaves its range, ``+100`` when the arm
+locks at the goal (``|theta-goal| < 4 deg`` and ``|omega| < 0.05 rad/s``),
+otherwise ``-(goal - theta)^2``.
+
+Starting State
+--------------
+Training distribution: clutches random bits, ``omega ~ U(-0.1, 0.1)``,
+``theta ~ U(0.4 angle_min, 0.4 angle_max)``, ``x = -r theta`` (all springs at
+rest length for theta), ``goal ~ U(0.8 angle_min, 0.8 angle_max)``.
+``reset(options=...)`` overrides any of ``goal``, ``angle``, ``velocity``,
+``clutches`` (int bit mask or length-n 0/1 sequence) and
+``spring_displacement`` (length n; default ``-r * angle``).  The start draws
+are made from the env's generator whether or not options override them, so
+a seed gives the same stream either way.
+
+Episode End
+-----------
+Terminated: ``Outcome.GOAL_REACHED`` / ``ANGLE_OUT_OF_RANGE`` /
+``SPRING_OUT_OF_RANGE`` (checked in that order: angle, spring, goal).
+Truncated: after ``max_episode_steps`` control steps (default 100 = 5 s);
+``info["outcome"]`` is then ``Outcome.TIMEOUT``.  The env truncates itself;
+``gymnasium.make(..., max_episode_steps=N)`` only adds a ``TimeLimit`` on top
+(pass ``max_episode_steps`` to the constructor / ``make_vec`` instead).
+
+Info
+----
+``outcome`` (int, :class:`era_sim.model.Outcome`), ``steps``, ``torque``
+(net joint torque at the start of the step), ``elastic_energy``,
+``gravitational_energy``, ``kinetic_energy`` (after the step) and
+``spring_work`` (work of the springs on the arm during the step).
+"""
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence
+
+import numpy as np
+import gymnasium as gym
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import VectorEnv
+from gymnasium.vector.utils import batch_space
+
+try:  # gymnasium >= 1.1
+    from gymnasium.vector import AutoresetMode
+except ImportError:  # pragma: no cover
+    from gymnasium.vector.vector_env import AutoresetMode
+
+from .model import ERAModel, Outcome, start_from_uniforms
+from .params import ActuatorParams, load_params
+
+__all__ = ["ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS"]
+
+ENV_ID = "era_sim/ERA-v0"
+INFO_KEYS = ("outcome", "steps", "torque", "elastic_energy", "gravitational_energy",
+             "kinetic_energy", "spring_work")
+_OPTION_KEYS = ("goal", "angle", "velocity", "clutches", "spring_displacement")
+
+
+def _observation_space(p: ActuatorParams) -> spaces.Box:
+    n = p.n
+    low = np.concatenate([np.zeros(n), np.full(n, -np.inf), [-np.inf, -np.inf, p.angle_min]])
+    high = np.concatenate([np.ones(n), np.full(n, np.inf), [np.inf, np.inf, p.angle_max]])
+    return spaces.Box(low=low, high=high, dtype=np.float64)
+
+
+def _clutch_mask(value: Any, n: int, B: Optional[int] = None) -> np.ndarray:
+    """Clutches option -> int64 bit masks, shape (B,) (B=None: scalar shape ())."""
+    arr = np.asarray(value)
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.integer)
+                                   or np.issubdtype(arr.dtype, np.floating)
+                                   or arr.dtype == bool):
+        raise ValueError(f"clutches: expected an int bit mask or a 0/1 sequence of length {n}, got {value!r}")
+    if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+        raise ValueError(f"clutches: must be finite, got {value!r}")
+    per_env_shape = () if B is None else (B,)
+    if arr.shape == per_env_shape or (B is not None and arr.ndim == 0):
+        mask = np.broadcast_to(arr, per_env_shape)
+        if np.any(mask != np.round(mask)) or np.any(mask < 0) or np.any(mask >= (1 << n)):
+            raise ValueError(f"clutches: bit mask must be an integer in [0, {1 << n}), got {value!r}")
+        return np.array(mask, dtype=np.int64)
+    bits_shape = (n,) if B is None else (B, n)
+    if arr.shape == bits_shape or (B is not None and arr.shape == (n,)):
+        bits = np.broadcast_to(arr, bits_shape)
+        if not np.all((bits == 0) | (bits == 1)):
+            raise ValueError(f"clutches: entries must be 0 or 1, got {value!r}")
+        return (bits.astype(np.int64) << np.arange(n)).sum(axis=-1).astype(np.int64)
+    raise ValueError(f"clutches: expected an int bit mask or a 0/1 sequence of length {n}, "
+                     f"got shape {arr.shape}")
+
+
+def _float_option(name: str, value: Any, shape, lo=None, hi=None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number, got {value!r}") from None
+    if shape is not None and arr.shape not in ((), shape):
+        raise ValueError(f"{name}: expected shape {shape} (or a scalar), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    if lo is not None and (np.any(arr < lo) or np.any(arr > hi)):
+        raise ValueError(f"{name}: must be within [{lo:.6g}, {hi:.6g}], got {value!r}")
+    if shape is None:
+        return arr.astype(np.float64)
+    return np.broadcast_to(arr, shape).astype(np.float64)
+
+
+class _StateMixin:
+    """Shared start/observation/info code of the single and the vector env."""
+
+    model: ERAModel
+    params: ActuatorParams
+
+    def _apply_options(self, start: dict, options: Optional[dict], B: Optional[int]) -> dict:
+        """Override drawn start values (arrays of leading size B or 1) with options."""
+        if not options:
+            return start
+        if not isinstance(options, dict):
+            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        p = self.params
+        n = p.n
+        unknown = set(options) - set(_OPTION_KEYS) - {"reset_mask"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {list(_OPTION_KEYS)}")
+        size = 1 if B is None else B
+        shape = (size,)
+        out = dict(start)
+        if options.get("goal") is not None:
+            v = options["goal"]
+            out["goal"] = _float_option("goal", v if B is not None else [v] if np.ndim(v) == 0 else v,
+                                        shape, p.angle_min, p.angle_max)
+        if options.get("angle") is not None:
+            v = options["angle"]
+            out["angle"] = _float_option("angle", v if B is not None else [v] if np.ndim(v) == 0 else v,
+                                         shape, p.angle_min, p.angle_max)
+            out["x"] = -np.asarray(p.r)[None, :] * out["angle"][:, None]
+        if options.get("velocity") is not None:
+            v = options["velocity"]
+            out["velocity"] = _float_option("velocity", v if B is not None else [v] if np.ndim(v) == 0 else v,
+                                            shape)
+        if options.get("clutches") is not None:
+            m = _clutch_mask(options["clutches"], n, B)
+            out["clutches"] = np.atleast_1d(m)
+        if options.get("spring_displacement") is not None:
+            v = np.asarray(options["spring_displacement"], dtype=np.float64) \
+                if not isinstance(options["spring_displacement"], (str, bytes)) else None
+            if v is None or v.shape not in ((n,), (size, n)):
+                raise ValueError(f"spring_displacement: expected length {n}"
+                                 + ("" if B is None else f" or shape ({B}, {n})"))
+            out["x"] = _float_option("spring_displacement", v, None, p.x_min, p.x_max)
+            out["x"] = np.broadcast_to(out["x"], (size, n)).astype(np.float64)
+        elif options.get("angle") is not None:
+            x = out["x"]
+            if np.any(x < p.x_min) or np.any(x > p.x_max):
+                raise ValueError("angle: the springs' rest displacement -r*angle is outside "
+                                 f"[{p.x_min}, {p.x_max}]")
+        return out
+
+    def _draw_starts(self, rngs: Sequence[np.random.Generator]) -> dict:
+        u = np.stack([g.random(self.params.n + 3) for g in rngs])
+        s = start_from_uniforms(self.params, u)
+        mask = (s.clutches.astype(np.int64) << np.arange(self.params.n)).sum(axis=1)
+        return {"clutches": mask, "x": s.spring_displacement, "angle": s.angle,
+                "velocity": s.velocity, "goal": s.goal}
+
+    def _state_info(self, clutches, x, theta, omega) -> dict:
+        """Info arrays for start states (no step taken)."""
+        m = self.model
+        u = m.action_bits[clutches]
+        c0 = m.spring_forces_torque(x)
+        T0 = np.zeros(theta.shape)
+        for i in range(m.n):
+            T0 = T0 + u[:, i] * c0[:, i]
+        p = self.params
+        gml = p.gravity * p.mass * p.length
+        return {
+            "outcome": np.zeros(theta.shape, dtype=np.int64),
+            "steps": np.zeros(theta.shape, dtype=np.int64),
+            "torque": T0 - gml * np.cos(theta),
+            "elastic_energy": m.elastic_energy(x),
+            "gravitational_energy": gml * np.sin(theta),
+            "kinetic_energy": 0.5 * p.inertia * omega * omega,
+            "spring_work": np.zeros(theta.shape),
+        }
+
+    @staticmethod
+    def _step_info(res, outcome, steps) -> dict:
+        return {
+            "outcome": outcome.astype(np.int64),
+            "steps": steps.astype(np.int64),
+            "torque": res.torque,
+            "elastic_energy": res.elastic_energy,
+            "gravitational_energy": res.gravitational_energy,
+            "kinetic_energy": res.kinetic_energy,
+            "spring_work": res.spring_work,
+        }
+
+
+class ERAEnv(_StateMixin, gym.Env):
+    """The ERA arm as a Gymnasium env (see the module docstring for the tables).
+
+    Args:
+        n: spring count (a preset of the YAML file).
+        params_file: optional YAML file of the packaged file's shape.
+        max_episode_steps: control steps before truncation (default: YAML, 100).
+        render_mode: ``None`` or ``"rgb_array"``.
+        params: an :class:`ActuatorParams` instead of ``n``/``params_file``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, n: int = 5, params_file=None, max_episode_steps: Optional[int] = None,
+                 render_mode: Optional[str] = None, params: Optional[ActuatorParams] = None):
+        super().__init__()
+        self.params = params if params is not None else load_params(n, params_file)
+        self.model = ERAModel(self.params)
+        self.n = self.params.n
+        self.max_episode_steps = int(max_episode_steps or self.params.max_episode_steps)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.action_space = spaces.Discrete(1 << self.n)
+        self.observation_space = _observation_space(self.params)
+        self._clutches = np.zeros(1, dtype=np.int64)
+        self._x = -self.params.r[None, :] * 0.0
+        self._theta = np.zeros(1)
+        self._omega = np.zeros(1)
+        self._goal = np.zeros(1)
+        self._steps = 0
+        self._outcome = Outcome.RUNNING
+
+    # --- state access (for ROS nodes, tests) -----------------------------
+    @property
+    def state(self) -> dict:
+        """Current state: clutches (int mask), spring_displacement, angle, velocity, goal, steps."""
+        return {"clutches": int(self._clutches[0]), "spring_displacement": self._x[0].copy(),
+                "angle": float(self._theta[0]), "velocity": float(self._omega[0]),
+                "goal": float(self._goal[0]), "steps": self._steps, "outcome": int(self._outcome)}
+
+    def _obs(self) -> np.ndarray:
+        return self.model.observation(self.model.action_bits[self._clutches], self._x,
+                                      self._theta, self._omega, self._goal)[0]
+
+    @staticmethod
+    def _scalar_info(info: dict) -> dict:
+        return {k: (int(v[0]) if v.dtype.kind in "iu" else float(v[0])) for k, v in info.items()}
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        start = self._draw_starts([self.np_random])
+        start = self._apply_options(start, options, None)
+        self._clutches = np.asarray(start["clutches"], dtype=np.int64).reshape(1)
+        self._x = np.asarray(start["x"], dtype=np.float64).reshape(1, self.n).copy()
+        self._theta = np.asarray(start["angle"], dtype=np.float64).reshape(1).copy()
+        self._omega = np.asarray(start["velocity"], dtype=np.float64).reshape(1).copy()
+        self._goal = np.asarray(start["goal"], dtype=np.float64).reshape(1).copy()
+        self._steps = 0
+        self._outcome = Outcome.RUNNING
+        info = self._scalar_info(self._state_info(self._clutches, self._x, self._theta, self._omega))
+        return self._obs(), info
+
+    def step(self, action):
+        a = np.asarray(action)
+        if a.size != 1 or not self.action_space.contains(int(a.reshape(-1)[0])) \
+                or float(a.reshape(-1)[0]) != int(a.reshape(-1)[0]):
+            raise ValueError(f"action must be an integer in [0, {1 << self.n}), got {action!r}")
+        act = np.array([int(a.reshape(-1)[0])], dtype=np.int64)
+        res = self.model.step(self._x, self._theta, self._omega, self._goal, act)
+        self._x, self._theta, self._omega = res.x, res.theta, res.omega
+        self._clutches = act
+        self._steps += 1
+        terminated = bool(res.outcome[0] != Outcome.RUNNING)
+        truncated = (not terminated) and self._steps >= self.max_episode_steps
+        outcome = np.array([Outcome.TIMEOUT if truncated else int(res.outcome[0])])
+        self._outcome = Outcome(int(outcome[0]))
+        info = self._scalar_info(self._step_info(res, outcome, np.array([self._steps])))
+        return self._obs(), float(res.reward[0]), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import render_rgb
+        return render_rgb(self.params, int(self._clutches[0]), self._x[0], float(self._theta[0]),
+                          float(self._goal[0]))
+
+
+class ERAVectorEnv(_StateMixin, VectorEnv):
+    """``num_envs`` ERA arms stepped together in one numpy call, with autoreset.
+
+    Equal, step for step, to ``num_envs`` :class:`ERAEnv` seeded ``seed + i``
+    (or ``seed[i]``) and reset when done (NEXT_STEP: on the following step,
+    which then returns the reset observation with reward 0 and no
+    termination; SAME_STEP: in the same step, the terminal observation/info
+    under ``infos["final_obs"]`` / ``infos["final_info"]`` with masks
+    ``infos["_final_obs"]`` / ``infos["_final_info"]``, as in
+    :class:`gymnasium.vector.SyncVectorEnv`).
+
+    ``reset(options=...)`` takes the single env's options, each a scalar
+    (all envs) or a per-env array (``clutches``: (B,) masks or (B, n) bits),
+    and ``reset_mask`` (B,) bool to reset only some envs.
+    Infos: every key of :data:`INFO_KEYS` as a (B,) array with its ``_key`` mask.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, n: int = 5, params_file=None,
+                 max_episode_steps: Optional[int] = None, render_mode: Optional[str] = None,
+                 autoreset_mode=AutoresetMode.NEXT_STEP, params: Optional[ActuatorParams] = None):
+        self.params = params if params is not None else load_params(n, params_file)
+        self.model = ERAModel(self.params)
+        self.n = self.params.n
+        self.num_envs = int(num_envs)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.max_episode_steps = int(max_episode_steps or self.params.max_episode_steps)
+        mode = AutoresetMode(autoreset_mode) if not isinstance(autoreset_mode, AutoresetMode) else autoreset_mode
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
+        self.autoreset_mode = mode
+        self.metadata = dict(self.metadata, autoreset_mode=mode)
+        if render_mode is not None and render_mode != "rgb_array":
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.single_action_space = spaces.Discrete(1 << self.n)
+        self.single_observation_space = _observation_space(self.params)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        B = self.num_envs
+        self._rngs = [seeding.np_random(None)[0] for _ in range(B)]
+        self._clutches = np.zeros(B, dtype=np.int64)
+        self._x = np.zeros((B, self.n))
+        self._theta = np.zeros(B)
+        self._omega = np.zeros(B)
+        self._goal = np.zeros(B)
+        self._steps = np.zeros(B, dtype=np.int64)
+        self._autoreset = np.zeros(B, dtype=bool)
+
+    def _obs(self) -> np.ndarray:
+        return self.model.observation(self.model.action_bits[self._clutches], self._x,
+                                      self._theta, self._omega, self._goal)
+
+    def _with_masks(self, info: dict, mask: Optional[np.ndarray] = None) -> dict:
+        mask = np.ones(self.num_envs, dtype=bool) if mask is None else mask
+        out = {}
+        for k, v in info.items():
+            out[k] = v
+            out["_" + k] = mask.copy()
+        return out
+
+    def _reset_envs(self, idx: np.ndarray, options: Optional[dict] = None) -> dict:
+        """Draw starts for env indices ``idx`` (one rng draw each) and set them."""
+        start = self._draw_starts([self._rngs[i] for i in idx])
+        if options:
+            opts = {}
+            for k, v in options.items():
+                if k == "reset_mask":
+                    continue
+                a = np.asarray(v) if k != "clutches" else v
+                if k in ("goal", "angle", "velocity") and np.ndim(a) == 1:
+                    if a.shape[0] != self.num_envs:
+                        raise ValueError(f"{k}: expected a scalar or {self.num_envs} values, got shape {a.shape}")
+                    a = a[idx]
+                elif k == "clutches":
+                    arr = np.asarray(v)
+                    if arr.ndim == 1 and arr.shape[0] == self.num_envs:
+                        a = _clutch_mask(arr, self.n, self.num_envs)[idx]   # per-env masks
+                    elif arr.ndim == 2:
+                        if arr.shape != (self.num_envs, self.n):
+                            raise ValueError(f"clutches: expected shape ({self.num_envs}, {self.n}), got {arr.shape}")
+                        a = _clutch_mask(arr, self.n, self.num_envs)[idx]   # per-env bits
+                    else:  # one mask or one length-n bit vector for all envs
+                        a = np.full(len(idx), _clutch_mask(arr, self.n, None), dtype=np.int64)
+                elif k == "spring_displacement" and np.ndim(a) == 2:
+                    if a.shape[0] != self.num_envs:
+                        raise ValueError(f"spring_displacement: expected shape ({self.num_envs}, {self.n})")
+                    a = a[idx]
+                opts[k] = a
+            start = self._apply_options(start, opts, len(idx))
+        self._clutches[idx] = start["clutches"]
+        self._x[idx] = start["x"]
+        self._theta[idx] = start["angle"]
+        self._omega[idx] = start["velocity"]
+        self._goal[idx] = start["goal"]
+        self._steps[idx] = 0
+        self._autoreset[idx] = False
+        return start
+
+    def reset(self, *, seed=None, options: Optional[dict] = None):
+        B = self.num_envs
+        if seed is not None:
+            seeds = [seed + i for i in range(B)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != B:
+                raise ValueError(f"seed: expected an int or {B} seeds, got {len(seeds)}")
+            self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
+        if options and options.get("reset_mask") is not None:
+            mask = np.asarray(options["reset_mask"], dtype=bool)
+            if mask.shape != (B,):
+                raise ValueError(f"reset_mask: expected shape ({B},), got {mask.shape}")
+        else:
+            mask = np.ones(B, dtype=bool)
+        idx = np.flatnonzero(mask)
+        self._reset_envs(idx, options)
+        info = self._state_info(self._clutches, self._x, self._theta, self._omega)
+        return self._obs(), self._with_masks(info)
+
+    def step(self, actions):
+        B = self.num_envs
+        act = np.asarray(actions)
+        if act.shape != (B,) or not np.all(act == np.round(act)) or np.any(act < 0) \
+                or np.any(act >= (1 << self.n)):
+            raise ValueError(f"actions must be {B} integers in [0, {1 << self.n}), got {actions!r}")
+        act = act.astype(np.int64)
+        res = self.model.step(self._x, self._theta, self._omega, self._goal, act)
+        self._x, self._theta, self._omega = res.x, res.theta, res.omega
+        self._clutches = act.copy()
+        self._steps = self._steps + 1
+        terminated = res.outcome != Outcome.RUNNING
+        truncated = ~terminated & (self._steps >= self.max_episode_steps)
+        outcome = np.where(truncated, np.int64(Outcome.TIMEOUT), res.outcome.astype(np.int64))
+        reward = res.reward.copy()
+        info = self._step_info(res, outcome, self._steps)
+
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            idx = np.flatnonzero(self._autoreset)
+            if idx.size:
+                self._reset_envs(idx)
+                rinfo = self._state_info(self._clutches[idx], self._x[idx], self._theta[idx],
+                                         self._omega[idx])
+                for k in info:
+                    info[k] = info[k].copy()
+                    info[k][idx] = rinfo[k]
+                reward[idx] = 0.0
+                terminated[idx] = False
+                truncated[idx] = False
+            self._autoreset = terminated | truncated
+            return self._obs(), reward, terminated, truncated, self._with_masks(info)
+
+        # SAME_STEP
+        done = terminated | truncated
+        infos = self._with_masks(info)
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_obs_all = self._obs()
+            final_obs = np.full(B, None, dtype=object)
+            for i in idx:
+                final_obs[i] = final_obs_all[i]
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = done.copy()
+            infos["final_info"] = self._with_masks({k: v.copy() for k, v in info.items()}, done.copy())
+            infos["_final_info"] = done.copy()
+            self._reset_envs(idx)
+            rinfo = self._state_info(self._clutches[idx], self._x[idx], self._theta[idx], self._omega[idx])
+            for k in info:
+                arr = infos[k].copy()
+                arr[idx] = rinfo[k]
+                infos[k] = arr
+        return self._obs(), reward, terminated, truncated, infos
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import render_rgb
+        return [render_rgb(self.params, int(self._clutches[i]), self._x[i], float(self._theta[i]),
+                           float(self._goal[i])) for i in range(self.num_envs)]

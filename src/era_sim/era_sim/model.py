@@ -1,0 +1,458 @@
+"""ERA dynamics: the published explicit-Euler model, vectorised.
+
+A 1-DOF arm (point mass ``m`` at length ``L``, inertia ``J = m L^2``) is
+driven by ``n`` affine springs (force ``k_i x_i + b_i``) wrapped on radius
+``r_i``.  Each spring is either *engaged* (clutched to the output; it
+stretches/relaxes with the joint) or *locked* (held in place, keeping its
+elastic energy).  Angles are radians, ``theta = 0`` is the arm horizontal.
+
+Action
+------
+=====================  ====================================================
+action ``a``           integer in ``[0, 2^n)``
+bit ``i`` of ``a``     (least significant first) ``u_i = 1``: spring ``i``
+                       engaged; ``0``: locked.  ``action_bits[a, i]``.
+=====================  ====================================================
+
+One control step (``substeps = 1 / (rate * dt) = 5`` Euler substeps with the
+action held), exactly as published::
+
+    for each substep:
+        F      = u * (k * x + b)
+        tau    = r . F - g m L cos(theta)
+        theta' = theta + dt * omega        # OLD omega
+        x'     = x - dt * u * r * omega    # OLD omega
+        omega' = omega + dt * tau / J      # tau of the OLD state
+
+End conditions (checked after the control step, in this order)
+--------------------------------------------------------------
+=====  ======================  =======================================  ==========
+code   Outcome                 condition                                reward
+=====  ======================  =======================================  ==========
+2      ANGLE_OUT_OF_RANGE      theta < angle_min or theta > angle_max   -200
+3      SPRING_OUT_OF_RANGE     any x > x_max or any x < x_min           -200
+1      GOAL_REACHED            goal-window < theta < goal+window and    +100
+                               abs(omega) < lock_velocity
+0      RUNNING                 otherwise                                -(goal-theta)^2
+4      TIMEOUT                 (environment only: step limit reached)
+5      ABORTED                 (ROS side: cancelled from outside)
+=====  ======================  =======================================  ==========
+
+Fast paths
+----------
+With ``u`` fixed over a control step the spring torque at substep ``s`` is
+``u.(r (k x0 + b)) - (u.(r^2 k)) S_s`` with ``S_s`` the running sum of
+``dt * omega``, so the 5 substeps run on one scalar per arm (or per arm and
+action).  :meth:`ERAModel.step` steps ``B`` arms, each under its own action;
+:meth:`ERAModel.step_all_actions` steps one state under all ``2^n`` actions,
+with subset sums built by doubling (``A[2^j:2^(j+1)] = A[:2^j] + c_j``), and
+the spring-range check done as an interval check on ``S``
+(``x_min <= x0_i - r_i S <= x_max`` for every engaged spring; locked springs
+must already be in range).  The results equal the literal loop
+:func:`reference_step` to rounding (~1e-12); the per-arm subset sums are
+accumulated in spring order in both paths so that ``step`` and
+``step_all_actions`` give bit-identical ``theta``/``omega``/``reward`` for
+the same action, and a batch of ``B`` arms gives bit-identical results to
+``B`` single-arm calls (same code path, no BLAS reductions).
+
+Energy bookkeeping (per arm, after the step unless noted)
+----------------------------------------------------------
+* ``elastic_energy`` = sum_i (k_i x_i^2 / 2 + b_i x_i)  (integral of k x + b from 0)
+* ``gravitational_energy`` = m g L sin(theta)
+* ``kinetic_energy`` = J omega^2 / 2
+* ``spring_work`` = sum over substeps of (spring torque) * dt * omega_old: the
+  work done by the springs on the arm in the step, consistent with the Euler
+  scheme (``elastic(before) - elastic(after) = spring_work - sum k (dx)^2/2``).
+* ``torque`` = net joint torque at the START of the step under the action
+  (``r.(u (k x0 + b)) - g m L cos(theta0)``); ``spring_torque`` = its spring part.
+"""
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+from typing import NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from .params import ActuatorParams, load_params
+
+__all__ = [
+    "Outcome",
+    "StepResult",
+    "ERAModel",
+    "Start",
+    "reference_step",
+    "training_start",
+    "start_from_uniforms",
+    "report_test_starts",
+    "action_bits",
+]
+
+
+class Outcome(IntEnum):
+    """End state of a control step / episode (ROS messages use these numbers)."""
+
+    RUNNING = 0
+    GOAL_REACHED = 1
+    ANGLE_OUT_OF_RANGE = 2
+    SPRING_OUT_OF_RANGE = 3
+    TIMEOUT = 4
+    ABORTED = 5
+
+
+def action_bits(n: int) -> np.ndarray:
+    """(2^n, n) float64 table, ``[a, i] = (a >> i) & 1``."""
+    a = np.arange(1 << n, dtype=np.int64)[:, None]
+    return ((a >> np.arange(n, dtype=np.int64)[None, :]) & 1).astype(np.float64)
+
+
+class StepResult:
+    """Result of one control step (arrays over arms, or over actions).
+
+    Fields: ``x`` (new spring_displacement, ``(..., n)``), ``theta``,
+    ``omega``, ``reward``, ``outcome`` (int8 codes of :class:`Outcome`),
+    ``torque`` (net joint torque at the start of the step), ``spring_torque``,
+    ``elastic_energy``, ``gravitational_energy``, ``kinetic_energy`` (new
+    state) and ``spring_work`` (over the step).
+    """
+
+    __slots__ = ("x", "theta", "omega", "reward", "outcome", "torque", "spring_torque",
+                 "elastic_energy", "gravitational_energy", "kinetic_energy", "spring_work")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+    @property
+    def terminated(self) -> np.ndarray:
+        return self.outcome != Outcome.RUNNING
+
+    def __getitem__(self, idx) -> "StepResult":
+        """Select arms (or actions) from every field."""
+        return StepResult(**{k: getattr(self, k)[idx] for k in self.__slots__})
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__slots__}
+
+
+def _rowsum_seq(M: np.ndarray) -> np.ndarray:
+    """Sum over the last axis in column order (deterministic, shape-independent)."""
+    acc = np.zeros(M.shape[:-1], dtype=np.float64)
+    for i in range(M.shape[-1]):
+        acc = acc + M[..., i]
+    return acc
+
+
+class ERAModel:
+    """Vectorised ERA dynamics built from :class:`ActuatorParams`."""
+
+    def __init__(self, params: Optional[ActuatorParams] = None, n: int = 5,
+                 params_file=None):
+        if params is None:
+            params = load_params(n, params_file)
+        p = params
+        self.params = p
+        self.n = p.n
+        self.num_actions = 1 << p.n
+        self.action_bits = action_bits(p.n)                     # (A, n)
+        self.action_bits.setflags(write=False)
+        self._k = np.asarray(p.k, dtype=np.float64)
+        self._b = np.asarray(p.b, dtype=np.float64)
+        self._r = np.asarray(p.r, dtype=np.float64)
+        self._kr2 = self._r * self._r * self._k                 # r^2 k per spring
+        self._ur = self.action_bits * self._r                   # (A, n) u*r
+        # subset sums of r^2 k over engaged springs, in spring order (doubling)
+        self.stiffness_table = self._subset_sums(self._kr2)     # (A,)
+        self.stiffness_table.setflags(write=False)
+        self._gml = p.gravity * p.mass * p.length
+        self._J = p.inertia
+        self._dt = p.dt
+        self._steps = p.substeps
+        self._half_k = 0.5 * self._k
+
+    # ------------------------------------------------------------------
+    def _subset_sums(self, c: np.ndarray) -> np.ndarray:
+        """``out[..., a] = sum_{i in a} c[..., i]`` accumulated in spring order."""
+        c = np.asarray(c, dtype=np.float64)
+        out = np.zeros(c.shape[:-1] + (self.num_actions,), dtype=np.float64)
+        for j in range(self.n):
+            h = 1 << j
+            out[..., h:2 * h] = out[..., :h] + c[..., j:j + 1]
+        return out
+
+    def spring_forces_torque(self, x: np.ndarray) -> np.ndarray:
+        """Per-spring torque contribution ``r (k x + b)`` for displacements x[..., n]."""
+        return self._r * (self._k * x + self._b)
+
+    def elastic_energy(self, x: np.ndarray) -> np.ndarray:
+        """sum_i k_i x_i^2/2 + b_i x_i over the last axis."""
+        x = np.asarray(x, dtype=np.float64)
+        return _rowsum_seq((self._half_k * x + self._b) * x)
+
+    def _integrate(self, T0, K, theta, omega):
+        dt, J, gml = self._dt, self._J, self._gml
+        S = np.zeros(np.broadcast(T0, theta).shape)
+        work = np.zeros_like(S)
+        for _ in range(self._steps):
+            tau_s = T0 - K * S
+            tau = tau_s - gml * np.cos(theta)
+            dth = dt * omega
+            work = work + tau_s * dth
+            theta = theta + dth
+            S = S + dth
+            omega = omega + dt * (tau / J)
+        return theta, omega, S, work
+
+    def _classify(self, theta, omega, goal, spring_bad):
+        p = self.params
+        angle_bad = (theta < p.angle_min) | (theta > p.angle_max)
+        goal_ok = ((goal - p.goal_window < theta) & (theta < goal + p.goal_window)
+                   & (np.abs(omega) < p.lock_velocity))
+        d = goal - theta
+        reward = np.where(angle_bad | spring_bad, p.reward_invalid,
+                          np.where(goal_ok, p.reward_goal, -(d * d)))
+        outcome = np.where(angle_bad, np.int8(Outcome.ANGLE_OUT_OF_RANGE),
+                           np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
+                                    np.where(goal_ok, np.int8(Outcome.GOAL_REACHED),
+                                             np.int8(Outcome.RUNNING)))).astype(np.int8)
+        return reward, outcome
+
+    # ------------------------------------------------------------------
+    def step(self, x, theta, omega, goal, action) -> StepResult:
+        """Step ``B`` arms, arm ``j`` under ``action[j]``, one control step.
+
+        ``x``: (B, n); ``theta``, ``omega``, ``goal``, ``action``: (B,).
+        Returns a :class:`StepResult` of (B,) arrays (``x`` is (B, n)).
+        """
+        x = np.asarray(x, dtype=np.float64)
+        theta = np.asarray(theta, dtype=np.float64)
+        omega = np.asarray(omega, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        action = np.asarray(action, dtype=np.int64)
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ValueError(f"x must have shape (B, {self.n}), got {x.shape}")
+        if np.any(action < 0) or np.any(action >= self.num_actions):
+            raise ValueError(f"action out of range [0, {self.num_actions})")
+        u = self.action_bits[action]                            # (B, n)
+        c0 = self.spring_forces_torque(x)                       # (B, n)
+        T0 = np.zeros(theta.shape, dtype=np.float64)
+        for i in range(self.n):
+            T0 = T0 + u[:, i] * c0[:, i]
+        K = self.stiffness_table[action]
+        th, om, S, work = self._integrate(T0, K, theta, omega)
+        x_new = x - self._ur[action] * S[:, None]
+        p = self.params
+        spring_bad = np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1)
+        reward, outcome = self._classify(th, om, goal, spring_bad)
+        return StepResult(
+            x=x_new, theta=th, omega=om, reward=reward, outcome=outcome,
+            torque=T0 - self._gml * np.cos(theta), spring_torque=T0,
+            elastic_energy=self.elastic_energy(x_new),
+            gravitational_energy=self._gml * np.sin(th),
+            kinetic_energy=0.5 * self._J * om * om,
+            spring_work=work,
+        )
+
+    def _all_actions_core(self, x, theta, omega, goal):
+        """Batched all-action step. x (B, n); theta... (B,). Returns dict of (B, A)."""
+        p = self.params
+        c0 = self.spring_forces_torque(x)                       # (B, n)
+        T0 = self._subset_sums(c0)                              # (B, A)
+        th, om, S, work = self._integrate(T0, self.stiffness_table, theta[:, None], omega[:, None])
+        # spring range as an interval on S: engaged spring i is valid for
+        # (x0_i - x_max)/r_i <= S <= (x0_i - x_min)/r_i; a locked one iff x0_i in range
+        lo_on = (x - p.x_max) / self._r
+        hi_on = (x - p.x_min) / self._r
+        ok_off = (x <= p.x_max) & (x >= p.x_min)
+        lo_off = np.where(ok_off, -np.inf, np.inf)
+        hi_off = np.where(ok_off, np.inf, -np.inf)
+        B, A = T0.shape
+        LO = np.full((B, A), -np.inf)
+        HI = np.full((B, A), np.inf)
+        for j in range(self.n):
+            h = 1 << j
+            LO[:, h:2 * h] = np.maximum(LO[:, :h], lo_on[:, j:j + 1])
+            HI[:, h:2 * h] = np.minimum(HI[:, :h], hi_on[:, j:j + 1])
+            LO[:, :h] = np.maximum(LO[:, :h], lo_off[:, j:j + 1])
+            HI[:, :h] = np.minimum(HI[:, :h], hi_off[:, j:j + 1])
+        spring_bad = ~((S >= LO) & (S <= HI))
+        reward, outcome = self._classify(th, om, goal[:, None], spring_bad)
+        return dict(theta=th, omega=om, S=S, work=work, T0=T0, reward=reward, outcome=outcome)
+
+    def all_action_rewards(self, x, theta, omega, goal, chunk_elems: int = 1 << 18
+                           ) -> Tuple[np.ndarray, np.ndarray]:
+        """One-step reward and start torque of every action for B states.
+
+        Returns ``(reward, torque)``, each (B, 2^n). Chunked over B so that a
+        chunk holds about ``chunk_elems`` (state, action) pairs.
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        theta = np.atleast_1d(np.asarray(theta, dtype=np.float64))
+        omega = np.atleast_1d(np.asarray(omega, dtype=np.float64))
+        goal = np.atleast_1d(np.asarray(goal, dtype=np.float64))
+        B = x.shape[0]
+        A = self.num_actions
+        reward = np.empty((B, A))
+        torque = np.empty((B, A))
+        cs = max(1, chunk_elems // A)
+        for s in range(0, B, cs):
+            e = min(B, s + cs)
+            r = self._all_actions_core(x[s:e], theta[s:e], omega[s:e], goal[s:e])
+            reward[s:e] = r["reward"]
+            torque[s:e] = r["T0"] - self._gml * np.cos(theta[s:e])[:, None]
+        return reward, torque
+
+    def step_all_actions(self, x, theta, omega, goal) -> StepResult:
+        """Step ONE state (x (n,), scalars) under every action; fields are (2^n,) (x: (2^n, n))."""
+        x = np.asarray(x, dtype=np.float64).reshape(1, self.n)
+        th0 = np.asarray([theta], dtype=np.float64).reshape(1)
+        om0 = np.asarray([omega], dtype=np.float64).reshape(1)
+        g0 = np.asarray([goal], dtype=np.float64).reshape(1)
+        r = self._all_actions_core(x, th0, om0, g0)
+        S = r["S"][0]
+        x_new = x - self._ur * S[:, None]
+        th, om = r["theta"][0], r["omega"][0]
+        T0 = r["T0"][0]
+        return StepResult(
+            x=x_new, theta=th, omega=om, reward=r["reward"][0], outcome=r["outcome"][0],
+            torque=T0 - self._gml * np.cos(th0[0]), spring_torque=T0,
+            elastic_energy=self.elastic_energy(x_new),
+            gravitational_energy=self._gml * np.sin(th),
+            kinetic_energy=0.5 * self._J * om * om,
+            spring_work=r["work"][0],
+        )
+
+    # ------------------------------------------------------------------
+    def observation(self, clutches, x, theta, omega, goal) -> np.ndarray:
+        """Stack ``[clutches(n), spring_displacement(n), angle, velocity, goal]`` -> (B, 2n+3)."""
+        clutches = np.atleast_2d(np.asarray(clutches, dtype=np.float64))
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        cols = [np.atleast_1d(np.asarray(v, dtype=np.float64))[:, None] for v in (theta, omega, goal)]
+        return np.concatenate([clutches, x] + cols, axis=1)
+
+    def split_observation(self, obs):
+        """Inverse of :meth:`observation`: (clutches, x, theta, omega, goal) from (B, 2n+3)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        n = self.n
+        if obs.ndim != 2 or obs.shape[1] != 2 * n + 3:
+            raise ValueError(f"observation must have shape (B, {2 * n + 3}) for n={n}, got {obs.shape}")
+        return obs[:, :n], obs[:, n:2 * n], obs[:, 2 * n], obs[:, 2 * n + 1], obs[:, 2 * n + 2]
+
+
+# ----------------------------------------------------------------------
+# ground truth: the literal per-arm loop of the published code
+# ----------------------------------------------------------------------
+
+def reference_step(params: ActuatorParams, x, theta: float, omega: float, goal: float,
+                   action: int) -> dict:
+    """One control step of ONE arm, literally the published loop, in pure Python.
+
+    Returns a dict with the same keys as :class:`StepResult` (floats; ``x`` a list).
+    """
+    p = params
+    n = p.n
+    k = [float(v) for v in p.k]
+    b = [float(v) for v in p.b]
+    r = [float(v) for v in p.r]
+    u = [(int(action) >> i) & 1 for i in range(n)]
+    x = [float(v) for v in x]
+    theta = float(theta)
+    omega = float(omega)
+    goal = float(goal)
+    g, m, L, dt = p.gravity, p.mass, p.length, p.dt
+    J = m * L * L
+    torque0 = None
+    spring_torque0 = None
+    work = 0.0
+    for _ in range(p.substeps):
+        F = [u[i] * (k[i] * x[i] + b[i]) for i in range(n)]
+        tau_spring = sum(r[i] * F[i] for i in range(n))
+        tau = tau_spring - g * m * L * math.cos(theta)
+        if torque0 is None:
+            torque0, spring_torque0 = tau, tau_spring
+        theta_ddot = tau / J
+        work += tau_spring * dt * omega
+        theta = theta + dt * omega
+        x = [x[i] - dt * u[i] * r[i] * omega for i in range(n)]
+        omega = omega + dt * theta_ddot
+    reward = -(goal - theta) ** 2
+    outcome = Outcome.RUNNING
+    if theta < p.angle_min or theta > p.angle_max:
+        reward, outcome = p.reward_invalid, Outcome.ANGLE_OUT_OF_RANGE
+    elif any(xi > p.x_max for xi in x) or any(xi < p.x_min for xi in x):
+        reward, outcome = p.reward_invalid, Outcome.SPRING_OUT_OF_RANGE
+    elif goal - p.goal_window < theta < goal + p.goal_window and abs(omega) < p.lock_velocity:
+        reward, outcome = p.reward_goal, Outcome.GOAL_REACHED
+    return dict(
+        x=x, theta=theta, omega=omega, reward=reward, outcome=outcome,
+        torque=torque0, spring_torque=spring_torque0,
+        elastic_energy=sum(k[i] * x[i] ** 2 / 2 + b[i] * x[i] for i in range(n)),
+        gravitational_energy=m * g * L * math.sin(theta),
+        kinetic_energy=J * omega ** 2 / 2,
+        spring_work=work,
+    )
+
+
+# ----------------------------------------------------------------------
+# starts
+# ----------------------------------------------------------------------
+
+class Start(NamedTuple):
+    """A start state: ``clutches`` (int8 bits), ``spring_displacement``, ``angle``, ``velocity``, ``goal``."""
+
+    clutches: np.ndarray
+    spring_displacement: np.ndarray
+    angle: np.ndarray
+    velocity: np.ndarray
+    goal: np.ndarray
+
+
+def start_from_uniforms(params: ActuatorParams, u: np.ndarray) -> Start:
+    """Map uniforms ``u[..., n+3]`` in [0,1) to a training start.
+
+    ``u[..., :n] < 0.5`` -> clutch bits; ``u[..., n]`` -> omega ~ U(omega_low, omega_high);
+    ``u[..., n+1]`` -> theta ~ U(f_t angle_min, f_t angle_max);
+    ``u[..., n+2]`` -> goal ~ U(f_g angle_min, f_g angle_max); ``x = -r * theta``.
+    """
+    p = params
+    n = p.n
+    u = np.asarray(u, dtype=np.float64)
+    clutches = (u[..., :n] < 0.5).astype(np.int8)
+    omega = p.omega_low + (p.omega_high - p.omega_low) * u[..., n]
+    tlo, thi = p.theta_fraction * p.angle_min, p.theta_fraction * p.angle_max
+    glo, ghi = p.goal_fraction * p.angle_min, p.goal_fraction * p.angle_max
+    theta = tlo + (thi - tlo) * u[..., n + 1]
+    goal = glo + (ghi - glo) * u[..., n + 2]
+    x = -np.asarray(p.r) * np.asarray(theta)[..., None]
+    return Start(clutches, x, theta, omega, goal)
+
+
+def training_start(rng: np.random.Generator, params: ActuatorParams,
+                   size: Optional[int] = None) -> Start:
+    """Draw training start(s) from ``rng``: one ``rng.random(n + 3)`` per start.
+
+    Clutches random bits, omega ~ U(-0.1, 0.1), theta ~ U(0.4 angle_min, 0.4 angle_max),
+    x = -r theta, goal ~ U(0.8 angle_min, 0.8 angle_max) (fractions from the YAML).
+    ``size=None``: scalars (x and clutches of shape (n,)); else arrays of ``size``.
+    """
+    shape = (params.n + 3,) if size is None else (int(size), params.n + 3)
+    return start_from_uniforms(params, rng.random(shape))
+
+
+def report_test_starts(count: int = 100, seed: int = 0,
+                       params: Optional[ActuatorParams] = None
+                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The test protocol's fixed starts: ``(theta, omega, goal)`` arrays of ``count``.
+
+    Same distribution as training (theta, omega, goal), clutches all zero and
+    ``x = -r theta`` (the caller builds those).  Deterministic for a seed and
+    independent of ``n`` (the angle limits are shared by every preset).
+    """
+    p = params if params is not None else load_params(1)
+    u = np.random.default_rng(seed).random((int(count), 3))
+    tlo, thi = p.theta_fraction * p.angle_min, p.theta_fraction * p.angle_max
+    glo, ghi = p.goal_fraction * p.angle_min, p.goal_fraction * p.angle_max
+    theta = tlo + (thi - tlo) * u[:, 0]
+    omega = p.omega_low + (p.omega_high - p.omega_low) * u[:, 1]
+    goal = glo + (ghi - glo) * u[:, 2]
+    return theta, omega, goal

@@ -1,0 +1,363 @@
+"""Actuator parameters of the Energy-Recycling Actuator (ERA).
+
+The single source of truth for every constant is the packaged YAML file
+``era_sim/data/era_params.yaml`` (the published parameter tables of the
+project report).  Nothing in this package retypes those numbers; they are read
+from the file with ``yaml.safe_load`` and validated into a frozen
+:class:`ActuatorParams`.
+
+Loading
+-------
+``load_params(n=5)``
+    The packaged preset with ``n`` springs (``n`` in 1,2,3,4,5,6,7,8,10,12,16).
+``load_params(n=5, params_file="my.yaml")``
+    A user file of the same shape as the packaged one.  The file must hold the
+    same sections (``arm``, ``integration``, ``goal_lock``, ``rewards``,
+    ``springs``, ``reset``); nothing is merged from the packaged file, so a
+    missing key is an error that names it.  The actuator itself (the spring
+    stiffnesses ``k`` and offsets ``b``) comes from one of:
+
+    * a ``presets`` table ``{n: {k: [...], b: [...]}}`` -- pick one with ``n``;
+    * a custom actuator: ``k`` and ``b`` lists directly inside the ``springs``
+      section (``springs: {k: [...], b: [...], displacement_min: ...,
+      displacement_max: ..., wrap_radius: ...}``).  Then ``n`` may be left out
+      (it is ``len(k)``) or must equal ``len(k)``.
+
+    If ``springs`` holds ``k``/``b`` *and* there is a ``presets`` table, an
+    explicit ``n`` that names a preset selects the preset, otherwise the
+    custom springs are used.
+
+``wrap_radius`` may be one number (all springs) or a list of ``n`` numbers.
+
+Spring order
+------------
+The springs are kept in the order of the YAML file (the packaged presets are
+sorted by ascending offset ``b``, and so stiffness ``k``; report section 3.3).
+Spring ``i`` is bit ``i`` (least significant first) of an action number, so
+neighbouring action numbers give similar torques.  A custom file is *not*
+re-sorted: its order is the bit order.
+
+Units
+-----
+SI; angles in the dataclass are radians (the YAML gives the angle limits and
+the goal window in degrees, suffix ``_deg``).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import yaml
+
+__all__ = [
+    "ActuatorParams",
+    "ParamsError",
+    "available_presets",
+    "default_params_path",
+    "load_params",
+    "load_yaml",
+    "params_from_dict",
+    "MAX_SPRINGS",
+]
+
+#: largest supported number of springs (2^16 actions)
+MAX_SPRINGS = 16
+
+
+class ParamsError(ValueError):
+    """Invalid actuator parameters; the message names the offending field."""
+
+
+def default_params_path() -> str:
+    """Path of the packaged ``era_params.yaml`` (next to this module)."""
+    try:  # importlib.resources works for zipped installs too
+        from importlib.resources import files
+
+        p = files("era_sim").joinpath("data", "era_params.yaml")
+        return str(p)
+    except Exception:  # pragma: no cover - fallback for odd installs
+        return os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "era_params.yaml")
+
+
+def load_yaml(path: Optional[Union[str, os.PathLike]] = None) -> dict:
+    """``yaml.safe_load`` of ``path`` (default: the packaged file)."""
+    path = default_params_path() if path is None else os.fspath(path)
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            doc = yaml.safe_load(fh)
+    except OSError as exc:
+        raise ParamsError(f"cannot read parameter file {path!r}: {exc}") from exc
+    except yaml.YAMLError as exc:
+        raise ParamsError(f"parameter file {path!r} is not valid YAML: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise ParamsError(f"parameter file {path!r}: top level must be a mapping")
+    return doc
+
+
+@dataclass(frozen=True, eq=False)
+class ActuatorParams:
+    """Validated, immutable ERA parameters (SI units, angles in radians).
+
+    Arrays (``k``, ``b``, ``r``) are read-only float64 of length ``n``, in the
+    file's spring order (bit ``i`` of an action engages spring ``i``).
+    """
+
+    n: int
+    k: np.ndarray               # stiffness, N/m
+    b: np.ndarray               # force offset at x = 0, N
+    r: np.ndarray               # wrap radius, m
+    gravity: float
+    mass: float
+    length: float
+    angle_min: float            # rad
+    angle_max: float            # rad
+    x_min: float                # m, spring displacement limits
+    x_max: float
+    dt: float                   # s, Euler substep
+    control_rate_hz: float
+    substeps: int               # 1 / (rate * dt)
+    max_episode_steps: int
+    goal_window: float          # rad
+    lock_velocity: float        # rad/s
+    reward_invalid: float
+    reward_goal: float
+    discount: float
+    theta_fraction: float       # theta ~ U(f*angle_min, f*angle_max)
+    omega_low: float            # omega ~ U(omega_low, omega_high)
+    omega_high: float
+    goal_fraction: float        # goal ~ U(f*angle_min, f*angle_max)
+    preset: Optional[int] = None
+    source: str = "<dict>"
+    published: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def inertia(self) -> float:
+        """J = m L^2 (point mass at the end of the arm)."""
+        return self.mass * self.length * self.length
+
+    @property
+    def gravity_torque_coeff(self) -> float:
+        """g m L: gravity torque is ``-g m L cos(theta)``."""
+        return self.gravity * self.mass * self.length
+
+    @property
+    def num_actions(self) -> int:
+        return 1 << self.n
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation width: clutches(n), spring_displacement(n), angle, velocity, goal."""
+        return 2 * self.n + 3
+
+    def __repr__(self) -> str:  # compact
+        return (f"ActuatorParams(n={self.n}, preset={self.preset}, source={self.source!r}, "
+                f"k={self.k.tolist()}, b={self.b.tolist()})")
+
+
+# --------------------------------------------------------------------------
+# validation helpers
+# --------------------------------------------------------------------------
+
+def _get(section: Mapping, key: str, where: str) -> Any:
+    if not isinstance(section, Mapping):
+        raise ParamsError(f"{where}: must be a mapping, got {type(section).__name__}")
+    if key not in section:
+        raise ParamsError(f"missing key {where}.{key}")
+    return section[key]
+
+
+def _num(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParamsError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParamsError(f"{name}: must be finite, got {value!r}")
+    return v
+
+
+def _num_list(value: Any, name: str) -> np.ndarray:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise ParamsError(f"{name}: expected a list of numbers, got {value!r}")
+    arr = np.array([_num(v, f"{name}[{i}]") for i, v in enumerate(value)], dtype=np.float64)
+    return arr
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def available_presets(params_file: Optional[Union[str, os.PathLike]] = None) -> Tuple[int, ...]:
+    """Spring counts that have a preset in ``params_file`` (default packaged)."""
+    doc = load_yaml(params_file)
+    presets = doc.get("presets") or {}
+    out = []
+    for key in presets:
+        try:
+            out.append(int(key))
+        except (TypeError, ValueError):
+            raise ParamsError(f"presets: key {key!r} is not an integer spring count")
+    return tuple(sorted(out))
+
+
+def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict>") -> ActuatorParams:
+    """Validate a parsed YAML document into :class:`ActuatorParams`."""
+    if not isinstance(doc, Mapping):
+        raise ParamsError("top level must be a mapping")
+    if n is not None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+            raise ParamsError(f"n: expected an integer spring count, got {n!r}")
+        n = int(n)
+        if not 1 <= n <= MAX_SPRINGS:
+            raise ParamsError(f"n: must be between 1 and {MAX_SPRINGS}, got {n}")
+
+    arm = _get(doc, "arm", "<root>")
+    integ = _get(doc, "integration", "<root>")
+    lock = _get(doc, "goal_lock", "<root>")
+    rew = _get(doc, "rewards", "<root>")
+    spr = _get(doc, "springs", "<root>")
+    rst = _get(doc, "reset", "<root>")
+
+    # ---- which springs -------------------------------------------------
+    presets = doc.get("presets")
+    custom = isinstance(spr, Mapping) and ("k" in spr or "b" in spr)
+    preset_id: Optional[int] = None
+    table: Optional[Mapping] = None
+    prefix = "springs"
+    if presets is not None and not isinstance(presets, Mapping):
+        raise ParamsError("presets: must be a mapping {n: {k: [...], b: [...]}}")
+    preset_keys = {}
+    if presets:
+        for key in presets:
+            try:
+                preset_keys[int(key)] = key
+            except (TypeError, ValueError):
+                raise ParamsError(f"presets: key {key!r} is not an integer spring count")
+    if n is not None and n in preset_keys:
+        preset_id = n
+        table = presets[preset_keys[n]]
+        prefix = f"presets.{n}"
+        if not isinstance(table, Mapping):
+            raise ParamsError(f"{prefix}: must be a mapping with k and b lists")
+    elif custom:
+        table = spr
+    elif n is None:
+        raise ParamsError("n: no spring count given and the file has no custom springs.k/springs.b")
+    else:
+        known = ", ".join(str(p) for p in sorted(preset_keys)) or "none"
+        raise ParamsError(f"n: unknown preset n={n} (presets in file: {known})")
+
+    k = _num_list(_get(table, "k", prefix), f"{prefix}.k")
+    b = _num_list(_get(table, "b", prefix), f"{prefix}.b")
+    n_file = len(k)
+    if n is None:
+        n = n_file
+    if not 1 <= n <= MAX_SPRINGS:
+        raise ParamsError(f"n: must be between 1 and {MAX_SPRINGS}, got {n} ({prefix}.k has {n_file} entries)")
+    if len(k) != n:
+        raise ParamsError(f"{prefix}.k: length {len(k)} does not match n={n}")
+    if len(b) != n:
+        raise ParamsError(f"{prefix}.b: length {len(b)} does not match n={n}")
+    if np.any(k <= 0):
+        raise ParamsError(f"{prefix}.k: stiffness must be positive, got {k.tolist()}")
+
+    r_raw = _get(spr, "wrap_radius", "springs")
+    if isinstance(r_raw, (list, tuple)):
+        r = _num_list(r_raw, "springs.wrap_radius")
+        if len(r) != n:
+            raise ParamsError(f"springs.wrap_radius: length {len(r)} does not match n={n}")
+    else:
+        r = np.full(n, _num(r_raw, "springs.wrap_radius"))
+    if np.any(r <= 0):
+        raise ParamsError(f"springs.wrap_radius: radius must be positive, got {r.tolist()}")
+
+    x_min = _num(_get(spr, "displacement_min", "springs"), "springs.displacement_min")
+    x_max = _num(_get(spr, "displacement_max", "springs"), "springs.displacement_max")
+    if not x_min < x_max:
+        raise ParamsError(f"springs.displacement_min ({x_min}) must be < springs.displacement_max ({x_max})")
+
+    # ---- arm --------------------------------------------------------------
+    g = _num(_get(arm, "gravity", "arm"), "arm.gravity")
+    m = _num(_get(arm, "mass", "arm"), "arm.mass")
+    L = _num(_get(arm, "length", "arm"), "arm.length")
+    if m <= 0:
+        raise ParamsError(f"arm.mass: must be positive, got {m}")
+    if L <= 0:
+        raise ParamsError(f"arm.length: must be positive, got {L}")
+    amin = _num(_get(arm, "angle_min_deg", "arm"), "arm.angle_min_deg")
+    amax = _num(_get(arm, "angle_max_deg", "arm"), "arm.angle_max_deg")
+    if not amin < amax:
+        raise ParamsError(f"arm.angle_min_deg ({amin}) must be < arm.angle_max_deg ({amax})")
+
+    # ---- integration ------------------------------------------------------
+    dt = _num(_get(integ, "dt", "integration"), "integration.dt")
+    rate = _num(_get(integ, "control_rate_hz", "integration"), "integration.control_rate_hz")
+    if dt <= 0:
+        raise ParamsError(f"integration.dt: must be positive, got {dt}")
+    if rate <= 0:
+        raise ParamsError(f"integration.control_rate_hz: must be positive, got {rate}")
+    frame_skip = 1.0 / (rate * dt)
+    substeps = int(round(frame_skip))
+    if substeps < 1 or abs(frame_skip - substeps) > 1e-6:
+        raise ParamsError(
+            f"integration.control_rate_hz: 1/(rate*dt) = {frame_skip} must be a positive integer")
+    mes = _num(_get(integ, "max_episode_steps", "integration"), "integration.max_episode_steps")
+    if mes < 1 or mes != int(mes):
+        raise ParamsError(f"integration.max_episode_steps: must be a positive integer, got {mes}")
+
+    # ---- goal lock, rewards, reset ----------------------------------------
+    window = _num(_get(lock, "window_deg", "goal_lock"), "goal_lock.window_deg")
+    lockv = _num(_get(lock, "velocity", "goal_lock"), "goal_lock.velocity")
+    if window <= 0:
+        raise ParamsError(f"goal_lock.window_deg: must be positive, got {window}")
+    if lockv <= 0:
+        raise ParamsError(f"goal_lock.velocity: must be positive, got {lockv}")
+    r_inv = _num(_get(rew, "invalid", "rewards"), "rewards.invalid")
+    r_goal = _num(_get(rew, "goal", "rewards"), "rewards.goal")
+    disc = _num(rew.get("discount", 0.99), "rewards.discount")
+
+    tf = _num(_get(rst, "theta_fraction_of_limits", "reset"), "reset.theta_fraction_of_limits")
+    gf = _num(_get(rst, "goal_fraction_of_limits", "reset"), "reset.goal_fraction_of_limits")
+    for name, f in (("reset.theta_fraction_of_limits", tf), ("reset.goal_fraction_of_limits", gf)):
+        if not 0.0 <= f <= 1.0:
+            raise ParamsError(f"{name}: must be in [0, 1], got {f}")
+    om = _num_list(_get(rst, "omega", "reset"), "reset.omega")
+    if len(om) != 2 or not om[0] <= om[1]:
+        raise ParamsError(f"reset.omega: expected [low, high] with low <= high, got {om.tolist()}")
+
+    return ActuatorParams(
+        n=n, k=_ro(k), b=_ro(b), r=_ro(r),
+        gravity=g, mass=m, length=L,
+        angle_min=math.radians(amin), angle_max=math.radians(amax),
+        x_min=x_min, x_max=x_max,
+        dt=dt, control_rate_hz=rate, substeps=substeps, max_episode_steps=int(mes),
+        goal_window=math.radians(window), lock_velocity=lockv,
+        reward_invalid=r_inv, reward_goal=r_goal, discount=disc,
+        theta_fraction=tf, omega_low=float(om[0]), omega_high=float(om[1]), goal_fraction=gf,
+        preset=preset_id, source=source,
+        published=dict(doc.get("published_table1") or {}),
+    )
+
+
+_CACHE: dict = {}
+
+
+def load_params(n: Optional[int] = 5, params_file: Optional[Union[str, os.PathLike]] = None) -> ActuatorParams:
+    """Load and validate parameters.
+
+    ``n``: spring count (preset key); may be ``None`` for a custom-springs file.
+    ``params_file``: a YAML file of the packaged file's shape (default: packaged).
+    The packaged presets are cached (the result is immutable).
+    """
+    if params_file is None:
+        key = n
+        if key in _CACHE:
+            return _CACHE[key]
+        p = params_from_dict(load_yaml(None), n=n, source="packaged:era_params.yaml")
+        _CACHE[key] = p
+        return p
+    return params_from_dict(load_yaml(params_file), n=n, source=os.fspath(params_file))

@@ -1,0 +1,202 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import era_sim  # noqa: F401  (registers era_sim/ERA-v0)
+from era_sim.env import AutoresetMode, ERAEnv, ERAVectorEnv
+from era_sim.model import Outcome
+from era_sim.params import load_params
+
+
+@pytest.mark.parametrize("n", [1, 3, 10])
+def test_check_env(n):
+    env = gym.make("era_sim/ERA-v0", n=n, render_mode="rgb_array").unwrapped
+    assert isinstance(env, ERAEnv)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        check_env(env)
+    msgs = [str(x.message) for x in w]
+    # only the (intentional) infinite bounds of displacement/angle/velocity remain
+    assert all("infinity" in m for m in msgs), msgs
+
+
+def test_registered_make_and_make_vec():
+    env = gym.make("era_sim/ERA-v0", n=3)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (9,) and env.action_space.n == 8
+    assert info["outcome"] == Outcome.RUNNING
+    venv = gym.make_vec("era_sim/ERA-v0", num_envs=4, n=3)
+    assert isinstance(venv.unwrapped, ERAVectorEnv)
+    o, _ = venv.reset(seed=0)
+    assert o.shape == (4, 9)
+
+
+def test_reset_options_exact():
+    p = load_params(3)
+    env = ERAEnv(n=3)
+    obs, info = env.reset(seed=5, options={"goal": 0.2, "angle": -0.3, "velocity": 0.05, "clutches": 6})
+    np.testing.assert_array_equal(obs, np.concatenate([[0, 1, 1], -p.r * -0.3, [-0.3, 0.05, 0.2]]))
+    obs, _ = env.reset(options={"clutches": [1, 0, 1], "angle": 0.1})
+    np.testing.assert_array_equal(obs[:3], [1, 0, 1])
+    np.testing.assert_array_equal(obs[3:6], -p.r * 0.1)
+    assert obs[6] == 0.1
+    assert env.observation_space.contains(obs)
+    # options left out come from the training distribution
+    assert 0.4 * p.angle_min <= env.reset(options={"goal": 0.0})[0][6] <= 0.4 * p.angle_max
+
+
+def test_reset_seed_reproducible_and_options_dont_shift_stream():
+    env = ERAEnv(n=4)
+    a, _ = env.reset(seed=9)
+    b, _ = env.reset(seed=9)
+    np.testing.assert_array_equal(a, b)
+    c, _ = env.reset(seed=9, options={"goal": 0.1})
+    np.testing.assert_array_equal(c[:-1], a[:-1])
+    assert c[-1] == 0.1
+
+
+@pytest.mark.parametrize("opts,pattern", [
+    ({"clutches": [1, 0]}, "clutches"),
+    ({"clutches": [1, 0, 2]}, "clutches"),
+    ({"clutches": 8}, "clutches"),
+    ({"angle": 2.0}, "angle"),
+    ({"goal": float("nan")}, "goal"),
+    ({"velocity": float("inf")}, "velocity"),
+    ({"goal": "up"}, "goal"),
+    ({"spring_displacement": [0.0, 0.0]}, "spring_displacement"),
+    ({"bogus": 1}, "unknown reset option"),
+])
+def test_bad_options(opts, pattern):
+    env = ERAEnv(n=3)
+    with pytest.raises(ValueError, match=pattern):
+        env.reset(seed=0, options=opts)
+
+
+def test_step_terminal_and_truncation():
+    p = load_params(3)
+    env = ERAEnv(n=3, max_episode_steps=7)
+    # spring 2 holds the arm horizontal (see test_model): stays put, never locks (goal far)
+    x2 = (p.gravity * p.mass * p.length / p.r[2] - p.b[2]) / p.k[2]
+    env.reset(seed=0, options={"angle": 0.0, "velocity": 0.0, "goal": 0.5, "clutches": 4,
+                               "spring_displacement": [0.0, 0.0, x2]})
+    for t in range(7):
+        obs, r, term, trunc, info = env.step(4)
+        assert not term
+        assert r == pytest.approx(-(0.5 - 0.0) ** 2)
+        assert trunc == (t == 6)
+    assert info["outcome"] == Outcome.TIMEOUT and info["steps"] == 7
+    for k in ("torque", "elastic_energy", "gravitational_energy", "kinetic_energy", "spring_work"):
+        assert k in info
+    # terminal: falling arm with everything locked
+    env.reset(seed=0, options={"angle": p.angle_min + 0.01, "velocity": -1.0})
+    obs, r, term, trunc, info = env.step(0)
+    assert term and not trunc and r == -200.0 and info["outcome"] == Outcome.ANGLE_OUT_OF_RANGE
+    assert env.observation_space.contains(obs)
+    with pytest.raises(ValueError):
+        env.step(8)
+
+
+def test_render_rgb():
+    env = ERAEnv(n=5, render_mode="rgb_array")
+    env.reset(seed=0, options={"clutches": 0b10101})
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+    env.reset(seed=0, options={"clutches": 0})
+    assert not np.array_equal(img, env.render())  # clutch colours are drawn
+    assert ERAEnv(n=2).render() is None
+
+
+def _single_envs(B, n, seed):
+    envs = [ERAEnv(n=n, max_episode_steps=12) for _ in range(B)]
+    obs = [e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]
+    return envs, np.stack(obs)
+
+
+@pytest.mark.parametrize("n", [2, 5])
+def test_vector_equals_single_next_step(n):
+    B = 7
+    venv = ERAVectorEnv(num_envs=B, n=n, max_episode_steps=12)
+    vobs, vinfo = venv.reset(seed=40)
+    envs, sobs = _single_envs(B, n, 40)
+    np.testing.assert_array_equal(vobs, sobs)
+    rng = np.random.default_rng(0)
+    need_reset = np.zeros(B, dtype=bool)
+    resets = 0
+    for _ in range(120):
+        acts = rng.integers(0, 1 << n, B)
+        vo, vr, vt, vtr, vi = venv.step(acts)
+        for i, e in enumerate(envs):
+            if need_reset[i]:
+                o, info = e.reset()
+                r, t, tr = 0.0, False, False
+                resets += 1
+            else:
+                o, r, t, tr, info = e.step(int(acts[i]))
+            np.testing.assert_array_equal(vo[i], o)
+            assert vr[i] == r and vt[i] == t and vtr[i] == tr
+            for k, v in info.items():
+                assert vi[k][i] == v, k
+            need_reset[i] = t or tr
+    assert resets > 10
+
+
+def test_vector_same_step():
+    B, n = 5, 3
+    venv = ERAVectorEnv(num_envs=B, n=n, max_episode_steps=12, autoreset_mode=AutoresetMode.SAME_STEP)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    vobs, _ = venv.reset(seed=3)
+    envs, sobs = _single_envs(B, n, 3)
+    np.testing.assert_array_equal(vobs, sobs)
+    rng = np.random.default_rng(1)
+    finals = 0
+    for _ in range(80):
+        acts = rng.integers(0, 1 << n, B)
+        vo, vr, vt, vtr, vi = venv.step(acts)
+        for i, e in enumerate(envs):
+            o, r, t, tr, info = e.step(int(acts[i]))
+            assert vr[i] == r and vt[i] == t and vtr[i] == tr
+            if t or tr:
+                finals += 1
+                assert vi["_final_obs"][i]
+                np.testing.assert_array_equal(vi["final_obs"][i], o)
+                assert vi["final_info"]["outcome"][i] == info["outcome"]
+                o, info = e.reset()
+            else:
+                assert not vi.get("_final_obs", np.zeros(B, bool))[i]
+            np.testing.assert_array_equal(vo[i], o)
+            assert vi["outcome"][i] == info["outcome"]
+    assert finals > 5
+
+
+def test_vector_reset_options_per_env():
+    p = load_params(3)
+    venv = ERAVectorEnv(num_envs=3, n=3)
+    goals = np.array([0.1, -0.2, 0.3])
+    obs, info = venv.reset(seed=0, options={"goal": goals, "angle": [0.0, 0.1, -0.1],
+                                            "clutches": [0, 7, 5], "velocity": 0.0})
+    np.testing.assert_array_equal(obs[:, -1], goals)
+    np.testing.assert_array_equal(obs[:, 6], [0.0, 0.1, -0.1])
+    np.testing.assert_array_equal(obs[:, 3:6], -p.r[None, :] * np.array([0.0, 0.1, -0.1])[:, None])
+    np.testing.assert_array_equal(obs[:, :3], [[0, 0, 0], [1, 1, 1], [1, 0, 1]])
+    assert np.all(obs[:, 7] == 0.0)
+    obs2, _ = venv.reset(options={"reset_mask": [False, True, False], "goal": 0.05})
+    np.testing.assert_array_equal(obs2[[0, 2]], obs[[0, 2]])
+    assert obs2[1, -1] == 0.05
+    with pytest.raises(ValueError):
+        venv.reset(options={"goal": [0.1, 0.2]})
+    with pytest.raises(ValueError):
+        venv.step(np.array([0, 1]))
+
+
+def test_fig3(tmp_path):
+    from PIL import Image
+    from era_sim.figures import torque_range, write_fig3
+    a, mid, lo, hi = torque_range(load_params(5))
+    assert len(a) == 32 and mid[0] == 0 and np.all(lo <= mid) and np.all(mid <= hi)
+    p = load_params(5)
+    assert mid[1] == pytest.approx(p.r[0] * p.b[0])
+    out = write_fig3(str(tmp_path / "f.png"), n=5)
+    assert Image.open(out).size[0] > 100

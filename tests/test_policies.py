@@ -1,0 +1,126 @@
+import numpy as np
+import pytest
+
+from era_controller.policies import POLICY_REGISTRY, load_policy, register_policy
+from era_sim.model import ERAModel, reference_step
+from era_sim.params import load_params
+
+
+def _obs_batch(p, rng, count, wide=False):
+    n = p.n
+    if wide:
+        theta = rng.uniform(p.angle_min, p.angle_max, count)
+        omega = rng.uniform(-3, 3, count)
+        x = rng.uniform(p.x_min, p.x_max, (count, n))
+    else:
+        theta = rng.uniform(0.4 * p.angle_min, 0.4 * p.angle_max, count)
+        omega = rng.uniform(-0.5, 0.5, count)
+        x = -p.r[None, :] * theta[:, None] + rng.normal(0, 0.005, (count, n))
+    goal = rng.uniform(0.8 * p.angle_min, 0.8 * p.angle_max, count)
+    clutches = rng.integers(0, 2, (count, n))
+    return np.concatenate([clutches, x, theta[:, None], omega[:, None], goal[:, None]], axis=1)
+
+
+def brute_greedy(p, o):
+    n = p.n
+    best, best_a = -np.inf, None
+    for a in range(1 << n):
+        r = reference_step(p, o[n:2 * n], o[2 * n], o[2 * n + 1], o[2 * n + 2], a)["reward"]
+        if r > best:
+            best, best_a = r, a
+    return best_a
+
+
+def brute_pd(p, o, kp=2.5, kd=0.9):
+    n = p.n
+    theta, omega, goal = o[2 * n], o[2 * n + 1], o[2 * n + 2]
+    target = kp * (goal - theta) - kd * omega
+    best_err, best_a = np.inf, None
+    for a in range(1 << n):
+        ref = reference_step(p, o[n:2 * n], theta, omega, goal, a)
+        if ref["reward"] > -200 and abs(ref["torque"] - target) < best_err:
+            best_err, best_a = abs(ref["torque"] - target), a
+    return brute_greedy(p, o) if best_a is None else best_a
+
+
+@pytest.mark.parametrize("n,count", [(1, 20), (3, 25), (5, 15), (8, 3)])
+def test_greedy_is_bruteforce_argmax(n, count):
+    p = load_params(n)
+    pol = load_policy("greedy", n=n)
+    assert pol.name == "greedy" and pol.n == n
+    obs = np.vstack([_obs_batch(p, np.random.default_rng(n), count),
+                     _obs_batch(p, np.random.default_rng(n + 50), count, wide=True)])
+    acts = pol.act_batch(obs)
+    assert acts.dtype == np.int64 and acts.shape == (len(obs),)
+    expected = [brute_greedy(p, o) for o in obs]
+    np.testing.assert_array_equal(acts, expected)
+    assert pol.act(obs[0]) == expected[0]
+
+
+def test_greedy_ties_lowest_index():
+    p = load_params(3)
+    # arm about to leave the angle range whatever the springs do: all -200 -> action 0
+    o = np.concatenate([np.zeros(3), -p.r * p.angle_min, [p.angle_min + 1e-4, -5.0, 0.0]])
+    m = ERAModel(p)
+    assert np.all(m.step_all_actions(o[3:6], o[6], o[7], o[8]).reward == -200)
+    assert load_policy("greedy", n=3).act(o) == 0
+    assert load_policy("pd", n=3).act(o) == 0
+
+
+@pytest.mark.parametrize("n,count", [(1, 20), (3, 25), (5, 15), (8, 3)])
+def test_pd_rule_bruteforce(n, count):
+    p = load_params(n)
+    pol = load_policy("pd", n=n)
+    obs = np.vstack([_obs_batch(p, np.random.default_rng(10 + n), count),
+                     _obs_batch(p, np.random.default_rng(90 + n), count, wide=True)])
+    np.testing.assert_array_equal(pol.act_batch(obs), [brute_pd(p, o) for o in obs])
+
+
+def test_greedy_n16_chunked():
+    p = load_params(16)
+    obs = _obs_batch(p, np.random.default_rng(0), 3)
+    pol = load_policy("greedy", n=16, chunk_elems=1 << 15)
+    m = ERAModel(p)
+    want = [int(np.argmax(m.step_all_actions(o[16:32], o[32], o[33], o[34]).reward)) for o in obs]
+    np.testing.assert_array_equal(pol.act_batch(obs), want)
+    # spot check with the reference loop
+    for o, a in zip(obs, want):
+        r = reference_step(p, o[16:32], o[32], o[33], o[34], a)["reward"]
+        for b in np.random.default_rng(1).integers(0, 1 << 16, 50):
+            assert reference_step(p, o[16:32], o[32], o[33], o[34], int(b))["reward"] <= r
+
+
+def test_random_policy_seeded():
+    a = load_policy("random", n=4, seed=3).act_batch(np.zeros((50, 11)))
+    b = load_policy("random", n=4, seed=3).act_batch(np.zeros((50, 11)))
+    np.testing.assert_array_equal(a, b)
+    assert a.min() >= 0 and a.max() < 16 and len(set(a.tolist())) > 5
+
+
+def test_bad_specs_and_shapes():
+    with pytest.raises(ValueError, match="greedy.*pd.*random|known specs"):
+        load_policy("dqn", n=3)
+    with pytest.raises(ValueError, match="greedy"):
+        load_policy("nope", n=3)
+    pol = load_policy("greedy", n=3)
+    with pytest.raises(ValueError, match=r"\(B, 9\)"):
+        pol.act_batch(np.zeros((2, 10)))
+    with pytest.raises(ValueError):
+        pol.act(np.zeros(8))
+
+
+def test_registry_extension_point():
+    calls = {}
+
+    def factory(n=5, params_file=None, **kw):
+        calls["kw"] = kw
+        return load_policy("greedy", n=n)
+
+    register_policy("my-test-policy", factory)
+    try:
+        pol = load_policy("my-test-policy", n=2, foo=1)
+        assert pol.n == 2 and calls["kw"] == {"foo": 1}
+        with pytest.raises(ValueError):
+            register_policy("my-test-policy", factory)
+    finally:
+        POLICY_REGISTRY.pop("my-test-policy")
