@@ -16,8 +16,10 @@ help:
 setup:
 	@bash $(ROOT)/scripts/setup.sh
 
+DEMO_ARGS ?= --n 5 --policy greedy --episodes 20 --starts report --seed 0
+
 demo: setup
-	@$(RUN) python -m era_controller.smoke
+	@$(RUN) python -m era_controller.loop $(DEMO_ARGS)
 
 test: setup
 	@$(RUN) cd $(ROOT) && python -m pytest -q $(PYTEST_ARGS); rc=$$?; \

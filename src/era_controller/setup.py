@@ -23,6 +23,8 @@ setup(
     entry_points={
         "console_scripts": [
             "era = era_controller.cli:main",
+            "policy_node = era_controller.policy_node:main",
+            "closed_loop = era_controller.loop:main",
         ],
     },
 )

@@ -7,6 +7,8 @@ such a module and append its dotted name here.
 
     era eval --policy greedy pd --n 3 5 --episodes 100 --seed 0 [--json]
     era fig3 --n 5 --out fig3_n5.png
+    era run --n 5 --policy greedy --episodes 10     (= closed_loop)
+    era param set /policy_node policy pd
 
 Also runnable as ``python -m era_controller.cli``.
 """
@@ -20,6 +22,8 @@ from typing import List, Optional
 SUBCOMMAND_MODULES: List[str] = [
     "era_controller.evaluate",   # era eval
     "era_controller.fig3",       # era fig3
+    "era_controller.loop",       # era run (the closed loop in one process)
+    "era_controller.param_client",  # era param set/get
 ]
 
 

@@ -1,0 +1,219 @@
+"""The closed loop in one process: sim_node and policy_node in one executor.
+
+    closed_loop --n 5 --policy greedy --episodes 20 --starts report --seed 0
+    python -m era_controller.loop ...          (the same)
+
+Composes one ``sim_node`` and one ``policy_node`` per arm (``--arms 2`` puts
+them in namespaces ``arm0``, ``arm1``, ...) in one EventsExecutor, prints one
+line per episode (start, goal, steps, return, outcome) and a summary, and
+exits when every arm has run its episodes. The nodes are the same classes
+that ``ros2 run era_sim sim_node`` / ``ros2 run era_controller policy_node``
+start, talking over the same topics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+import numpy as np
+
+
+@dataclass
+class LoopResult:
+    """Per-episode records of one run (every arm) and its wall time."""
+
+    episodes: List[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+    steps: int = 0
+    latency: List[dict] = field(default_factory=list)
+
+    @property
+    def returns(self) -> np.ndarray:
+        return np.array([e["return"] for e in self.episodes])
+
+    def summary(self) -> dict:
+        r = self.returns
+        n = len(r)
+        return {
+            "episodes": n,
+            "mean_return": float(r.mean()) if n else float("nan"),
+            "stderr": float(r.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan"),
+            "success_rate": float(np.mean([e["outcome"] == "GOAL_REACHED" for e in self.episodes])) if n else 0.0,
+            "mean_steps": float(np.mean([e["steps"] for e in self.episodes])) if n else float("nan"),
+            "steps": self.steps,
+            "wall_s": self.wall_s,
+            "steps_per_s": self.steps / self.wall_s if self.wall_s > 0 else float("nan"),
+        }
+
+
+def _param(name, value):
+    from rclpy.parameter import Parameter
+
+    return Parameter(name, value=value)
+
+
+def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int = 0,
+             starts: str = "report", mode: str = "lockstep", arms: int = 1,
+             checkpoint: str = "", k: int = 0, control_rate: float = 20.0,
+             params_file: str = "", max_episode_steps: int = 100,
+             on_episode=None, timeout: Optional[float] = None, extra_nodes=None,
+             context=None) -> LoopResult:
+    """Run the loop until every arm has run ``episodes``; return what happened.
+
+    ``on_episode(arm, EpisodeSummary)`` is called for each summary (printing).
+    ``extra_nodes(context, namespaces) -> [Node]`` adds nodes (e.g. a recorder).
+    ``context``: an initialised rclpy Context to use (tests); else one is made.
+    """
+    import rclpy
+    from rclpy.node import Node
+
+    from era_msgs.msg import EpisodeSummary
+    from era_sim.model import Outcome
+    from era_sim.rosutil import STREAM_QOS, make_executor
+    from era_sim.sim_node import SimNode
+
+    from .policy_node import PolicyNode
+
+    own_context = context is None
+    if own_context:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        context = rclpy.Context()
+        rclpy.init(context=context)
+    executor = make_executor(context)
+    namespaces = [f"arm{i}" for i in range(arms)] if arms > 1 else [""]
+    nodes = []
+    result = LoopResult()
+    try:
+        sims, policies = [], []
+        for ns in namespaces:
+            # the controller first, so the first state finds it listening
+            pol = PolicyNode(namespace=ns, context=context, parameter_overrides=[
+                _param("n", n), _param("params_file", params_file), _param("policy", policy),
+                _param("checkpoint", checkpoint), _param("k", k)])
+            sim = SimNode(namespace=ns, context=context, parameter_overrides=[
+                _param("n", n), _param("params_file", params_file), _param("mode", mode),
+                _param("seed", seed), _param("episodes", episodes), _param("starts", starts),
+                _param("control_rate", float(control_rate)),
+                _param("max_episode_steps", max_episode_steps)])
+            policies.append(pol)
+            sims.append(sim)
+            nodes += [pol, sim]
+        listener = Node("loop_listener", context=context)
+        nodes.append(listener)
+
+        def make_cb(arm):
+            def cb(msg):
+                rec = {"arm": arm, "episode": msg.episode, "start_angle": msg.start_angle,
+                       "start_velocity": msg.start_velocity, "goal": msg.goal, "steps": msg.steps,
+                       "return": msg.episode_return, "outcome": Outcome(msg.outcome).name,
+                       "policy": msg.policy}
+                result.episodes.append(rec)
+                if on_episode is not None:
+                    on_episode(rec)
+            return cb
+
+        for i, ns in enumerate(namespaces):
+            topic = f"/{ns}/episodes" if ns else "/episodes"
+            listener.create_subscription(EpisodeSummary, topic, make_cb(i), STREAM_QOS)
+        if extra_nodes is not None:
+            nodes += list(extra_nodes(context, namespaces))
+        for node in nodes:
+            executor.add_node(node)
+        expected = episodes * arms
+        t0 = time.perf_counter()
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while len(result.episodes) < expected:
+            executor.spin_once(timeout_sec=0.05)
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
+                                   f"after {timeout:.1f} s")
+        result.wall_s = time.perf_counter() - t0
+        result.steps = sum(s.counters["steps"] for s in sims)
+        result.latency = [p.latency_summary() for p in policies]
+        return result
+    finally:
+        for node in nodes:
+            try:
+                executor.remove_node(node)
+            except Exception:  # noqa: BLE001 - best-effort teardown
+                pass
+            node.destroy_node()
+        executor.shutdown()
+        if own_context and context.ok():
+            rclpy.shutdown(context=context)
+
+
+def format_episode(rec: dict) -> str:
+    return (f"{'arm%d ' % rec['arm'] if rec.get('arms', 1) > 1 else ''}episode {rec['episode']:4d}  "
+            f"start {math.degrees(rec['start_angle']):7.2f} deg  goal {math.degrees(rec['goal']):7.2f} deg  "
+            f"steps {rec['steps']:3d}  return {rec['return']:9.3f}  {rec['outcome']}")
+
+
+def build_parser(parser: Optional[argparse.ArgumentParser] = None) -> argparse.ArgumentParser:
+    p = parser or argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, default=5, help="number of springs (default 5)")
+    p.add_argument("--policy", default="greedy",
+                   help="greedy | pd | random | pretrained | checkpoint path (default greedy)")
+    p.add_argument("--checkpoint", default="", help="checkpoint path (policy 'checkpoint')")
+    p.add_argument("--k", type=int, default=0, help="Wolpertinger neighbours (0: the checkpoint's)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per arm (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="start seed (default 0)")
+    p.add_argument("--starts", choices=("report", "train"), default="report",
+                   help="report: the report's test starts (clutches zero); train: training draws")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--control-rate", type=float, default=20.0, help="Hz (realtime)")
+    p.add_argument("--arms", type=int, default=1, help="arms, each in its own namespace")
+    p.add_argument("--params-file", default="", help="actuator YAML (default: packaged)")
+    p.add_argument("--quiet", action="store_true", help="summary only")
+    return p
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("run", help="the closed loop (sim_node + policy_node) in one process")
+    build_parser(p)
+    p.set_defaults(func=run_command)
+
+
+def main(argv=None) -> int:
+    return run_command(build_parser().parse_args(argv))
+
+
+def run_command(args) -> int:
+    if args.episodes < 1:
+        print("closed_loop: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    print(f"closed loop: n={args.n} policy={args.policy} mode={args.mode} starts={args.starts} "
+          f"seed={args.seed} episodes={args.episodes} arms={args.arms}")
+
+    def show(rec):
+        if not args.quiet:
+            rec = dict(rec, arms=args.arms)
+            print(format_episode(rec), flush=True)
+
+    try:
+        res = run_loop(n=args.n, policy=args.policy, episodes=args.episodes, seed=args.seed,
+                       starts=args.starts, mode=args.mode, arms=args.arms, checkpoint=args.checkpoint,
+                       k=args.k, control_rate=args.control_rate, params_file=args.params_file,
+                       on_episode=show)
+    except (ValueError, OSError) as exc:
+        print(f"closed_loop: {exc}", file=sys.stderr)
+        return 2
+    s = res.summary()
+    lat = res.latency[0]
+    policy_names = sorted({e["policy"] for e in res.episodes})
+    print(f"summary: {s['episodes']} episodes  mean return {s['mean_return']:.3f} "
+          f"(+- {s['stderr']:.3f} s.e.)  success {100 * s['success_rate']:.1f}%  "
+          f"mean steps {s['mean_steps']:.1f}  policy {', '.join(policy_names)}")
+    print(f"         {s['steps']} control steps in {s['wall_s']:.2f} s ({s['steps_per_s']:.0f} steps/s); "
+          f"decision latency p50 {lat['p50_us']} us, p99 {lat['p99_us']} us, max {lat['max_us']} us")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""Set and get another node's parameters, as ``ros2 param`` does.
+
+    era param set /policy_node policy pd
+    era param get /policy_node policy
+
+For machines without ros2cli; in a full ROS 2 install ``ros2 param set``
+talks to the same parameter services. Values are parsed like ``ros2 param``
+does (YAML scalars: ``3`` is an int, ``3.0`` a float, ``true`` a bool, the
+rest strings).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from typing import Any, Optional
+
+import yaml
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value as ``ros2 param set`` reads it (YAML scalar)."""
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+    if value is None:
+        return text
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, list) and value and all(isinstance(v, type(value[0])) for v in value):
+        return value
+    return text
+
+
+def _wait(executor, future, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while not future.done():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+        executor.spin_once(timeout_sec=0.02)
+    return future.result()
+
+
+def set_parameter(node, executor, target: str, name: str, value: Any, timeout: float = 10.0):
+    """Set ``name`` on node ``target``; return (successful, reason).
+
+    ``node`` is any node of ours spun by ``executor`` (it hosts the client).
+    """
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, target)
+    try:
+        if not client.wait_for_services(timeout_sec=timeout):
+            raise TimeoutError(f"parameter services of {target} not available after {timeout:.1f} s")
+        future = client.set_parameters([Parameter(name, value=value)])
+        response = _wait(executor, future, timeout, f"set {target} {name}")
+        result = response.results[0]
+        return bool(result.successful), result.reason
+    finally:
+        client.destroy() if hasattr(client, "destroy") else None
+
+
+def get_parameter(node, executor, target: str, name: str, timeout: float = 10.0):
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, target)
+    if not client.wait_for_services(timeout_sec=timeout):
+        raise TimeoutError(f"parameter services of {target} not available after {timeout:.1f} s")
+    response = _wait(executor, client.get_parameters([name]), timeout, f"get {target} {name}")
+    if not response.values:
+        raise KeyError(f"{target} has no parameter {name}")
+    return parameter_value_to_python(response.values[0])
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("param", help="set or get a running node's parameter (like ros2 param)")
+    sub = p.add_subparsers(dest="param_cmd", required=True)
+    s = sub.add_parser("set", help="set a parameter: era param set /policy_node policy pd")
+    s.add_argument("node")
+    s.add_argument("name")
+    s.add_argument("value")
+    s.add_argument("--timeout", type=float, default=10.0)
+    g = sub.add_parser("get", help="get a parameter: era param get /policy_node policy")
+    g.add_argument("node")
+    g.add_argument("name")
+    g.add_argument("--timeout", type=float, default=10.0)
+    p.set_defaults(func=run_param_command)
+
+
+def run_param_command(args) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rclpy
+    from rclpy.node import Node
+
+    from era_sim.rosutil import make_executor
+
+    rclpy.init()
+    node = Node(f"era_param_{os.getpid()}")
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        if args.param_cmd == "set":
+            ok, reason = set_parameter(node, executor, args.node, args.name, parse_value(args.value),
+                                       args.timeout)
+            if ok:
+                print("Set parameter successful")
+                return 0
+            print(f"Setting parameter failed: {reason}", file=sys.stderr)
+            return 1
+        print(get_parameter(node, executor, args.node, args.name, args.timeout))
+        return 0
+    except (TimeoutError, KeyError) as exc:
+        print(f"era param: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()

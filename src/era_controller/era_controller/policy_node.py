@@ -1,0 +1,249 @@
+"""policy_node: decides the clutches of one ERA arm.
+
+    ros2 run era_controller policy_node --ros-args -p policy:=greedy
+    ros2 param set /policy_node checkpoint runs/n5/best      # swap while running
+
+Subscribes ``actuator_state`` (era_msgs/ActuatorState), publishes
+``clutch_command`` (era_msgs/ClutchCommand: action, bits, policy name, and
+the episode and step it answers), and ``/diagnostics`` at 1 Hz with the
+decision latency (p50, p99, max, in microseconds), logged again at shutdown.
+
+Parameters
+----------
+``policy``     ``greedy`` | ``pd`` | ``random`` | ``pretrained`` | ``checkpoint``
+               (use the ``checkpoint`` parameter) | a checkpoint path
+``checkpoint`` a checkpoint path; setting it swaps to that checkpoint
+               (and ``policy`` reads ``checkpoint``); '' with ``policy`` a name
+``k``          Wolpertinger neighbours for learned policies (0: the checkpoint's)
+``fallback``   used when the policy raises at decision time (``greedy``)
+``n``, ``params_file``  the actuator (read-only)
+
+Every change is validated in the set-parameters callback by building the new
+policy there: one that fails to load, or was made for another n, is rejected
+with the reason and the running policy keeps running. The swap takes effect
+at the next decision (callbacks never interleave with a decision).
+
+A state that is not finite, or of the wrong length for n, gets no decision
+from the policy: the node answers by holding the state's clutches (policy
+``hold``) and says so in the log, so a lockstep loop is not stalled by it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Optional
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+
+from era_msgs.msg import ActuatorState, ClutchCommand
+from era_sim.model import Outcome
+from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
+
+from .policies import POLICY_REGISTRY, load_policy
+
+
+class PolicySpecError(ValueError):
+    """A policy / checkpoint / k combination that cannot be used."""
+
+
+def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Optional[str]):
+    """Resolve the node's parameters to a policy object; raise PolicySpecError."""
+    spec = policy.strip()
+    if spec == "checkpoint":
+        if not checkpoint:
+            raise PolicySpecError("policy is 'checkpoint' but the checkpoint parameter is empty")
+        spec = checkpoint
+    if not spec:
+        raise PolicySpecError("policy is empty")
+    kwargs = {}
+    if spec.lower() not in POLICY_REGISTRY and k > 0:
+        kwargs["k"] = int(k)
+    try:
+        pol = load_policy(spec, n=n, params_file=params_file, **kwargs)
+    except Exception as exc:  # any load failure becomes a refusal with its reason
+        raise PolicySpecError(f"cannot load policy {spec!r}: {exc}") from exc
+    if pol.n != n:
+        raise PolicySpecError(f"policy {spec!r} is for n={pol.n}, this arm has n={n}")
+    return pol
+
+
+class LatencyStats:
+    """Decision latencies (s) of the last ``window`` decisions."""
+
+    def __init__(self, window: int = 10000) -> None:
+        self.samples: deque = deque(maxlen=window)
+        self.count = 0
+
+    def add(self, seconds: float) -> None:
+        self.samples.append(seconds)
+        self.count += 1
+
+    def summary_us(self) -> dict:
+        if not self.samples:
+            return {"decisions": self.count, "p50_us": float("nan"), "p99_us": float("nan"),
+                    "max_us": float("nan")}
+        a = np.fromiter(self.samples, dtype=np.float64) * 1e6
+        return {"decisions": self.count, "p50_us": round(float(np.percentile(a, 50)), 1),
+                "p99_us": round(float(np.percentile(a, 99)), 1), "max_us": round(float(a.max()), 1)}
+
+
+class PolicyNode(Node):
+    """The controller node (see the module docstring)."""
+
+    def __init__(self, node_name: str = "policy_node", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self.declare_parameter("n", 5, ParameterDescriptor(description="number of springs", read_only=True))
+        self.declare_parameter("params_file", "", ParameterDescriptor(
+            description="actuator YAML; empty: the packaged one", read_only=True))
+        self.declare_parameter("policy", "greedy", ParameterDescriptor(
+            description="greedy | pd | random | pretrained | checkpoint | <checkpoint path>"))
+        self.declare_parameter("checkpoint", "", ParameterDescriptor(
+            description="checkpoint path; setting it swaps to it"))
+        self.declare_parameter("k", 0, ParameterDescriptor(
+            description="Wolpertinger neighbours (0: the checkpoint's)",
+            integer_range=[IntegerRange(from_value=0, to_value=1 << 16, step=1)]))
+        self.declare_parameter("fallback", "greedy", ParameterDescriptor(
+            description="policy used when the main one fails at decision time"))
+        self.n = int(self.get_parameter("n").value)
+        self.params_file = self.get_parameter("params_file").value or None
+        self._spec = {name: self.get_parameter(name).value for name in ("policy", "checkpoint", "k", "fallback")}
+
+        self.fallback = build_policy(self._spec["fallback"], "", 0, self.n, self.params_file)
+        try:
+            self.policy = build_policy(self._spec["policy"], self._spec["checkpoint"], self._spec["k"],
+                                       self.n, self.params_file)
+            self.policy_label = self._label_for(self._spec, self.policy)
+        except PolicySpecError as exc:
+            self.get_logger().error(f"{exc}; running the fallback {self._spec['fallback']!r} instead")
+            self.policy = self.fallback
+            self.policy_label = self._spec["fallback"]
+        self._pending = None  # (policy, label): swapped in at the next decision
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.latency = LatencyStats()
+        self.counters = {"decisions": 0, "held_invalid_state": 0, "fallback_decisions": 0,
+                         "swaps": 0, "swaps_rejected": 0}
+        self.pub_command = self.create_publisher(ClutchCommand, "clutch_command", COMMAND_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(ActuatorState, "actuator_state", self._on_state, STATE_LISTENER_QOS)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self._bits = (np.arange(1 << min(self.n, 16))[:, None] >> np.arange(self.n)) & 1
+        self.get_logger().info(f"policy {self.policy_label} for n={self.n}")
+
+    # ------------------------------------------------------------------ decisions
+    def _on_state(self, msg: ActuatorState) -> None:
+        t0 = time.perf_counter()
+        if msg.outcome != Outcome.RUNNING:
+            return  # terminal states need no answer
+        if self._pending is not None:
+            self.policy, self.policy_label = self._pending
+            self._pending = None
+            self.counters["swaps"] += 1
+            self.get_logger().info(f"swapped to policy {self.policy_label} at episode {msg.episode} "
+                                   f"step {msg.step}")
+        n = self.n
+        clutches = list(msg.clutches)
+        if len(msg.spring_displacement) != n or len(clutches) != n:
+            self.get_logger().error(
+                f"actuator_state for n={len(msg.spring_displacement)} springs, this controller is for "
+                f"n={n}: ignored", throttle_duration_sec=1.0)
+            self.counters["held_invalid_state"] += 1
+            return
+        obs = np.empty(2 * n + 3)
+        obs[:n] = clutches
+        obs[n:2 * n] = msg.spring_displacement
+        obs[2 * n:] = (msg.angle, msg.velocity, msg.goal)
+        label = self.policy_label
+        if not np.all(np.isfinite(obs)):
+            action = int(sum(1 << i for i, c in enumerate(clutches) if c))
+            label = "hold"
+            self.counters["held_invalid_state"] += 1
+            self.get_logger().warning(
+                f"non-finite actuator_state at episode {msg.episode} step {msg.step}: holding clutches "
+                f"{action:#x} instead of asking {self.policy_label}", throttle_duration_sec=1.0)
+        else:
+            try:
+                action = int(self.policy.act(obs))
+            except Exception as exc:  # the loop must go on: decide with the fallback
+                action = int(self.fallback.act(obs))
+                label = f"{self._spec['fallback']} (fallback)"
+                self.counters["fallback_decisions"] += 1
+                self.get_logger().error(f"policy {self.policy_label} failed ({exc}); used fallback",
+                                        throttle_duration_sec=1.0)
+        cmd = ClutchCommand()
+        cmd.header.stamp = msg.header.stamp
+        cmd.header.frame_id = msg.header.frame_id
+        cmd.episode = msg.episode
+        cmd.step = msg.step
+        cmd.action = action
+        cmd.clutches = [bool(action >> i & 1) for i in range(n)]
+        cmd.policy = label
+        self.pub_command.publish(cmd)
+        self.counters["decisions"] += 1
+        self.latency.add(time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        new = dict(self._spec)
+        for prm in params:
+            if prm.name in new:
+                new[prm.name] = prm.value
+        names = {prm.name for prm in params}
+        if not names & {"policy", "checkpoint", "k", "fallback"}:
+            return SetParametersResult(successful=True)
+        # A checkpoint set on its own means "run this checkpoint".
+        if "checkpoint" in names and "policy" not in names and new["checkpoint"]:
+            new["policy"] = "checkpoint"
+        try:
+            if "fallback" in names:
+                fallback = build_policy(new["fallback"], "", 0, self.n, self.params_file)
+            if names & {"policy", "checkpoint", "k"}:
+                if new["policy"] == "checkpoint" and not new["checkpoint"] and "checkpoint" in names:
+                    raise PolicySpecError("checkpoint cleared while policy is 'checkpoint': set policy too")
+                pol = build_policy(new["policy"], new["checkpoint"], new["k"], self.n, self.params_file)
+        except PolicySpecError as exc:
+            self.counters["swaps_rejected"] += 1
+            self.get_logger().warning(f"parameter change rejected: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        if "fallback" in names:
+            self.fallback = fallback
+        self._spec = new
+        if names & {"policy", "checkpoint", "k"}:
+            self._pending = (pol, self._label_for(new, pol))
+            self.get_logger().info(f"policy {self._pending[1]} loaded; takes over at the next decision")
+        return SetParametersResult(successful=True)
+
+    @staticmethod
+    def _label_for(spec: dict, pol) -> str:
+        name = spec["policy"]
+        if name == "checkpoint":
+            return spec["checkpoint"]
+        return getattr(pol, "name", name) if name.lower() in POLICY_REGISTRY else name
+
+    # ------------------------------------------------------------------ diagnostics
+    def latency_summary(self) -> dict:
+        return self.latency.summary_us()
+
+    def _publish_diagnostics(self) -> None:
+        values = {"policy": self.policy_label, **self.latency_summary(), **self.counters}
+        self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
+
+    def destroy_node(self):
+        s = self.latency_summary()
+        self.get_logger().info(
+            f"policy {self.policy_label}: {s['decisions']} decisions, latency p50 {s['p50_us']} us, "
+            f"p99 {s['p99_us']} us, max {s['max_us']} us")
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    return spin_node_main(PolicyNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,88 @@
+"""Small pieces the ERA nodes share: QoS profiles, diagnostics, a main loop.
+
+Imports rclpy: only nodes use this module, never the core.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Callable, Mapping, Optional
+
+import rclpy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# The latest arm state: reliable, and latched (transient local) so a
+# controller or recorder that joins late still gets the state it must answer.
+# Depth 10 keeps an episode's terminal state and the next start together.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A controller only ever wants the newest state. Volatile, so that any
+# publisher (a bag being played, a test, `ros2 topic pub`) is compatible;
+# a late controller still gets the pending state, which sim_node republishes.
+STATE_LISTENER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.VOLATILE)
+# Data streams that learners and recorders must not lose (transitions,
+# episodes): reliable with a deep queue.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+
+
+def diagnostic_array(node, name: str, values: Mapping[str, object], message: str = "ok",
+                     level: int = 0):
+    """A diagnostic_msgs/DiagnosticArray with one status of key/value pairs."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                              hardware_id=node.get_fully_qualified_name())
+    status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    arr = DiagnosticArray(status=[status])
+    arr.header.stamp = node.get_clock().now().to_msg()
+    return arr
+
+
+def make_executor(context=None):
+    """The EventsExecutor (about 7x the round trips of SingleThreadedExecutor
+    here); ``ERA_EXECUTOR=single`` picks rclpy's SingleThreadedExecutor."""
+    if os.environ.get("ERA_EXECUTOR", "events") == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
+def spin_node_main(node_factory: Callable[[], object], args=None,
+                   until: Optional[Callable[[object], bool]] = None) -> int:
+    """``main()`` of a console-script node: init, spin, clean shutdown.
+
+    ``until(node)`` ends the spin when it returns true (e.g. a sim_node that
+    has run its episodes). Ctrl-C exits cleanly with status 0.
+    """
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = node_factory()
+        executor = make_executor()
+        executor.add_node(node)
+        while rclpy.ok() and not (until is not None and until(node)):
+            executor.spin_once(timeout_sec=0.1)
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

@@ -1,0 +1,369 @@
+"""sim_node: the simulated ERA arm on a ROS 2 graph.
+
+    ros2 run era_sim sim_node --ros-args -p n:=5 -p mode:=lockstep
+
+A thin adapter over :class:`era_sim.session.ArmSession`.
+
+Topics (all relative, so a namespace gives one arm per namespace):
+
+=================  ===============================  =====================================
+name               type                             when
+=================  ===============================  =====================================
+``joint_states``   sensor_msgs/JointState           every state (position, velocity,
+                                                    effort = net torque)
+``actuator_state`` era_msgs/ActuatorState           every state; latched (transient local)
+``transitions``    era_msgs/Transition              after every step
+``episodes``       era_msgs/EpisodeSummary          at every episode end
+``/clock``         rosgraph_msgs/Clock              lockstep: simulated time, every step
+``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
+``clutch_command`` era_msgs/ClutchCommand           subscribed
+``reset_episode``  era_msgs/srv/ResetEpisode        served
+=================  ===============================  =====================================
+
+Parameters: ``n`` (5), ``params_file`` (''), ``mode`` (``lockstep`` |
+``realtime``), ``control_rate`` (20.0 Hz), ``seed`` (-1: none), ``episodes``
+(0: forever), ``max_episode_steps`` (100), ``command_timeout`` (0.5 s),
+``starts`` (``train`` | ``report``), ``republish_period`` (1.0 s),
+``exit_when_done`` (true). ``n``, ``params_file``, ``mode``, ``seed``,
+``starts`` and ``max_episode_steps`` are read-only once running.
+
+lockstep: exactly one control step per command that answers the current
+(episode, step); others are dropped and counted. The pending state is
+republished every ``republish_period`` while no command answers it, so a
+late controller or a lost message cannot deadlock the loop.
+
+realtime: a timer at ``control_rate`` applies the newest valid command of the
+running episode; with none newer than ``command_timeout`` it holds the
+current clutches, counts it, and warns once per episode.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Optional
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+
+from diagnostic_msgs.msg import DiagnosticArray
+from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transition
+from era_msgs.srv import ResetEpisode
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from .model import Outcome
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
+                      spin_node_main)
+from .session import STARTS, ArmSession, CommandRejected
+
+MODES = ("lockstep", "realtime")
+JOINT_NAME = "era_joint"
+
+
+def _ro(description: str) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, read_only=True)
+
+
+class SimNode(Node):
+    """The ERA arm simulator node (see the module docstring)."""
+
+    def __init__(self, node_name: str = "sim_node", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        p = self.declare_parameter
+        p("n", 5, _ro("number of springs (a preset of params_file)"))
+        p("params_file", "", _ro("actuator YAML; empty: the packaged era_params.yaml"))
+        p("mode", "lockstep", _ro("lockstep | realtime"))
+        p("control_rate", 20.0, ParameterDescriptor(
+            description="realtime control rate (Hz); lockstep: simulated time per step",
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=10000.0)]))
+        p("seed", -1, _ro("seed of the start draws; -1: none"))
+        p("episodes", 0, ParameterDescriptor(
+            description="episodes to run; 0: forever",
+            integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)]))
+        p("max_episode_steps", 100, _ro("control steps before an episode times out"))
+        p("command_timeout", 0.5, ParameterDescriptor(
+            description="realtime: hold the clutches when no command is newer than this (s)",
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=3600.0)]))
+        p("starts", "train", _ro("train (training distribution) | report (the report's test starts)"))
+        p("republish_period", 1.0, ParameterDescriptor(
+            description="lockstep: republish an unanswered state after this long (s)",
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)]))
+        p("exit_when_done", True, ParameterDescriptor(
+            description="console script: exit once `episodes` have run"))
+
+        gp = self.get_parameter
+        self.mode = gp("mode").value
+        if self.mode not in MODES:
+            raise ValueError(f"parameter mode must be one of {MODES}, got {self.mode!r}")
+        starts = gp("starts").value
+        if starts not in STARTS:
+            raise ValueError(f"parameter starts must be one of {STARTS}, got {starts!r}")
+        seed = gp("seed").value
+        self.session = ArmSession(
+            n=gp("n").value, params_file=gp("params_file").value or None,
+            seed=None if seed < 0 else seed, max_episode_steps=gp("max_episode_steps").value,
+            starts=starts, episodes=gp("episodes").value)
+        self.n = self.session.n
+        self.control_rate = float(gp("control_rate").value)
+        self.command_timeout = float(gp("command_timeout").value)
+        self.republish_period = float(gp("republish_period").value)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
+                         "commands_rejected": 0, "commands_held": 0, "states_republished": 0}
+        self._policy = ""
+        self._last_state_time = time.monotonic()
+        self._latest: Optional[tuple] = None  # realtime: (received monotonic, action, policy)
+        self._warned_hold_episode = -1
+        self._sim_steps_total = 0
+
+        self.pub_joint = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
+        self.pub_transition = self.create_publisher(Transition, "transitions", STREAM_QOS)
+        self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.mode == "lockstep" else None
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(ClutchCommand, "clutch_command", self._on_command, COMMAND_QOS)
+        self.create_service(ResetEpisode, "reset_episode", self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self._rt_timer = None
+        if self.mode == "lockstep":
+            self.create_timer(min(self.republish_period, 0.25), self._republish_if_waiting)
+        else:
+            self._rt_timer = self.create_timer(1.0 / self.control_rate, self._realtime_tick)
+
+        self._start_episode(None, None)
+        self.get_logger().info(
+            f"ERA arm n={self.n} mode={self.mode} starts={starts} seed={seed} "
+            f"episodes={self.session.episodes or 'forever'}")
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def done(self) -> bool:
+        return self.session.done
+
+    def _sim_time(self):
+        """lockstep: simulated time (steps / control_rate); realtime: the node clock."""
+        if self.mode == "lockstep":
+            t = self._sim_steps_total / self.control_rate
+            sec = int(t)
+            return sec, int(round((t - sec) * 1e9))
+        msg = self.get_clock().now().to_msg()
+        return msg.sec, msg.nanosec
+
+    def _stamp(self, header) -> None:
+        header.stamp.sec, header.stamp.nanosec = self._sim_time()
+        header.frame_id = JOINT_NAME
+
+    def _publish_state(self, snap) -> None:
+        # Always published (latched): a controller that joins later needs it.
+        msg = self._state_msg(snap)
+        self.pub_state.publish(msg)
+        # The other streams are built only when someone listens.
+        if self.pub_joint.get_subscription_count():
+            js = JointState()
+            js.header = msg.header
+            js.name = [JOINT_NAME]
+            js.position = [snap.angle]
+            js.velocity = [snap.velocity]
+            js.effort = [snap.torque]
+            self.pub_joint.publish(js)
+        self._last_state_time = time.monotonic()
+
+    def _publish_clock(self) -> None:
+        if self.pub_clock is not None:
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = self._sim_time()
+            self.pub_clock.publish(c)
+
+    def _publish_summary(self, rec) -> None:
+        self.counters["episodes"] += 1
+        msg = EpisodeSummary()
+        self._stamp(msg.header)
+        msg.episode = rec.episode
+        msg.steps = rec.steps
+        msg.episode_return = rec.episode_return
+        msg.outcome = rec.outcome
+        msg.policy = rec.policy
+        msg.goal = rec.goal
+        msg.start_angle = rec.start_angle
+        msg.start_velocity = rec.start_velocity
+        self.pub_episode.publish(msg)
+        self.get_logger().debug(f"episode {rec.episode}: {Outcome(rec.outcome).name} "
+                                f"after {rec.steps} steps, return {rec.episode_return:.3f}")
+
+    def _start_episode(self, options, seed):
+        """Start the next episode (unless all have run) and publish its state."""
+        if self.session.done:
+            return None
+        snap = self.session.start(options, seed)
+        self._latest = None
+        self._publish_state(snap)
+        return snap
+
+    # ------------------------------------------------------------------ stepping
+    def _apply(self, action: int, policy: str) -> None:
+        rec = self.session.apply(action, policy)
+        self._sim_steps_total += 1
+        self.counters["steps"] += 1
+        self._publish_clock()
+        t = rec.transition
+        if self.pub_transition.get_subscription_count():
+            msg = Transition()
+            self._stamp(msg.header)
+            msg.episode = t.episode
+            msg.step = t.step
+            msg.observation = t.observation.tolist()
+            msg.action = t.action
+            msg.reward = t.reward
+            msg.next_observation = t.next_observation.tolist()
+            msg.terminated = t.terminated
+            msg.truncated = t.truncated
+            self.pub_transition.publish(msg)
+        self._publish_state(rec.state)
+        if rec.ended is not None:
+            self._publish_summary(rec.ended)
+            self._start_episode(None, None)
+
+    def _on_command(self, msg: ClutchCommand) -> None:
+        s = self.session
+        try:
+            if self.mode == "lockstep":
+                s.check_command(msg.episode, msg.step, msg.action, msg.clutches)
+            else:
+                # realtime: any command of the running episode that is not from the future
+                s.check_command(s.episode, s.step_index, msg.action, msg.clutches)
+                if msg.episode != s.episode or msg.step > s.step_index:
+                    raise CommandRejected(f"stale command for episode {msg.episode} step {msg.step}; "
+                                          f"current is episode {s.episode} step {s.step_index}")
+        except CommandRejected as exc:
+            text = str(exc)
+            if text.startswith("stale") or text.startswith("no episode"):
+                self.counters["commands_stale"] += 1
+                self.get_logger().debug(f"dropped command: {text}")
+            else:
+                self.counters["commands_rejected"] += 1
+                self.get_logger().warning(f"rejected clutch_command from {msg.policy or '?'}: {text}",
+                                          throttle_duration_sec=1.0)
+            return
+        self.counters["commands_accepted"] += 1
+        self._policy = msg.policy
+        if self.mode == "lockstep":
+            self._apply(msg.action, msg.policy)
+        else:
+            self._latest = (time.monotonic(), int(msg.action), msg.policy)
+
+    def _realtime_tick(self) -> None:
+        s = self.session
+        if not s.running:
+            return
+        now = time.monotonic()
+        if self._latest is not None and now - self._latest[0] <= self.command_timeout:
+            _, action, policy = self._latest
+        else:
+            action, policy = s.clutch_mask, "hold"
+            self.counters["commands_held"] += 1
+            if self._warned_hold_episode != s.episode:
+                self._warned_hold_episode = s.episode
+                self.get_logger().warning(
+                    f"no clutch_command newer than {self.command_timeout:.3f} s: holding clutches "
+                    f"{action:#x} (episode {s.episode}, step {s.step_index})")
+        self._apply(action, policy)
+
+    def _republish_if_waiting(self) -> None:
+        if self.session.running and time.monotonic() - self._last_state_time >= self.republish_period:
+            self.counters["states_republished"] += 1
+            self._publish_state(self.session.state)
+
+    # ------------------------------------------------------------------ service
+    def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response):
+        s = self.session
+        options = None
+        if not request.randomize:
+            options = {"goal": request.goal, "angle": request.angle, "velocity": request.velocity,
+                       "clutches": int(request.clutches)}
+        seed = None if request.seed < 0 else int(request.seed)
+        try:
+            s.check_options(options)
+        except ValueError as exc:
+            response.success = False
+            response.message = f"rejected: {exc}"
+            self.get_logger().warning(f"reset_episode {response.message}")
+            if s.running:
+                response.state = self._state_msg(s.state)
+            return response
+        aborted = s.abort(self._policy)
+        if aborted is not None:
+            self._publish_summary(aborted)
+        if s.done:
+            # The episode budget counts aborted episodes too; a reset asks for one more.
+            s.episodes += 1
+        snap = self._start_episode(options, seed)
+        response.success = True
+        response.message = (f"episode {snap.episode} started at angle={snap.angle:.6g} "
+                            f"velocity={snap.velocity:.6g} goal={snap.goal:.6g}")
+        response.state = self._state_msg(snap)
+        return response
+
+    def _state_msg(self, snap) -> ActuatorState:
+        msg = ActuatorState()
+        self._stamp(msg.header)
+        msg.episode, msg.step = snap.episode, snap.step
+        msg.angle, msg.velocity, msg.goal, msg.torque = snap.angle, snap.velocity, snap.goal, snap.torque
+        msg.spring_displacement = snap.spring_displacement.tolist()
+        msg.spring_force = snap.spring_force.tolist()
+        msg.clutches = snap.clutches.tolist()
+        msg.reward, msg.outcome = snap.reward, snap.outcome
+        return msg
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name == "control_rate":
+                if not (isinstance(prm.value, float) and math.isfinite(prm.value) and prm.value > 0):
+                    return SetParametersResult(successful=False,
+                                               reason=f"control_rate must be a positive number, got {prm.value!r}")
+            elif prm.name in ("command_timeout", "republish_period"):
+                if not (isinstance(prm.value, float) and math.isfinite(prm.value) and prm.value > 0):
+                    return SetParametersResult(successful=False,
+                                               reason=f"{prm.name} must be a positive number, got {prm.value!r}")
+            elif prm.name == "episodes":
+                if not (isinstance(prm.value, int) and prm.value >= 0):
+                    return SetParametersResult(successful=False,
+                                               reason=f"episodes must be an integer >= 0, got {prm.value!r}")
+        for prm in params:
+            if prm.name == "control_rate":
+                self.control_rate = float(prm.value)
+                if self._rt_timer is not None:
+                    self._rt_timer.cancel()
+                    self.destroy_timer(self._rt_timer)
+                    self._rt_timer = self.create_timer(1.0 / self.control_rate, self._realtime_tick)
+            elif prm.name == "command_timeout":
+                self.command_timeout = float(prm.value)
+            elif prm.name == "republish_period":
+                self.republish_period = float(prm.value)
+            elif prm.name == "episodes":
+                self.session.episodes = int(prm.value)
+                if not self.session.running and not self.session.done:
+                    self._start_episode(None, None)
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        values = dict(self.counters)
+        values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index)
+        self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
+
+    def destroy_node(self):
+        self.get_logger().info("sim_node counters: " + ", ".join(f"{k}={v}" for k, v in self.counters.items()))
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    return spin_node_main(SimNode, args,
+                          until=lambda node: node.done and node.get_parameter("exit_when_done").value)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,264 @@
+"""sim_node and policy_node closing the loop, in one in-process executor."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
+from rclpy.parameter import Parameter  # noqa: E402
+
+from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transition  # noqa: E402
+from era_msgs.srv import ResetEpisode  # noqa: E402
+from era_sim.env import ERAEnv  # noqa: E402
+from era_sim.model import Outcome, report_test_starts  # noqa: E402
+from era_sim.rosutil import STATE_LISTENER_QOS, STREAM_QOS  # noqa: E402
+from era_sim.sim_node import SimNode  # noqa: E402
+from era_controller.param_client import get_parameter, set_parameter  # noqa: E402
+from era_controller.policies import load_policy  # noqa: E402
+from era_controller.policy_node import PolicyNode  # noqa: E402
+
+
+def P(name, value):
+    return Parameter(name, value=value)
+
+
+def make_sim(ros, ns="", **params):
+    params.setdefault("n", 3)
+    overrides = [P(k, v) for k, v in params.items()]
+    return ros.add(SimNode(namespace=ns, context=ros.context, parameter_overrides=overrides))
+
+
+def make_policy(ros, ns="", **params):
+    params.setdefault("n", 3)
+    overrides = [P(k, v) for k, v in params.items()]
+    return ros.add(PolicyNode(namespace=ns, context=ros.context, parameter_overrides=overrides))
+
+
+class Recorder:
+    """Collects what the loop publishes under one namespace."""
+
+    def __init__(self, ros, ns=""):
+        prefix = f"/{ns}/" if ns else "/"
+        self.node = ros.node(f"recorder{'_' + ns if ns else ''}")
+        self.episodes, self.transitions, self.commands, self.states = [], [], [], []
+        self.node.create_subscription(EpisodeSummary, prefix + "episodes", self.episodes.append, STREAM_QOS)
+        self.node.create_subscription(Transition, prefix + "transitions", self.transitions.append, STREAM_QOS)
+        self.node.create_subscription(ClutchCommand, prefix + "clutch_command", self.commands.append, 100)
+        self.node.create_subscription(ActuatorState, prefix + "actuator_state", self.states.append, 100)
+
+    def episode(self, number):
+        found = [e for e in self.episodes if e.episode == number]
+        return found[0] if found else None
+
+
+def env_return(n, policy_spec, angle, velocity, goal):
+    """The same episode in the plain Gymnasium env, no ROS."""
+    env = ERAEnv(n=n)
+    obs, _ = env.reset(options={"angle": angle, "velocity": velocity, "goal": goal, "clutches": 0})
+    policy = load_policy(policy_spec, n=n)
+    total, steps = 0.0, 0
+    while True:
+        obs, r, term, trunc, info = env.step(policy.act(obs))
+        total += r
+        steps += 1
+        if term or trunc:
+            return total, steps, info["outcome"]
+
+
+def reset_to(ros, client, angle, velocity, goal, clutches=0):
+    req = ResetEpisode.Request(randomize=False, goal=goal, angle=angle, velocity=velocity,
+                               clutches=clutches, seed=-1)
+    return ros.call(client, req)
+
+
+def test_greedy_closes_the_loop_and_equals_the_core_env_exactly(ros):
+    n = 3
+    rec = Recorder(ros)
+    make_policy(ros, n=n, policy="greedy")
+    sim = make_sim(ros, n=n, episodes=1, seed=0)
+    client = rec.node.create_client(ResetEpisode, "/reset_episode")
+    ros.spin_until(lambda: sim.done, what="the first (random) episode")
+    theta, omega, goal = report_test_starts(5, seed=0)
+    reached = 0
+    for i in range(5):
+        resp = reset_to(ros, client, theta[i], omega[i], goal[i])
+        assert resp.success, resp.message
+        number = resp.state.episode
+        assert (resp.state.angle, resp.state.velocity, resp.state.goal) == (theta[i], omega[i], goal[i])
+        assert resp.state.step == 0 and not any(resp.state.clutches)
+        ros.spin_until(lambda: rec.episode(number) is not None, what=f"episode {number}")
+        summary = rec.episode(number)
+        expected, steps, outcome = env_return(n, "greedy", theta[i], omega[i], goal[i])
+        assert summary.episode_return == expected  # exactly, not approximately
+        assert (summary.steps, summary.outcome) == (steps, outcome)
+        assert summary.policy == "greedy"
+        reached += summary.outcome == Outcome.GOAL_REACHED
+        # every step of the episode was published as a transition, in order
+        steps_seen = [t.step for t in rec.transitions if t.episode == number]
+        assert steps_seen == list(range(steps))
+    assert reached >= 1
+    assert sim.counters["commands_rejected"] == 0
+
+
+def test_lockstep_is_deterministic_for_a_seed(ros):
+    runs = []
+    for arm in ("a", "b"):
+        rec = Recorder(ros, arm)
+        make_policy(ros, arm, n=3, policy="greedy")
+        sim = make_sim(ros, arm, n=3, episodes=3, seed=5, starts="train")
+        ros.spin_until(lambda: sim.done and len(rec.episodes) == 3, what=f"3 episodes of {arm}")
+        runs.append([(e.episode, e.steps, e.episode_return, e.outcome, e.goal, e.start_angle)
+                     for e in rec.episodes])
+    assert runs[0] == runs[1]
+
+
+def test_reset_ends_the_running_episode_as_aborted_and_rejects_bad_requests(ros):
+    rec = Recorder(ros)
+    sim = make_sim(ros, n=3, episodes=0, seed=1)  # no controller: the episode waits at step 0
+    client = rec.node.create_client(ResetEpisode, "/reset_episode")
+    ros.spin_until(lambda: rec.states, what="the first state")
+    before = sim.session.state
+    bad = [
+        ResetEpisode.Request(randomize=False, goal=0.1, angle=float("nan"), velocity=0.0),
+        ResetEpisode.Request(randomize=False, goal=0.1, angle=3.0, velocity=0.0),
+        ResetEpisode.Request(randomize=False, goal=0.1, angle=0.0, velocity=0.0, clutches=8),
+        ResetEpisode.Request(randomize=False, goal=float("inf"), angle=0.0, velocity=0.0),
+    ]
+    for req in bad:
+        resp = ros.call(client, req)
+        assert not resp.success and resp.message.startswith("rejected:"), resp.message
+        assert sim.session.state is before  # nothing moved
+    assert rec.episodes == []
+    resp = reset_to(ros, client, 0.1, 0.0, 0.3, clutches=0b101)
+    assert resp.success and resp.state.episode == before.episode + 1
+    assert list(resp.state.clutches) == [True, False, True]
+    ros.spin_until(lambda: rec.episodes, what="the aborted summary")
+    assert rec.episodes[0].episode == before.episode
+    assert rec.episodes[0].outcome == Outcome.ABORTED
+
+
+def test_malformed_commands_are_rejected_and_the_state_does_not_move(ros):
+    rec = Recorder(ros)
+    sim = make_sim(ros, n=3, seed=2)
+    pub = rec.node.create_publisher(ClutchCommand, "/clutch_command", 10)
+    ros.spin_until(lambda: rec.states and pub.get_subscription_count() > 0, what="sim to listen")
+    s0 = sim.session.state
+    ep = s0.episode
+
+    def cmd(action, clutches, step=0, episode=ep):
+        return ClutchCommand(episode=episode, step=step, action=action, clutches=clutches, policy="fuzz")
+
+    bad = [cmd(8, [False] * 3), cmd(2**31, [False] * 3), cmd(1, [True, False]),
+           cmd(1, [True, False, False, False]), cmd(3, [True, False, False])]
+    stale = [cmd(1, [True, False, False], step=1), cmd(1, [True, False, False], episode=ep + 1)]
+    for m in bad + stale:
+        pub.publish(m)
+    ros.spin_until(lambda: sim.counters["commands_rejected"] == len(bad)
+                   and sim.counters["commands_stale"] == len(stale), what="all commands to be judged")
+    assert sim.counters["steps"] == 0 and sim.counters["commands_accepted"] == 0
+    assert sim.session.state is s0 and rec.transitions == []
+    # and a good one still steps
+    pub.publish(cmd(5, [True, False, True]))
+    ros.spin_until(lambda: rec.transitions, what="the good command's transition")
+    assert sim.counters["steps"] == 1 and rec.transitions[0].action == 5
+
+
+def test_two_arms_in_two_namespaces_do_not_hear_each_other(ros):
+    rec_a, rec_b = Recorder(ros, "arm_a"), Recorder(ros, "arm_b")
+    make_policy(ros, "arm_a", n=3)
+    sim_a = make_sim(ros, "arm_a", n=3, episodes=2, seed=0)
+    sim_b = make_sim(ros, "arm_b", n=3, episodes=2, seed=0)
+    ros.spin_until(lambda: sim_a.done and len(rec_a.episodes) == 2, what="arm_a's episodes")
+    ros.spin_for(0.3)
+    assert sim_a.counters["steps"] > 0
+    assert sim_b.counters["steps"] == 0
+    assert sim_b.counters["commands_accepted"] + sim_b.counters["commands_stale"] == 0
+    assert rec_b.transitions == [] and rec_b.commands == []
+    assert len(rec_a.episodes) == 2
+
+
+def test_policy_swap_takes_effect_at_a_step_boundary_and_bad_swaps_are_refused(ros):
+    rec = Recorder(ros)
+    pol = make_policy(ros, n=3, policy="greedy")
+    sim = make_sim(ros, n=3, episodes=0, seed=3, starts="train")
+    client_node = ros.node("param_client")
+    ros.spin_until(lambda: len(rec.commands) >= 20, what="20 decisions")
+    # bad swaps: refused with the reason, the running policy keeps running
+    for name, value, words in [("policy", "no_such_policy", "unknown policy"),
+                               ("checkpoint", "/no/such/checkpoint", "cannot load"),
+                               ("policy", "checkpoint", "checkpoint parameter is empty"),
+                               ("fallback", "nope", "unknown policy")]:
+        ok, reason = set_parameter(client_node, ros.executor, "/policy_node", name, value)
+        assert not ok and words in reason, reason
+    assert get_parameter(client_node, ros.executor, "/policy_node", "policy") == "greedy"
+    assert pol.policy_label == "greedy"
+    ok, reason = set_parameter(client_node, ros.executor, "/policy_node", "policy", "pd")
+    assert ok, reason
+    ros.spin_until(lambda: any(c.policy == "pd" for c in rec.commands), what="the first pd decision")
+    ros.spin_until(lambda: len([c for c in rec.commands if c.policy == "pd"]) >= 20, what="pd decisions")
+    labels = [c.policy for c in rec.commands]
+    first_pd = labels.index("pd")
+    assert set(labels[:first_pd]) == {"greedy"} and set(labels[first_pd:]) == {"pd"}
+    # one command per step, none lost or doubled across the swap
+    assert sim.counters["commands_rejected"] == 0
+    assert sim.counters["commands_accepted"] == sim.counters["steps"]
+    assert sim.counters["states_republished"] == 0
+    keys = [(c.episode, c.step) for c in rec.commands]
+    assert len(set(keys)) == len(keys)
+    assert pol.counters["swaps"] == 1 and pol.counters["swaps_rejected"] == 4
+
+
+def test_non_finite_state_is_held_not_decided(ros):
+    pol = make_policy(ros, n=3, policy="greedy")
+    node = ros.node("state_injector")
+    cmds = []
+    node.create_subscription(ClutchCommand, "/clutch_command", cmds.append, 10)
+    pub = node.create_publisher(ActuatorState, "/actuator_state", 10)
+    state = ActuatorState(episode=4, step=2, angle=float("nan"), velocity=0.0, goal=0.2,
+                          spring_displacement=[0.0] * 3, spring_force=[0.0] * 3,
+                          clutches=[True, True, False])
+    ros.spin_until(lambda: pub.get_subscription_count() > 0, what="policy_node to listen")
+
+    def publish_until():
+        if not cmds:
+            pub.publish(state)
+        return bool(cmds)
+
+    ros.spin_until(publish_until, what="an answer to the NaN state")
+    assert cmds[0].policy == "hold" and cmds[0].action == 0b011
+    assert (cmds[0].episode, cmds[0].step) == (4, 2)
+    assert pol.counters["held_invalid_state"] >= 1
+
+
+def test_a_late_controller_does_not_deadlock_lockstep(ros):
+    rec = Recorder(ros)
+    sim = make_sim(ros, n=3, episodes=2, seed=0, republish_period=0.05)
+    ros.spin_for(0.3)
+    assert sim.counters["steps"] == 0
+    make_policy(ros, n=3)
+    ros.spin_until(lambda: sim.done and len(rec.episodes) == 2,
+                   what="the loop to finish after a late controller")
+    assert sim.counters["states_republished"] >= 1
+
+
+def test_realtime_holds_the_last_command_when_the_controller_goes_quiet(ros):
+    rec = Recorder(ros)
+    pol = make_policy(ros, n=3, policy="greedy")
+    sim = make_sim(ros, n=3, mode="realtime", control_rate=50.0, command_timeout=0.1,
+                   seed=0, max_episode_steps=100000)
+    ros.spin_until(lambda: sim.counters["commands_accepted"] >= 5, what="realtime commands")
+    ros.remove(pol)
+    steps_at_quiet = sim.counters["steps"]
+    ros.spin_until(lambda: sim.counters["commands_held"] >= 5, timeout=10, what="held commands")
+    assert sim.counters["steps"] > steps_at_quiet  # the arm keeps being simulated
+    ros.spin_for(0.2)
+    for t in rec.transitions[-3:]:  # all decided by the hold: the clutches it had
+        assert t.action == int(sum(1 << i for i in range(3) if t.observation[i] > 0.5))
+    # a controller that comes back takes over again
+    accepted = sim.counters["commands_accepted"]
+    make_policy(ros, n=3, policy="greedy")
+    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 3, what="resumed control")

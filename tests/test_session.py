@@ -1,0 +1,94 @@
+"""ArmSession: the sim_node's episode rules, without ROS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from era_sim.env import ERAEnv
+from era_sim.model import Outcome, report_test_starts
+from era_sim.session import ArmSession, CommandRejected
+
+
+def _run_episode(session, policy_fn):
+    total, records = 0.0, []
+    while True:
+        s = session.state
+        action = policy_fn(s.observation)
+        session.check_command(s.episode, s.step, action, [bool(action >> i & 1) for i in range(session.n)])
+        rec = session.apply(action, "test")
+        records.append(rec)
+        total += rec.transition.reward
+        if rec.ended is not None:
+            return total, records
+
+
+def test_report_starts_follow_the_protocol_and_match_the_env():
+    sess = ArmSession(n=3, seed=7, starts="report", episodes=4)
+    theta, omega, goal = report_test_starts(4, 7, sess.params)
+    for i in range(4):
+        s = sess.start()
+        assert (s.episode, s.step) == (i, 0)
+        assert (s.angle, s.velocity, s.goal) == (theta[i], omega[i], goal[i])
+        assert not s.clutches.any()
+        np.testing.assert_array_equal(s.spring_displacement, -sess.params.r * theta[i])
+        # the same episode in the plain env gives the same return
+        env = ERAEnv(n=3)
+        obs, _ = env.reset(options={"angle": theta[i], "velocity": omega[i], "goal": goal[i], "clutches": 0})
+        np.testing.assert_array_equal(obs, s.observation)
+        ret_session, recs = _run_episode(sess, lambda o: 5)
+        ret_env, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(5)
+            ret_env += r
+            done = term or trunc
+        assert ret_session == ret_env
+        assert recs[-1].ended.episode_return == ret_env
+    assert sess.done
+
+
+def test_commands_that_do_not_answer_the_current_step_are_refused():
+    sess = ArmSession(n=3, seed=0)
+    s = sess.start()
+    good = [True, False, True]
+    sess.check_command(s.episode, 0, 5, good)
+    cases = [
+        ((s.episode, 0, 8, [False] * 3), "out of range"),
+        ((s.episode, 0, 5, [True, False]), "length 2"),
+        ((s.episode, 0, 5, [True, True, True]), "disagree"),
+        ((s.episode, 1, 5, good), "stale"),
+        ((s.episode + 1, 0, 5, good), "stale"),
+    ]
+    for args, words in cases:
+        with pytest.raises(CommandRejected, match=words):
+            sess.check_command(*args)
+    assert sess.state.step == 0 and sess.state.angle == s.angle
+
+
+def test_abort_ends_the_episode_once_and_counts_it():
+    sess = ArmSession(n=2, seed=0, episodes=2)
+    sess.start()
+    sess.apply(1, "p")
+    rec = sess.abort()
+    assert rec.outcome == Outcome.ABORTED and rec.steps == 1 and rec.policy == "p"
+    assert sess.abort() is None
+    assert sess.completed == 1 and not sess.done
+
+
+def test_bad_start_options_leave_the_generator_untouched():
+    a = ArmSession(n=3, seed=3)
+    b = ArmSession(n=3, seed=3)
+    with pytest.raises(ValueError):
+        a.check_options({"angle": float("nan")})
+    with pytest.raises(ValueError):
+        a.check_options({"clutches": 8})
+    assert a.start().angle == b.start().angle
+
+
+def test_same_seed_same_training_starts():
+    a = ArmSession(n=4, seed=11)
+    b = ArmSession(n=4, seed=11)
+    for _ in range(3):
+        sa, sb = a.start(), b.start()
+        np.testing.assert_array_equal(sa.observation, sb.observation)
+        a.abort(), b.abort()
