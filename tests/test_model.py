@@ -258,3 +258,25 @@ def test_starts():
     assert s.velocity.min() < -0.05 and s.velocity.max() > 0.05
     one = training_start(np.random.default_rng(0), p)
     assert one.clutches.shape == (4,) and float(one.angle) == s.angle[0]
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 10, 16])
+def test_step_one_is_bit_identical_to_the_batched_step(n):
+    """The single-arm scalar path does the batched path's float ops in its order."""
+    m = ERAModel(load_params(n))
+    p = m.params
+    rng = np.random.default_rng(100 + n)
+    fields = ("theta", "omega", "reward", "torque", "spring_torque", "elastic_energy",
+              "gravitational_energy", "kinetic_energy", "spring_work")
+    for _ in range(500):
+        th, om, g = rng.uniform(-1.6, 0.9), rng.uniform(-3, 3), rng.uniform(-1.2, 0.7)
+        x = rng.uniform(1.2 * p.x_min, 1.2 * p.x_max, n)
+        a = int(rng.integers(0, 1 << n))
+        one = m.step_one(x, th, om, g, a)
+        bat = m.step(x[None], np.array([th]), np.array([om]), np.array([g]), np.array([a]))
+        for f in fields:
+            assert getattr(one, f) == getattr(bat, f)[0], f
+        assert one.outcome == bat.outcome[0]
+        assert np.array_equal(np.array(one.x), bat.x[0])
+    with pytest.raises(ValueError):
+        m.step_one(np.zeros(n), 0.0, 0.0, 0.0, 1 << n)

@@ -124,3 +124,21 @@ def test_registry_extension_point():
             register_policy("my-test-policy", factory)
     finally:
         POLICY_REGISTRY.pop("my-test-policy")
+
+
+@pytest.mark.parametrize("n", [3, 5, 10])
+def test_single_state_fast_path_equals_the_batched_rewards_and_decisions(n):
+    from era_sim.env import ERAEnv
+
+    rng = np.random.default_rng(n)
+    env = ERAEnv(n=n)
+    greedy, pd = load_policy("greedy", n=n), load_policy("pd", n=n)
+    for t in range(100):
+        obs, _ = env.reset(seed=t)
+        obs[2 * n + 1] = rng.uniform(-2, 2)
+        x, th, om, g = obs[n:2 * n], obs[2 * n], obs[2 * n + 1], obs[2 * n + 2]
+        r1, t1 = greedy.model.one_state_rewards(x, th, om, g)
+        r2, t2 = greedy.model.all_action_rewards(x[None], th, om, g)
+        assert np.array_equal(r1, r2[0]) and np.array_equal(t1, t2[0])
+        assert greedy.act(obs) == greedy.act_batch(obs[None])[0]
+        assert pd.act(obs) == pd.act_batch(obs[None])[0]

@@ -121,6 +121,20 @@ def _clutch_mask(value: Any, n: int, B: Optional[int] = None) -> np.ndarray:
                      f"got shape {arr.shape}")
 
 
+def _action_int(action: Any, n: int) -> int:
+    """An action as a Python int in [0, 2^n); ValueError otherwise."""
+    if isinstance(action, (int, np.integer)) and not isinstance(action, (bool, np.bool_)):
+        a = int(action)
+    else:
+        arr = np.asarray(action)
+        if arr.size != 1 or arr.dtype.kind not in "iuf" or float(arr.reshape(-1)[0]) != int(arr.reshape(-1)[0]):
+            raise ValueError(f"action must be an integer in [0, {1 << n}), got {action!r}")
+        a = int(arr.reshape(-1)[0])
+    if not 0 <= a < (1 << n):
+        raise ValueError(f"action must be an integer in [0, {1 << n}), got {action!r}")
+    return a
+
+
 def _float_option(name: str, value: Any, shape, lo=None, hi=None) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -260,6 +274,7 @@ class ERAEnv(_StateMixin, gym.Env):
         self._goal = np.zeros(1)
         self._steps = 0
         self._outcome = Outcome.RUNNING
+        self._bits_list = self.model.action_bits.tolist()
 
     # --- state access (for ROS nodes, tests) -----------------------------
     @property
@@ -292,21 +307,23 @@ class ERAEnv(_StateMixin, gym.Env):
         return self._obs(), info
 
     def step(self, action):
-        a = np.asarray(action)
-        if a.size != 1 or not self.action_space.contains(int(a.reshape(-1)[0])) \
-                or float(a.reshape(-1)[0]) != int(a.reshape(-1)[0]):
-            raise ValueError(f"action must be an integer in [0, {1 << self.n}), got {action!r}")
-        act = np.array([int(a.reshape(-1)[0])], dtype=np.int64)
-        res = self.model.step(self._x, self._theta, self._omega, self._goal, act)
-        self._x, self._theta, self._omega = res.x, res.theta, res.omega
-        self._clutches = act
+        act = _action_int(action, self.n)
+        # One arm: the scalar path (bit-identical to ERAModel.step, ~20x faster).
+        res = self.model.step_one(self._x[0], float(self._theta[0]), float(self._omega[0]),
+                                  float(self._goal[0]), act)
+        self._x[0, :] = res.x
+        self._theta[0], self._omega[0] = res.theta, res.omega
+        self._clutches[0] = act
         self._steps += 1
-        terminated = bool(res.outcome[0] != Outcome.RUNNING)
+        terminated = res.outcome != Outcome.RUNNING
         truncated = (not terminated) and self._steps >= self.max_episode_steps
-        outcome = np.array([Outcome.TIMEOUT if truncated else int(res.outcome[0])])
-        self._outcome = Outcome(int(outcome[0]))
-        info = self._scalar_info(self._step_info(res, outcome, np.array([self._steps])))
-        return self._obs(), float(res.reward[0]), terminated, truncated, info
+        outcome = int(Outcome.TIMEOUT) if truncated else res.outcome
+        self._outcome = Outcome(outcome)
+        info = {"outcome": outcome, "steps": self._steps, "torque": res.torque,
+                "elastic_energy": res.elastic_energy, "gravitational_energy": res.gravitational_energy,
+                "kinetic_energy": res.kinetic_energy, "spring_work": res.spring_work}
+        obs = np.array(self._bits_list[act] + res.x + [res.theta, res.omega, float(self._goal[0])])
+        return obs, res.reward, terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":

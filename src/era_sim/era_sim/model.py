@@ -79,6 +79,7 @@ from .params import ActuatorParams, load_params
 __all__ = [
     "Outcome",
     "StepResult",
+    "OneStep",
     "ERAModel",
     "Start",
     "reference_step",
@@ -135,6 +136,22 @@ class StepResult:
         return {k: getattr(self, k) for k in self.__slots__}
 
 
+class OneStep(NamedTuple):
+    """:meth:`ERAModel.step_one` result: Python floats (``x``: list of n)."""
+
+    x: list
+    theta: float
+    omega: float
+    reward: float
+    outcome: int
+    torque: float
+    spring_torque: float
+    elastic_energy: float
+    gravitational_energy: float
+    kinetic_energy: float
+    spring_work: float
+
+
 def _rowsum_seq(M: np.ndarray) -> np.ndarray:
     """Sum over the last axis in column order (deterministic, shape-independent)."""
     acc = np.zeros(M.shape[:-1], dtype=np.float64)
@@ -169,6 +186,10 @@ class ERAModel:
         self._dt = p.dt
         self._steps = p.substeps
         self._half_k = 0.5 * self._k
+        # Python-float copies for step_one
+        self._scalar = {"k": self._k.tolist(), "b": self._b.tolist(), "r": self._r.tolist(),
+                        "ur": self._ur.tolist(), "half_k": self._half_k.tolist(),
+                        "stiffness": self.stiffness_table.tolist()}
 
     # ------------------------------------------------------------------
     def _subset_sums(self, c: np.ndarray) -> np.ndarray:
@@ -253,6 +274,59 @@ class ERAModel:
             spring_work=work,
         )
 
+    def step_one(self, x, theta: float, omega: float, goal: float, action: int) -> "OneStep":
+        """Step ONE arm under ``action`` with Python floats (no numpy calls).
+
+        For a single arm the numpy path is dominated by per-call overhead
+        (about 100 us a step); this path does the same floating-point
+        operations in the same order on Python floats, so its results are
+        bit-identical to :meth:`step` (tested), in about a tenth of the time.
+        ``x`` is a sequence of n floats; returns a :class:`OneStep`.
+        """
+        if not 0 <= action < self.num_actions:
+            raise ValueError(f"action out of range [0, {self.num_actions})")
+        c = self._scalar
+        k, b, r, ur, half_k = c["k"], c["b"], c["r"], c["ur"][action], c["half_k"]
+        n = self.n
+        xs = [float(v) for v in x]
+        T0 = 0.0
+        for i in range(n):
+            if ur[i] != 0.0:  # u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0
+                T0 = T0 + r[i] * (k[i] * xs[i] + b[i])
+        K = c["stiffness"][action]
+        dt, J, gml = self._dt, self._J, self._gml
+        th, om, S, work = float(theta), float(omega), 0.0, 0.0
+        cos = math.cos
+        for _ in range(self._steps):
+            tau_s = T0 - K * S
+            tau = tau_s - gml * cos(th)
+            dth = dt * om
+            work = work + tau_s * dth
+            th = th + dth
+            S = S + dth
+            om = om + dt * (tau / J)
+        x_new = [xs[i] - ur[i] * S for i in range(n)]
+        p = self.params
+        spring_bad = any(v > p.x_max or v < p.x_min for v in x_new)
+        angle_bad = th < p.angle_min or th > p.angle_max
+        goal_ok = (goal - p.goal_window < th) and (th < goal + p.goal_window) and abs(om) < p.lock_velocity
+        if angle_bad:
+            reward, outcome = p.reward_invalid, int(Outcome.ANGLE_OUT_OF_RANGE)
+        elif spring_bad:
+            reward, outcome = p.reward_invalid, int(Outcome.SPRING_OUT_OF_RANGE)
+        elif goal_ok:
+            reward, outcome = p.reward_goal, int(Outcome.GOAL_REACHED)
+        else:
+            d = goal - th
+            reward, outcome = -(d * d), int(Outcome.RUNNING)
+        elastic = 0.0
+        for i in range(n):
+            elastic = elastic + (half_k[i] * x_new[i] + b[i]) * x_new[i]
+        return OneStep(x=x_new, theta=th, omega=om, reward=float(reward), outcome=outcome,
+                       torque=T0 - gml * cos(float(theta)), spring_torque=T0,
+                       elastic_energy=elastic, gravitational_energy=gml * math.sin(th),
+                       kinetic_energy=0.5 * J * om * om, spring_work=work)
+
     def _all_actions_core(self, x, theta, omega, goal):
         """Batched all-action step. x (B, n); theta... (B,). Returns dict of (B, A)."""
         p = self.params
@@ -278,6 +352,47 @@ class ERAModel:
         spring_bad = ~((S >= LO) & (S <= HI))
         reward, outcome = self._classify(th, om, goal[:, None], spring_bad)
         return dict(theta=th, omega=om, S=S, work=work, T0=T0, reward=reward, outcome=outcome)
+
+    def one_state_rewards(self, x, theta: float, omega: float, goal: float
+                          ) -> Tuple[np.ndarray, np.ndarray]:
+        """One-step reward and start torque of every action for ONE state, lean.
+
+        What a controller needs at every decision: the same numbers as
+        :meth:`all_action_rewards` for B = 1 (the integration is the same
+        elementwise arithmetic on the same subset sums), with fewer, 1-D numpy
+        calls. The first substep is shared by all actions (theta moves with
+        the old omega), and for small ``2^n * n`` the spring check is done
+        directly on the new displacements rather than by interval bounds.
+        Returns ``(reward, torque)``, each (2^n,).
+        """
+        p = self.params
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        theta, omega, goal = float(theta), float(omega), float(goal)
+        T0 = self._subset_sums(self._r * (self._k * x + self._b))     # (A,)
+        K = self.stiffness_table
+        dt, J, gml = self._dt, self._J, self._gml
+        # theta and omega start as Python floats and become arrays once the
+        # actions' torques differ (omega after substep 1, theta after 2).
+        S = 0.0
+        th = theta
+        om = omega
+        for _ in range(self._steps):
+            tau_s = T0 - K * S
+            tau = tau_s - gml * (np.cos(th) if isinstance(th, np.ndarray) else math.cos(th))
+            dth = dt * om
+            th = th + dth
+            S = S + dth
+            om = om + dt * (tau / J)
+        th = np.broadcast_to(th, T0.shape) if not isinstance(th, np.ndarray) else th
+        A, n = self.num_actions, self.n
+        if A * n <= (1 << 14):
+            x_new = x - self._ur * (S[:, None] if isinstance(S, np.ndarray) else S)
+            spring_bad = (x_new > p.x_max).any(axis=1) | (x_new < p.x_min).any(axis=1)
+        else:
+            r = self._all_actions_core(x[None, :], np.array([theta]), np.array([omega]), np.array([goal]))
+            return r["reward"][0], r["T0"][0] - gml * math.cos(theta)
+        reward, _ = self._classify(th, om, goal, spring_bad)
+        return reward, T0 - gml * math.cos(theta)
 
     def all_action_rewards(self, x, theta, omega, goal, chunk_elems: int = 1 << 18
                            ) -> Tuple[np.ndarray, np.ndarray]:

@@ -172,7 +172,7 @@ class SimNode(Node):
         self._last_state_time = time.monotonic()
 
     def _publish_clock(self) -> None:
-        if self.pub_clock is not None:
+        if self.pub_clock is not None and self.pub_clock.get_subscription_count():
             c = Clock()
             c.clock.sec, c.clock.nanosec = self._sim_time()
             self.pub_clock.publish(c)

@@ -44,6 +44,15 @@ class Policy:
                              f"n={self.n}, got {obs.shape}")
         return int(self.act_batch(obs[None, :])[0])
 
+    def _one(self, obs):
+        """(x, theta, omega, goal) of one observation, shape-checked."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
+                             f"n={self.n}, got {obs.shape}")
+        n = self.n
+        return obs[n:2 * n], float(obs[2 * n]), float(obs[2 * n + 1]), float(obs[2 * n + 2])
+
     def act_batch(self, obs) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 

@@ -22,6 +22,11 @@ class GreedyPolicy(Policy):
         super().__init__(n=n, params_file=params_file, params=params)
         self.chunk_elems = int(chunk_elems)
 
+    def act(self, obs) -> int:
+        x, th, om, g = self._one(obs)
+        reward, _ = self.model.one_state_rewards(x, th, om, g)
+        return int(np.argmax(reward))   # first max = lowest index
+
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         _, x, th, om, g = self.model.split_observation(obs)
@@ -45,10 +50,19 @@ class PDPolicy(Policy):
         self.kp, self.kd = float(kp), float(kd)
         self.chunk_elems = int(chunk_elems)
 
+    def act(self, obs) -> int:
+        x, th, om, g = self._one(obs)
+        reward, torque = self.model.one_state_rewards(x, th, om, g)
+        return int(self._choose(reward[None, :], torque[None, :], np.array([th]), np.array([om]),
+                                np.array([g]))[0])
+
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         _, x, th, om, g = self.model.split_observation(obs)
         reward, torque = self.model.all_action_rewards(x, th, om, g, self.chunk_elems)
+        return self._choose(reward, torque, th, om, g)
+
+    def _choose(self, reward, torque, th, om, g) -> np.ndarray:
         target = self.kp * (g - th) - self.kd * om
         valid = reward > self.params.reward_invalid
         err = np.where(valid, np.abs(torque - target[:, None]), np.inf)
