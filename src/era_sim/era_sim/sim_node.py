@@ -41,7 +41,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from typing import Optional
+
+import numpy as np
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -117,6 +120,8 @@ class SimNode(Node):
         self._latest: Optional[tuple] = None  # realtime: (received monotonic, action, policy)
         self._warned_hold_episode = -1
         self._sim_steps_total = 0
+        self._last_tick: Optional[float] = None
+        self._tick_intervals: deque = deque(maxlen=100_000)  # realtime timer periods (s)
 
         self.pub_joint = self.create_publisher(JointState, "joint_states", STATE_QOS)
         self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
@@ -255,10 +260,13 @@ class SimNode(Node):
             self._latest = (time.monotonic(), int(msg.action), msg.policy)
 
     def _realtime_tick(self) -> None:
+        now = time.monotonic()
+        if self._last_tick is not None:
+            self._tick_intervals.append(now - self._last_tick)
+        self._last_tick = now
         s = self.session
         if not s.running:
             return
-        now = time.monotonic()
         if self._latest is not None and now - self._latest[0] <= self.command_timeout:
             _, action, policy = self._latest
         else:
@@ -335,6 +343,8 @@ class SimNode(Node):
         for prm in params:
             if prm.name == "control_rate":
                 self.control_rate = float(prm.value)
+                self._tick_intervals.clear()
+                self._last_tick = None
                 if self._rt_timer is not None:
                     self._rt_timer.cancel()
                     self.destroy_timer(self._rt_timer)
@@ -350,8 +360,23 @@ class SimNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ diagnostics
+    def period_stats(self) -> dict:
+        """realtime: timer period jitter |period - 1/rate| (p50, p99, max, in us)
+        and missed deadlines (periods longer than 1.5 nominal), last 100k ticks."""
+        if not self._tick_intervals:
+            return {"ticks": 0}
+        period = 1.0 / self.control_rate
+        iv = np.fromiter(self._tick_intervals, dtype=np.float64)
+        jitter = np.abs(iv - period) * 1e6
+        return {"ticks": int(iv.size), "jitter_p50_us": round(float(np.percentile(jitter, 50)), 1),
+                "jitter_p99_us": round(float(np.percentile(jitter, 99)), 1),
+                "jitter_max_us": round(float(jitter.max()), 1),
+                "missed_deadlines": int(np.count_nonzero(iv > 1.5 * period))}
+
     def _publish_diagnostics(self) -> None:
         values = dict(self.counters)
+        if self.mode == "realtime":
+            values.update(self.period_stats())
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index)
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 

@@ -1,0 +1,135 @@
+"""Closed-loop benchmark: lockstep steps/s and realtime period jitter.
+
+    source env.sh && python benchmarks/bench_loop.py [--quick]
+
+Prints, for greedy at n = 5 and 10:
+- lockstep control steps/s with sim_node and policy_node in one process
+  (one EventsExecutor), and in two processes (sim_node in a subprocess,
+  talking over DDS on loopback);
+- realtime at 20 Hz and 500 Hz: timer period jitter p50/p99/max and missed
+  deadlines (periods over 1.5x nominal), with greedy answering every state.
+Figures, not assertions: the machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+
+
+def one_process(n: int, episodes: int) -> dict:
+    from era_controller.loop import run_loop
+
+    run_loop(n=n, episodes=3, seed=1)  # warm-up (imports, discovery)
+    res = run_loop(n=n, episodes=episodes, seed=0, starts="train")
+    return res.summary() | {"latency": res.latency[0]}
+
+
+def two_processes(n: int, episodes: int) -> dict:
+    """sim_node in a subprocess; policy_node and a listener here."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from era_msgs.msg import EpisodeSummary
+    from era_sim.rosutil import STREAM_QOS, make_executor
+    from era_controller.policy_node import PolicyNode
+
+    rclpy.init()
+    executor = make_executor()
+    pol = PolicyNode(parameter_overrides=[Parameter("n", value=n)])
+    listener = rclpy.create_node("bench_listener")
+    got = []
+    listener.create_subscription(EpisodeSummary, "episodes", lambda m: got.append((time.perf_counter(), m.steps)),
+                                 STREAM_QOS)
+    executor.add_node(pol)
+    executor.add_node(listener)
+    sim = subprocess.Popen([sys.executable, "-m", "era_sim.sim_node", "--ros-args", "-p", f"n:={n}",
+                            "-p", f"episodes:={episodes}", "-p", "seed:=0", "-p", "starts:=train",
+                            "--log-level", "warn"])
+    try:
+        deadline = time.monotonic() + 300
+        while len(got) < episodes and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        sim.wait(timeout=60)
+        lat = pol.latency_summary()
+        pol.destroy_node()
+        listener.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown()
+    # rate between the first and the last summary (excludes start-up and discovery)
+    steps = sum(s for _, s in got[1:])
+    wall = got[-1][0] - got[0][0]
+    return {"episodes": len(got), "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
+            "latency": lat}
+
+
+def realtime(n: int, rate: float, seconds: float) -> dict:
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from era_sim.rosutil import make_executor
+    from era_sim.sim_node import SimNode
+    from era_controller.policy_node import PolicyNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    ex = make_executor(ctx)
+    pol = PolicyNode(context=ctx, parameter_overrides=[Parameter("n", value=n)])
+    sim = SimNode(context=ctx, parameter_overrides=[
+        Parameter("n", value=n), Parameter("mode", value="realtime"), Parameter("control_rate", value=rate),
+        Parameter("seed", value=0), Parameter("command_timeout", value=max(0.05, 5.0 / rate))])
+    ex.add_node(pol)
+    ex.add_node(sim)
+    try:
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:  # warm-up
+            ex.spin_once(timeout_sec=0.01)
+        sim._tick_intervals.clear()
+        sim._last_tick = None
+        held0 = sim.counters["commands_held"]
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)
+        out = sim.period_stats() | {"held": sim.counters["commands_held"] - held0}
+    finally:
+        pol.destroy_node()
+        sim.destroy_node()
+        ex.shutdown()
+        rclpy.shutdown(context=ctx)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer episodes, shorter realtime runs")
+    args = ap.parse_args()
+    episodes = 60 if args.quick else 300
+    seconds = 3.0 if args.quick else 10.0
+    print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")
+    print("== lockstep, greedy (train starts, seed 0)")
+    for n in (5, 10):
+        r = one_process(n, episodes)
+        print(f"  n={n:2d} one process : {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
+              f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+        r = two_processes(n, episodes)
+        print(f"  n={n:2d} two processes: {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
+              f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+    print("== realtime, greedy, one process")
+    for n in (5,):
+        for rate in (20.0, 500.0):
+            r = realtime(n, rate, seconds)
+            print(f"  n={n} {rate:5.0f} Hz: {r['ticks']} ticks  jitter p50 {r['jitter_p50_us']} us, "
+                  f"p99 {r['jitter_p99_us']} us, max {r['jitter_max_us']} us; missed deadlines "
+                  f"{r['missed_deadlines']}; held (no fresh command) {r['held']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
