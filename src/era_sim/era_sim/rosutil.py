@@ -6,6 +6,7 @@ Imports rclpy: only nodes use this module, never the core.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from typing import Callable, Mapping, Optional
 
@@ -62,6 +63,11 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
+def _terminate(signum, frame):
+    """SIGTERM ends a node like Ctrl-C does: cleanly, with its summary."""
+    raise KeyboardInterrupt
+
+
 def spin_node_main(node_factory: Callable[[], object], args=None,
                    until: Optional[Callable[[object], bool]] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
@@ -69,8 +75,15 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     ``until(node)`` ends the spin when it returns true (e.g. a sim_node that
     has run its episodes). Ctrl-C exits cleanly with status 0.
     """
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=args if args is not None else sys.argv)
+    # Our own Ctrl-C handling (KeyboardInterrupt), so the context is still
+    # valid while the node logs its summary and finishes what it was writing.
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _terminate)
     node = None
     try:
         node = node_factory()
@@ -79,7 +92,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
         while rclpy.ok() and not (until is not None and until(node)):
             executor.spin_once(timeout_sec=0.1)
         return 0
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
         if node is not None:

@@ -1,0 +1,73 @@
+"""The installed executables, as separate processes over DDS (loopback)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
+from rclpy.parameter import Parameter  # noqa: E402
+
+from era_msgs.msg import EpisodeSummary  # noqa: E402
+from era_sim.rosutil import STREAM_QOS  # noqa: E402
+from era_controller.policy_node import PolicyNode  # noqa: E402
+
+
+def _exe(name):
+    path = shutil.which(name)
+    if path is None:
+        pytest.fail(f"{name} not on PATH: source env.sh (make setup puts install/<pkg>/lib/<pkg> there)")
+    return path
+
+
+def test_sim_node_executable_runs_its_episodes_against_an_in_process_controller(ros):
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=3)]))
+    node = ros.node("listener")
+    got = []
+    node.create_subscription(EpisodeSummary, "/episodes", got.append, STREAM_QOS)
+    proc = subprocess.Popen([_exe("sim_node"), "--ros-args", "-p", "n:=3", "-p", "episodes:=3",
+                             "-p", "seed:=0", "-p", "starts:=report"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        ros.spin_until(lambda: len(got) == 3, timeout=60, what="3 episodes from the sim_node process")
+        assert proc.wait(timeout=30) == 0  # exits by itself once its episodes have run
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    out = proc.stdout.read()
+    assert [e.episode for e in got] == [0, 1, 2]
+    assert "sim_node counters: steps=" in out
+
+
+def test_policy_node_executable_stops_cleanly_on_sigterm_and_logs_its_latency():
+    proc = subprocess.Popen([_exe("policy_node"), "--ros-args", "-p", "n:=3"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        # wait for the start-up line, then ask it to stop
+        line = proc.stdout.readline()
+        assert "policy greedy for n=3" in line, line
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "decisions, latency p50" in proc.stdout.read()
+
+
+def test_policy_node_with_a_bad_initial_policy_says_so_and_runs_its_fallback():
+    # an unknown initial policy: the node says so and runs its fallback
+    proc = subprocess.run([sys.executable, "-c",
+                           "import rclpy, sys; from rclpy.parameter import Parameter;"
+                           "from era_controller.policy_node import PolicyNode;"
+                           "rclpy.init(); n = PolicyNode(parameter_overrides=[Parameter('policy', value='bogus')]);"
+                           "print('LABEL', n.policy_label); n.destroy_node(); rclpy.shutdown()"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "LABEL greedy" in proc.stdout
+    assert "unknown policy spec 'bogus'" in proc.stderr
