@@ -64,6 +64,7 @@ reset_requests = st.fixed_dictionaries({
     "clutches": st.one_of(st.integers(min_value=0, max_value=2**N), uint32)})
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # |velocity| ~ 1e308 is finite
 @settings(max_examples=300, deadline=None)
 @given(reset_requests)
 def test_session_start_options_are_validated_before_anything_moves(req):
