@@ -75,8 +75,13 @@ install_requirements() {
     return
   fi
   say "installing pinned requirements from $(basename "$LOCK") (torch is the CPU build)"
-  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
-    --no-input --require-virtualenv -r "$lockfile"
+  # (this machine's pip config names local index folders that may be absent;
+  # pip warns about each, so those lines are filtered)
+  if ! "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
+      --no-input --require-virtualenv -r "$lockfile" 2>&1 |
+      { grep -v "^WARNING: Location '.*' is ignored" || true; }; then
+    die "pip install -r $(basename "$lockfile") failed (see above)"
+  fi
   printf '%s\n' "$want" > "$VENV/.era-requirements"
   stamp_set requirements "$want"
 }

@@ -394,6 +394,22 @@ class ERAModel:
         reward, _ = self._classify(th, om, goal, spring_bad)
         return reward, T0 - gml * math.cos(theta)
 
+    def expand_all(self, x, theta, omega, goal) -> dict:
+        """Every action from each of B states: the next states, for planners.
+
+        ``x`` (B, n); ``theta``, ``omega``, ``goal`` (B,). Returns a dict of
+        (B, 2^n) arrays ``theta``, ``omega``, ``reward``, ``outcome`` and
+        ``x`` of shape (B, 2^n, n), equal to :meth:`step` of each pair.
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        theta = np.atleast_1d(np.asarray(theta, dtype=np.float64))
+        omega = np.atleast_1d(np.asarray(omega, dtype=np.float64))
+        goal = np.atleast_1d(np.asarray(goal, dtype=np.float64))
+        r = self._all_actions_core(x, theta, omega, goal)
+        x_new = x[:, None, :] - self._ur[None, :, :] * r["S"][:, :, None]
+        return {"theta": r["theta"], "omega": r["omega"], "reward": r["reward"],
+                "outcome": r["outcome"], "x": x_new}
+
     def all_action_rewards(self, x, theta, omega, goal, chunk_elems: int = 1 << 18
                            ) -> Tuple[np.ndarray, np.ndarray]:
         """One-step reward and start torque of every action for B states.

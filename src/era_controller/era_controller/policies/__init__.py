@@ -12,6 +12,8 @@ pd         PD torque matching: target = kp (goal-theta) - kd omega; the
            valid action (one-step reward > -200) whose start torque is
            closest to it (lowest number on ties); greedy if none is valid
 random     uniform random action (``seed=`` kw)
+planner    receding-horizon beam search over the model (``horizon=``,
+           ``width=`` kw): a reference return, too slow for a 20 Hz loop
 =========  ==============================================================
 
 Extension point: ``register_policy(name, factory)`` adds a spec (``factory(n=,
@@ -26,9 +28,10 @@ from typing import Callable, Dict, List, Optional
 
 from .base import Policy
 from .greedy import GreedyPolicy, PDPolicy
+from .planner import BeamPlanner
 from .random_policy import RandomPolicy
 
-__all__ = ["Policy", "GreedyPolicy", "PDPolicy", "RandomPolicy", "load_policy",
+__all__ = ["Policy", "GreedyPolicy", "PDPolicy", "RandomPolicy", "BeamPlanner", "load_policy",
            "register_policy", "register_spec_resolver", "POLICY_REGISTRY", "known_specs"]
 
 PolicyFactory = Callable[..., Policy]
@@ -38,6 +41,7 @@ POLICY_REGISTRY: Dict[str, PolicyFactory] = {
     "greedy": GreedyPolicy,
     "pd": PDPolicy,
     "random": RandomPolicy,
+    "planner": BeamPlanner,
 }
 _RESOLVERS: List[Callable[..., Optional[Policy]]] = []
 

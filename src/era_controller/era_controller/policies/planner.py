@@ -1,0 +1,95 @@
+"""Receding-horizon beam search over the known model: a reference, not a controller.
+
+At every decision the planner expands each of ``width`` beam states under all
+2^n actions for up to ``horizon`` control steps with the simulator's own
+model (the same equations the episode is scored with), and takes the first
+action of the best sequence found:
+
+* a sequence that locks at the goal (+100) is final; the best is the one
+  with the highest return (reaching sooner accrues fewer penalties);
+* one that leaves the angle or spring range (-200) is dropped;
+* otherwise the beam keeps the ``width`` running sequences with the highest
+  return so far less ``velocity_weight * omega^2`` (a fast arm may not be
+  able to stop in range, beyond what the horizon sees), one per (angle,
+  velocity) cell so it does not fill with near-copies; after the horizon the
+  best running one decides.
+
+Its return is an achievable figure for what a policy can score on a start;
+its decision time (``width * horizon * 2^n`` model steps, milliseconds to
+seconds) is what makes it a reference rather than a 20 Hz controller.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from era_sim.model import Outcome
+
+from .base import Policy
+
+__all__ = ["BeamPlanner"]
+
+
+class BeamPlanner(Policy):
+    """Beam search (``horizon`` steps, ``width`` states) over all 2^n actions."""
+
+    name = "planner"
+
+    def __init__(self, n: int = 5, params_file=None, params=None, horizon: int = 16, width: int = 32,
+                 cell: tuple = (0.002, 0.01), velocity_weight: float = 0.01):
+        super().__init__(n=n, params_file=params_file, params=params)
+        if horizon < 1 or width < 1:
+            raise ValueError(f"planner: horizon and width must be >= 1, got {horizon}, {width}")
+        self.horizon, self.width = int(horizon), int(width)
+        self.cell = (float(cell[0]), float(cell[1]))
+        self.velocity_weight = float(velocity_weight)
+
+    def act(self, obs) -> int:
+        x, th, om, g = self._one(obs)
+        return self._plan(np.asarray(x, dtype=np.float64), th, om, g)
+
+    def act_batch(self, obs) -> np.ndarray:
+        obs = self._check_batch(obs)
+        return np.array([self.act(o) for o in obs], dtype=np.int64)
+
+    def _plan(self, x, theta, omega, goal) -> int:
+        A = self.model.num_actions
+        bx = x[None, :]
+        bth, bom = np.array([theta]), np.array([omega])
+        first = np.array([-1], dtype=np.int64)
+        ret = np.array([0.0])
+        best_goal = (-np.inf, -1)
+        best_run = (-np.inf, -1)
+        for depth in range(self.horizon):
+            e = self.model.expand_all(bx, bth, bom, np.full(bth.shape, goal))
+            cum = ret[:, None] + e["reward"]                                   # (W, A)
+            fa = np.broadcast_to(first[:, None] if depth else np.arange(A)[None, :], cum.shape)
+            reached = e["outcome"] == Outcome.GOAL_REACHED
+            if reached.any():
+                i = np.argmax(np.where(reached, cum, -np.inf))
+                if cum.flat[i] > best_goal[0]:
+                    best_goal = (float(cum.flat[i]), int(fa.flat[i]))
+            running = e["outcome"] == Outcome.RUNNING
+            if not running.any():
+                break
+            flat = np.flatnonzero(running.ravel())
+            # rank by return so far, less a kinetic-energy term: a fast arm may
+            # be unable to stop in range, which a short horizon cannot see
+            key = cum.ravel()[flat] - self.velocity_weight * e["omega"].ravel()[flat] ** 2
+            order = flat[np.argsort(-key, kind="stable")]
+            th, om = e["theta"].ravel()[order], e["omega"].ravel()[order]
+            cells = np.stack([np.round(th / self.cell[0]), np.round(om / self.cell[1])], axis=1)
+            _, keep = np.unique(cells, axis=0, return_index=True)
+            keep = np.sort(keep)[: self.width]
+            pick = order[keep]
+            bx = e["x"].reshape(-1, self.n)[pick]
+            bth, bom = th[keep], om[keep]
+            ret, first = cum.ravel()[pick], fa.ravel()[pick]
+            if ret[0] > best_run[0] or depth == self.horizon - 1:
+                best_run = (float(ret[0]), int(first[0]))
+        if best_goal[1] >= 0:
+            return best_goal[1]
+        if best_run[1] >= 0:
+            return best_run[1]
+        # every action ends the episode invalid at once: least bad one-step reward
+        reward, _ = self.model.one_state_rewards(x, theta, omega, goal)
+        return int(np.argmax(reward))
