@@ -20,6 +20,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sim_node = era_sim.sim_node:main",
+            "record_node = era_sim.record_node:main",
         ],
     },
 )

@@ -9,6 +9,7 @@ such a module and append its dotted name here.
     era fig3 --n 5 --out fig3_n5.png
     era run --n 5 --policy greedy --episodes 10     (= closed_loop)
     era param set /policy_node policy pd
+    era bag episodes rosbag2_2025_01_01-12_00_00
 
 Also runnable as ``python -m era_controller.cli``.
 """
@@ -24,6 +25,7 @@ SUBCOMMAND_MODULES: List[str] = [
     "era_controller.fig3",       # era fig3
     "era_controller.loop",       # era run (the closed loop in one process)
     "era_controller.param_client",  # era param set/get
+    "era_controller.bag_cli",    # era bag info/episodes/reindex
 ]
 
 

@@ -9,6 +9,11 @@ line per episode (start, goal, steps, return, outcome) and a summary, and
 exits when every arm has run its episodes. The nodes are the same classes
 that ``ros2 run era_sim sim_node`` / ``ros2 run era_controller policy_node``
 start, talking over the same topics.
+
+``--record [DIR]`` adds one ``record_node`` (era_sim.record_node) that records
+every arm's topics (actuator_state, clutch_command, transitions, episodes,
+joint_states; ``/arm0/...`` with ``--arms``) into one rosbag2 bag: DIR, or a new
+``rosbag2_YYYY_MM_DD-HH_MM_SS`` folder here; ``--storage mcap|sqlite3``.
 """
 
 from __future__ import annotations
@@ -91,6 +96,9 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
     result = LoopResult()
     try:
         sims, policies = [], []
+        # extra nodes (a recorder) first, so they hear the very first messages
+        if extra_nodes is not None:
+            nodes += list(extra_nodes(context, namespaces))
         for ns in namespaces:
             # the controller first, so the first state finds it listening
             pol = PolicyNode(namespace=ns, context=context, parameter_overrides=[
@@ -121,8 +129,6 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         for i, ns in enumerate(namespaces):
             topic = f"/{ns}/episodes" if ns else "/episodes"
             listener.create_subscription(EpisodeSummary, topic, make_cb(i), STREAM_QOS)
-        if extra_nodes is not None:
-            nodes += list(extra_nodes(context, namespaces))
         for node in nodes:
             executor.add_node(node)
         expected = episodes * arms
@@ -134,6 +140,11 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
                 raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
                                    f"after {timeout:.1f} s")
         result.wall_s = time.perf_counter() - t0
+        # nodes that must see the whole run (a recorder) get its tail before teardown
+        drain = [nd for nd in nodes if hasattr(nd, "caught_up")]
+        drain_end = time.monotonic() + 5.0
+        while drain and not all(nd.caught_up(expected) for nd in drain) and time.monotonic() < drain_end:
+            executor.spin_once(timeout_sec=0.01)
         result.steps = sum(s.counters["steps"] for s in sims)
         result.latency = [p.latency_summary() for p in policies]
         return result
@@ -171,7 +182,29 @@ def build_parser(parser: Optional[argparse.ArgumentParser] = None) -> argparse.A
     p.add_argument("--arms", type=int, default=1, help="arms, each in its own namespace")
     p.add_argument("--params-file", default="", help="actuator YAML (default: packaged)")
     p.add_argument("--quiet", action="store_true", help="summary only")
+    p.add_argument("--record", nargs="?", const="", default=None, metavar="DIR",
+                   help="record the run into a rosbag2 bag DIR (default: a new "
+                        "rosbag2_YYYY_MM_DD-HH_MM_SS folder here)")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
+                   help="bag storage with --record (default mcap)")
     return p
+
+
+def record_nodes(output: str = "", storage: str = "mcap", max_episodes: int = 0):
+    """``extra_nodes`` for :func:`run_loop`: one record_node for every arm's topics.
+    Returns (factory, holder); holder["node"] is the RecordNode once made."""
+    holder = {}
+
+    def factory(context, namespaces):
+        from era_sim.record_node import DEFAULT_TOPICS, RecordNode
+
+        topics = [f"/{ns}/{t}" if ns else f"/{t}" for ns in namespaces for t in DEFAULT_TOPICS]
+        node = RecordNode(context=context, parameter_overrides=[
+            _param("output", output), _param("storage", storage), _param("topics", topics),
+            _param("max_episodes", max_episodes)])
+        holder["node"] = node
+        return [node]
+    return factory, holder
 
 
 def add_parser(subparsers) -> None:
@@ -196,11 +229,22 @@ def run_command(args) -> int:
             rec = dict(rec, arms=args.arms)
             print(format_episode(rec), flush=True)
 
+    extra, holder = None, {}
+    record = getattr(args, "record", None)
+    if record is not None:
+        from era_sim.bag import BagError, new_bag_path
+
+        try:
+            bag_path = new_bag_path(record)  # refuse an existing bag before running
+        except BagError as exc:
+            print(f"closed_loop: {exc}", file=sys.stderr)
+            return 2
+        extra, holder = record_nodes(str(bag_path), getattr(args, "storage", "mcap"))
     try:
         res = run_loop(n=args.n, policy=args.policy, episodes=args.episodes, seed=args.seed,
                        starts=args.starts, mode=args.mode, arms=args.arms, checkpoint=args.checkpoint,
                        k=args.k, control_rate=args.control_rate, params_file=args.params_file,
-                       on_episode=show)
+                       on_episode=show, extra_nodes=extra)
     except (ValueError, OSError) as exc:
         print(f"closed_loop: {exc}", file=sys.stderr)
         return 2
@@ -212,6 +256,11 @@ def run_command(args) -> int:
           f"mean steps {s['mean_steps']:.1f}  policy {', '.join(policy_names)}")
     print(f"         {s['steps']} control steps in {s['wall_s']:.2f} s ({s['steps_per_s']:.0f} steps/s); "
           f"decision latency p50 {lat['p50_us']} us, p99 {lat['p99_us']} us, max {lat['max_us']} us")
+    rec = holder.get("node")
+    if rec is not None:
+        w = rec.writer
+        print(f"recorded: {w.message_count} messages ({w.counters_total_bytes()} B) in {rec.path} "
+              f"({w.storage}, {len(w.files)} file(s)); read it with `era bag episodes {rec.path}`")
     return 0
 
 
