@@ -166,8 +166,10 @@ for _era_pkg in era_sim era_controller; do
 done
 export PATH
 unset _era_pkg
-# DDS discovery stays on this machine unless the user chose otherwise.
+# DDS discovery stays on this machine unless the user chose otherwise, and
+# Fast DDS binds its sockets to loopback (config/fastdds_loopback.xml).
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+export FASTDDS_DEFAULT_PROFILES_FILE="${FASTDDS_DEFAULT_PROFILES_FILE-$ERA_ROOT/config/fastdds_loopback.xml}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 EOF
   if [ ! -f "$ROOT/env.sh" ] || ! cmp -s "$tmp" "$ROOT/env.sh"; then

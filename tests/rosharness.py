@@ -45,6 +45,9 @@ def configure_ros_environment() -> int:
     """Loopback-only discovery and a private domain; call before rclpy.init."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_STATIC_PEERS", None)
+    # Fast DDS sockets on loopback only (shared memory + UDP on 127.0.0.1)
+    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "fastdds_loopback.xml")
     os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     domain = claim_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
