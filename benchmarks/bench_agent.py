@@ -1,0 +1,86 @@
+"""Wolpertinger agent benchmarks (CPU, one torch thread).
+
+Prints decision latency p50/p99 of a single observation (the noise-free numpy
+policy a checkpoint runs, and the torch agent's ``act``) at n=5 and n=10 for
+k = 1, 10% and 100% of 2^n, then training throughput: env steps/s and
+gradient updates/s of a short :func:`era_controller.learning.train.train` run.
+
+    python benchmarks/bench_agent.py [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+for sub in ("era_sim", "era_controller"):
+    p = os.path.join(HERE, "..", "src", sub)
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+from era_controller.learning.agent import WolpertingerAgent, WolpertingerConfig  # noqa: E402
+from era_controller.learning.train import train  # noqa: E402
+from era_sim.model import report_test_starts  # noqa: E402
+
+
+def _obs(agent, count=64):
+    p = agent.params
+    th, om, g = report_test_starts(count, 0, p)
+    x = -np.asarray(p.r)[None, :] * th[:, None]
+    return np.concatenate([np.zeros((count, p.n)), x, th[:, None], om[:, None], g[:, None]], axis=1)
+
+
+def latency(n, k, reps):
+    cfg = WolpertingerConfig(n=n, k=k)
+    agent = WolpertingerAgent(cfg)
+    pol = agent.greedy_policy()
+    obs = _obs(agent)
+    out = {}
+    for label, fn in (("numpy policy", lambda o: pol.act(o)),
+                      ("torch agent", lambda o: agent.act(o[None, :])[0][0])):
+        for i in range(20):
+            fn(obs[i % len(obs)])
+        ts = np.empty(reps)
+        for i in range(reps):
+            o = obs[i % len(obs)]
+            t = time.perf_counter()
+            fn(o)
+            ts[i] = time.perf_counter() - t
+        out[label] = (np.percentile(ts, 50) * 1e6, np.percentile(ts, 99) * 1e6)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    reps = 300 if args.quick else 2000
+    print("decision latency, one observation, default 256-256 actor and critic (microseconds)")
+    print(f"{'n':>3} {'k':>5} {'policy':<13} {'p50_us':>9} {'p99_us':>9}")
+    for n in (5, 10):
+        A = 1 << n
+        for k in sorted({1, max(1, round(0.1 * A)), A}):
+            for label, (p50, p99) in latency(n, k, reps).items():
+                print(f"{n:>3} {k:>5} {label:<13} {p50:>9.1f} {p99:>9.1f}")
+    print()
+    episodes = 30 if args.quick else 120
+    print(f"training throughput ({episodes} episodes, n=5, k=3, default config except as noted)")
+    print(f"{'config':<34} {'env_steps/s':>12} {'updates/s':>10}")
+    for label, kw in (("num_envs=1 updates/step=1 (report)", dict(num_envs=1, updates_per_step=1.0)),
+                      ("default", dict())):
+        cfg = WolpertingerConfig(n=5, k=3, episodes=episodes, warmup_steps=500, eval_every=0, **kw)
+        with tempfile.TemporaryDirectory() as d:
+            s = train(cfg, d, progress=False)
+        print(f"{label:<34} {s['env_steps_per_s']:>12.0f} {s['updates_per_s']:>10.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

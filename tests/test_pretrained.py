@@ -1,0 +1,32 @@
+"""Shipped checkpoints reproduce, exactly, the score their metadata records."""
+from __future__ import annotations
+
+import pytest
+
+from era_controller.evaluate import evaluate_policy
+from era_controller.learning.checkpoint import (load_checkpoint_policy, pretrained_path,
+                                                read_checkpoint, shipped_pretrained)
+
+
+def test_pretrained_spec_resolver():
+    from era_controller.learning.checkpoint import resolve_spec
+    pol = resolve_spec("pretrained", n=3)
+    assert pol.n == 3 and pol.name == "pretrained"
+    assert resolve_spec("greedy", n=3) is None
+
+
+def test_some_checkpoints_are_shipped():
+    assert {3, 5} <= set(shipped_pretrained())
+
+
+@pytest.mark.parametrize("n", [3, 5])
+def test_pretrained_reproduces_recorded_score(n):
+    path = pretrained_path(n)
+    meta, _ = read_checkpoint(path)
+    ev = meta["evaluation"]
+    assert ev["episodes"] == 100 and ev["seed"] == 0 and ev["k"] == meta["k"]
+    pol = load_checkpoint_policy(path, n=n)
+    r = evaluate_policy(pol, episodes=ev["episodes"], seed=ev["seed"])
+    assert r.mean_return == ev["mean_return"]
+    assert r.success_rate == ev["success_rate"]
+    assert r.success_rate >= 0.95   # what the shipped ones reach (see the report)
