@@ -24,6 +24,7 @@ setup(
         "console_scripts": [
             "era = era_controller.cli:main",
             "policy_node = era_controller.policy_node:main",
+            "trainer_node = era_controller.trainer_node:main",
             "closed_loop = era_controller.loop:main",
         ],
     },

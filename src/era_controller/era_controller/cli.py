@@ -18,28 +18,36 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import List, Optional
+from typing import Dict, List, Optional
 
-SUBCOMMAND_MODULES: List[str] = [
-    "era_controller.evaluate",   # era eval
-    "era_controller.fig3",       # era fig3
-    "era_controller.loop",       # era run (the closed loop in one process)
-    "era_controller.param_client",  # era param set/get
-    "era_controller.bag_cli",    # era bag info/episodes/reindex
-]
+#: subcommand -> module defining it (imported only when that command runs,
+#: so `era eval` does not pay for importing torch or rclpy)
+SUBCOMMANDS: Dict[str, str] = {
+    "eval": "era_controller.evaluate",
+    "fig3": "era_controller.fig3",
+    "train": "era_controller.learning.train",
+    "train-bags": "era_controller.learning.online",
+    "run": "era_controller.loop",            # the closed loop in one process
+    "param": "era_controller.param_client",  # era param set/get
+    "bag": "era_controller.bag_cli",         # era bag info/episodes/reindex
+    "peers": "era_controller.peers.cli",     # era peers train/table/bench (DQN, PPO, BDQ)
+}
+SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: Optional[str] = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="era", description="Energy-Recycling Actuator tools")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for mod in SUBCOMMAND_MODULES:
+    modules = [SUBCOMMANDS[only]] if only in SUBCOMMANDS else SUBCOMMAND_MODULES
+    for mod in modules:
         importlib.import_module(mod).add_parser(sub)
     return parser
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -73,4 +73,20 @@ def load_policy(spec: str, n: int = 5, params_file=None, **kw) -> Policy:
         pol = fn(spec, n=n, params_file=params_file, **kw)
         if pol is not None:
             return pol
-    raise ValueError(f"unknown policy spec {spec!r}; known specs: {', '.join(known_specs())}")
+    raise ValueError(f"unknown policy spec {spec!r}; known specs: {', '.join(known_specs())}, "
+                     f"pretrained, a checkpoint path, or peer:[<method>:]<path>")
+
+
+def _checkpoint_resolver(spec, n=5, params_file=None, **kw):
+    """``pretrained``, ``pretrained:<n>``, a Wolpertinger checkpoint path, or a
+    peer baseline ``peer:[<method>:]<path>`` (loading imports no torch)."""
+    if spec.strip().lower().startswith("peer:"):
+        from ..peers.common import resolve_peer_spec
+
+        return resolve_peer_spec(spec, n=n, params_file=params_file)
+    from ..learning.checkpoint import resolve_spec
+
+    return resolve_spec(spec, n=n, params_file=params_file, **kw)
+
+
+register_spec_resolver(_checkpoint_resolver)
