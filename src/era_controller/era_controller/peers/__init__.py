@@ -1,0 +1,40 @@
+"""Peer RL baselines for the ERA (DQN, PPO with a MultiBinary policy, BDQ).
+
+Importing this package registers the ``peer:<path>`` / ``peer:<method>:<path>``
+policy specs (see :mod:`.common`).  Training entry points (torch) live in
+:mod:`.value` (``train_dqn``, ``train_bdq``) and :mod:`.ppo` (``train_ppo``);
+the ``era peers`` command in :mod:`.cli`.
+"""
+from __future__ import annotations
+
+from ..policies import register_spec_resolver
+from .common import (CheckpointError, PeerPolicy, bits_of, compose_action, load_peer_policy,
+                     read_peer, resolve_peer_spec, save_peer)
+
+__all__ = ["PeerPolicy", "load_peer_policy", "read_peer", "save_peer", "resolve_peer_spec",
+           "compose_action", "bits_of", "CheckpointError", "train"]
+
+_REGISTERED = False
+
+
+def _register() -> None:
+    global _REGISTERED
+    if not _REGISTERED:
+        register_spec_resolver(resolve_peer_spec)
+        _REGISTERED = True
+
+
+_register()
+
+
+def train(cfg, out_dir: str, log=print) -> dict:
+    """Dispatch on ``cfg.method`` to the method's training entry point."""
+    if cfg.method == "ppo":
+        from .ppo import train_ppo
+        return train_ppo(cfg, out_dir, log)
+    from .value import train_bdq, train_dqn
+    if cfg.method == "dqn":
+        return train_dqn(cfg, out_dir, log)
+    if cfg.method == "bdq":
+        return train_bdq(cfg, out_dir, log)
+    raise ValueError(f"unknown method {cfg.method!r} (dqn, ppo, bdq)")

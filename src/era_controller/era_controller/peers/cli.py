@@ -1,0 +1,152 @@
+"""``era peers``: train and compare the peer RL baselines.
+
+    era peers train --method dqn|ppo|bdq --n N --steps S --seed 0 --out DIR [--set key=value ...]
+    era peers table DIR [DIR ...] [--baselines greedy pd pretrained] [--json]
+    era peers bench --n 5 --num-envs 64
+
+``train`` writes DIR/{config.json, evals.csv, best.*, last.*, summary.json}.
+``table`` loads DIR/best of every run, evaluates it on the report protocol
+(100 starts ``report_test_starts(100, 0)``, clutches zero) and measures the
+single-observation ``act()`` latency (median of 300 calls) *now*; the
+training env-steps and wall time are the ones the train command measured
+(summary.json).  ``test_avg`` is the best checkpoint, chosen by the same
+protocol during training (so it is selected on these starts: optimistic);
+``last_avg`` is the final weights on the same starts.  ``--baselines`` adds rows for other policy specs, evaluated
+and timed the same way.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import glob
+import json
+import os
+import sys
+
+__all__ = ["add_parser", "main"]
+
+
+def _coerce(field, value: str):
+    t = field.type if not isinstance(field.type, str) else field.type
+    default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
+    if isinstance(default, bool):
+        return value.lower() in ("1", "true", "yes", "on")
+    if isinstance(default, int):
+        return int(float(value))
+    if isinstance(default, float):
+        return float(value)
+    if isinstance(default, list):
+        return [int(v) for v in value.split(",") if v]
+    return value
+
+
+def _train(args) -> int:
+    from . import train
+    from .runner import PeerConfig
+    cfg = PeerConfig(method=args.method, n=args.n, steps=args.steps, seed=args.seed)
+    fields = {f.name: f for f in dataclasses.fields(PeerConfig)}
+    for kv in args.set or []:
+        if "=" not in kv:
+            raise ValueError(f"--set expects key=value, got {kv!r}")
+        k, v = kv.split("=", 1)
+        k = k.replace("-", "_")
+        if k not in fields or k in ("method", "n", "steps", "seed"):
+            raise ValueError(f"--set: unknown or reserved key {k!r}")
+        setattr(cfg, k, _coerce(fields[k], v))
+    s = train(cfg, args.out)
+    print(json.dumps({k: s[k] for k in ("method", "n", "seed", "env_steps", "budget_steps", "hit_wall_limit",
+                                        "updates", "wall_s", "best_mean_return", "best_env_steps")}))
+    return 0
+
+
+def _row_for_policy(pol, label, n, steps=None, wall=None, ckpt=""):
+    from .common import evaluate_numpy_policy, latency_p50
+    ev = evaluate_numpy_policy(pol, 100, 0)
+    lat = latency_p50(pol)
+    return {"method": label, "n": n, "mean_return": ev["mean_return"], "stderr": ev["stderr"],
+            "success_rate": ev["success_rate"], "train_env_steps": steps, "train_wall_s": wall,
+            "latency_p50_us": lat * 1e6, "outcomes": ev["outcomes"], "checkpoint": ckpt}
+
+
+def _table(args) -> int:
+    from .common import evaluate_numpy_policy, load_peer_policy
+    from ..policies import load_policy
+    runs = []
+    for d in args.runs:
+        if os.path.isfile(os.path.join(d, "summary.json")):
+            runs.append(d)
+        else:
+            runs.extend(sorted(os.path.dirname(p) for p in glob.glob(os.path.join(d, "**", "summary.json"),
+                                                                      recursive=True)))
+    rows = []
+    for d in runs:
+        with open(os.path.join(d, "summary.json"), encoding="utf-8") as fh:
+            s = json.load(fh)
+        pol = load_peer_policy(os.path.join(d, "best"))
+        row = _row_for_policy(pol, s["method"], pol.n, s["env_steps"], s["wall_s"], os.path.join(d, "best"))
+        if os.path.isfile(os.path.join(d, "last.json")):
+            row["last_mean_return"] = evaluate_numpy_policy(load_peer_policy(os.path.join(d, "last")),
+                                                            100, 0)["mean_return"]
+        rows.append(row)
+    ns = sorted({r["n"] for r in rows}) or [int(v) for v in (args.n or [5])]
+    for spec in args.baselines or []:
+        for n in ns:
+            try:
+                pol = load_policy(spec, n=n)
+            except ValueError as exc:
+                print(f"# baseline {spec} n={n}: {exc}", file=sys.stderr)
+                continue
+            rows.append(_row_for_policy(pol, spec, n))
+    rows.sort(key=lambda r: (r["n"], r["method"]))
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"{'method':<11} {'n':>3} {'test_avg':>9} {'stderr':>7} {'success':>8} {'env_steps':>10} "
+          f"{'wall_s':>7} {'lat_p50_us':>10} {'last_avg':>9}  outcomes")
+    for r in rows:
+        st = f"{r['train_env_steps']:>10d}" if r["train_env_steps"] is not None else f"{'-':>10}"
+        wl = f"{r['train_wall_s']:>7.0f}" if r["train_wall_s"] is not None else f"{'-':>7}"
+        oc = " ".join(f"{k}={v}" for k, v in r["outcomes"].items())
+        la = f"{r['last_mean_return']:>9.2f}" if r.get("last_mean_return") is not None else f"{'-':>9}"
+        print(f"{r['method']:<11} {r['n']:>3} {r['mean_return']:>9.2f} {r['stderr']:>7.2f} "
+              f"{r['success_rate']:>8.2f} {st} {wl} {r['latency_p50_us']:>10.1f} {la}  {oc}")
+    return 0
+
+
+def _bench(args) -> int:
+    from .common import bench_envs
+    for n in args.n:
+        print(json.dumps(bench_envs(n=n, num_envs=args.num_envs, steps=args.steps)))
+    return 0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    ap = subparsers.add_parser("peers", help="peer RL baselines (DQN, PPO, BDQ): train / table / bench",
+                               description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="peers_command", metavar="SUBCOMMAND")
+    sub.required = True
+    t = sub.add_parser("train", help="train one peer method")
+    t.add_argument("--method", required=True, choices=["dqn", "ppo", "bdq"])
+    t.add_argument("--n", type=int, default=5)
+    t.add_argument("--steps", type=int, default=300_000, help="environment control steps")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True)
+    t.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override PeerConfig fields")
+    t.set_defaults(func=_train)
+    tb = sub.add_parser("table", help="evaluate trained runs (and baselines) into one table")
+    tb.add_argument("runs", nargs="*", help="run directories (or roots searched for summary.json)")
+    tb.add_argument("--baselines", nargs="*", default=[], help="extra policy specs (greedy pd pretrained ...)")
+    tb.add_argument("--n", nargs="*", type=int, help="spring counts for baselines when no runs are given")
+    tb.add_argument("--json", action="store_true")
+    tb.set_defaults(func=_table)
+    b = sub.add_parser("bench", help="env-steps/s: batched ERAModel arms vs ERAVectorEnv")
+    b.add_argument("--n", nargs="+", type=int, default=[3, 5, 8, 10])
+    b.add_argument("--num-envs", type=int, default=64)
+    b.add_argument("--steps", type=int, default=300)
+    b.set_defaults(func=_bench)
+    return ap
+
+
+def main(argv=None) -> int:
+    from ..cli import main as cli_main
+    return cli_main(["peers"] + list(sys.argv[1:] if argv is None else argv))

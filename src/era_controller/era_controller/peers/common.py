@@ -1,0 +1,443 @@
+"""Shared pieces of the peer baselines: batched arms, evaluation, checkpoints, policy.
+
+Batched arms
+------------
+:class:`BatchedArms` steps ``B`` arms together through :meth:`ERAModel.step`
+(one numpy call per control step for all arms) and restarts each finished
+arm from a fresh :func:`era_sim.model.training_start` (one generator seeded
+from the run seed).  A step returns the *terminal* observation of finished
+arms (so TD targets / GAE can bootstrap truncated episodes from it) and the
+fresh start separately.  ``terminated`` = GOAL / ANGLE / SPRING end (no
+bootstrap); ``truncated`` = the 100-step limit (bootstrap).  It was measured
+against :class:`era_sim.env.ERAVectorEnv` (see :func:`bench_envs`).
+
+Checkpoints
+-----------
+A checkpoint is a prefix ``P`` with ``P.safetensors`` (float32 tensors) and
+``P.json`` (metadata).  ``format = "era-peer"``, ``format_version = 1``,
+``method`` in ``dqn | bdq | ppo``, ``n``, ``sizes`` (method-specific layer
+sizes from which the exact tensor names and shapes are derived),
+``obs_offset``/``obs_scale`` (``(obs - offset) / scale``), ``actuator``
+(n + k/b/r fingerprint, as the Wolpertinger checkpoints), ``training_config``,
+``versions``, ``evaluation`` and ``tensors_sha256``.  The loader goes through
+``json.load`` and ``safetensors.safe_open`` only (never unpickles), refuses
+pickle suffixes, missing/extra tensors, wrong shapes/dtypes, non-finite
+values, a sha256 mismatch, another method or another actuator (n or
+fingerprint).  Errors are :class:`CheckpointError` (a ``ValueError``).
+
+Policy
+------
+:class:`PeerPolicy` runs the loaded weights in numpy float64 (no torch at
+act time): DQN ``argmax_a Q``, BDQ per-branch argmax composed as
+``sum_i bit_i << i``, PPO the mode of the factorised Bernoulli (bit i = 1 iff
+logit_i > 0).  Specs: ``peer:<prefix-or-run-dir>`` or ``peer:<method>:<prefix-or-run-dir>`` (no ``.json``/
+``.safetensors`` suffix: the Wolpertinger resolver, registered first, claims those) through
+:func:`era_controller.policies.register_spec_resolver` (registered when
+``era_controller.peers`` is imported; ``era peers ...`` and the tests do that).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from era_sim.model import ERAModel, Outcome, training_start
+from era_sim.params import load_params
+
+from ..learning.checkpoint import (CheckpointError, _atomic_write, _read_meta, _sha256_file,
+                                   actuator_fingerprint, versions)
+from ..policies.base import Policy
+
+__all__ = ["BatchedArms", "bench_envs", "evaluate_numpy_policy", "save_peer", "read_peer",
+           "load_peer_policy", "PeerPolicy", "expected_shapes", "compose_action", "bits_of",
+           "FORMAT", "METHODS", "resolve_peer_spec", "observation_scaling_np", "latency_p50"]
+
+FORMAT = "era-peer"
+FORMAT_VERSION = 1
+METHODS = ("dqn", "bdq", "ppo")
+_PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".npz", ".npy")
+OMEGA_SCALE = 5.0
+
+
+def observation_scaling_np(params) -> Tuple[np.ndarray, np.ndarray]:
+    """Same fixed scaling as ``learning.agent.observation_scaling`` (without importing torch)."""
+    p = params
+    n = p.n
+    xc, xs = 0.5 * (p.x_min + p.x_max), 0.5 * (p.x_max - p.x_min)
+    ac, as_ = 0.5 * (p.angle_min + p.angle_max), 0.5 * (p.angle_max - p.angle_min)
+    offset = np.concatenate([np.full(n, 0.5), np.full(n, xc), [ac, 0.0, ac]])
+    scale = np.concatenate([np.full(n, 0.5), np.full(n, xs), [as_, OMEGA_SCALE, as_]])
+    return offset.astype(np.float64), scale.astype(np.float64)
+
+
+def compose_action(bits: np.ndarray) -> np.ndarray:
+    """(B, n) 0/1 bits -> (B,) action numbers ``sum_i bit_i << i``."""
+    bits = np.asarray(bits).astype(np.int64)
+    return (bits << np.arange(bits.shape[-1], dtype=np.int64)).sum(axis=-1)
+
+
+def bits_of(action: np.ndarray, n: int) -> np.ndarray:
+    """(B,) action numbers -> (B, n) 0/1 int64 bits (bit i = (a >> i) & 1)."""
+    a = np.asarray(action, dtype=np.int64)
+    return (a[..., None] >> np.arange(n, dtype=np.int64)) & 1
+
+
+# ----------------------------------------------------------------------
+class BatchedArms:
+    """``B`` training arms stepped together through :meth:`ERAModel.step`."""
+
+    def __init__(self, params, num_envs: int, seed: int, max_episode_steps: Optional[int] = None):
+        self.params = params
+        self.model = ERAModel(params)
+        self.n = params.n
+        self.B = int(num_envs)
+        self.T = int(max_episode_steps or params.max_episode_steps)
+        self.rng = np.random.default_rng(seed)
+        s = training_start(self.rng, params, size=self.B)
+        self.clutch = compose_action(s.clutches)
+        self.x = s.spring_displacement.copy()
+        self.th, self.om, self.goal = s.angle.copy(), s.velocity.copy(), s.goal.copy()
+        self.steps = np.zeros(self.B, np.int64)
+        self.ep_ret = np.zeros(self.B)
+        self.finished_returns: List[float] = []
+        self.finished_success: List[bool] = []
+
+    def obs(self) -> np.ndarray:
+        m = self.model
+        return m.observation(m.action_bits[self.clutch], self.x, self.th, self.om, self.goal)
+
+    def step(self, action: np.ndarray):
+        """Returns ``(next_obs_terminal, reward, terminated, truncated, obs_after_reset)``."""
+        a = np.asarray(action, dtype=np.int64)
+        res = self.model.step(self.x, self.th, self.om, self.goal, a)
+        self.x, self.th, self.om, self.clutch = res.x, res.theta, res.omega, a
+        self.steps += 1
+        term = res.outcome != Outcome.RUNNING
+        trunc = ~term & (self.steps >= self.T)
+        nxt = self.obs()
+        self.ep_ret += res.reward
+        done = term | trunc
+        if done.any():
+            idx = np.flatnonzero(done)
+            self.finished_returns.extend(self.ep_ret[idx].tolist())
+            self.finished_success.extend((res.outcome[idx] == Outcome.GOAL_REACHED).tolist())
+            s = training_start(self.rng, self.params, size=idx.size)
+            self.clutch[idx] = compose_action(s.clutches)
+            self.x[idx] = s.spring_displacement
+            self.th[idx], self.om[idx], self.goal[idx] = s.angle, s.velocity, s.goal
+            self.steps[idx] = 0
+            self.ep_ret[idx] = 0.0
+        return nxt, res.reward.copy(), term, trunc, self.obs()
+
+
+def bench_envs(n: int = 5, num_envs: int = 64, steps: int = 300, seed: int = 0) -> dict:
+    """Env-steps per second of :class:`BatchedArms` vs :class:`ERAVectorEnv` (random actions)."""
+    from era_sim.env import ERAVectorEnv
+    p = load_params(n)
+    rng = np.random.default_rng(seed)
+    acts = rng.integers(0, 1 << n, size=(steps, num_envs))
+    arms = BatchedArms(p, num_envs, seed)
+    t = time.perf_counter()
+    for a in acts:
+        arms.step(a)
+    t_arms = time.perf_counter() - t
+    env = ERAVectorEnv(num_envs=num_envs, n=n)
+    env.reset(seed=seed)
+    t = time.perf_counter()
+    for a in acts:
+        env.step(a)
+    t_vec = time.perf_counter() - t
+    tot = steps * num_envs
+    return {"n": n, "num_envs": num_envs, "batched_model_steps_per_s": tot / t_arms,
+            "era_vector_env_steps_per_s": tot / t_vec}
+
+
+# ----------------------------------------------------------------------
+# numpy networks (what a loaded checkpoint runs)
+# ----------------------------------------------------------------------
+def _mlp_np(x, layers):
+    for j, (W, b) in enumerate(layers):
+        x = x @ W.T + b
+        if j < len(layers) - 1:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+def _layer_names(prefix: str, sizes: List[int]) -> Dict[str, Tuple[int, ...]]:
+    out = {}
+    for i in range(len(sizes) - 1):
+        out[f"{prefix}.layers.{i}.weight"] = (sizes[i + 1], sizes[i])
+        out[f"{prefix}.layers.{i}.bias"] = (sizes[i + 1],)
+    return out
+
+
+def expected_shapes(method: str, n: int, sizes: dict) -> Dict[str, Tuple[int, ...]]:
+    """Exact tensor names/shapes a checkpoint of ``method`` must hold."""
+    obs = 2 * n + 3
+    if method == "dqn":
+        q = sizes["q"]
+        if q[0] != obs or q[-1] != (1 << n):
+            raise CheckpointError(f"metadata: dqn sizes.q {q} must start with {obs} and end with 2^n={1 << n}")
+        return _layer_names("q", q)
+    if method == "bdq":
+        t, v, hb = sizes["torso"], sizes["value"], sizes["branch_hidden"]
+        if t[0] != obs:
+            raise CheckpointError(f"metadata: bdq sizes.torso {t} must start with {obs}")
+        if v[0] != t[-1] or v[-1] != 1:
+            raise CheckpointError(f"metadata: bdq sizes.value {v} must go from {t[-1]} to 1")
+        out = _layer_names("torso", t)
+        out.update(_layer_names("value", v))
+        out.update({"branch.hidden.weight": (n, hb, t[-1]), "branch.hidden.bias": (n, hb),
+                    "branch.out.weight": (n, 2, hb), "branch.out.bias": (n, 2)})
+        return out
+    if method == "ppo":
+        a, c = sizes["actor"], sizes["critic"]
+        if a[0] != obs or a[-1] != n:
+            raise CheckpointError(f"metadata: ppo sizes.actor {a} must start with {obs} and end with n={n}")
+        if c[0] != obs or c[-1] != 1:
+            raise CheckpointError(f"metadata: ppo sizes.critic {c} must start with {obs} and end with 1")
+        out = _layer_names("actor", a)
+        out.update(_layer_names("critic", c))
+        return out
+    raise CheckpointError(f"metadata: method must be one of {list(METHODS)}, got {method!r}")
+
+
+class PeerPolicy(Policy):
+    """Greedy policy of a peer checkpoint, numpy float64."""
+
+    def __init__(self, params, method: str, sizes: dict, tensors: Dict[str, np.ndarray],
+                 obs_offset, obs_scale, name: Optional[str] = None):
+        super().__init__(params=params)
+        self.method = method
+        self.name = name or f"peer-{method}"
+        self.sizes = sizes
+        self.obs_offset = np.asarray(obs_offset, dtype=np.float64)
+        self.obs_scale = np.asarray(obs_scale, dtype=np.float64)
+        T = {k: np.asarray(v, dtype=np.float64) for k, v in tensors.items()}
+
+        def layers(prefix, sz):
+            return [(T[f"{prefix}.layers.{i}.weight"], T[f"{prefix}.layers.{i}.bias"])
+                    for i in range(len(sz) - 1)]
+        if method == "dqn":
+            self._q = layers("q", sizes["q"])
+        elif method == "bdq":
+            self._torso = layers("torso", sizes["torso"])
+            self._value = layers("value", sizes["value"])
+            self._bh_w, self._bh_b = T["branch.hidden.weight"], T["branch.hidden.bias"]
+            self._bo_w, self._bo_b = T["branch.out.weight"], T["branch.out.bias"]
+        elif method == "ppo":
+            self._actor = layers("actor", sizes["actor"])
+        else:
+            raise CheckpointError(f"unknown method {method!r}")
+
+    def scores(self, obs: np.ndarray) -> np.ndarray:
+        """DQN: Q (B, 2^n); BDQ: per-branch Q (B, n, 2); PPO: logits (B, n)."""
+        z = (obs - self.obs_offset) / self.obs_scale
+        if self.method == "dqn":
+            return _mlp_np(z, self._q)
+        if self.method == "bdq":
+            h = np.maximum(_mlp_np(z, self._torso), 0.0)
+            v = _mlp_np(h, self._value)                                       # (B, 1)
+            nb, k, H = self._bh_w.shape
+            hb = np.maximum((h @ self._bh_w.reshape(nb * k, H).T).reshape(-1, nb, k) + self._bh_b, 0.0)
+            adv = np.matmul(hb.transpose(1, 0, 2), self._bo_w.transpose(0, 2, 1)).transpose(1, 0, 2) \
+                + self._bo_b                                                  # (B, n, 2)
+            return v[:, :, None] + adv - adv.mean(axis=2, keepdims=True)
+        return _mlp_np(z, self._actor)
+
+    def act_batch(self, obs) -> np.ndarray:
+        obs = self._check_batch(obs)
+        s = self.scores(obs)
+        if self.method == "dqn":
+            return np.argmax(s, axis=1).astype(np.int64)
+        if self.method == "bdq":
+            return compose_action(np.argmax(s, axis=2))
+        return compose_action(s > 0.0)
+
+
+# ----------------------------------------------------------------------
+# checkpoints
+# ----------------------------------------------------------------------
+def _resolve_prefix(path) -> str:
+    p = os.fspath(path)
+    low = p.lower()
+    if low.endswith(_PICKLE_SUFFIXES):
+        raise CheckpointError(f"{p!r} looks like a pickle/torch file; only safetensors peer "
+                              "checkpoints are loaded, pickles never are")
+    if os.path.isdir(p):
+        return os.path.join(p, "best")
+    for suf in (".safetensors", ".json"):
+        if low.endswith(suf):
+            return p[: -len(suf)]
+    return p
+
+
+def save_peer(prefix: str, method: str, params, sizes: dict, tensors: Dict[str, np.ndarray],
+              obs_offset, obs_scale, training_config: dict, evaluation: Optional[dict]) -> str:
+    from safetensors.numpy import save_file
+    exp = expected_shapes(method, params.n, sizes)
+    tens = {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)) for k, v in tensors.items()}
+    if set(tens) != set(exp) or any(tuple(tens[k].shape) != exp[k] for k in exp):
+        raise CheckpointError(f"save_peer: tensors do not match the declared sizes for {method}")
+    st = prefix + ".safetensors"
+    _atomic_write(st, lambda tmp: save_file(tens, tmp, metadata={"format": FORMAT}))
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "method": method, "n": int(params.n),
+            "sizes": sizes, "obs_offset": [float(v) for v in obs_offset],
+            "obs_scale": [float(v) for v in obs_scale],
+            "actuator": {"n": int(params.n), "fingerprint": actuator_fingerprint(params),
+                         "source": str(params.source)},
+            "training_config": training_config, "versions": versions(), "evaluation": evaluation,
+            "tensors_sha256": _sha256_file(st)}
+    text = json.dumps(meta, indent=2, allow_nan=False)
+
+    def wj(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text + "\n")
+    _atomic_write(prefix + ".json", wj)
+    return prefix
+
+
+def _posint_list(v, key) -> List[int]:
+    if not isinstance(v, list) or len(v) < 2 or any(isinstance(s, bool) or not isinstance(s, int) or s < 1
+                                                    for s in v):
+        raise CheckpointError(f"metadata: sizes.{key} must be a list of >= 2 positive integers, got {v!r}")
+    return v
+
+
+def _validate(meta: dict) -> dict:
+    req = ("format", "format_version", "method", "n", "sizes", "obs_offset", "obs_scale", "actuator",
+           "training_config", "versions", "evaluation", "tensors_sha256")
+    missing = [k for k in req if k not in meta]
+    if missing:
+        raise CheckpointError(f"metadata: missing key(s) {missing}")
+    if meta["format"] != FORMAT:
+        raise CheckpointError(f"metadata: format is {meta['format']!r}, expected {FORMAT!r}")
+    if meta["format_version"] != FORMAT_VERSION or isinstance(meta["format_version"], bool):
+        raise CheckpointError(f"metadata: format_version {meta['format_version']!r} is not supported")
+    n = meta["n"]
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 16:
+        raise CheckpointError(f"metadata: n must be an integer in [1, 16], got {n!r}")
+    if meta["method"] not in METHODS:
+        raise CheckpointError(f"metadata: method must be one of {list(METHODS)}, got {meta['method']!r}")
+    sz = meta["sizes"]
+    if not isinstance(sz, dict):
+        raise CheckpointError("metadata: 'sizes' must be an object")
+    keys = {"dqn": ("q",), "bdq": ("torso", "value"), "ppo": ("actor", "critic")}[meta["method"]]
+    for k in keys:
+        _posint_list(sz.get(k), k)
+    if meta["method"] == "bdq":
+        hb = sz.get("branch_hidden")
+        if isinstance(hb, bool) or not isinstance(hb, int) or hb < 1:
+            raise CheckpointError(f"metadata: sizes.branch_hidden must be a positive integer, got {hb!r}")
+    obs = 2 * n + 3
+    for k in ("obs_offset", "obs_scale"):
+        v = meta[k]
+        if not isinstance(v, list) or len(v) != obs or any(
+                isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) for s in v):
+            raise CheckpointError(f"metadata: {k!r} must be a list of {obs} finite numbers")
+    if any(s <= 0 for s in meta["obs_scale"]):
+        raise CheckpointError("metadata: obs_scale entries must be positive")
+    act = meta["actuator"]
+    if not isinstance(act, dict) or act.get("n") != n or not isinstance(act.get("fingerprint"), str):
+        raise CheckpointError(f"metadata: 'actuator' must be an object with n={n} and a fingerprint")
+    if not isinstance(meta["tensors_sha256"], str):
+        raise CheckpointError("metadata: tensors_sha256 must be a string")
+    return meta
+
+
+def read_peer(path) -> Tuple[dict, Dict[str, np.ndarray]]:
+    """Validated ``(metadata, tensors)`` of a peer checkpoint; raises :class:`CheckpointError`."""
+    from safetensors import safe_open
+    prefix = _resolve_prefix(path)
+    meta = _validate(_read_meta(prefix + ".json"))
+    st = prefix + ".safetensors"
+    if not os.path.isfile(st):
+        raise CheckpointError(f"checkpoint weights {st!r} do not exist")
+    with open(st, "rb") as fh:
+        head = fh.read(16)
+    if len(head) < 9 or head[8:9] != b"{":
+        raise CheckpointError(f"{st!r} is not a valid safetensors file (no JSON header); not loaded")
+    exp = expected_shapes(meta["method"], meta["n"], meta["sizes"])
+    out = {}
+    try:
+        with safe_open(st, framework="numpy") as f:
+            names = set(f.keys())
+            if names != set(exp):
+                raise CheckpointError(f"{st!r}: tensors {sorted(names ^ set(exp))} missing or unexpected")
+            for k in sorted(exp):
+                arr = f.get_tensor(k)
+                if tuple(arr.shape) != exp[k]:
+                    raise CheckpointError(f"{st!r}: tensor {k} has shape {tuple(arr.shape)}, expected {exp[k]}")
+                if arr.dtype != np.float32:
+                    raise CheckpointError(f"{st!r}: tensor {k} has dtype {arr.dtype}, expected float32")
+                if not np.all(np.isfinite(arr)):
+                    raise CheckpointError(f"{st!r}: tensor {k} has non-finite values")
+                out[k] = np.array(arr)
+    except CheckpointError:
+        raise
+    except Exception as exc:
+        raise CheckpointError(f"{st!r} is not a valid safetensors file: {type(exc).__name__}: {exc}") from None
+    if _sha256_file(st) != meta["tensors_sha256"]:
+        raise CheckpointError(f"{st!r}: sha256 does not match the metadata tensors_sha256 (tampered, or "
+                              "weights and metadata from different checkpoints)")
+    return meta, out
+
+
+def load_peer_policy(path, n: Optional[int] = None, method: Optional[str] = None,
+                     params_file=None, name: Optional[str] = None) -> PeerPolicy:
+    """:class:`PeerPolicy` from a checkpoint; refuses another n, method or actuator."""
+    meta, tensors = read_peer(path)
+    cn = meta["n"]
+    if n is not None and int(n) != cn:
+        raise CheckpointError(f"checkpoint is for n={cn}, this actuator has n={int(n)}")
+    if method is not None and method != meta["method"]:
+        raise CheckpointError(f"checkpoint holds a {meta['method']!r} policy, {method!r} was asked for")
+    params = load_params(cn, params_file)
+    if actuator_fingerprint(params) != meta["actuator"]["fingerprint"]:
+        raise CheckpointError("checkpoint was trained on a different actuator (k/b/r fingerprint differs)")
+    return PeerPolicy(params, meta["method"], meta["sizes"], tensors, meta["obs_offset"],
+                      meta["obs_scale"], name=name or f"peer-{meta['method']}")
+
+
+def resolve_peer_spec(spec: str, n: int = 5, params_file=None, **kw):
+    """``peer:<path>`` / ``peer:<method>:<path>``; ``None`` for other specs."""
+    s = spec.strip()
+    if not s.lower().startswith("peer:"):
+        return None
+    rest = s[5:]
+    method = None
+    head = rest.split(":", 1)
+    if len(head) == 2 and head[0].lower() in METHODS:
+        method, rest = head[0].lower(), head[1]
+    return load_peer_policy(rest, n=n, method=method, params_file=params_file)
+
+
+# ----------------------------------------------------------------------
+def evaluate_numpy_policy(policy: Policy, episodes: int = 100, seed: int = 0) -> dict:
+    from ..evaluate import evaluate_policy
+    r = evaluate_policy(policy, episodes=episodes, seed=seed, params=policy.params)
+    return {"episodes": r.episodes, "seed": r.seed, "mean_return": r.mean_return, "stderr": r.stderr,
+            "success_rate": r.success_rate, "mean_steps": r.mean_steps, "outcomes": r.outcomes,
+            "protocol": "era_controller.evaluate.evaluate_policy (report_test_starts, clutches zero)"}
+
+
+def latency_p50(policy: Policy, reps: int = 300, seed: int = 0) -> float:
+    """Median seconds of one single-observation ``act()`` over report-start observations."""
+    from era_sim.model import report_test_starts
+    p = policy.params
+    th, om, g = report_test_starts(100, seed, p)
+    m = ERAModel(p)
+    obs = m.observation(np.zeros((100, p.n)), -np.asarray(p.r)[None, :] * th[:, None], th, om, g)
+    for i in range(20):
+        policy.act(obs[i % 100])
+    ts = []
+    for i in range(reps):
+        o = obs[i % 100]
+        t = time.perf_counter()
+        policy.act(o)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))

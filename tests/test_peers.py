@@ -1,0 +1,194 @@
+"""Peer RL baselines (era_controller.peers): smoke training, checkpoints, hand checks."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("safetensors")
+
+from era_controller.peers import CheckpointError, compose_action, bits_of, load_peer_policy  # noqa: E402
+from era_controller.peers.common import PeerPolicy, observation_scaling_np  # noqa: E402
+from era_controller.peers.runner import PeerConfig  # noqa: E402
+from era_controller.policies import load_policy  # noqa: E402
+from era_sim.params import load_params  # noqa: E402
+
+N = 3
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One tiny training run per method (a few thousand env steps each)."""
+    from era_controller.peers import train
+    root = tmp_path_factory.mktemp("peers")
+    out = {}
+    for method in ("dqn", "bdq", "ppo"):
+        cfg = PeerConfig(method=method, n=N, steps=4096, seed=0, num_envs=16, hidden=[32, 32],
+                         learning_starts=512, buffer_size=10_000, batch_size=64, branch_hidden=16,
+                         value_hidden=16, rollout=64, minibatch=256, epochs=2, eval_every=2048,
+                         eval_episodes=20, max_wall_s=20.0)
+        d = str(root / method)
+        summary = train(cfg, d, log=lambda *a: None)
+        out[method] = (d, summary)
+    return out
+
+
+@pytest.mark.parametrize("method", ["dqn", "bdq", "ppo"])
+def test_smoke_checkpoint_loads_and_acts(trained, method):
+    d, summary = trained[method]
+    assert summary["env_steps"] >= 4096 and summary["wall_s"] < 20.0
+    for name in ("best", "last"):
+        assert os.path.isfile(os.path.join(d, name + ".safetensors"))
+        assert os.path.isfile(os.path.join(d, name + ".json"))
+    pol = load_peer_policy(os.path.join(d, "best"), n=N)
+    assert pol.method == method and pol.n == N
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(50, 2 * N + 3))
+    a = pol.act_batch(obs)
+    assert a.shape == (50,) and a.dtype == np.int64 and np.all((a >= 0) & (a < 2 ** N))
+    assert 0 <= pol.act(obs[0]) < 2 ** N
+    # the recorded evaluation is the report protocol's and reproducible
+    from era_controller.evaluate import evaluate_policy
+    meta = json.load(open(os.path.join(d, "best.json")))
+    r = evaluate_policy(pol, episodes=20, seed=0)
+    assert r.mean_return == pytest.approx(meta["evaluation"]["mean_return"], rel=1e-4, abs=1e-3)
+    # spec resolver: peer:<method>:<path> and peer:<path>
+    assert load_policy(f"peer:{method}:{d}/best", n=N).act(obs[0]) == pol.act(obs[0])
+    assert load_policy(f"peer:{d}", n=N).method == method      # a run directory means its best
+    # NB: "peer:<path>.json" / ".safetensors" is claimed first by the Wolpertinger resolver
+    # (registered earlier in policies/__init__), so peer specs use the suffix-less prefix.
+    other = {"dqn": "ppo", "bdq": "dqn", "ppo": "bdq"}[method]
+    with pytest.raises(CheckpointError, match="policy"):
+        load_policy(f"peer:{other}:{d}/best", n=N)
+
+
+@pytest.mark.parametrize("method", ["dqn", "bdq", "ppo"])
+def test_refuses_wrong_n_and_tampering(trained, method, tmp_path):
+    d, _ = trained[method]
+    src = os.path.join(d, "best")
+    with pytest.raises(CheckpointError, match="n=3"):
+        load_peer_policy(src, n=5)
+    # tampered weights: one flipped byte at the end of the tensor data
+    p = str(tmp_path / "t")
+    shutil.copy(src + ".json", p + ".json")
+    shutil.copy(src + ".safetensors", p + ".safetensors")
+    raw = bytearray(open(p + ".safetensors", "rb").read())
+    raw[-3] ^= 0x40
+    open(p + ".safetensors", "wb").write(bytes(raw))
+    with pytest.raises(CheckpointError):
+        load_peer_policy(p)
+    # metadata claiming another n (shapes no longer fit)
+    shutil.copy(src + ".safetensors", p + ".safetensors")
+    meta = json.load(open(src + ".json"))
+    meta["n"] = 4
+    meta["actuator"]["n"] = 4
+    json.dump(meta, open(p + ".json", "w"))
+    with pytest.raises(CheckpointError):
+        load_peer_policy(p)
+    # metadata with an unknown method / extra tensor sizes
+    meta = json.load(open(src + ".json"))
+    meta["method"] = "pickle"
+    json.dump(meta, open(p + ".json", "w"))
+    with pytest.raises(CheckpointError, match="method"):
+        load_peer_policy(p)
+    # pickle-looking paths are refused before opening
+    with pytest.raises(CheckpointError, match="pickle"):
+        load_peer_policy(str(tmp_path / "x.pt"))
+    # a torch.save file renamed to .safetensors is refused without unpickling
+    shutil.copy(src + ".json", p + ".json")
+    torch.save({"a": torch.zeros(2)}, p + ".safetensors")
+    with pytest.raises(CheckpointError):
+        load_peer_policy(p)
+
+
+def test_action_composition_by_hand():
+    bits = np.array([[1, 0, 1, 1], [0, 0, 0, 0], [1, 1, 1, 1], [0, 1, 0, 0]])
+    assert compose_action(bits).tolist() == [1 + 4 + 8, 0, 15, 2]
+    assert bits_of(np.array([13, 0, 15, 2]), 4).tolist() == bits.tolist()
+    from era_sim.model import action_bits
+    a = np.arange(32)
+    assert np.array_equal(bits_of(a, 5), action_bits(5).astype(np.int64))
+
+
+def _bdq_policy_with_bias(n, out_bias):
+    p = load_params(n)
+    sizes = {"torso": [2 * n + 3, 4], "value": [4, 3, 1], "branch_hidden": 2}
+    off, sc = observation_scaling_np(p)
+    rng = np.random.default_rng(1)
+    T = {"torso.layers.0.weight": rng.normal(size=(4, 2 * n + 3)), "torso.layers.0.bias": np.zeros(4),
+         "value.layers.0.weight": rng.normal(size=(3, 4)), "value.layers.0.bias": np.zeros(3),
+         "value.layers.1.weight": rng.normal(size=(1, 3)), "value.layers.1.bias": np.array([0.7]),
+         "branch.hidden.weight": np.zeros((n, 2, 4)), "branch.hidden.bias": np.zeros((n, 2)),
+         "branch.out.weight": np.zeros((n, 2, 2)), "branch.out.bias": np.asarray(out_bias, float)}
+    return PeerPolicy(p, "bdq", sizes, T, off, sc)
+
+
+def test_bdq_greedy_action_is_per_branch_argmax_composed():
+    n = 3
+    # branch 0 prefers 1, branch 1 prefers 0, branch 2 prefers 1  ->  bits (1,0,1) -> 1 + 4 = 5
+    pol = _bdq_policy_with_bias(n, [[0.0, 2.0], [1.0, -1.0], [-0.5, 0.5]])
+    obs = np.random.default_rng(0).normal(size=(7, 2 * n + 3))
+    assert pol.act_batch(obs).tolist() == [5] * 7
+    q = pol.scores(obs)                                     # (B, n, 2)
+    # dueling identity: mean_a Q_i(s, a) = V(s), the same for every branch
+    m = q.mean(axis=2)
+    assert np.allclose(m, m[:, :1])
+    # Q_i = V + A_i - mean(A_i) by hand for branch 0: A = (0, 2) -> (-1, +1)
+    assert np.allclose(q[:, 0, 1] - q[:, 0, 0], 2.0) and np.allclose(q[:, 1, 0] - q[:, 1, 1], 2.0)
+
+
+def test_bdq_torch_and_numpy_agree_and_target_by_hand():
+    from era_controller.peers.value import BranchingQ, bdq_targets
+    n = 4
+    torch.manual_seed(0)
+    net = BranchingQ(2 * n + 3, n, [16, 16], 8, 8)
+    p = load_params(n)
+    off, sc = observation_scaling_np(p)
+    sizes = {"torso": [2 * n + 3, 16, 16], "value": [16, 8, 1], "branch_hidden": 8}
+    pol = PeerPolicy(p, "bdq", sizes, net.tensors(), off, sc)
+    obs = np.random.default_rng(2).normal(size=(5, 2 * n + 3))
+    z = torch.from_numpy(((obs - off) / sc).astype(np.float32))
+    with torch.no_grad():
+        qt = net(z).numpy()
+    assert np.allclose(qt, pol.scores(obs), atol=1e-4)
+    assert pol.act_batch(obs).tolist() == compose_action(qt.argmax(axis=2)).tolist()
+    # target: online picks argmax per branch, target net evaluates it, mean over branches
+    q_on = torch.tensor([[[1.0, 2.0], [3.0, 0.0]]])           # argmax: branch0 -> 1, branch1 -> 0
+    q_tg = torch.tensor([[[10.0, 20.0], [30.0, 40.0]]])       # evaluated: 20, 30 -> mean 25
+    y = bdq_targets(q_on, q_tg, torch.tensor([1.0]), torch.tensor([0.0]), 0.5)
+    assert float(y) == pytest.approx(1.0 + 0.5 * 25.0)
+    y = bdq_targets(q_on, q_tg, torch.tensor([1.0]), torch.tensor([1.0]), 0.5)
+    assert float(y) == pytest.approx(1.0)
+
+
+def test_ppo_multibinary_log_prob_by_hand():
+    from era_controller.peers.ppo import bernoulli_entropy, bernoulli_log_prob
+    logits = [0.3, -1.2, 2.0]
+    bits = [1, 0, 1]
+    sig = lambda v: 1.0 / (1.0 + math.exp(-v))  # noqa: E731
+    hand = math.log(sig(0.3)) + math.log(1.0 - sig(-1.2)) + math.log(sig(2.0))
+    lp = bernoulli_log_prob(torch.tensor([logits], dtype=torch.float64), torch.tensor([bits]))
+    assert float(lp) == pytest.approx(hand, rel=1e-12)
+    # over all 2^n actions the probabilities sum to one, and the entropy matches
+    L = torch.tensor([logits], dtype=torch.float64).expand(8, 3)
+    allbits = torch.from_numpy(bits_of(np.arange(8), 3))
+    probs = torch.exp(bernoulli_log_prob(L, allbits))
+    assert float(probs.sum()) == pytest.approx(1.0, rel=1e-12)
+    ent_hand = -sum(float(pr) * math.log(float(pr)) for pr in probs)
+    assert float(bernoulli_entropy(L[:1])) == pytest.approx(ent_hand, rel=1e-9)
+    # action number of bits (1, 0, 1) is 5; the greedy (mode) action of these logits too
+    assert compose_action(np.array([bits])).tolist() == [5]
+    assert compose_action(np.array([logits]) > 0).tolist() == [5]
+
+
+def test_cli_registered():
+    from era_controller.cli import SUBCOMMANDS, build_parser
+    assert SUBCOMMANDS["peers"] == "era_controller.peers.cli"
+    args = build_parser("peers").parse_args(["peers", "train", "--method", "bdq", "--n", "3",
+                                             "--steps", "10", "--out", "/tmp/x"])
+    assert args.method == "bdq" and args.n == 3
