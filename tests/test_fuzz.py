@@ -242,3 +242,38 @@ def test_policy_node_parameters_fuzzed(ros, name, value):
         assert 0 <= policy.act(obs) < 2**N  # whatever runs next is a working policy
     finally:
         ros.remove(pol)
+
+
+@pytest.fixture
+def trainer_and_recorder(ros, tmp_path):
+    from era_controller.trainer_node import TrainerNode
+    from era_sim.record_node import RecordNode
+
+    trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
+        Parameter("n", value=N), Parameter("checkpoint_dir", value=str(tmp_path / "ckpt")),
+        Parameter("target_node", value="")]))
+    recorder = ros.add(RecordNode(context=ros.context, parameter_overrides=[
+        Parameter("output", value=str(tmp_path / "bag"))]))
+    return trainer, recorder
+
+
+TRAINER_PARAMS = ["n", "k", "neighbours", "batch_size", "warmup", "save_every", "updates_per_transition",
+                  "eval_episodes", "seed", "checkpoint_dir", "target_node", "bags", "namespaces"]
+RECORD_PARAMS = ["topics", "output", "storage", "max_bag_size", "max_episodes", "flush_period"]
+
+
+@ROS_SETTINGS
+@given(st.sampled_from([("trainer", p) for p in TRAINER_PARAMS] + [("record", p) for p in RECORD_PARAMS]),
+       param_values)
+def test_trainer_and_record_node_parameters_fuzzed(ros, trainer_and_recorder, which, value):
+    trainer, recorder = trainer_and_recorder
+    node = trainer if which[0] == "trainer" else recorder
+    name = which[1]
+    ok = _set_and_check(node, name, value)
+    if name != "target_node":
+        assert not ok  # read-only once running
+    else:
+        assert ok == isinstance(value, str)
+        if ok:
+            assert trainer.target_node == value
+    assert trainer.trainer.error is None and recorder.writer is not None

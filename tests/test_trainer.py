@@ -143,3 +143,24 @@ def test_a_trainer_killed_while_saving_leaves_best_loadable(tmp_path):
         assert best.is_symlink()
         pol = load_policy(str(best), n=3)          # the last complete checkpoint loads
         assert 0 <= pol.act(np.zeros(9)) < 8
+
+
+def test_one_trainer_learns_from_two_arms_in_two_namespaces(ros, tmp_path):
+    for ns in ("arm0", "arm1"):
+        ros.add(PolicyNode(namespace=ns, context=ros.context, parameter_overrides=[P("n", 3)]))
+        ros.add(SimNode(namespace=ns, context=ros.context, parameter_overrides=[
+            P("n", 3), P("seed", 1 if ns == "arm0" else 2), P("starts", "train")]))
+    trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
+        P("n", 3), P("k", 2), P("checkpoint_dir", str(tmp_path / "ckpt")), P("target_node", ""),
+        P("namespaces", ["/arm0", "/arm1"]), *[P(k, v) for k, v in FAST.items()]]))
+    seen = {"arm0": 0, "arm1": 0}
+    node = ros.node("count")
+    for ns in seen:
+        node.create_subscription(Transition, f"/{ns}/transitions",
+                                 lambda m, ns=ns: seen.__setitem__(ns, seen[ns] + 1), 1000)
+    ros.spin_until(lambda: min(seen.values()) >= 200 and trainer.trainer.received >= 400,
+                   timeout=60, what="transitions from both arms")
+    ros.spin_for(0.5)
+    # everything both arms published reached the one trainer
+    assert trainer.trainer.received >= 0.9 * (seen["arm0"] + seen["arm1"])
+    ros.spin_until(lambda: trainer.promoted, timeout=120, what="a checkpoint learned from both arms")
