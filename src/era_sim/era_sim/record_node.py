@@ -23,7 +23,7 @@ Parameters
 
 Splits are files of the one bag folder (``NAME_0.mcap``, ``NAME_1.mcap``, ...,
 all listed in metadata.yaml), as rosbag2 does. QoS: every subscription is
-reliable with a 10000-deep queue (actuator_state / joint_states also transient
+reliable with a 100000-deep queue (actuator_state / joint_states also transient
 local, as sim_node publishes them), so nothing is dropped at full lockstep speed;
 lost messages reported by the middleware are counted. SIGINT / SIGTERM finish
 the bag; the counters (messages, bytes, lost, per topic) go to the log.
@@ -52,7 +52,7 @@ KNOWN_TYPES = {
     "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 LATCHED = {"actuator_state", "joint_states"}
-QUEUE_DEPTH = 10000
+QUEUE_DEPTH = 100_000  # as deep as the streams it records (rosutil.STREAM_DEPTH)
 
 
 def _ro(description: str) -> ParameterDescriptor:

@@ -26,8 +26,13 @@ STATE_LISTENER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                                 reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.VOLATILE)
 # Data streams that learners and recorders must not lose (transitions,
-# episodes): reliable with a deep queue.
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+# episodes): reliable with a deep queue. The depth is how far a listener
+# (a recorder starved of CPU) may fall behind before the oldest samples are
+# overwritten: a 10-minute soak beside other jobs lost 436 transitions at
+# depth 1,000 (benchmarks/soak.py); 100,000 is a minute or more of full
+# lockstep speed.
+STREAM_DEPTH = 100_000
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
