@@ -50,6 +50,7 @@ from era_sim.params import load_params
 
 from ..learning.checkpoint import (CheckpointError, _atomic_write, _read_meta, _sha256_file,
                                    actuator_fingerprint, versions)
+from ..learning.scaling import observation_scaling as observation_scaling_np
 from ..policies.base import Policy
 
 __all__ = ["BatchedArms", "bench_envs", "evaluate_numpy_policy", "save_peer", "read_peer",
@@ -60,18 +61,6 @@ FORMAT = "era-peer"
 FORMAT_VERSION = 1
 METHODS = ("dqn", "bdq", "ppo")
 _PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".npz", ".npy")
-OMEGA_SCALE = 5.0
-
-
-def observation_scaling_np(params) -> Tuple[np.ndarray, np.ndarray]:
-    """Same fixed scaling as ``learning.agent.observation_scaling`` (without importing torch)."""
-    p = params
-    n = p.n
-    xc, xs = 0.5 * (p.x_min + p.x_max), 0.5 * (p.x_max - p.x_min)
-    ac, as_ = 0.5 * (p.angle_min + p.angle_max), 0.5 * (p.angle_max - p.angle_min)
-    offset = np.concatenate([np.full(n, 0.5), np.full(n, xc), [ac, 0.0, ac]])
-    scale = np.concatenate([np.full(n, 0.5), np.full(n, xs), [as_, OMEGA_SCALE, as_]])
-    return offset.astype(np.float64), scale.astype(np.float64)
 
 
 def compose_action(bits: np.ndarray) -> np.ndarray:
