@@ -55,24 +55,19 @@ def configure_ros_environment() -> int:
 
 
 class RosHarness:
-    """A private rclpy context with one in-process executor.
-
-    ``executor`` is the EventsExecutor unless ``ERA_TEST_EXECUTOR=single``
-    asks for rclpy's SingleThreadedExecutor.
+    """A private rclpy context with one in-process executor: the nodes' own
+    choice (:func:`era_sim.rosutil.make_executor`: the EventsExecutor unless
+    ``ERA_EXECUTOR=single`` asks for rclpy's SingleThreadedExecutor).
     """
 
     def __init__(self) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+
+        from era_sim.rosutil import make_executor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        if os.environ.get("ERA_TEST_EXECUTOR", "events") == "single":
-            self.executor = SingleThreadedExecutor(context=self.context)
-        else:
-            from rclpy.experimental import EventsExecutor
-
-            self.executor = EventsExecutor(context=self.context)
+        self.executor = make_executor(self.context)
         self.nodes: list = []
 
     def node(self, name: str, **kwargs):

@@ -124,7 +124,6 @@ def _one(model, x, theta, omega, goal, action):
 def test_end_conditions_and_order():
     p = load_params(3)
     m = ERAModel(p)
-    z = np.zeros(3)
     # angle low / high
     assert _one(m, -p.r * (p.angle_min + 1e-3), p.angle_min + 1e-3, -2.0, 0.0, 0) == (Outcome.ANGLE_OUT_OF_RANGE, -200.0)
     assert _one(m, -p.r * (p.angle_max - 1e-3), p.angle_max - 1e-3, 2.0, 0.0, 0) == (Outcome.ANGLE_OUT_OF_RANGE, -200.0)

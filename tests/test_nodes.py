@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import math
-import time
 
-import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
@@ -15,7 +12,7 @@ from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transitio
 from era_msgs.srv import ResetEpisode  # noqa: E402
 from era_sim.env import ERAEnv  # noqa: E402
 from era_sim.model import Outcome, report_test_starts  # noqa: E402
-from era_sim.rosutil import STATE_LISTENER_QOS, STREAM_QOS  # noqa: E402
+from era_sim.rosutil import STREAM_QOS  # noqa: E402
 from era_sim.sim_node import SimNode  # noqa: E402
 from era_controller.param_client import get_parameter, set_parameter  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
-from era_sim.params import ActuatorParams, ParamsError, available_presets, load_params, params_from_dict
+from era_sim.params import ActuatorParams, ParamsError, available_presets, load_params
 
 from _era_helpers import raw_yaml
 

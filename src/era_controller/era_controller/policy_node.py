@@ -30,7 +30,6 @@ from the policy: the node answers by holding the state's clutches (policy
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from typing import Optional

@@ -99,7 +99,7 @@ class TrainerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(0.2, self._promote)
         self.create_timer(1.0, self._publish_diagnostics)
-        self._param_client = None
+        self._param_client = None  # (target node name, AsyncParameterClient)
         self.get_logger().info(f"training n={self.n} k={config.k} on {', '.join(repr(t) for t in namespaces)} "
                                f"-> {self.trainer.dir}")
 
@@ -134,14 +134,14 @@ class TrainerNode(Node):
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
 
-        if self._param_client is None or self._param_client_target != self.target_node:
-            self._param_client = AsyncParameterClient(self, self.target_node)
-            self._param_client_target = self.target_node
-        if not self._param_client.services_are_ready():
+        if self._param_client is None or self._param_client[0] != self.target_node:
+            self._param_client = (self.target_node, AsyncParameterClient(self, self.target_node))
+        client = self._param_client[1]
+        if not client.services_are_ready():
             self.promoted.append((prefix, score, False, f"{self.target_node} not available"))
             self.get_logger().warning(f"{self.target_node} is not available; checkpoint not handed over")
             return
-        future = self._param_client.set_parameters([Parameter("checkpoint", value=prefix)])
+        future = client.set_parameters([Parameter("checkpoint", value=prefix)])
 
         def done(fut):
             try:

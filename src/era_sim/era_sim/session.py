@@ -19,7 +19,7 @@ Start distributions (``starts``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -94,7 +94,6 @@ class _Episode:
     last_policy: str = ""
     last_reward: float = 0.0
     outcome: int = int(Outcome.RUNNING)
-    counted: bool = field(default=False)
 
 
 class ArmSession:
@@ -224,9 +223,7 @@ class ArmSession:
 
     def _finish(self, policy: str) -> EpisodeRecord:
         ep = self._episode
-        if not ep.counted:
-            ep.counted = True
-            self.completed += 1
+        self.completed += 1
         return EpisodeRecord(episode=ep.number, steps=self.env.state["steps"],
                              episode_return=ep.episode_return, outcome=ep.outcome, policy=policy,
                              goal=ep.goal, start_angle=ep.start_angle,

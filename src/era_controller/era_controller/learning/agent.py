@@ -16,8 +16,7 @@ are what trained reliably here (see its docstring for what was changed and why).
 """
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from typing import List, Optional, Tuple
 
 import numpy as np

@@ -1,12 +1,12 @@
 """Learning from transitions that arrive from outside (topics, bags), without ROS.
 
-:class:`OnlineTrainer` is what ``trainer_node`` wraps: transitions are handed
-to :meth:`OnlineTrainer.add` from any thread (a subscription callback); a
-background thread moves them into the agent's replay buffer and runs
-gradient updates; every ``save_every`` updates it writes a checkpoint
+:class:`OnlineTrainer` learns from batches handed to :meth:`OnlineTrainer.add`:
+each :meth:`OnlineTrainer.step` moves them into the agent's replay buffer and
+runs the gradient updates they pay for; every ``save_every`` updates it writes a checkpoint
 (atomically: temp files, then rename), evaluates it on fixed report starts,
 and when it beats the best so far, points the ``<dir>/best`` symlink at it
-and calls ``on_better(path, evaluation)``.
+and calls ``on_better(path, evaluation)``. :class:`ProcessTrainer` runs one
+in a child process for ``trainer_node``; :func:`train_offline` runs one on bags.
 
 Transitions are checked before they are used (width ``2n+3``, finite, action
 in range); bad ones are counted and dropped, never trained on.
@@ -14,9 +14,7 @@ in range); bad ones are counted and dropped, never trained on.
 
 from __future__ import annotations
 
-import logging
 import os
-import threading
 import time
 from collections import deque
 from typing import Callable, Optional
@@ -27,7 +25,6 @@ from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint
 from .train import evaluate_agent
 
-log = logging.getLogger(__name__)
 
 
 class TransitionError(ValueError):
@@ -51,8 +48,15 @@ def check_transitions(n: int, obs, action, reward, next_obs, terminated) -> None
         raise TransitionError(f"action out of range [0, {1 << n})")
 
 
+def _checked_batch(n: int, obs, action, reward, next_obs, terminated) -> tuple:
+    """The batch as typed arrays, after :func:`check_transitions`."""
+    check_transitions(n, obs, action, reward, next_obs, terminated)
+    return (np.asarray(obs, np.float64), np.asarray(action, np.int64), np.asarray(reward, np.float64),
+            np.asarray(next_obs, np.float64), np.asarray(terminated, bool))
+
+
 class OnlineTrainer:
-    """A Wolpertinger agent trained in a background thread on handed-in data."""
+    """A Wolpertinger agent trained on handed-in data (one thread; see ProcessTrainer)."""
 
     def __init__(self, config: WolpertingerConfig, checkpoint_dir: str, *, warmup: int = 1000,
                  save_every: int = 2000, updates_per_transition: float = 1.0,
@@ -71,10 +75,6 @@ class OnlineTrainer:
         self.on_better = on_better
         self.eval_episodes = int(eval_episodes or config.eval_episodes)
         self._inbox: deque = deque(maxlen=max_inbox)
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._thread: Optional[threading.Thread] = None
         self.received = 0
         self.rejected = 0
         self.updates = 0
@@ -82,33 +82,26 @@ class OnlineTrainer:
         self.best_score = -np.inf
         self.best_prefix: Optional[str] = None
         self.last_eval: Optional[dict] = None
-        self.error: Optional[BaseException] = None
         self._credit = 0.0
 
     # ------------------------------------------------------------------ input
     def add(self, obs, action, reward, next_obs, terminated) -> int:
-        """Queue a batch (arrays with a leading batch axis); returns how many were kept.
+        """Queue a checked batch (arrays with a leading batch axis); returns its size.
 
-        Thread-safe and cheap: the checks run here, the learning in the thread.
+        The learning happens in :meth:`step`.
         """
         try:
-            check_transitions(self.n, obs, action, reward, next_obs, terminated)
+            batch = _checked_batch(self.n, obs, action, reward, next_obs, terminated)
         except TransitionError:
             self.rejected += int(np.asarray(reward).size) or 1
             raise
-        with self._lock:
-            self._inbox.append((np.asarray(obs, np.float64), np.asarray(action, np.int64),
-                                np.asarray(reward, np.float64), np.asarray(next_obs, np.float64),
-                                np.asarray(terminated, bool)))
-        m = len(np.asarray(action))
-        self.received += m
-        self._wake.set()
-        return m
+        self._inbox.append(batch)
+        self.received += len(batch[1])
+        return len(batch[1])
 
     def _drain(self) -> int:
-        with self._lock:
-            batches = list(self._inbox)
-            self._inbox.clear()
+        batches = list(self._inbox)
+        self._inbox.clear()
         a = self.agent
         added = 0
         for obs, action, reward, next_obs, term in batches:
@@ -121,7 +114,7 @@ class OnlineTrainer:
     def step(self, max_updates: int = 256) -> int:
         """Drain the inbox and run the updates it pays for; returns updates run.
 
-        Called by the background thread; callable directly for offline use.
+        Called in a loop by the learner process (:func:`_worker`).
         """
         # Updates owed for the data received; when data arrives faster than the
         # learner can use it, the backlog is capped so fresh data keeps flowing in.
@@ -170,30 +163,6 @@ class OnlineTrainer:
             if self.on_better is not None:
                 self.on_better(target, ev)
         return ev
-
-    # ------------------------------------------------------------------ thread
-    def start(self) -> None:
-        if self._thread is not None:
-            return
-        self._thread = threading.Thread(target=self._run, name="era-trainer", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                if self.step() == 0:
-                    self._wake.wait(0.05)
-                    self._wake.clear()
-        except BaseException as exc:  # surfaced by the node; the thread ends in a known state
-            self.error = exc
-            log.exception("trainer thread stopped")
-
-    def stop(self, timeout: float = 30.0) -> None:
-        self._stop.set()
-        self._wake.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
 
     def stats(self) -> dict:
         return {"received": self.received, "rejected": self.rejected, "replay": len(self.agent.replay),
@@ -334,16 +303,13 @@ class ProcessTrainer:
 
     def add(self, obs, action, reward, next_obs, terminated) -> int:
         try:
-            check_transitions(self.n, obs, action, reward, next_obs, terminated)
+            batch = _checked_batch(self.n, obs, action, reward, next_obs, terminated)
         except TransitionError:
             self.rejected += int(np.asarray(reward).size) or 1
             raise
-        self._pending.append((np.asarray(obs, np.float64), np.asarray(action, np.int64),
-                              np.asarray(reward, np.float64), np.asarray(next_obs, np.float64),
-                              np.asarray(terminated, bool)))
-        m = len(np.asarray(action))
-        self.received += m
-        return m
+        self._pending.append(batch)
+        self.received += len(batch[1])
+        return len(batch[1])
 
     def poll(self) -> None:
         import queue as _queue

@@ -12,7 +12,7 @@ candidates ``C = neighbours(p)`` (B, k); ``a = C[argmax_j Q(scale(obs), enc(C_j)
 """
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 

@@ -48,8 +48,6 @@ import os
 import sys
 import time
 from collections import deque
-from dataclasses import fields
-from typing import Optional
 
 import numpy as np
 import torch

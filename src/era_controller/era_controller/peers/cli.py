@@ -27,7 +27,6 @@ __all__ = ["add_parser", "main"]
 
 
 def _coerce(field, value: str):
-    t = field.type if not isinstance(field.type, str) else field.type
     default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
     if isinstance(default, bool):
         return value.lower() in ("1", "true", "yes", "on")
