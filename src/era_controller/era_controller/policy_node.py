@@ -40,6 +40,7 @@ from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersR
 from rclpy.node import Node
 
 from era_msgs.msg import ActuatorState, ClutchCommand
+from era_sim import cdr
 from era_sim.model import Outcome
 from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
 
@@ -125,18 +126,40 @@ class PolicyNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.latency = LatencyStats()
-        self.counters = {"decisions": 0, "held_invalid_state": 0, "fallback_decisions": 0,
-                         "swaps": 0, "swaps_rejected": 0}
+        self.counters = {"decisions": 0, "held_invalid_state": 0, "malformed_states": 0,
+                         "fallback_decisions": 0, "swaps": 0, "swaps_rejected": 0}
+        # actuator_state and clutch_command as bytes (era_sim.cdr), unless the
+        # codec's check against rclpy fails
+        problem = cdr.problem(self.n)
+        self._fast = problem is None
+        if problem is not None:
+            self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
+        self._bit_lists: dict = {}  # action -> [bool] * n
         self.pub_command = self.create_publisher(ClutchCommand, "clutch_command", COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(ActuatorState, "actuator_state", self._on_state, STATE_LISTENER_QOS)
+        if self._fast:
+            self.create_subscription(ActuatorState, "actuator_state", self._on_state_bytes,
+                                     STATE_LISTENER_QOS, raw=True)
+        else:
+            self.create_subscription(ActuatorState, "actuator_state",
+                                     lambda m: self._on_state(cdr.view_of(m)), STATE_LISTENER_QOS)
         self.create_timer(1.0, self._publish_diagnostics)
-        self._bits = (np.arange(1 << min(self.n, 16))[:, None] >> np.arange(self.n)) & 1
         self.get_logger().info(f"policy {self.policy_label} for n={self.n}")
 
     # ------------------------------------------------------------------ decisions
-    def _on_state(self, msg: ActuatorState) -> None:
+    def _on_state_bytes(self, data: bytes) -> None:
         t0 = time.perf_counter()
+        try:
+            msg = cdr.decode_state(data, self.n)
+        except cdr.CdrError as exc:
+            self.counters["malformed_states"] += 1
+            self.get_logger().error(f"malformed actuator_state dropped: {exc}", throttle_duration_sec=1.0)
+            return
+        self._on_state(msg, t0)
+
+    def _on_state(self, msg: cdr.StateView, t0: Optional[float] = None) -> None:
+        if t0 is None:
+            t0 = time.perf_counter()
         if msg.outcome != Outcome.RUNNING:
             return  # terminal states need no answer
         if self._pending is not None:
@@ -174,15 +197,20 @@ class PolicyNode(Node):
                 self.counters["fallback_decisions"] += 1
                 self.get_logger().error(f"policy {self.policy_label} failed ({exc}); used fallback",
                                         throttle_duration_sec=1.0)
-        cmd = ClutchCommand()
-        cmd.header.stamp = msg.header.stamp
-        cmd.header.frame_id = msg.header.frame_id
-        cmd.episode = msg.episode
-        cmd.step = msg.step
-        cmd.action = action
-        cmd.clutches = [bool(action >> i & 1) for i in range(n)]
-        cmd.policy = label
-        self.pub_command.publish(cmd)
+        bits = self._bit_lists.get(action)
+        if bits is None:
+            bits = self._bit_lists[action] = [bool(action >> i & 1) for i in range(n)]
+        if self._fast:
+            self.pub_command.publish(cdr.encode_command(msg.sec, msg.nanosec, msg.frame_id, msg.episode,
+                                                        msg.step, action, bits, label))
+        else:
+            cmd = ClutchCommand()
+            cmd.header.stamp.sec, cmd.header.stamp.nanosec = msg.sec, msg.nanosec
+            cmd.header.frame_id = msg.frame_id
+            cmd.episode, cmd.step, cmd.action = msg.episode, msg.step, action
+            cmd.clutches = bits
+            cmd.policy = label
+            self.pub_command.publish(cmd)
         self.counters["decisions"] += 1
         self.latency.add(time.perf_counter() - t0)
 

@@ -55,6 +55,7 @@ from era_msgs.srv import ResetEpisode
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from . import cdr
 from .model import Outcome
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
                       spin_node_main)
@@ -114,7 +115,14 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
-                         "commands_rejected": 0, "commands_held": 0, "states_republished": 0}
+                         "commands_rejected": 0, "commands_malformed": 0, "commands_held": 0,
+                         "states_republished": 0}
+        # The per-step messages as bytes packed by era_sim.cdr (a third of
+        # rclpy's typed cost), unless its check against rclpy fails.
+        problem = cdr.problem(self.n)
+        self._fast = problem is None
+        if problem is not None:
+            self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
         self._policy = ""
         self._last_state_time = time.monotonic()
         self._latest: Optional[tuple] = None  # realtime: (received monotonic, action, policy)
@@ -129,7 +137,12 @@ class SimNode(Node):
         self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(ClutchCommand, "clutch_command", self._on_command, COMMAND_QOS)
+        if self._fast:
+            self.create_subscription(ClutchCommand, "clutch_command", self._on_command_bytes, COMMAND_QOS,
+                                     raw=True)
+        else:
+            self.create_subscription(ClutchCommand, "clutch_command",
+                                     lambda m: self._on_command(cdr.view_of(m)), COMMAND_QOS)
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
         self._rt_timer = None
@@ -163,12 +176,18 @@ class SimNode(Node):
 
     def _publish_state(self, snap) -> None:
         # Always published (latched): a controller that joins later needs it.
-        msg = self._state_msg(snap)
-        self.pub_state.publish(msg)
+        if self._fast:
+            sec, nanosec = self._sim_time()
+            self.pub_state.publish(cdr.encode_state(
+                sec, nanosec, JOINT_NAME, snap.episode, snap.step, snap.angle, snap.velocity, snap.goal,
+                snap.torque, snap.spring_displacement.tolist(), snap.spring_force.tolist(),
+                snap.clutches.tolist(), snap.reward, snap.outcome))
+        else:
+            self.pub_state.publish(self._state_msg(snap))
         # The other streams are built only when someone listens.
         if self.pub_joint.get_subscription_count():
             js = JointState()
-            js.header = msg.header
+            self._stamp(js.header)
             js.name = [JOINT_NAME]
             js.position = [snap.angle]
             js.velocity = [snap.velocity]
@@ -231,7 +250,16 @@ class SimNode(Node):
             self._publish_summary(rec.ended)
             self._start_episode(None, None)
 
-    def _on_command(self, msg: ClutchCommand) -> None:
+    def _on_command_bytes(self, data: bytes) -> None:
+        try:
+            msg = cdr.decode_command(data)
+        except cdr.CdrError as exc:
+            self.counters["commands_malformed"] += 1
+            self.get_logger().warning(f"malformed clutch_command dropped: {exc}", throttle_duration_sec=1.0)
+            return
+        self._on_command(msg)
+
+    def _on_command(self, msg: cdr.CommandView) -> None:
         s = self.session
         try:
             if self.mode == "lockstep":

@@ -1,0 +1,278 @@
+"""Fast CDR codecs for the two messages of every control step.
+
+A lockstep step moves one ``era_msgs/ActuatorState`` (sim -> controller) and
+one ``era_msgs/ClutchCommand`` (controller -> sim). Through rclpy's typed
+path each costs a Python message object on both sides: deserialising an
+ActuatorState alone takes ~20 us here (a Header, a Time, two array.arrays, a
+list and a dozen property setters), about as much as the whole DDS round
+trip of a small message. The nodes therefore publish these two messages as
+bytes they pack themselves (``Publisher.publish(bytes)``) and take them with
+``raw=True`` subscriptions, decoding only the fields they use.
+
+The wire format is plain little-endian CDR (XCDR1, encapsulation
+``00 01 00 00``), what rmw_fastrtps and rmw_cyclonedds write for these
+types: each primitive aligned to its size relative to the start of the
+payload, sequences as a uint32 count then the elements, strings as a uint32
+length (with the NUL) then the bytes and a NUL. Nothing else is assumed:
+
+* :func:`decode_state` / :func:`decode_command` parse only what they can
+  check (the encapsulation, every length against the buffer, the expected
+  number of springs); anything else (another encapsulation, other lengths)
+  goes through ``rclpy.serialization.deserialize_message``, which either
+  gives the message or raises. Malformed bytes raise :class:`CdrError`.
+* :func:`self_check` packs sample messages both ways and compares them with
+  rclpy's own serialisation; the nodes run it once at start and fall back
+  to rclpy's typed path if it fails (a changed ``.msg``, another rmw).
+
+``tests/test_cdr.py`` checks both codecs against rclpy on random messages.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from typing import List, Optional, Sequence
+
+__all__ = ["CdrError", "StateView", "CommandView", "encode_state", "decode_state",
+           "encode_command", "decode_command", "view_of", "problem", "self_check"]
+
+_ENCAPSULATION = b"\x00\x01\x00\x00"
+_HEAD = struct.Struct("<iII")        # stamp.sec, stamp.nanosec, len(frame_id) with NUL
+_U32 = struct.Struct("<I")
+_PAD = (b"", b"\x00", b"\x00" * 2, b"\x00" * 3, b"\x00" * 4, b"\x00" * 5, b"\x00" * 6, b"\x00" * 7)
+
+
+class CdrError(ValueError):
+    """Bytes that are not a valid message of the expected type."""
+
+
+class StateView:
+    """The fields of an ActuatorState that controllers read (decoded bytes)."""
+
+    __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "angle", "velocity", "goal",
+                 "torque", "spring_displacement", "spring_force", "clutches", "reward", "outcome")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+
+class CommandView:
+    """The fields of a ClutchCommand (decoded bytes)."""
+
+    __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "action", "clutches", "policy")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+
+def _header(sec: int, nanosec: int, frame_id: str) -> bytes:
+    fb = frame_id.encode("utf-8") + b"\x00"
+    head = _HEAD.pack(sec, nanosec, len(fb)) + fb
+    return head + _PAD[-len(head) % 8]      # the next field (uint64 episode) is 8-aligned
+
+
+def _skip_header(data, size: int) -> int:
+    """Payload offset just after the Header, 8-aligned; validates the string."""
+    if size < 4 + 12:
+        raise CdrError(f"{size} bytes: too short for a Header")
+    (slen,) = _U32.unpack_from(data, 4 + 8)
+    end = 12 + slen
+    if slen < 1 or 4 + end > size:
+        raise CdrError(f"frame_id length {slen} does not fit in {size} bytes")
+    if data[4 + end - 1] != 0:
+        raise CdrError("frame_id is not NUL-terminated")
+    return end + (-end % 8)
+
+
+# ---------------------------------------------------------------- ActuatorState
+# After the header (offset 8-aligned): Q episode, I step, pad4, 4d (angle,
+# velocity, goal, torque), I count, pad4, n d, I count, pad4, n d, I count,
+# n bool, pad to 8, d reward, B outcome.
+_state_formats: dict = {}
+
+
+def _state_struct(n: int) -> struct.Struct:
+    s = _state_formats.get(n)
+    if s is None:
+        tail = 68 + 16 * n + n                          # offset after the bools
+        pad = -tail % 8
+        s = struct.Struct(f"<QI4x4dI4x{n}dI4x{n}dI{n}?{pad}xdB")
+        _state_formats[n] = s
+    return s
+
+
+def encode_state(sec: int, nanosec: int, frame_id: str, episode: int, step: int, angle: float,
+                 velocity: float, goal: float, torque: float, spring_displacement: Sequence[float],
+                 spring_force: Sequence[float], clutches: Sequence[bool], reward: float,
+                 outcome: int) -> bytes:
+    """Serialised ``era_msgs/ActuatorState`` (the three sequences of one length n)."""
+    n = len(spring_displacement)
+    if n < 1 or len(spring_force) != n or len(clutches) != n:
+        raise ValueError("spring_displacement, spring_force and clutches must have one length >= 1")
+    body = _state_struct(n).pack(episode, step, angle, velocity, goal, torque, n,
+                                 *spring_displacement, n, *spring_force, n, *clutches, reward, outcome)
+    return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
+
+
+def decode_state(data, n: Optional[int] = None):
+    """``StateView`` of serialised ActuatorState bytes.
+
+    ``n``: the expected number of springs (the fast path); a message with
+    other lengths, or another encapsulation, is decoded by rclpy and returned
+    as an ``era_msgs.msg.ActuatorState``. Raises :class:`CdrError` if neither
+    can read it.
+    """
+    size = len(data)
+    if n is not None and n >= 1 and size >= 16 and data[:4] == _ENCAPSULATION:
+        off = 4 + _skip_header(data, size)
+        st = _state_struct(n)
+        if off + st.size <= size:
+            v = st.unpack_from(data, off)
+            if v[6] == n and v[7 + n] == n and v[8 + 2 * n] == n:
+                sec, nanosec, flen = _HEAD.unpack_from(data, 4)
+                try:
+                    frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
+                except UnicodeDecodeError as exc:
+                    raise CdrError(f"frame_id is not UTF-8: {exc}") from None
+                return StateView(sec=sec, nanosec=nanosec, frame_id=frame_id, episode=v[0], step=v[1],
+                                 angle=v[2], velocity=v[3], goal=v[4], torque=v[5],
+                                 spring_displacement=v[7:7 + n], spring_force=v[8 + n:8 + 2 * n],
+                                 clutches=v[9 + 2 * n:9 + 3 * n], reward=v[9 + 3 * n],
+                                 outcome=v[10 + 3 * n])
+    return _slow("ActuatorState", data)
+
+
+# ---------------------------------------------------------------- ClutchCommand
+# After the header: Q episode, I step, I action, I count, n bool, pad to 4,
+# I len(policy) + NUL, bytes.
+def encode_command(sec: int, nanosec: int, frame_id: str, episode: int, step: int, action: int,
+                   clutches: Sequence[bool], policy: str) -> bytes:
+    """Serialised ``era_msgs/ClutchCommand``."""
+    n = len(clutches)
+    pb = policy.encode("utf-8") + b"\x00"
+    body = struct.pack(f"<QIII{n}?", episode, step, action, n, *clutches)
+    body += _PAD[-(20 + n) % 4] + _U32.pack(len(pb)) + pb
+    return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
+
+
+_CMD_FIXED = struct.Struct("<QIII")
+
+
+def decode_command(data):
+    """``CommandView`` of serialised ClutchCommand bytes (rclpy for anything unusual).
+
+    Raises :class:`CdrError` if the bytes are not a ClutchCommand.
+    """
+    size = len(data)
+    if size >= 16 and data[:4] == _ENCAPSULATION:
+        off = 4 + _skip_header(data, size)
+        if off + 20 <= size:
+            episode, step, action, n = _CMD_FIXED.unpack_from(data, off)
+            p = off + 20 + n
+            p += -(p - 4) % 4
+            if n <= size and p + 4 <= size:
+                (plen,) = _U32.unpack_from(data, p)
+                if 1 <= plen and p + 4 + plen <= size and data[p + 4 + plen - 1] == 0:
+                    clutches = [b != 0 for b in data[off + 20:off + 20 + n]]
+                    sec, nanosec, flen = _HEAD.unpack_from(data, 4)
+                    try:
+                        policy = bytes(data[p + 4:p + 4 + plen - 1]).decode("utf-8")
+                        frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
+                    except UnicodeDecodeError as exc:
+                        raise CdrError(f"string is not UTF-8: {exc}") from None
+                    return CommandView(sec=sec, nanosec=nanosec, frame_id=frame_id, episode=episode,
+                                       step=step, action=action, clutches=clutches, policy=policy)
+    return _slow("ClutchCommand", data)
+
+
+# ---------------------------------------------------------------- fallback, check
+def _slow(name: str, data):
+    """rclpy's deserialisation of bytes the fast path does not take, as a view."""
+    from rclpy.serialization import deserialize_message
+
+    import era_msgs.msg as m
+
+    try:
+        msg = deserialize_message(bytes(data), getattr(m, name))
+    except Exception as exc:  # noqa: BLE001 - rclpy raises several types
+        raise CdrError(f"not a valid era_msgs/{name} ({len(data)} bytes): {exc}") from None
+    return view_of(msg)
+
+
+def view_of(msg):
+    """The view of a typed ActuatorState or ClutchCommand message."""
+    h = msg.header
+    common = dict(sec=h.stamp.sec, nanosec=h.stamp.nanosec, frame_id=h.frame_id, episode=msg.episode,
+                  step=msg.step, clutches=list(msg.clutches))
+    if hasattr(msg, "action"):
+        return CommandView(action=msg.action, policy=msg.policy, **common)
+    return StateView(angle=msg.angle, velocity=msg.velocity, goal=msg.goal, torque=msg.torque,
+                     spring_displacement=tuple(msg.spring_displacement),
+                     spring_force=tuple(msg.spring_force), reward=msg.reward, outcome=msg.outcome,
+                     **common)
+
+
+def problem(n: int) -> Optional[str]:
+    """Why the nodes must not use this codec for n springs (None: they may).
+
+    ``ERA_FAST_CDR=0`` in the environment turns it off (rclpy's typed
+    messages, e.g. to compare); otherwise :func:`self_check` decides, once
+    per n and process.
+    """
+    if os.environ.get("ERA_FAST_CDR", "1") == "0":
+        return "ERA_FAST_CDR=0"
+    if n not in _checked:
+        _checked[n] = self_check(n)
+    return _checked[n]
+
+
+_checked: dict = {}
+
+
+def self_check(n: int) -> Optional[str]:
+    """Compare both codecs with rclpy's serialisation for n springs.
+
+    Returns None when they agree, else the reason (the caller falls back to
+    rclpy's typed path).
+    """
+    try:
+        from rclpy.serialization import deserialize_message, serialize_message
+
+        from era_msgs.msg import ActuatorState, ClutchCommand
+
+        bits: List[bool] = [bool(i % 2) for i in range(n)]
+        xs = [0.001 * (i + 1) for i in range(n)]
+        fs = [-1.5 * (i + 1) for i in range(n)]
+        raw = encode_state(7, 123, "era_joint", 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25, xs, fs, bits,
+                           -0.0625, 4)
+        m = deserialize_message(raw, ActuatorState)
+        if (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id, m.episode, m.step, m.angle,
+                m.velocity, m.goal, m.torque, list(m.spring_displacement), list(m.spring_force),
+                list(m.clutches), m.reward, m.outcome) != (
+                7, 123, "era_joint", 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25, xs, fs, bits, -0.0625, 4):
+            return "ActuatorState: encode_state differs from rclpy's deserialisation"
+        ref = ActuatorState()
+        ref.header.stamp.sec, ref.header.stamp.nanosec, ref.header.frame_id = 7, 123, "era_joint"
+        ref.episode, ref.step, ref.angle, ref.velocity, ref.goal, ref.torque = 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25
+        ref.spring_displacement, ref.spring_force, ref.clutches = xs, fs, bits
+        ref.reward, ref.outcome = -0.0625, 4
+        v = decode_state(serialize_message(ref), n)
+        if not isinstance(v, StateView) or (v.episode, v.step, list(v.spring_displacement),
+                                            list(v.clutches), v.reward, v.outcome) != (
+                2**40 + 3, 17, xs, bits, -0.0625, 4):
+            return "ActuatorState: decode_state differs from rclpy's serialisation"
+        raw = encode_command(7, 123, "era_joint", 5, 9, sum(1 << i for i, b in enumerate(bits) if b), bits,
+                             "greedy")
+        c = deserialize_message(raw, ClutchCommand)
+        if (c.episode, c.step, c.action, list(c.clutches), c.policy, c.header.frame_id) != (
+                5, 9, sum(1 << i for i, b in enumerate(bits) if b), bits, "greedy", "era_joint"):
+            return "ClutchCommand: encode_command differs from rclpy's deserialisation"
+        v = decode_command(serialize_message(c))
+        if not isinstance(v, CommandView) or (v.episode, v.step, v.action, v.clutches, v.policy) != (
+                c.episode, c.step, c.action, bits, "greedy"):
+            return "ClutchCommand: decode_command differs from rclpy's serialisation"
+    except Exception as exc:  # noqa: BLE001 - any failure means: do not use the codec
+        return f"{type(exc).__name__}: {exc}"
+    return None

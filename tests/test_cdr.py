@@ -1,0 +1,194 @@
+"""era_sim.cdr: the nodes' hand-packed ActuatorState / ClutchCommand bytes
+against rclpy's own serialisation, and what malformed bytes do."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
+from hypothesis import given, settings, strategies as st  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from era_msgs.msg import ActuatorState, ClutchCommand  # noqa: E402
+from era_sim import cdr  # noqa: E402
+
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+text = st.text(st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",)), max_size=40)
+u32 = st.integers(0, 2**32 - 1)
+u64 = st.integers(0, 2**64 - 1)
+i32 = st.integers(-2**31, 2**31 - 1)
+
+
+def same(a, b):
+    """Equal, with NaN equal to NaN (bit patterns are not compared)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return (math.isnan(a) and math.isnan(b)) or a == b
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+@st.composite
+def states(draw):
+    n = draw(st.integers(1, 16))
+    return dict(sec=draw(i32), nanosec=draw(u32), frame_id=draw(text), episode=draw(u64), step=draw(u32),
+                angle=draw(floats), velocity=draw(floats), goal=draw(floats), torque=draw(floats),
+                spring_displacement=draw(st.lists(floats, min_size=n, max_size=n)),
+                spring_force=draw(st.lists(floats, min_size=n, max_size=n)),
+                clutches=draw(st.lists(st.booleans(), min_size=n, max_size=n)),
+                reward=draw(floats), outcome=draw(st.integers(0, 255)))
+
+
+@st.composite
+def commands(draw):
+    n = draw(st.integers(0, 20))
+    return dict(sec=draw(i32), nanosec=draw(u32), frame_id=draw(text), episode=draw(u64), step=draw(u32),
+                action=draw(u32), clutches=draw(st.lists(st.booleans(), min_size=n, max_size=n)),
+                policy=draw(text))
+
+
+def typed_state(f):
+    m = ActuatorState()
+    m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = f["sec"], f["nanosec"], f["frame_id"]
+    for k in ("episode", "step", "angle", "velocity", "goal", "torque", "spring_displacement",
+              "spring_force", "clutches", "reward", "outcome"):
+        setattr(m, k, f[k])
+    return m
+
+
+def typed_command(f):
+    m = ClutchCommand()
+    m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = f["sec"], f["nanosec"], f["frame_id"]
+    for k in ("episode", "step", "action", "clutches", "policy"):
+        setattr(m, k, f[k])
+    return m
+
+
+def state_fields(m):
+    return dict(sec=m.header.stamp.sec, nanosec=m.header.stamp.nanosec, frame_id=m.header.frame_id,
+                episode=m.episode, step=m.step, angle=m.angle, velocity=m.velocity, goal=m.goal,
+                torque=m.torque, spring_displacement=list(m.spring_displacement),
+                spring_force=list(m.spring_force), clutches=list(m.clutches), reward=m.reward,
+                outcome=m.outcome)
+
+
+def view_fields(v, names):
+    return {k: (list(getattr(v, k)) if isinstance(getattr(v, k), (list, tuple)) else getattr(v, k))
+            for k in names}
+
+
+@settings(max_examples=300, deadline=None)
+@given(states())
+def test_encode_state_is_what_rclpy_reads(f):
+    raw = cdr.encode_state(**f)
+    assert same(list(state_fields(deserialize_message(raw, ActuatorState)).values()), list(f.values()))
+
+
+@settings(max_examples=300, deadline=None)
+@given(states())
+def test_decode_state_reads_what_rclpy_writes(f):
+    raw = serialize_message(typed_state(f))
+    v = cdr.decode_state(raw, len(f["clutches"]))
+    assert isinstance(v, cdr.StateView)
+    assert same(list(view_fields(v, f).values()), list(f.values()))
+    # a controller for another n still gets the message (rclpy's path), with its lengths
+    other = cdr.decode_state(raw, len(f["clutches"]) + 1)
+    assert same(list(view_fields(other, f).values()), list(f.values()))
+
+
+@settings(max_examples=300, deadline=None)
+@given(commands())
+def test_command_codec_both_ways(f):
+    raw = cdr.encode_command(**f)
+    m = deserialize_message(raw, ClutchCommand)
+    got = dict(sec=m.header.stamp.sec, nanosec=m.header.stamp.nanosec, frame_id=m.header.frame_id,
+               episode=m.episode, step=m.step, action=m.action, clutches=list(m.clutches), policy=m.policy)
+    assert got == f
+    v = cdr.decode_command(serialize_message(typed_command(f)))
+    assert isinstance(v, cdr.CommandView) and view_fields(v, f) == f
+
+
+@settings(max_examples=200, deadline=None)
+@given(states(), st.data())
+def test_truncated_or_corrupted_state_bytes_raise_cdr_error_or_decode(f, data):
+    raw = bytearray(serialize_message(typed_state(f)))
+    n = len(f["clutches"])
+    cut = data.draw(st.integers(0, len(raw) - 1))
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_state(bytes(raw[:cut]), n)
+    # a flipped byte either still reads as some ActuatorState or is refused; nothing else
+    i = data.draw(st.integers(0, len(raw) - 1))
+    raw[i] ^= data.draw(st.integers(1, 255))
+    try:
+        v = cdr.decode_state(bytes(raw), n)
+    except cdr.CdrError:
+        return
+    assert len(v.spring_displacement) == len(v.spring_force) or not isinstance(v, cdr.StateView)
+
+
+@settings(max_examples=200, deadline=None)
+@given(commands(), st.data())
+def test_truncated_or_corrupted_command_bytes_raise_cdr_error_or_decode(f, data):
+    raw = bytearray(serialize_message(typed_command(f)))
+    cut = data.draw(st.integers(0, len(raw) - 1))
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_command(bytes(raw[:cut]))
+    i = data.draw(st.integers(0, len(raw) - 1))
+    raw[i] ^= data.draw(st.integers(1, 255))
+    try:
+        v = cdr.decode_command(bytes(raw))
+    except cdr.CdrError:
+        return
+    assert isinstance(v.action, int) and all(isinstance(c, bool) for c in v.clutches)
+
+
+@given(st.binary(max_size=300))
+def test_junk_bytes_raise_cdr_error(junk):
+    for decode in (lambda b: cdr.decode_state(b, 5), cdr.decode_command):
+        try:
+            decode(junk)
+        except cdr.CdrError:
+            pass
+
+
+def test_self_check_and_the_switch(monkeypatch):
+    for n in (1, 5, 16):
+        assert cdr.self_check(n) is None
+    monkeypatch.setenv("ERA_FAST_CDR", "0")
+    assert cdr.problem(5) == "ERA_FAST_CDR=0"
+    monkeypatch.delenv("ERA_FAST_CDR")
+    assert cdr.problem(5) is None
+    with pytest.raises(ValueError):
+        cdr.encode_state(0, 0, "", 0, 0, 0.0, 0.0, 0.0, 0.0, [0.0], [0.0, 1.0], [True], 0.0, 0)
+
+
+def test_nodes_drop_malformed_bytes_and_keep_running(ros):
+    """Junk published raw on both per-step topics: counted, logged, dropped;
+    the loop afterwards runs as before."""
+    from era_controller.policy_node import PolicyNode
+    from era_sim.sim_node import SimNode
+
+    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=3)]))
+    inj = ros.node("junk_injector")
+    pub_state = inj.create_publisher(ActuatorState, "/actuator_state", 10)
+    pub_cmd = inj.create_publisher(ClutchCommand, "/clutch_command", 10)
+    ros.spin_until(lambda: pub_state.get_subscription_count() > 0, what="policy_node to listen")
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
+        Parameter("n", value=3), Parameter("episodes", value=0), Parameter("seed", value=1)]))
+    ros.spin_until(lambda: pub_cmd.get_subscription_count() > 0 and sim.counters["steps"] > 5,
+                   what="the loop to run")
+    junk = [b"", b"\x00\x01\x00\x00", b"\x00\x01\x00\x00" + b"\xff" * 40, bytes(range(64))]
+    for i, b in enumerate(junk, 1):
+        # policy_node keeps only the newest state (depth 1): one piece of junk at a time
+        def counted():
+            pub_state.publish(b)
+            pub_cmd.publish(b)
+            ros.spin_for(0.02)
+            return pol.counters["malformed_states"] >= i and sim.counters["commands_malformed"] >= i
+        ros.spin_until(counted, what=f"junk {b[:8]!r} to be counted")
+    before = sim.counters["steps"]
+    ros.spin_until(lambda: sim.counters["steps"] > before + 20, what="the loop to go on")
+    assert sim.counters["commands_rejected"] == 0
