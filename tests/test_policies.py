@@ -142,3 +142,25 @@ def test_single_state_fast_path_equals_the_batched_rewards_and_decisions(n):
         assert np.array_equal(r1, r2[0]) and np.array_equal(t1, t2[0])
         assert greedy.act(obs) == greedy.act_batch(obs[None])[0]
         assert pd.act(obs) == pd.act_batch(obs[None])[0]
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 8, 10, 12])
+def test_greedy_action_equals_the_full_argmax_including_spring_limits(n):
+    """ERAModel.greedy_action checks springs lazily, best action first; it
+    must pick exactly argmax(one_state_rewards) (lowest index on ties), also
+    where springs sit at their limits (many actions invalid) or all are."""
+    p = load_params(n)
+    m = ERAModel(n=n)
+    rng = np.random.default_rng(100 + n)
+    obs = np.vstack([_obs_batch(p, rng, 60), _obs_batch(p, rng, 60, wide=True)])
+    # springs pushed to the range edges: most actions leave it
+    edge = _obs_batch(p, rng, 60, wide=True)
+    edge[:, n:2 * n] = rng.choice([p.x_min, p.x_max], (60, n)) + rng.normal(0, 1e-4, (60, n))
+    obs = np.vstack([obs, edge])
+    for o in obs:
+        x, th, om, g = o[n:2 * n], o[2 * n], o[2 * n + 1], o[2 * n + 2]
+        full = int(np.argmax(m.one_state_rewards(x, th, om, g)[0]))
+        assert m.greedy_action(x, th, om, g) == full
+        assert m.greedy_action(x, th, om, g, max_probes=1) == full
+    assert load_policy("greedy", n=n).act(obs[0]) == int(np.argmax(m.one_state_rewards(
+        obs[0][n:2 * n], obs[0][2 * n], obs[0][2 * n + 1], obs[0][2 * n + 2])[0]))

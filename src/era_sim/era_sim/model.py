@@ -353,21 +353,8 @@ class ERAModel:
         reward, outcome = self._classify(th, om, goal[:, None], spring_bad)
         return dict(theta=th, omega=om, S=S, work=work, T0=T0, reward=reward, outcome=outcome)
 
-    def one_state_rewards(self, x, theta: float, omega: float, goal: float
-                          ) -> Tuple[np.ndarray, np.ndarray]:
-        """One-step reward and start torque of every action for ONE state, lean.
-
-        What a controller needs at every decision: the same numbers as
-        :meth:`all_action_rewards` for B = 1 (the integration is the same
-        elementwise arithmetic on the same subset sums), with fewer, 1-D numpy
-        calls. The first substep is shared by all actions (theta moves with
-        the old omega), and for small ``2^n * n`` the spring check is done
-        directly on the new displacements rather than by interval bounds.
-        Returns ``(reward, torque)``, each (2^n,).
-        """
-        p = self.params
-        x = np.asarray(x, dtype=np.float64).reshape(self.n)
-        theta, omega, goal = float(theta), float(omega), float(goal)
+    def _one_state_integrate(self, x, theta: float, omega: float):
+        """Every action from ONE state: ``(T0, theta, omega, S)``, each (2^n,)."""
         T0 = self._subset_sums(self._r * (self._k * x + self._b))     # (A,)
         K = self.stiffness_table
         dt, J, gml = self._dt, self._J, self._gml
@@ -384,15 +371,91 @@ class ERAModel:
             S = S + dth
             om = om + dt * (tau / J)
         th = np.broadcast_to(th, T0.shape) if not isinstance(th, np.ndarray) else th
-        A, n = self.num_actions, self.n
-        if A * n <= (1 << 14):
-            x_new = x - self._ur * (S[:, None] if isinstance(S, np.ndarray) else S)
-            spring_bad = (x_new > p.x_max).any(axis=1) | (x_new < p.x_min).any(axis=1)
-        else:
+        S = np.broadcast_to(S, T0.shape) if not isinstance(S, np.ndarray) else S
+        return T0, th, om, S
+
+    def _direct_spring_check(self) -> bool:
+        """Whether one-state spring checks use the new displacements (small
+        2^n * n) rather than the interval bounds of :meth:`_all_actions_core`."""
+        return self.num_actions * self.n <= (1 << 14)
+
+    def one_state_rewards(self, x, theta: float, omega: float, goal: float
+                          ) -> Tuple[np.ndarray, np.ndarray]:
+        """One-step reward and start torque of every action for ONE state, lean.
+
+        What a controller needs at every decision: the same numbers as
+        :meth:`all_action_rewards` for B = 1 (the integration is the same
+        elementwise arithmetic on the same subset sums), with fewer, 1-D numpy
+        calls. The first substep is shared by all actions (theta moves with
+        the old omega), and for small ``2^n * n`` the spring check is done
+        directly on the new displacements rather than by interval bounds.
+        Returns ``(reward, torque)``, each (2^n,).
+        """
+        p = self.params
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        theta, omega, goal = float(theta), float(omega), float(goal)
+        gml = self._gml
+        if not self._direct_spring_check():
             r = self._all_actions_core(x[None, :], np.array([theta]), np.array([omega]), np.array([goal]))
             return r["reward"][0], r["T0"][0] - gml * math.cos(theta)
+        T0, th, om, S = self._one_state_integrate(x, theta, omega)
+        x_new = x - self._ur * S[:, None]
+        spring_bad = (x_new > p.x_max).any(axis=1) | (x_new < p.x_min).any(axis=1)
         reward, _ = self._classify(th, om, goal, spring_bad)
         return reward, T0 - gml * math.cos(theta)
+
+    def greedy_action(self, x, theta: float, omega: float, goal: float, max_probes: int = 8) -> int:
+        """``argmax(one_state_rewards(...)[0])`` (lowest action on ties), faster.
+
+        The reward is computed for every action without the spring-range
+        check (the expensive (2^n, n) part); then the best action is checked
+        alone, with the same arithmetic, and if one of its springs leaves the
+        range it is marked invalid and the next best is tried. Each candidate
+        taken this way is the first maximum of the full reward, because the
+        unchecked rewards are upper bounds of the checked ones. After
+        ``max_probes`` refusals, or when the best left is itself invalid, it
+        falls back to the full computation. Equal to the full argmax (tested).
+        """
+        p = self.params
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        theta, omega, goal = float(theta), float(omega), float(goal)
+        T0, th, om, S = self._one_state_integrate(x, theta, omega)
+        angle_bad = (th < p.angle_min) | (th > p.angle_max)
+        goal_ok = ((goal - p.goal_window < th) & (th < goal + p.goal_window)
+                   & (np.abs(om) < p.lock_velocity))
+        d = goal - th
+        reward = np.where(angle_bad, p.reward_invalid, np.where(goal_ok, p.reward_goal, -(d * d)))
+        xs = x.tolist()
+        ur = self._scalar["ur"]
+        r = self._scalar["r"]
+        x_max, x_min, invalid = p.x_max, p.x_min, p.reward_invalid
+        direct = self._direct_spring_check()
+        for _ in range(max_probes):
+            a = int(np.argmax(reward))
+            if not reward[a] > invalid:
+                break
+            s_a = float(S[a])
+            u = ur[a]
+            if direct:
+                bad = False
+                for i in range(self.n):
+                    v = xs[i] - u[i] * s_a
+                    if v > x_max or v < x_min:
+                        bad = True
+                        break
+            else:   # the interval bounds of _all_actions_core, one action
+                lo, hi = -math.inf, math.inf
+                for i in range(self.n):
+                    if u[i] != 0.0:
+                        lo = max(lo, (xs[i] - x_max) / r[i])
+                        hi = min(hi, (xs[i] - x_min) / r[i])
+                    elif not (x_min <= xs[i] <= x_max):
+                        lo, hi = math.inf, -math.inf
+                bad = not (s_a >= lo and s_a <= hi)
+            if not bad:
+                return a
+            reward[a] = invalid
+        return int(np.argmax(self.one_state_rewards(x, theta, omega, goal)[0]))
 
     def expand_all(self, x, theta, omega, goal) -> dict:
         """Every action from each of B states: the next states, for planners.

@@ -24,8 +24,7 @@ class GreedyPolicy(Policy):
 
     def act(self, obs) -> int:
         x, th, om, g = self._one(obs)
-        reward, _ = self.model.one_state_rewards(x, th, om, g)
-        return int(np.argmax(reward))   # first max = lowest index
+        return self.model.greedy_action(x, th, om, g)   # = argmax(one_state_rewards), lowest index
 
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
