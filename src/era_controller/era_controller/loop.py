@@ -77,6 +77,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
     """
     import rclpy
     from rclpy.node import Node
+    from rclpy.task import Future
 
     from era_msgs.msg import EpisodeSummary
     from era_sim.model import Outcome
@@ -115,6 +116,9 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         listener = Node("loop_listener", context=context)
         nodes.append(listener)
 
+        expected = episodes * arms
+        all_done = Future()
+
         def make_cb(arm):
             def cb(msg):
                 rec = {"arm": arm, "episode": msg.episode, "start_angle": msg.start_angle,
@@ -124,6 +128,8 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
                 result.episodes.append(rec)
                 if on_episode is not None:
                     on_episode(rec)
+                if len(result.episodes) >= expected and not all_done.done():
+                    all_done.set_result(True)
             return cb
 
         for i, ns in enumerate(namespaces):
@@ -131,14 +137,13 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
             listener.create_subscription(EpisodeSummary, topic, make_cb(i), STREAM_QOS)
         for node in nodes:
             executor.add_node(node)
-        expected = episodes * arms
         t0 = time.perf_counter()
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while len(result.episodes) < expected:
-            executor.spin_once(timeout_sec=0.05)
-            if deadline is not None and time.monotonic() > deadline:
-                raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
-                                   f"after {timeout:.1f} s")
+        # spin inside the executor (no Python round per callback) until the
+        # last summary has arrived
+        executor.spin_until_future_complete(all_done, timeout_sec=timeout)
+        if not all_done.done():
+            raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
+                               f"after {timeout:.1f} s")
         result.wall_s = time.perf_counter() - t0
         # nodes that must see the whole run (a recorder) get its tail before teardown
         drain = [nd for nd in nodes if hasattr(nd, "caught_up")]

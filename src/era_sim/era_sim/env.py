@@ -278,6 +278,16 @@ class ERAEnv(_StateMixin, gym.Env):
 
     # --- state access (for ROS nodes, tests) -----------------------------
     @property
+    def steps(self) -> int:
+        """Control steps taken in the running episode."""
+        return self._steps
+
+    @property
+    def clutch_mask(self) -> int:
+        """The clutches as an action number (bit i = spring i engaged)."""
+        return int(self._clutches[0])
+
+    @property
     def state(self) -> dict:
         """Current state: clutches (int mask), spring_displacement, angle, velocity, goal, steps."""
         return {"clutches": int(self._clutches[0]), "spring_displacement": self._x[0].copy(),

@@ -128,6 +128,7 @@ class ArmSession:
             count = self.episodes or 100
             self._report_starts = report_test_starts(count, 0 if seed is None else seed, self.params)
         self._first_reset_seed = seed
+        self._gml = self.params.gravity * self.params.mass * self.params.length
         self.completed = 0  # episodes ended (any outcome)
         self._episode: Optional[_Episode] = None
         self._next_number = 0
@@ -156,23 +157,28 @@ class ArmSession:
 
     @property
     def step_index(self) -> int:
-        return self.env.state["steps"]
+        return self.env.steps
 
     @property
     def clutch_mask(self) -> int:
-        return self.env.state["clutches"]
+        return self.env.clutch_mask
 
     def _snapshot(self, reward: float, outcome: int) -> StateSnapshot:
-        s = self.env.state
+        # Everything from the observation [bits, x, theta, omega, goal]: it
+        # is the env's state, and reading it costs no dict or copy per field.
+        obs = self._obs
         p = self.params
-        bits = ((s["clutches"] >> np.arange(self.n)) & 1).astype(bool)
-        x = np.asarray(s["spring_displacement"], dtype=np.float64)
+        n = self.n
+        bits = obs[:n] != 0.0
+        x = obs[n:2 * n].copy()
+        angle = float(obs[2 * n])
         force = bits * (p.k * x + p.b)
-        torque = float(np.dot(p.r, force) - p.gravity * p.mass * p.length * math.cos(s["angle"]))
+        torque = float(np.dot(p.r, force) - self._gml * math.cos(angle))
         return StateSnapshot(
-            episode=self._episode.number, step=s["steps"], angle=s["angle"], velocity=s["velocity"],
-            goal=s["goal"], torque=torque, spring_displacement=x, spring_force=force,
-            clutches=bits, reward=reward, outcome=int(outcome), observation=self._obs.copy())
+            episode=self._episode.number, step=self.env.steps, angle=angle,
+            velocity=float(obs[2 * n + 1]), goal=float(obs[2 * n + 2]), torque=torque,
+            spring_displacement=x, spring_force=force, clutches=bits, reward=reward,
+            outcome=int(outcome), observation=obs.copy())
 
     # ------------------------------------------------------------------ episodes
     def check_options(self, options: Optional[dict]) -> None:
