@@ -1,0 +1,224 @@
+"""Wolpertinger networks trained by imitating the planner (DAgger): ``era distill``.
+
+    era distill --n 8 --k 256 --iterations 6 --episodes 40 --out runs/distill_n8
+
+The beam-search planner (:class:`era_controller.policies.planner.BeamPlanner`)
+scores within ~1 of the best return we know on the report's starts, but needs
+10 ms (n=3) to 0.4 s (n=10) a decision. Temporal-difference training of the
+report's DDPG + Wolpertinger, on the other hand, collapses from n = 8 on (the
+report's Table 1 and ``era table1`` here). This trains the SAME networks,
+actor and critic, saved in the same checkpoint format, by supervised
+imitation instead:
+
+* **labels**: every state visited is labelled with the planner's action;
+* **DAgger** (Ross et al. 2011): iteration 0 follows the planner from
+  training starts; every later iteration follows the current network policy
+  and labels the states *it* reaches, so the data covers its own mistakes;
+  the dataset is aggregated across iterations;
+* **critic**: its scores of all 2^n actions of a state are logits, trained
+  with cross-entropy towards the planner's action (so ``k = 2^n``, the
+  exhaustive Wolpertinger lookup, is the planner's imitation);
+* **actor**: regressed onto the label's normalised proto-action, so that a
+  smaller ``k`` (the k integer neighbours of the proto-action) still contains
+  the label;
+* after every iteration the noise-free policy is evaluated on
+  ``report_test_starts(eval_episodes, eval_seed)`` and the best is kept
+  (``best.{safetensors,json}``; ``extra.method`` says how it was trained).
+
+Episodes of the learner that run long are cut at ``label_steps`` for
+labelling: a planner label is the expensive part (it is what the learner
+saves at run time).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import time
+from typing import Optional
+
+import numpy as np
+import torch
+
+from era_sim.model import Outcome, training_start
+
+from .agent import WolpertingerAgent, WolpertingerConfig
+from .checkpoint import save_checkpoint, versions
+
+__all__ = ["distill", "add_parser"]
+
+
+def _rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
+    """Run ``episodes`` training starts under ``actor_fn`` (batched); label each
+    visited state (up to ``label_steps`` per episode) with ``label_fn``.
+    Returns (observations (N, 2n+3), labels (N,))."""
+    p, n = model.params, model.n
+    st = training_start(rng, p, size=episodes)
+    x = st.spring_displacement.astype(np.float64).copy()
+    th, om, g = (np.asarray(v, dtype=np.float64).copy() for v in (st.angle, st.velocity, st.goal))
+    cl = (st.clutches.astype(np.int64) << np.arange(n)).sum(axis=1)
+    alive = np.ones(episodes, dtype=bool)
+    obs_all, lab_all = [], []
+    for t in range(min(label_steps, model.params.max_episode_steps)):
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            break
+        obs = model.observation(model.action_bits[cl[idx]], x[idx], th[idx], om[idx], g[idx])
+        labels = np.array([label_fn(o) for o in obs], dtype=np.int64)
+        obs_all.append(obs)
+        lab_all.append(labels)
+        act = labels if actor_fn is None else np.asarray(actor_fn(obs), dtype=np.int64)
+        r = model.step(x[idx], th[idx], om[idx], g[idx], act)
+        x[idx], th[idx], om[idx], cl[idx] = r.x, r.theta, r.omega, act
+        alive[idx[r.outcome != Outcome.RUNNING]] = False
+    if not obs_all:
+        return np.zeros((0, 2 * n + 3)), np.zeros(0, dtype=np.int64)
+    return np.concatenate(obs_all), np.concatenate(lab_all)
+
+
+def _fit(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int,
+         rng: np.random.Generator, max_candidates: int) -> dict:
+    """Cross-entropy on the critic's scores of every action (or of the label
+    plus ``max_candidates - 1`` sampled others when 2^n is larger), MSE of the
+    actor's proto-action to the label's."""
+    s_all = torch.as_tensor(agent.scale_obs(X))
+    y_all = torch.as_tensor(Y)
+    z_target = torch.as_tensor(agent.scheme.normalised_actions().astype(np.float32))[y_all]
+    A = agent.num_actions
+    every = torch.arange(A)[None, :]
+    N = len(Y)
+    lc = la = float("nan")
+    for _ in range(epochs):
+        perm = torch.as_tensor(rng.permutation(N))
+        for i in range(0, N, batch):
+            b = perm[i:i + batch]
+            s, y = s_all[b], y_all[b]
+            if A <= max_candidates:
+                cand, target = every.expand(len(b), A), y
+            else:   # the label in column 0, then sampled actions (a sampled softmax)
+                others = torch.as_tensor(rng.integers(0, A, (len(b), max_candidates - 1)))
+                cand, target = torch.cat([y[:, None], others], dim=1), torch.zeros(len(b), dtype=torch.long)
+            logits = agent.critic.score_index(s, agent.features, cand)
+            loss_c = torch.nn.functional.cross_entropy(logits, target)
+            agent.opt_critic.zero_grad(set_to_none=True)
+            loss_c.backward()
+            agent.opt_critic.step()
+            loss_a = torch.mean((agent.actor(s)[:, 0] - z_target[b]) ** 2)
+            agent.opt_actor.zero_grad(set_to_none=True)
+            loss_a.backward()
+            agent.opt_actor.step()
+            lc, la = float(loss_c.detach()), float(loss_a.detach())
+    agent.updates += 1
+    # imitation has no bootstrapped targets: the target copies are the networks
+    agent.actor_t.load_state_dict(agent.actor.state_dict())
+    agent.critic_t.load_state_dict(agent.critic.state_dict())
+    return {"critic_ce": lc, "actor_mse": la}
+
+
+def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, episodes: int = 40,
+            label_steps: int = 40, epochs: int = 30, batch: int = 256, lr: float = 1e-3,
+            hidden=(256, 256), planner_width: int = 32, planner_horizon: int = 16, seed: int = 0,
+            eval_episodes: int = 100, eval_seed: int = 0, max_candidates: int = 1024,
+            max_wall_s: Optional[float] = None, threads: int = 1, log=print) -> dict:
+    """Train by DAgger from the planner; write ``out_dir``/best.*, last.*,
+    iterations.csv, summary.json. Returns the summary."""
+    from ..evaluate import evaluate_policy
+    from ..policies.planner import BeamPlanner
+
+    torch.set_num_threads(int(threads))
+    A = 1 << int(n)
+    k = A if k is None else int(k)
+    cfg = WolpertingerConfig(n=n, k=k, neighbours="integer", actor_hidden=tuple(hidden),
+                             critic_hidden=tuple(hidden), lr_actor=lr, lr_critic=lr, seed=seed,
+                             eval_episodes=eval_episodes, eval_seed=eval_seed, eval_target_networks=False,
+                             model_targets=False, episodes=iterations)
+    agent = WolpertingerAgent(cfg)
+    planner = BeamPlanner(params=agent.params, width=planner_width, horizon=planner_horizon)
+    model = agent.model
+    rng = np.random.default_rng(seed + 10)
+    os.makedirs(out_dir, exist_ok=True)
+    method = {"method": "DAgger imitation of the beam-search planner (era distill)",
+              "planner": {"width": planner_width, "horizon": planner_horizon,
+                          "velocity_weight": planner.velocity_weight},
+              "iterations": iterations, "episodes_per_iteration": episodes, "label_steps": label_steps,
+              "epochs": epochs, "batch": batch, "lr": lr, "max_candidates": max_candidates}
+    with open(os.path.join(out_dir, "config.json"), "w") as fh:
+        json.dump({"config": cfg.to_dict(), "distill": method, "versions": versions(),
+                   "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, fh, indent=2)
+    t0 = time.time()
+    X = np.zeros((0, 2 * n + 3))
+    Y = np.zeros(0, dtype=np.int64)
+    best, best_eval, rows = -np.inf, None, []
+    csv_path = os.path.join(out_dir, "iterations.csv")
+    with open(csv_path, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["iteration", "labels", "new_labels", "critic_ce", "actor_mse", "eval", "stderr",
+                     "success", "mean_steps", "wall_s"])
+        for it in range(iterations):
+            actor_fn = None if it == 0 else agent.greedy_policy().act_batch
+            Xn, Yn = _rollout(model, actor_fn, planner.act, rng, episodes, label_steps)
+            X, Y = np.concatenate([X, Xn]), np.concatenate([Y, Yn])
+            losses = _fit(agent, X, Y, epochs, batch, rng, max_candidates)
+            r = evaluate_policy(agent.greedy_policy(), episodes=eval_episodes, seed=eval_seed,
+                                params=agent.params)
+            ev = {"episodes": r.episodes, "seed": r.seed, "k": k, "mean_return": r.mean_return,
+                  "stderr": r.stderr, "success_rate": r.success_rate, "mean_steps": r.mean_steps,
+                  "outcomes": r.outcomes,
+                  "protocol": "era_controller.evaluate.evaluate_policy (report_test_starts, clutches zero)"}
+            wall = time.time() - t0
+            row = [it, len(Y), len(Yn), f"{losses['critic_ce']:.4f}", f"{losses['actor_mse']:.5f}",
+                   f"{r.mean_return:.4f}", f"{r.stderr:.4f}", f"{r.success_rate:.3f}", f"{r.mean_steps:.2f}",
+                   f"{wall:.1f}"]
+            wr.writerow(row)
+            fh.flush()
+            rows.append(dict(zip(["iteration", "labels", "new_labels"], row[:3]), eval=r.mean_return,
+                             success=r.success_rate, wall_s=wall))
+            log(f"iteration {it}: {len(Y)} labels (+{len(Yn)}), critic CE {losses['critic_ce']:.3f}, "
+                f"eval {r.mean_return:.3f} +- {r.stderr:.3f} ({100 * r.success_rate:.0f}% goals, "
+                f"{r.mean_steps:.1f} steps), {wall:.0f} s")
+            extra = dict(method, iteration=it, labels=int(len(Y)), wall_s=wall)
+            if r.mean_return > best:
+                best, best_eval = r.mean_return, dict(ev, iteration=it)
+                save_checkpoint(os.path.join(out_dir, "best"), agent, best_eval, extra=extra)
+            if max_wall_s is not None and wall > max_wall_s:
+                log(f"stopping: wall time {wall:.0f} s > {max_wall_s:.0f} s")
+                break
+    save_checkpoint(os.path.join(out_dir, "last"), agent, ev, extra=extra)
+    summary = {"best_score": best, "best_eval": best_eval, "iterations": rows, "labels": int(len(Y)),
+               "wall_s": time.time() - t0, "best_checkpoint": os.path.join(out_dir, "best"),
+               "distill": method, "n": n, "k": k}
+    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    return summary
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("distill", help="train Wolpertinger networks by imitating the planner (DAgger)",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, required=True)
+    p.add_argument("--k", type=int, default=None, help="Wolpertinger neighbours at run time (default 2^n)")
+    p.add_argument("--iterations", type=int, default=6)
+    p.add_argument("--episodes", type=int, default=40, help="training starts rolled out per iteration")
+    p.add_argument("--label-steps", type=int, default=40, help="labelled steps per episode at most")
+    p.add_argument("--epochs", type=int, default=30, help="passes over the aggregated data per iteration")
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--planner-width", type=int, default=32)
+    p.add_argument("--planner-horizon", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-episodes", type=int, default=100)
+    p.add_argument("--max-wall-s", type=float, default=None)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    if args.n < 1 or args.iterations < 1 or args.episodes < 1:
+        raise ValueError("--n, --iterations and --episodes must be >= 1")
+    s = distill(args.n, args.out, k=args.k, iterations=args.iterations, episodes=args.episodes,
+                label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
+                planner_width=args.planner_width, planner_horizon=args.planner_horizon, seed=args.seed,
+                eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s)
+    print(f"best {s['best_score']:.3f} at iteration {s['best_eval']['iteration']} "
+          f"({s['labels']} planner labels, {s['wall_s']:.0f} s); checkpoint {s['best_checkpoint']}")
+    return 0

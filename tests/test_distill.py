@@ -1,0 +1,60 @@
+"""era distill: Wolpertinger networks trained by imitating the planner (DAgger)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from era_controller.evaluate import evaluate_policy  # noqa: E402
+from era_controller.learning.agent import WolpertingerAgent, WolpertingerConfig  # noqa: E402
+from era_controller.learning.distill import _fit, _rollout, distill  # noqa: E402
+from era_controller.policies import load_policy  # noqa: E402
+from era_controller.policies.planner import BeamPlanner  # noqa: E402
+
+
+def test_rollout_labels_every_visited_state_with_the_teacher():
+    agent = WolpertingerAgent(WolpertingerConfig(n=3, k=8, model_targets=False))
+    calls = []
+
+    def teacher(o):
+        calls.append(o.copy())
+        return 5
+
+    X, Y = _rollout(agent.model, None, teacher, np.random.default_rng(0), episodes=4, label_steps=6)
+    assert X.shape == (len(calls), 9) and np.all(Y == 5)
+    assert 4 <= len(Y) <= 24          # every live arm, at most label_steps each
+    np.testing.assert_array_equal(X, np.array(calls))
+
+
+def test_fit_learns_a_fixed_labelling():
+    """The critic's argmax over all actions must come to reproduce the labels."""
+    agent = WolpertingerAgent(WolpertingerConfig(n=3, k=8, model_targets=False, seed=1))
+    planner = BeamPlanner(n=3, width=8, horizon=6)
+    X, Y = _rollout(agent.model, None, planner.act, np.random.default_rng(1), episodes=20, label_steps=10)
+    pol0 = agent.greedy_policy()
+    before = np.mean(pol0.act_batch(X) == Y)
+    _fit(agent, X, Y, epochs=60, batch=64, rng=np.random.default_rng(2), max_candidates=1024)
+    after = np.mean(agent.greedy_policy().act_batch(X) == Y)
+    assert after > max(0.6, before + 0.2), (before, after)
+
+
+def test_distill_writes_a_checkpoint_that_loads_and_scores_what_it_records(tmp_path):
+    out = tmp_path / "d3"
+    s = distill(3, str(out), iterations=2, episodes=6, label_steps=8, epochs=3, eval_episodes=12,
+                log=lambda *_: None)
+    for f in ("best.json", "best.safetensors", "last.json", "iterations.csv", "summary.json", "config.json"):
+        assert (out / f).exists(), f
+    rows = list(csv.DictReader(open(out / "iterations.csv")))
+    assert [int(r["iteration"]) for r in rows] == [0, 1]
+    assert int(rows[1]["labels"]) > int(rows[0]["labels"])          # aggregated, not replaced
+    meta = json.load(open(out / "best.json"))
+    assert meta["extra"]["method"].startswith("DAgger") and meta["n"] == 3 and meta["k"] == 8
+    pol = load_policy(str(out / "best.json"), n=3)
+    r = evaluate_policy(pol, episodes=12, seed=0)
+    assert r.mean_return == pytest.approx(meta["evaluation"]["mean_return"], abs=1e-9)
+    assert s["best_score"] == pytest.approx(max(float(r_["eval"]) for r_ in rows), abs=1e-3)
