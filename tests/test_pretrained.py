@@ -19,7 +19,7 @@ def test_some_checkpoints_are_shipped():
     assert {3, 5} <= set(shipped_pretrained())
 
 
-@pytest.mark.parametrize("n", [3, 5])
+@pytest.mark.parametrize("n", sorted(shipped_pretrained()))
 def test_pretrained_reproduces_recorded_score(n):
     path = pretrained_path(n)
     meta, _ = read_checkpoint(path)

@@ -71,3 +71,23 @@ def test_policy_node_with_a_bad_initial_policy_says_so_and_runs_its_fallback():
     assert proc.returncode == 0, proc.stderr
     assert "LABEL greedy" in proc.stdout
     assert "unknown policy spec 'bogus'" in proc.stderr
+
+
+def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130():
+    proc = subprocess.Popen([_exe("closed_loop"), "--n", "3", "--episodes", "1000000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for _ in range(200):   # wait for the first episode line
+            line = proc.stdout.readline()
+            if line.startswith("episode"):
+                break
+        else:
+            pytest.fail("closed_loop printed no episode line")
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    out = proc.stdout.read()
+    assert "interrupted after" in out and "of 1000000 episodes" in out
+    assert "summary:" in out and "control steps in" in out

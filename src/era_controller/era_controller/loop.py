@@ -37,6 +37,7 @@ class LoopResult:
     wall_s: float = 0.0
     steps: int = 0
     latency: List[dict] = field(default_factory=list)
+    interrupted: bool = False    # stopped (Ctrl-C) before every episode had run
 
     @property
     def returns(self) -> np.ndarray:
@@ -140,15 +141,22 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         t0 = time.perf_counter()
         # spin inside the executor (no Python round per callback) until the
         # last summary has arrived
-        executor.spin_until_future_complete(all_done, timeout_sec=timeout)
-        if not all_done.done():
-            raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
-                               f"after {timeout:.1f} s")
+        try:
+            executor.spin_until_future_complete(all_done, timeout_sec=timeout)
+        except KeyboardInterrupt:   # Ctrl-C: what ran so far is the result
+            result.interrupted = True
+        if not all_done.done() and not result.interrupted:
+            if timeout is not None and context.ok():
+                raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
+                                   f"after {timeout:.1f} s")
+            result.interrupted = True   # the context was shut down (a signal)
         result.wall_s = time.perf_counter() - t0
         # nodes that must see the whole run (a recorder) get its tail before teardown
-        drain = [nd for nd in nodes if hasattr(nd, "caught_up")]
+        drain = [nd for nd in nodes if hasattr(nd, "caught_up")] if context.ok() else []
         drain_end = time.monotonic() + 5.0
-        while drain and not all(nd.caught_up(expected) for nd in drain) and time.monotonic() < drain_end:
+        done_episodes = len(result.episodes)
+        while drain and not all(nd.caught_up(done_episodes) for nd in drain) \
+                and time.monotonic() < drain_end:
             executor.spin_once(timeout_sec=0.01)
         result.steps = sum(s.counters["steps"] for s in sims)
         result.latency = [p.latency_summary() for p in policies]
@@ -255,6 +263,8 @@ def run_command(args) -> int:
         return 2
     s = res.summary()
     lat = res.latency[0]
+    if res.interrupted:
+        print(f"interrupted after {s['episodes']} of {args.episodes * args.arms} episodes")
     policy_names = sorted({e["policy"] for e in res.episodes})
     print(f"summary: {s['episodes']} episodes  mean return {s['mean_return']:.3f} "
           f"(+- {s['stderr']:.3f} s.e.)  success {100 * s['success_rate']:.1f}%  "
@@ -266,7 +276,7 @@ def run_command(args) -> int:
         w = rec.writer
         print(f"recorded: {w.message_count} messages ({w.counters_total_bytes()} B) in {rec.path} "
               f"({w.storage}, {len(w.files)} file(s)); read it with `era bag episodes {rec.path}`")
-    return 0
+    return 130 if res.interrupted else 0
 
 
 if __name__ == "__main__":
