@@ -58,3 +58,20 @@ def test_distill_writes_a_checkpoint_that_loads_and_scores_what_it_records(tmp_p
     r = evaluate_policy(pol, episodes=12, seed=0)
     assert r.mean_return == pytest.approx(meta["evaluation"]["mean_return"], abs=1e-9)
     assert s["best_score"] == pytest.approx(max(float(r_["eval"]) for r_ in rows), abs=1e-3)
+
+
+def test_distill_continues_from_saved_labels_and_refuses_another_n(tmp_path):
+    a = tmp_path / "a"
+    distill(3, str(a), iterations=1, episodes=4, label_steps=5, epochs=2, eval_episodes=8, log=lambda *_: None)
+    with np.load(a / "labels.npz") as z:
+        first = len(z["labels"])
+    assert first > 0
+    b = tmp_path / "b"
+    distill(3, str(b), iterations=1, episodes=4, label_steps=5, epochs=2, eval_episodes=8,
+            data=[str(a / "labels.npz")], log=lambda *_: None)
+    with np.load(b / "labels.npz") as z:
+        assert len(z["labels"]) > first
+        np.testing.assert_array_equal(z["labels"][:first], np.load(a / "labels.npz")["labels"])
+    with pytest.raises(ValueError, match="another n"):
+        distill(5, str(tmp_path / "c"), iterations=1, episodes=2, data=[str(a / "labels.npz")],
+                log=lambda *_: None)

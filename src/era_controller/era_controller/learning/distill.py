@@ -120,9 +120,12 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
             label_steps: int = 40, epochs: int = 30, batch: int = 256, lr: float = 1e-3,
             hidden=(256, 256), planner_width: int = 32, planner_horizon: int = 16, seed: int = 0,
             eval_episodes: int = 100, eval_seed: int = 0, max_candidates: int = 1024,
-            max_wall_s: Optional[float] = None, threads: int = 1, log=print) -> dict:
+            max_wall_s: Optional[float] = None, threads: int = 1, data=(), log=print) -> dict:
     """Train by DAgger from the planner; write ``out_dir``/best.*, last.*,
-    iterations.csv, summary.json. Returns the summary."""
+    iterations.csv, summary.json and labels.npz (every labelled state so far).
+    ``data``: labels.npz files of earlier runs (same n) to start from; with
+    them, iteration 0 follows the network trained on them, not the planner.
+    Returns the summary."""
     from ..evaluate import evaluate_policy
     from ..policies.planner import BeamPlanner
 
@@ -149,6 +152,16 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
     t0 = time.time()
     X = np.zeros((0, 2 * n + 3))
     Y = np.zeros(0, dtype=np.int64)
+    for f in data:
+        with np.load(f) as z:
+            if z["obs"].ndim != 2 or z["obs"].shape[1] != 2 * n + 3 or len(z["obs"]) != len(z["labels"]):
+                raise ValueError(f"{f}: labelled states for another n (obs {z['obs'].shape}), expected n={n}")
+            if len(z["labels"]) and not (0 <= z["labels"].min() and z["labels"].max() < A):
+                raise ValueError(f"{f}: labels outside [0, 2^{n})")
+            X, Y = np.concatenate([X, z["obs"]]), np.concatenate([Y, z["labels"].astype(np.int64)])
+    if len(Y):
+        _fit(agent, X, Y, epochs, batch, rng, max_candidates)
+        log(f"started from {len(Y)} labelled states in {len(data)} file(s)")
     best, best_eval, rows = -np.inf, None, []
     csv_path = os.path.join(out_dir, "iterations.csv")
     with open(csv_path, "w", newline="") as fh:
@@ -156,9 +169,10 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
         wr.writerow(["iteration", "labels", "new_labels", "critic_ce", "actor_mse", "eval", "stderr",
                      "success", "mean_steps", "wall_s"])
         for it in range(iterations):
-            actor_fn = None if it == 0 else agent.greedy_policy().act_batch
+            actor_fn = None if it == 0 and not len(Y) else agent.greedy_policy().act_batch
             Xn, Yn = _rollout(model, actor_fn, planner.act, rng, episodes, label_steps)
             X, Y = np.concatenate([X, Xn]), np.concatenate([Y, Yn])
+            np.savez_compressed(os.path.join(out_dir, "labels.npz"), obs=X, labels=Y)
             losses = _fit(agent, X, Y, epochs, batch, rng, max_candidates)
             r = evaluate_policy(agent.greedy_policy(), episodes=eval_episodes, seed=eval_seed,
                                 params=agent.params)
@@ -208,6 +222,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=100)
     p.add_argument("--max-wall-s", type=float, default=None)
+    p.add_argument("--data", nargs="+", default=[], metavar="NPZ",
+                   help="labels.npz of earlier runs to start from (the labels are the costly part)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_run)
 
@@ -218,7 +234,7 @@ def _run(args) -> int:
     s = distill(args.n, args.out, k=args.k, iterations=args.iterations, episodes=args.episodes,
                 label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
                 planner_width=args.planner_width, planner_horizon=args.planner_horizon, seed=args.seed,
-                eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s)
+                eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
     print(f"best {s['best_score']:.3f} at iteration {s['best_eval']['iteration']} "
           f"({s['labels']} planner labels, {s['wall_s']:.0f} s); checkpoint {s['best_checkpoint']}")
     return 0
