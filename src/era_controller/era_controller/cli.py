@@ -27,6 +27,8 @@ SUBCOMMANDS: Dict[str, str] = {
     "fig3": "era_controller.fig3",
     "train": "era_controller.learning.train",
     "train-bags": "era_controller.learning.online",
+    "distill": "era_controller.learning.distill",  # era distill (DAgger imitation of the planner)
+    "table1": "era_controller.learning.table1",  # era table1 (report's Table 1 grid, summary)
     "run": "era_controller.loop",            # the closed loop in one process
     "param": "era_controller.param_client",  # era param set/get
     "bag": "era_controller.bag_cli",         # era bag info/episodes/reindex

@@ -64,6 +64,14 @@ class WolpertingerConfig:
     * ``eval_target_networks`` (evaluate and ship the Polyak-averaged target
       actor/critic): same training run, smoother evaluation curve (see the
       train module docstring for the shipped runs).  -> default on.
+    * ``model_target_actions`` / ``model_target_k`` (large n): the all-action
+      backup costs ``B * 2^n`` next states and ``B * 2^n * k`` target-critic
+      scores per update; ``python -m era_controller.learning.bench_updates``
+      (one thread, shared 2-core machine): n=8 k=256 0.22 updates/s exact,
+      2.3 with m=32, 16.5 with m=32 and kt=32; n=10 k=102 0.12 exact, 4.2
+      with m=32, 17 with m=32 kt=16; n=10 k=1024 exact would need a 34 GB
+      scoring tensor, 0.51/s with m=32, 13-19/s with kt=32/16.  Defaults stay
+      0 (= exact); ``era table1`` uses m=32, kt=min(k, 16) for n >= 8.
     * evaluation every 20 episodes (100 batched episodes, ~0.1 s) and keep the
       best: the report's own suggestion (early stopping) for oscillating runs.
 
@@ -84,6 +92,8 @@ class WolpertingerConfig:
     num_envs               1            8 arms per batched step
     updates_per_step       1            0.25 (2 updates per 8-arm step)
     model_targets          (no)         on
+    model_target_actions   (no)         0 (all 2^n)
+    model_target_k         (no)         0 (= k)
     eval_target_networks   (no)         on
     =====================  ===========  ==========================================
 
@@ -121,6 +131,17 @@ class WolpertingerConfig:
     #: reward and next state come from ERAModel and the critic is regressed on
     #: all 2^n targets at once (the replay only supplies the state distribution)
     model_targets: bool = True
+    #: ``model_targets`` on a subset: back up ``m`` distinct actions per sampled
+    #: state (the replayed action first, then ``m - 1`` drawn uniformly without
+    #: replacement from the others, fresh each update) instead of all 2^n;
+    #: 0 = all 2^n (the exact all-action backup).  Cost of an update is about
+    #: ``B * m`` next states instead of ``B * 2^n``.
+    model_target_actions: int = 0
+    #: candidates scored at each next state in the TD target: the
+    #: ``model_target_k`` nearest neighbours of the target actor's proto-action
+    #: (same scheme, nearest first) instead of ``k``; 0 = ``k``.  Caps the
+    #: ``B * m * k`` target-critic evaluations at large ``k``.
+    model_target_k: int = 0
     # --- exploration -------------------------------------------------------
     noise: str = "gaussian"              # gaussian | ou (on z in [-1, 1])
     noise_start: float = 0.3
@@ -154,6 +175,11 @@ class WolpertingerConfig:
         A = 1 << int(self.n)
         if not 1 <= int(self.k) <= A:
             raise ValueError(f"k must be in [1, 2^n = {A}], got {self.k}")
+        for name, hi in (("model_target_actions", A), ("model_target_k", int(self.k))):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= int(v) <= hi:
+                raise ValueError(f"{name} must be an int in [0, {hi}] (0 = all), got {v!r}")
+            setattr(self, name, int(v))
 
     @classmethod
     def report(cls, **kw) -> "WolpertingerConfig":
@@ -346,6 +372,7 @@ class WolpertingerAgent:
         from era_sim.model import ERAModel
         self.model = ERAModel(self.params)
         self._all_actions = torch.arange(self.num_actions)[None, :]
+        self._target_rng = np.random.default_rng(c.seed + 3)   # action subsets (model_target_actions)
         self.updates = 0
         self._ou = None
 
@@ -398,30 +425,64 @@ class WolpertingerAgent:
                 self._ou[np.asarray(mask, bool)] = 0.0
 
     # ------------------------------------------------------------------
-    def _model_critic_loss(self, s: torch.Tensor) -> torch.Tensor:
-        """All-action backup: targets for every action of the sampled states from the simulator."""
+    def _backup_actions(self, taken: np.ndarray, m: int) -> np.ndarray:
+        """(B,) replayed actions -> (B, m) distinct actions per row, ``taken`` first."""
+        B, A = taken.shape[0], self.num_actions
+        keys = self._target_rng.random((B, A))
+        keys[np.arange(B), taken] = -1.0                      # always kept, sorts first
+        if m < A:
+            part = np.argpartition(keys, m - 1, axis=1)[:, :m]
+        else:
+            part = np.broadcast_to(np.arange(A), (B, A)).copy()
+        order = np.argsort(np.take_along_axis(keys, part, axis=1), axis=1)
+        return np.take_along_axis(part, order, axis=1).astype(np.int64)
+
+    def _model_targets(self, raw: np.ndarray, acts: Optional[np.ndarray] = None) -> torch.Tensor:
+        """TD targets of simulator backups from raw states (B, D): (B, A), or (B, m) for ``acts``."""
         c = self.cfg
-        raw = self.replay.raw[self.replay.last_index]
         m = self.model
         _, x, th, om, g = m.split_observation(raw)
-        core = m._all_actions_core(x, th, om, g)               # (B, A) fields
-        B, A = core["theta"].shape
         n = self.n
-        xn = x[:, None, :] - m._ur[None, :, :] * core["S"][:, :, None]       # (B, A, n)
-        nobs = np.concatenate([np.broadcast_to(m.action_bits[None], (B, A, n)), xn,
-                               core["theta"][..., None], core["omega"][..., None],
-                               np.broadcast_to(g[:, None, None], (B, A, 1))], axis=2).reshape(B * A, -1)
+        if acts is None:                                       # every action (subset sums)
+            core = m._all_actions_core(x, th, om, g)               # (B, A) fields
+            B, A = core["theta"].shape
+            xn = x[:, None, :] - m._ur[None, :, :] * core["S"][:, :, None]       # (B, A, n)
+            nobs = np.concatenate([np.broadcast_to(m.action_bits[None], (B, A, n)), xn,
+                                   core["theta"][..., None], core["omega"][..., None],
+                                   np.broadcast_to(g[:, None, None], (B, A, 1))], axis=2).reshape(B * A, -1)
+            outcome, reward = core["outcome"], core["reward"]
+        else:                                                  # m actions per state (tiled step)
+            B, A = acts.shape
+            a = acts.reshape(-1)
+            rep = np.repeat(np.arange(B), A)
+            res = m.step(x[rep], th[rep], om[rep], g[rep], a)
+            nobs = m.observation(m.action_bits[a], res.x, res.theta, res.omega, g[rep])
+            outcome, reward = res.outcome, res.reward
         s2 = torch.as_tensor(self.scale_obs(nobs))
-        term = torch.as_tensor((core["outcome"] != 0).reshape(-1).astype(np.float32))
-        rew = torch.as_tensor(core["reward"].reshape(-1).astype(np.float32)) * c.reward_scale
+        term = torch.as_tensor((np.asarray(outcome) != 0).reshape(-1).astype(np.float32))
+        rew = torch.as_tensor(np.asarray(reward).reshape(-1).astype(np.float32)) * c.reward_scale
         with torch.no_grad():
             z2 = self.actor_t(s2)[:, 0]
-            cand = self.scheme(self.scheme.denormalise(z2.numpy().astype(np.float64)))
+            kt = c.model_target_k or None
+            cand = self.scheme(self.scheme.denormalise(z2.numpy().astype(np.float64)), k=kt)
             q2 = self._q_candidates(self.critic_t, s2, cand)
             if c.twin_critics:
                 q2 = torch.minimum(q2, self._q_candidates(self.critic2_t, s2, cand))
-            y = (rew + c.gamma * (1.0 - term) * q2.max(dim=1).values).reshape(B, A)
-        allc = self._all_actions.expand(B, A)
+            return (rew + c.gamma * (1.0 - term) * q2.max(dim=1).values).reshape(B, A)
+
+    def _model_critic_loss(self, s: torch.Tensor) -> torch.Tensor:
+        """Simulator backup: targets for all (or ``model_target_actions``) actions of the sampled states."""
+        c = self.cfg
+        idx = self.replay.last_index
+        raw = self.replay.raw[idx]
+        mt = c.model_target_actions
+        if mt and mt < self.num_actions:
+            acts = self._backup_actions(self.replay.action[idx], mt)
+            y = self._model_targets(raw, acts)
+            allc = torch.as_tensor(acts)
+        else:
+            y = self._model_targets(raw)
+            allc = self._all_actions.expand(*y.shape)
         loss = torch.mean((self.critic.score_index(s, self.features, allc) - y) ** 2)
         if c.twin_critics:
             loss = loss + torch.mean((self.critic2.score_index(s, self.features, allc) - y) ** 2)

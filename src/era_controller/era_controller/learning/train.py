@@ -28,15 +28,16 @@ one torch thread; scores on ``report_test_starts(100, 0)``)::
 
     era train --n 3 --k 4 --episodes 10000 --target-score 99.0 --max-wall-s 360 --out runs/n3
         best 98.702 at episode 740 (111 s wall), 100/100 goals, mean 14.7 steps
-    era train --n 5 --k 8 --episodes 10000 --eval-target-networks false \
-              --target-score 99.0 --max-wall-s 840 --out runs/n5
-        see pretrained/n5.json ("evaluation", "extra")
+    era table1 --n 5 --k 3 --budget-s 5=360 --out runs/table1
+        (= era train --n 5 --k 3 --episodes 1000000 --max-wall-s 360 --out runs/table1/n5_k3)
+        best 98.920 at episode 740 (241 s wall), 100/100 goals, mean 14.1 steps
+        (replaced the earlier k=8 checkpoint, 97.13 at episode 1800)
 
-Neither reaches the 99.0 target: with every episode locked at the goal the
+Neither reaches 99.0: with every episode locked at the goal the
 n=3 agent still pays ~1.3 of tracking penalty per episode (the mean squared
 start error (goal - theta0)^2 on these 100 starts is 0.42, and the arm starts
 nearly at rest, so the first steps alone cost a good part of the 1.0 budget),
-and n=5 loses episodes to time-outs (no lock found).
+and so does n=5 (~1.1 per episode at 14 steps).
 """
 from __future__ import annotations
 
@@ -235,6 +236,8 @@ _CLI_FIELDS = {  # config field -> (type, help)
     "noise_decay_episodes": (int, None), "random_action_prob": (float, None),
     "warmup_steps": (int, None), "policy_delay": (int, None), "target_noise": (float, None),
     "grad_clip": (float, None),
+    "model_target_actions": (int, "model_targets: actions backed up per sampled state (0 = all 2^n)"),
+    "model_target_k": (int, "model_targets: candidates scored at each next state (0 = k)"),
     "eval_every": (int, "episodes between evaluations"), "eval_episodes": (int, None),
     "eval_seed": (int, None), "target_score": (float, "stop when the evaluation reaches it"),
     "patience": (int, "stop after N evaluations without improvement"),
