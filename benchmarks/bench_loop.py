@@ -24,11 +24,20 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 
 
 def one_process(n: int, episodes: int) -> dict:
+    """Best of three runs; also the process CPU time per step (all threads),
+    which a busy machine inflates less than the wall time."""
     from era_controller.loop import run_loop
 
     run_loop(n=n, episodes=3, seed=1)  # warm-up (imports, discovery)
-    res = run_loop(n=n, episodes=episodes, seed=0, starts="train")
-    return res.summary() | {"latency": res.latency[0]}
+    best = None
+    for _ in range(3):
+        c0 = time.process_time()
+        res = run_loop(n=n, episodes=episodes, seed=0, starts="train")
+        cpu = time.process_time() - c0
+        r = res.summary() | {"latency": res.latency[0], "cpu_us_per_step": 1e6 * cpu / res.steps}
+        if best is None or r["steps_per_s"] > best["steps_per_s"]:
+            best = r
+    return best
 
 
 def two_processes(n: int, episodes: int) -> dict:
@@ -109,15 +118,22 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer episodes, shorter realtime runs")
+    ap.add_argument("--typed", action="store_true",
+                    help="also run the one-process loop with rclpy's typed messages (ERA_FAST_CDR=0)")
     args = ap.parse_args()
     episodes = 60 if args.quick else 300
     seconds = 3.0 if args.quick else 10.0
     print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")
     print("== lockstep, greedy (train starts, seed 0)")
     for n in (5, 10):
-        r = one_process(n, episodes)
-        print(f"  n={n:2d} one process : {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
-              f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+        for typed in ((False, True) if args.typed else (False,)):
+            # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
+            os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
+            r = one_process(n, episodes)
+            print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s  "
+                  f"({r['steps']} steps in {r['wall_s']:.2f} s, {r['cpu_us_per_step']:.0f} us CPU a step; "
+                  f"decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+        os.environ["ERA_FAST_CDR"] = "1"
         r = two_processes(n, episodes)
         print(f"  n={n:2d} two processes: {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
               f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")

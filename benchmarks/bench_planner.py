@@ -1,0 +1,44 @@
+"""Decision time of the beam-search planner (the reference controller).
+
+    source env.sh && python benchmarks/bench_planner.py --n 3 5 8 10 --reps 20
+
+Median and max seconds of one ``act()`` on report-start observations (the
+same observations as ``era peers table``'s latency column, fewer of them:
+at n = 10 one decision takes about half a second). Figures, not assertions.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 8, 10])
+    ap.add_argument("--reps", type=int, default=20)
+    args = ap.parse_args()
+    import time
+
+    from era_controller.policies import load_policy
+    from era_sim.model import ERAModel, report_test_starts
+
+    for n in args.n:
+        pol = load_policy("planner", n=n)
+        p = pol.params
+        th, om, g = report_test_starts(100, 0, p)
+        obs = ERAModel(p).observation(np.zeros((100, n)), -np.asarray(p.r)[None, :] * th[:, None], th, om, g)
+        pol.act(obs[0])  # warm-up
+        ts = []
+        for i in range(args.reps):
+            t = time.perf_counter()
+            pol.act(obs[i % 100])
+            ts.append(time.perf_counter() - t)
+        print(f"planner n={n:2d}: decision p50 {1e3 * np.median(ts):8.1f} ms, max {1e3 * max(ts):8.1f} ms "
+              f"({args.reps} decisions, width {pol.width}, horizon {pol.horizon})", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
