@@ -73,21 +73,30 @@ def test_policy_node_with_a_bad_initial_policy_says_so_and_runs_its_fallback():
     assert "unknown policy spec 'bogus'" in proc.stderr
 
 
-def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130():
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
+    """Ctrl-C or SIGTERM mid-run: the summary of what ran, exit 130, promptly
+    (the signal only sets a flag: see era_sim.rosutil.StopSignals)."""
+    import threading
+    import time
+
     proc = subprocess.Popen([_exe("closed_loop"), "--n", "3", "--episodes", "1000000"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    # drain stdout all along: a full pipe would block the loop in print()
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
     try:
-        for _ in range(200):   # wait for the first episode line
-            line = proc.stdout.readline()
-            if line.startswith("episode"):
-                break
-        else:
-            pytest.fail("closed_loop printed no episode line")
-        proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 60
+        while not any(line.startswith("episode") for line in list(lines)):
+            assert time.monotonic() < deadline and proc.poll() is None, "closed_loop printed no episode line"
+            time.sleep(0.05)
+        proc.send_signal(sig)
         assert proc.wait(timeout=30) == 130
     finally:
         if proc.poll() is None:
             proc.kill()
-    out = proc.stdout.read()
+    reader.join(timeout=10)
+    out = "".join(lines)
     assert "interrupted after" in out and "of 1000000 episodes" in out
     assert "summary:" in out and "control steps in" in out

@@ -82,7 +82,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
 
     from era_msgs.msg import EpisodeSummary
     from era_sim.model import Outcome
-    from era_sim.rosutil import STREAM_QOS, make_executor
+    from era_sim.rosutil import STREAM_QOS, StopSignals, make_executor
     from era_sim.sim_node import SimNode
 
     from .policy_node import PolicyNode
@@ -91,7 +91,10 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
     if own_context:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         context = rclpy.Context()
-        rclpy.init(context=context)
+        from rclpy.signals import SignalHandlerOptions
+
+        # signals are handled by the loop below (StopSignals), not by rclpy
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     executor = make_executor(context)
     namespaces = [f"arm{i}" for i in range(arms)] if arms > 1 else [""]
     nodes = []
@@ -139,17 +142,21 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         for node in nodes:
             executor.add_node(node)
         t0 = time.perf_counter()
-        # spin inside the executor (no Python round per callback) until the
-        # last summary has arrived
-        try:
+        # Ctrl-C / SIGTERM only set a flag (StopSignals: an exception raised
+        # inside a callback called from the executor's C++ is unsafe); a 10 Hz
+        # timer turns it into the end of the spin, which otherwise stays in
+        # the executor (no Python round per callback) until the last summary
+        with StopSignals() as stop:
+            def check_stop():
+                if stop.requested is not None and not all_done.done():
+                    all_done.set_result(False)
+            stop_timer = listener.create_timer(0.1, check_stop)
             executor.spin_until_future_complete(all_done, timeout_sec=timeout)
-        except KeyboardInterrupt:   # Ctrl-C: what ran so far is the result
-            result.interrupted = True
-        if not all_done.done() and not result.interrupted:
-            if timeout is not None and context.ok():
-                raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
-                                   f"after {timeout:.1f} s")
-            result.interrupted = True   # the context was shut down (a signal)
+            listener.destroy_timer(stop_timer)
+        result.interrupted = stop.requested is not None or not all_done.done()
+        if not all_done.done() and stop.requested is None and timeout is not None and context.ok():
+            raise TimeoutError(f"closed loop: {len(result.episodes)} of {expected} episodes "
+                               f"after {timeout:.1f} s")
         result.wall_s = time.perf_counter() - t0
         # nodes that must see the whole run (a recorder) get its tail before teardown
         drain = [nd for nd in nodes if hasattr(nd, "caught_up")] if context.ok() else []

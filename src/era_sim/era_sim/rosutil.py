@@ -68,9 +68,40 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def _terminate(signum, frame):
-    """SIGTERM ends a node like Ctrl-C does: cleanly, with its summary."""
-    raise KeyboardInterrupt
+class StopSignals:
+    """SIGINT and SIGTERM set ``requested`` instead of raising (a context manager).
+
+    A Python exception raised by a signal handler lands in whatever Python
+    code runs next; with the EventsExecutor that can be a callback called
+    from C++, and an exception through the executor's C++ frames can leave
+    the process spinning forever (seen here: SIGTERM into a timer callback
+    during ``spin_until_future_complete``). So the handlers only set a flag
+    and the spin loops, which return to Python at least every ``timeout``,
+    check it. Outside the main thread (where handlers cannot be installed)
+    it does nothing.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested: Optional[int] = None
+        self._old: dict = {}
+
+    def _handler(self, signum, frame) -> None:
+        self.requested = signum
+
+    def __enter__(self) -> "StopSignals":
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
 
 
 def spin_node_main(node_factory: Callable[[], object], args=None,
@@ -84,18 +115,20 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     from rclpy.signals import SignalHandlerOptions
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    # Our own Ctrl-C handling (KeyboardInterrupt), so the context is still
-    # valid while the node logs its summary and finishes what it was writing.
+    # Our own Ctrl-C / SIGTERM handling (a flag, see StopSignals), so the
+    # context is still valid while the node logs its summary and finishes
+    # what it was writing.
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _terminate)
     node = None
+    stop = StopSignals()
     try:
-        node = node_factory()
-        executor = make_executor()
-        executor.add_node(node)
-        while rclpy.ok() and not (until is not None and until(node)):
-            executor.spin_once(timeout_sec=0.1)
+        with stop:
+            node = node_factory()
+            executor = make_executor()
+            executor.add_node(node)
+            while rclpy.ok() and stop.requested is None and not (until is not None and until(node)):
+                executor.spin_once(timeout_sec=0.1)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
