@@ -75,3 +75,10 @@ def test_distill_continues_from_saved_labels_and_refuses_another_n(tmp_path):
     with pytest.raises(ValueError, match="another n"):
         distill(5, str(tmp_path / "c"), iterations=1, episodes=2, data=[str(a / "labels.npz")],
                 log=lambda *_: None)
+
+
+def test_distill_refuses_labels_outside_the_action_range(tmp_path):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, obs=np.zeros((3, 9)), labels=np.array([0, 8, 1]))   # n=3: actions 0..7
+    with pytest.raises(ValueError, match="labels outside"):
+        distill(3, str(tmp_path / "d"), iterations=1, episodes=2, data=[str(bad)], log=lambda *_: None)

@@ -120,9 +120,8 @@ def decode_state(data, n: Optional[int] = None):
     """``StateView`` of serialised ActuatorState bytes.
 
     ``n``: the expected number of springs (the fast path); a message with
-    other lengths, or another encapsulation, is decoded by rclpy and returned
-    as an ``era_msgs.msg.ActuatorState``. Raises :class:`CdrError` if neither
-    can read it.
+    other lengths, or another encapsulation, is decoded by rclpy (a view of
+    it, with its own lengths). Raises :class:`CdrError` if neither can read it.
     """
     size = len(data)
     if n is not None and n >= 1 and size >= 16 and data[:4] == _ENCAPSULATION:

@@ -224,12 +224,17 @@ class ERAModel:
             omega = omega + dt * (tau / J)
         return theta, omega, S, work
 
-    def _classify(self, theta, omega, goal, spring_bad):
+    def _angle_and_goal(self, theta, omega, goal):
+        """(angle out of range, locked at the goal, goal - theta): the reward's parts."""
         p = self.params
         angle_bad = (theta < p.angle_min) | (theta > p.angle_max)
         goal_ok = ((goal - p.goal_window < theta) & (theta < goal + p.goal_window)
                    & (np.abs(omega) < p.lock_velocity))
-        d = goal - theta
+        return angle_bad, goal_ok, goal - theta
+
+    def _classify(self, theta, omega, goal, spring_bad):
+        p = self.params
+        angle_bad, goal_ok, d = self._angle_and_goal(theta, omega, goal)
         reward = np.where(angle_bad | spring_bad, p.reward_invalid,
                           np.where(goal_ok, p.reward_goal, -(d * d)))
         outcome = np.where(angle_bad, np.int8(Outcome.ANGLE_OUT_OF_RANGE),
@@ -420,10 +425,7 @@ class ERAModel:
         x = np.asarray(x, dtype=np.float64).reshape(self.n)
         theta, omega, goal = float(theta), float(omega), float(goal)
         T0, th, om, S = self._one_state_integrate(x, theta, omega)
-        angle_bad = (th < p.angle_min) | (th > p.angle_max)
-        goal_ok = ((goal - p.goal_window < th) & (th < goal + p.goal_window)
-                   & (np.abs(om) < p.lock_velocity))
-        d = goal - th
+        angle_bad, goal_ok, d = self._angle_and_goal(th, om, goal)
         reward = np.where(angle_bad, p.reward_invalid, np.where(goal_ok, p.reward_goal, -(d * d)))
         xs = x.tolist()
         ur = self._scalar["ur"]

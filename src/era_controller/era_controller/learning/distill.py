@@ -109,7 +109,6 @@ def _fit(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, ba
             loss_a.backward()
             agent.opt_actor.step()
             lc, la = float(loss_c.detach()), float(loss_a.detach())
-    agent.updates += 1
     # imitation has no bootstrapped targets: the target copies are the networks
     agent.actor_t.load_state_dict(agent.actor.state_dict())
     agent.critic_t.load_state_dict(agent.critic.state_dict())
@@ -186,8 +185,8 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
                    f"{wall:.1f}"]
             wr.writerow(row)
             fh.flush()
-            rows.append(dict(zip(["iteration", "labels", "new_labels"], row[:3]), eval=r.mean_return,
-                             success=r.success_rate, wall_s=wall))
+            rows.append({"iteration": it, "labels": int(len(Y)), "new_labels": int(len(Yn)),
+                         "eval": r.mean_return, "success": r.success_rate, "wall_s": wall})
             log(f"iteration {it}: {len(Y)} labels (+{len(Yn)}), critic CE {losses['critic_ce']:.3f}, "
                 f"eval {r.mean_return:.3f} +- {r.stderr:.3f} ({100 * r.success_rate:.0f}% goals, "
                 f"{r.mean_steps:.1f} steps), {wall:.0f} s")
