@@ -5,6 +5,10 @@
   bound to 127.0.0.1 rather than to every interface. env.sh and the test
   harness point FASTDDS_DEFAULT_PROFILES_FILE here unless the user set one;
   ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keeps discovery on this machine.
+  Under LOCALHOST rmw_fastrtps adds the shared-memory transport even to a
+  profile without one, so it cannot be left out here. What a SIGKILLed node
+  leaves in /dev/shm is removed by the next ERA node to start
+  (era_sim.rosutil.clean_stale_fastdds_shm).
   To reach other machines, set FASTDDS_DEFAULT_PROFILES_FILE to your own
   profile (or to an empty value) and ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET.
 -->

@@ -63,8 +63,11 @@ class RosHarness:
     def __init__(self) -> None:
         import rclpy
 
-        from era_sim.rosutil import make_executor
+        from era_sim.rosutil import clean_stale_fastdds_shm, make_executor
 
+        # Tests SIGKILL node processes; what those leave in /dev/shm must not
+        # be opened by the next participant (see clean_stale_fastdds_shm).
+        clean_stale_fastdds_shm()
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.executor = make_executor(self.context)

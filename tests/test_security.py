@@ -71,7 +71,7 @@ def test_a_node_opens_no_tcp_socket_and_binds_dds_ports_to_loopback(exe):
         proc.kill()
         proc.wait(timeout=30)
     assert socks, "the node opened no DDS socket at all"
-    # no TCP at all: nothing but DDS (UDP / shared memory) is served
+    # no TCP at all: nothing but DDS over UDP is served
     assert not [s for s in socks if s[0].startswith("tcp")], socks
     # DDS's well-known ports for this domain (discovery and user unicast:
     # 7400 + 250 * domain + {0, 1, 10, 11, ...}) are bound to loopback
@@ -80,3 +80,57 @@ def test_a_node_opens_no_tcp_socket_and_binds_dds_ports_to_loopback(exe):
     well_known = [s for s in socks if base <= s[2] < base + 250]
     assert well_known, socks
     assert all(ip == "127.0.0.1" for _, ip, _, _ in well_known), well_known
+
+
+
+def _fastdds_files(shm_dir="/dev/shm"):
+    try:
+        return {f for f in os.listdir(shm_dir) if "fastdds_" in f}
+    except FileNotFoundError:
+        return set()
+
+
+
+def test_stale_shared_memory_of_a_killed_node_is_cleaned_and_live_files_are_kept(ros, tmp_path):
+    """What a SIGKILLed node leaves in /dev/shm goes (see
+    era_sim.rosutil.clean_stale_fastdds_shm); what living participants hold,
+    and what a starting one has only just created, stays."""
+    from era_sim.rosutil import clean_stale_fastdds_shm
+
+    ros.node("alive")  # this process's participant: its files are locked
+    clean_stale_fastdds_shm(min_age_s=0.0)  # zombies of earlier runs on this machine
+    mine = _fastdds_files()
+    assert any(f.endswith("_el") for f in mine), "no Fast DDS lock files: is the SHM transport on?"
+    proc = subprocess.Popen([shutil.which("policy_node"), "--ros-args", "-p", "n:=3"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not any(f.endswith("_el") for f in _fastdds_files() - mine):
+            time.sleep(0.2)
+        time.sleep(0.5)
+        theirs = _fastdds_files() - mine
+        assert any(f.endswith("_el") for f in theirs), "the policy_node process made no Fast DDS lock file"
+        removed = {os.path.basename(p) for p in clean_stale_fastdds_shm(min_age_s=0.0)}
+        assert not removed & (mine | theirs), "removed files of living participants"
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    # killed: its files go (segment, port, lock, port mutex), ours stay
+    removed = {os.path.basename(p) for p in clean_stale_fastdds_shm(min_age_s=0.0)}
+    assert theirs <= removed, (theirs, removed)
+    assert any(f.startswith("fastdds_port") for f in removed)  # its ports too: what #6501 opens
+    assert not removed & mine, removed & mine
+    assert mine <= _fastdds_files()
+    # a lock file nobody holds but created just now (a participant starting): kept
+    fresh = tmp_path / "fastdds_port4242_el"
+    fresh.write_bytes(b"")
+    (tmp_path / "fastdds_port4242").write_bytes(b"x")
+    assert clean_stale_fastdds_shm(str(tmp_path)) == []
+    assert sorted(clean_stale_fastdds_shm(str(tmp_path), min_age_s=0.0)) == \
+        [str(tmp_path / "fastdds_port4242"), str(fresh)]
+    os.environ["ERA_SHM_CLEAN"] = "0"
+    try:
+        fresh.write_bytes(b"")
+        assert clean_stale_fastdds_shm(str(tmp_path), min_age_s=0.0) == []
+    finally:
+        del os.environ["ERA_SHM_CLEAN"]

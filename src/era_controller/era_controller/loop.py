@@ -82,7 +82,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
 
     from era_msgs.msg import EpisodeSummary
     from era_sim.model import Outcome
-    from era_sim.rosutil import STREAM_QOS, StopSignals, make_executor
+    from era_sim.rosutil import STREAM_QOS, StopSignals, clean_stale_fastdds_shm, make_executor
     from era_sim.sim_node import SimNode
 
     from .policy_node import PolicyNode
@@ -90,6 +90,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
     own_context = context is None
     if own_context:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        clean_stale_fastdds_shm()  # before our participant opens any port
         context = rclpy.Context()
         from rclpy.signals import SignalHandlerOptions
 
