@@ -29,6 +29,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "train-bags": "era_controller.learning.online",
     "distill": "era_controller.learning.distill",  # era distill (DAgger imitation of the planner)
     "table1": "era_controller.learning.table1",  # era table1 (report's Table 1 grid, summary)
+    "optimum": "era_controller.optimum",     # era optimum (exact best return per start)
     "run": "era_controller.loop",            # the closed loop in one process
     "param": "era_controller.param_client",  # era param set/get
     "bag": "era_controller.bag_cli",         # era bag info/episodes/reindex
