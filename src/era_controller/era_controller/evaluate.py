@@ -120,11 +120,12 @@ def evaluate(policies: Sequence[str], ns: Sequence[int], episodes: int = 100, se
 
 
 def format_table(results: Sequence[EvalResult]) -> str:
-    lines = [f"{'policy':<10} {'n':>3} {'episodes':>8} {'mean_return':>12} {'stderr':>8} "
+    w = max([10] + [len(r.policy) for r in results])
+    lines = [f"{'policy':<{w}} {'n':>3} {'episodes':>8} {'mean_return':>12} {'stderr':>8} "
              f"{'success':>8} {'mean_steps':>10}  outcomes"]
     for r in results:
         oc = " ".join(f"{k}={v}" for k, v in r.outcomes.items())
-        lines.append(f"{r.policy:<10} {r.n:>3} {r.episodes:>8} {r.mean_return:>12.3f} "
+        lines.append(f"{r.policy:<{w}} {r.n:>3} {r.episodes:>8} {r.mean_return:>12.3f} "
                      f"{r.stderr:>8.3f} {r.success_rate:>8.3f} {r.mean_steps:>10.2f}  {oc}")
     return "\n".join(lines)
 

@@ -100,14 +100,15 @@ def _table(args) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'method':<11} {'n':>3} {'test_avg':>9} {'stderr':>7} {'success':>8} {'env_steps':>10} "
+    w = max([11] + [len(r["method"]) for r in rows])
+    print(f"{'method':<{w}} {'n':>3} {'test_avg':>9} {'stderr':>7} {'success':>8} {'env_steps':>10} "
           f"{'wall_s':>7} {'lat_p50_us':>10} {'last_avg':>9}  outcomes")
     for r in rows:
         st = f"{r['train_env_steps']:>10d}" if r["train_env_steps"] is not None else f"{'-':>10}"
         wl = f"{r['train_wall_s']:>7.0f}" if r["train_wall_s"] is not None else f"{'-':>7}"
         oc = " ".join(f"{k}={v}" for k, v in r["outcomes"].items())
         la = f"{r['last_mean_return']:>9.2f}" if r.get("last_mean_return") is not None else f"{'-':>9}"
-        print(f"{r['method']:<11} {r['n']:>3} {r['mean_return']:>9.2f} {r['stderr']:>7.2f} "
+        print(f"{r['method']:<{w}} {r['n']:>3} {r['mean_return']:>9.2f} {r['stderr']:>7.2f} "
               f"{r['success_rate']:>8.2f} {st} {wl} {r['latency_p50_us']:>10.1f} {la}  {oc}")
     return 0
 

@@ -14,6 +14,8 @@ pd         PD torque matching: target = kp (goal-theta) - kd omega; the
 random     uniform random action (``seed=`` kw)
 planner    receding-horizon beam search over the model (``horizon=``,
            ``width=`` kw): a reference return, too slow for a 20 Hz loop
+lock:SPEC  SPEC (any spec here), except that it takes the goal lock
+           whenever one step can reach it (exact: see ``goal_lock``)
 =========  ==============================================================
 
 Extension point: ``register_policy(name, factory)`` adds a spec (``factory(n=,
@@ -27,11 +29,13 @@ from __future__ import annotations
 from typing import Callable, Dict, List, Optional
 
 from .base import Policy
+from .goal_lock import PREFIX as GOAL_LOCK_PREFIX
+from .goal_lock import GoalLockPolicy
 from .greedy import GreedyPolicy, PDPolicy
 from .planner import BeamPlanner
 from .random_policy import RandomPolicy
 
-__all__ = ["Policy", "GreedyPolicy", "PDPolicy", "RandomPolicy", "BeamPlanner", "load_policy",
+__all__ = ["Policy", "GoalLockPolicy", "GreedyPolicy", "PDPolicy", "RandomPolicy", "BeamPlanner", "load_policy",
            "register_policy", "register_spec_resolver", "POLICY_REGISTRY", "known_specs"]
 
 PolicyFactory = Callable[..., Policy]
@@ -67,6 +71,11 @@ def load_policy(spec: str, n: int = 5, params_file=None, **kw) -> Policy:
     if not isinstance(spec, str):
         raise ValueError(f"policy spec must be a string, got {spec!r}")
     key = spec.strip().lower()
+    if key.startswith(GOAL_LOCK_PREFIX):
+        inner = spec.strip()[len(GOAL_LOCK_PREFIX):]
+        if not inner or inner.lower().startswith(GOAL_LOCK_PREFIX):
+            raise ValueError(f"policy spec {spec!r}: 'lock:' needs one policy spec after it")
+        return GoalLockPolicy(load_policy(inner, n=n, params_file=params_file, **kw))
     if key in POLICY_REGISTRY:
         return POLICY_REGISTRY[key](n=n, params_file=params_file, **kw)
     for fn in _RESOLVERS:
