@@ -16,7 +16,7 @@ help:
 setup:
 	@bash $(ROOT)/scripts/setup.sh
 
-DEMO_ARGS ?= --n 5 --policy pretrained --episodes 20 --starts report --seed 0
+DEMO_ARGS ?= --n 5 --policy lock:pretrained --episodes 20 --starts report --seed 0
 
 demo: setup
 	@$(RUN) python -m era_controller.loop $(DEMO_ARGS)

@@ -87,6 +87,7 @@ class OptimumResult:
     episodes: int
     seed: int
     optimum_mean: float
+    optimum_stderr: float
     proven: int
     wall_s: float
     optimum: List[float] = field(repr=False)
@@ -128,6 +129,7 @@ def optimal_returns(n: int, episodes: int = 100, seed: int = 0, params: Optional
         out[spec] = {"mean_return": float(ret.mean()), "mean_gap": float(gap.mean()),
                      "optimal_starts": int(np.sum(gap <= 1e-4))}
     return OptimumResult(n=n, episodes=episodes, seed=seed, optimum_mean=float(best.mean()),
+                         optimum_stderr=float(best.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
                          proven=proven, wall_s=wall, optimum=best.tolist(), policies=out)
 
 
@@ -138,7 +140,7 @@ def _run(args: argparse.Namespace) -> int:
                             frontier_limit=args.frontier_limit)
         results.append(r)
         if not args.json:
-            print(f"n={n}: optimum {r.optimum_mean:.4f} on {r.episodes} starts (seed {r.seed}), proven on "
+            print(f"n={n}: optimum {r.optimum_mean:.4f} +- {r.optimum_stderr:.2f} on {r.episodes} starts (seed {r.seed}), proven on "
                   f"{r.proven}/{r.episodes}, {r.wall_s:.1f} s")
             for spec, s in r.policies.items():
                 print(f"  {spec:>12}: {s['mean_return']:.4f}, gap to the optimum {s['mean_gap']:.4f}, "
