@@ -188,7 +188,9 @@ def test_policy_swap_takes_effect_at_a_step_boundary_and_bad_swaps_are_refused(r
     for name, value, words in [("policy", "no_such_policy", "unknown policy"),
                                ("checkpoint", "/no/such/checkpoint", "cannot load"),
                                ("policy", "checkpoint", "checkpoint parameter is empty"),
-                               ("fallback", "nope", "unknown policy")]:
+                               ("fallback", "nope", "unknown policy"),
+                               ("policy", "lock:nope", "unknown policy"),
+                               ("policy", "lock:", "needs one policy spec")]:
         ok, reason = set_parameter(client_node, ros.executor, "/policy_node", name, value)
         assert not ok and words in reason, reason
     assert get_parameter(client_node, ros.executor, "/policy_node", "policy") == "greedy"
@@ -206,7 +208,16 @@ def test_policy_swap_takes_effect_at_a_step_boundary_and_bad_swaps_are_refused(r
     assert sim.counters["states_republished"] == 0
     keys = [(c.episode, c.step) for c in rec.commands]
     assert len(set(keys)) == len(keys)
-    assert pol.counters["swaps"] == 1 and pol.counters["swaps_rejected"] == 4
+    assert pol.counters["swaps"] == 1 and pol.counters["swaps_rejected"] == 6
+
+
+def test_lock_spec_runs_in_the_node_and_labels_its_commands(ros):
+    rec = Recorder(ros)
+    make_policy(ros, n=3, policy="lock:pretrained")
+    sim = make_sim(ros, n=3, episodes=3, seed=0)
+    ros.spin_until(lambda: sim.done and len(rec.episodes) == 3, timeout=30, what="3 episodes")
+    assert {c.policy for c in rec.commands} == {"lock:pretrained"}
+    assert all(e.outcome == Outcome.GOAL_REACHED for e in rec.episodes)
 
 
 def test_non_finite_state_is_held_not_decided(ros):
