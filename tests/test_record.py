@@ -346,7 +346,14 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(ros, tmp_path, storage):
     finally:
         if proc.poll() is None:
             proc.kill()
-    tr = bag.read_transitions(path, n=N)
+    try:
+        tr = bag.read_transitions(path, n=N)
+    except bag.BagError as exc:
+        # the kill landed inside a flush's one write (the module doc): the
+        # error says so, and reindex recovers every complete chunk
+        assert storage == "mcap" and "era bag reindex" in str(exc), exc
+        bag.reindex(path)
+        tr = bag.read_transitions(path, n=N)
     k = len(tr["step"])
     assert k >= 200 and k <= len(col.transitions)
     assert [(e, s) for e, s in zip(tr["episode"], tr["step"])] == \

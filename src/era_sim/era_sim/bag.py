@@ -546,7 +546,9 @@ class _Bag:
         except BagError:
             raise
         except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds
-            raise BagError(f"{path}: cannot read the bag: {exc}") from exc
+            hint = (" (a recorder killed inside a flush? `era bag reindex` recovers every complete chunk)"
+                    if any(path.glob("*.mcap")) else "")
+            raise BagError(f"{path}: cannot read the bag: {exc}{hint}") from exc
 
     def close(self) -> None:
         self.reader.close()
