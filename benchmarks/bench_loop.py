@@ -64,7 +64,7 @@ def two_processes(n: int, episodes: int) -> dict:
     try:
         deadline = time.monotonic() + 300
         while len(got) < episodes and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=float(os.environ.get("ERA_SPIN_TIMEOUT", "0.05")))
+            executor.spin_once(timeout_sec=0.05)
     finally:
         sim.wait(timeout=60)
         lat = pol.latency_summary()

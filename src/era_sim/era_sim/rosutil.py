@@ -203,7 +203,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
             executor = make_executor()
             executor.add_node(node)
             while rclpy.ok() and stop.requested is None and not (until is not None and until(node)):
-                executor.spin_once(timeout_sec=float(os.environ.get("ERA_SPIN_TIMEOUT", "0.1")))
+                executor.spin_once(timeout_sec=0.1)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
