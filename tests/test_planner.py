@@ -5,7 +5,7 @@ import pytest
 
 from era_controller.evaluate import run_episodes
 from era_controller.policies import load_policy
-from era_sim.model import ERAModel, report_test_starts
+from era_sim.model import ERAModel, Outcome, report_test_starts
 from era_sim.params import load_params
 
 
@@ -36,3 +36,36 @@ def test_planner_beats_greedy_on_report_starts():
 def test_planner_refuses_a_degenerate_search(kw):
     with pytest.raises(ValueError, match="horizon and width"):
         load_policy("planner", n=3, **kw)
+
+
+def test_candidate_planner_expands_the_actions_nearest_to_spread_torques():
+    from era_controller.policies.planner import BeamPlanner
+
+    full = BeamPlanner(n=5, horizon=6, width=8)
+    assert BeamPlanner(n=5, horizon=6, width=8, candidates=32).candidates == 0  # all of them: the full search
+    pl = BeamPlanner(n=5, horizon=6, width=8, candidates=6)
+    m = pl.model
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-0.02, 0.05, (3, 5))
+    th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
+    e = pl._expand(x, th, om, 0.1)
+    torque = m._subset_sums(m.spring_forces_torque(x))
+    assert e["action"].shape == (3, 6) and e["reward"].shape == (3, 6)
+    for w in range(3):
+        t = torque[w, e["action"][w]]
+        assert t[0] == torque[w].min() and t[-1] == torque[w].max()  # the two ends of the range
+        assert np.all(np.diff(t) >= 0)
+        s = m.step(x[w:w + 1].repeat(6, 0), th[w].repeat(6), om[w].repeat(6), np.full(6, 0.1), e["action"][w])
+        assert np.array_equal(s.reward, e["reward"][w]) and np.array_equal(s.theta, e["theta"][w])
+    # on a few starts it still reaches the goal, at least as well as greedy
+    th0, om0, g0 = report_test_starts(6, seed=0)
+    r_c, _, out = run_episodes(pl, th0, om0, g0)
+    r_g, _, _ = run_episodes(load_policy("greedy", n=5), th0, om0, g0)
+    assert np.all(out == Outcome.GOAL_REACHED) and r_c.mean() > r_g.mean()
+    assert run_episodes(full, th0, om0, g0)[0].mean() >= r_c.mean() - 5
+
+
+@pytest.mark.parametrize("m", [-1, 1])
+def test_planner_refuses_bad_candidate_counts(m):
+    with pytest.raises(ValueError, match="candidates"):
+        load_policy("planner", n=3, candidates=m)

@@ -117,7 +117,8 @@ def _fit(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, ba
 
 def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, episodes: int = 40,
             label_steps: int = 40, epochs: int = 30, batch: int = 256, lr: float = 1e-3,
-            hidden=(256, 256), planner_width: int = 32, planner_horizon: int = 16, seed: int = 0,
+            hidden=(256, 256), planner_width: int = 32, planner_horizon: int = 16,
+            planner_candidates: int = 0, seed: int = 0,
             eval_episodes: int = 100, eval_seed: int = 0, max_candidates: int = 1024,
             max_wall_s: Optional[float] = None, threads: int = 1, data=(), log=print) -> dict:
     """Train by DAgger from the planner; write ``out_dir``/best.*, last.*,
@@ -136,13 +137,14 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
                              eval_episodes=eval_episodes, eval_seed=eval_seed, eval_target_networks=False,
                              model_targets=False, episodes=iterations)
     agent = WolpertingerAgent(cfg)
-    planner = BeamPlanner(params=agent.params, width=planner_width, horizon=planner_horizon)
+    planner = BeamPlanner(params=agent.params, width=planner_width, horizon=planner_horizon,
+                          candidates=planner_candidates)
     model = agent.model
     rng = np.random.default_rng(seed + 10)
     os.makedirs(out_dir, exist_ok=True)
     method = {"method": "DAgger imitation of the beam-search planner (era distill)",
               "planner": {"width": planner_width, "horizon": planner_horizon,
-                          "velocity_weight": planner.velocity_weight},
+                          "velocity_weight": planner.velocity_weight, "candidates": planner.candidates},
               "iterations": iterations, "episodes_per_iteration": episodes, "label_steps": label_steps,
               "epochs": epochs, "batch": batch, "lr": lr, "max_candidates": max_candidates}
     with open(os.path.join(out_dir, "config.json"), "w") as fh:
@@ -218,6 +220,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--planner-width", type=int, default=32)
     p.add_argument("--planner-horizon", type=int, default=16)
+    p.add_argument("--planner-candidates", type=int, default=0,
+                   help="actions the planner expands per state, spread by torque (0: all 2^n; "
+                        "64 makes n = 12 and 16 affordable)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=100)
     p.add_argument("--max-wall-s", type=float, default=None)
@@ -232,7 +237,8 @@ def _run(args) -> int:
         raise ValueError("--n, --iterations and --episodes must be >= 1")
     s = distill(args.n, args.out, k=args.k, iterations=args.iterations, episodes=args.episodes,
                 label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
-                planner_width=args.planner_width, planner_horizon=args.planner_horizon, seed=args.seed,
+                planner_width=args.planner_width, planner_horizon=args.planner_horizon,
+                planner_candidates=args.planner_candidates, seed=args.seed,
                 eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
     print(f"best {s['best_score']:.3f} at iteration {s['best_eval']['iteration']} "
           f"({s['labels']} planner labels, {s['wall_s']:.0f} s); checkpoint {s['best_checkpoint']}")

@@ -14,6 +14,13 @@ action of the best sequence found:
   velocity) cell so it does not fill with near-copies; after the horizon the
   best running one decides.
 
+With ``candidates=M`` (0: all 2^n) each beam state is expanded under M
+actions only: those whose start torque is nearest to M torques spread evenly
+between the state's smallest and largest (the torque of every action is one
+cheap subset sum, its full step is not). That keeps the cost at
+``width * horizon * M`` model steps for n = 12 and 16, where all 2^n would
+take seconds a decision; it is a heuristic, so its return is a lower figure.
+
 Its return is an achievable figure for what a policy can score on a start;
 its decision time (``width * horizon * 2^n`` model steps, milliseconds to
 seconds) is what makes it a reference rather than a 20 Hz controller.
@@ -35,17 +42,45 @@ class BeamPlanner(Policy):
     name = "planner"
 
     def __init__(self, n: int = 5, params_file=None, params=None, horizon: int = 16, width: int = 32,
-                 cell: tuple = (0.002, 0.01), velocity_weight: float = 0.01):
+                 cell: tuple = (0.002, 0.01), velocity_weight: float = 0.01, candidates: int = 0):
         super().__init__(n=n, params_file=params_file, params=params)
         if horizon < 1 or width < 1:
             raise ValueError(f"planner: horizon and width must be >= 1, got {horizon}, {width}")
+        if int(candidates) < 0 or int(candidates) == 1:
+            raise ValueError(f"planner: candidates must be 0 (all actions) or >= 2, got {candidates}")
         self.horizon, self.width = int(horizon), int(width)
+        self.candidates = int(candidates) if int(candidates) < self.model.num_actions else 0
         self.cell = (float(cell[0]), float(cell[1]))
         self.velocity_weight = float(velocity_weight)
 
     def act(self, obs) -> int:
         x, th, om, g = self._one(obs)
         return self._plan(np.asarray(x, dtype=np.float64), th, om, g)
+
+    def _expand(self, bx, bth, bom, goal) -> dict:
+        """Next states of the W beam states under their candidate actions:
+        arrays (W, M) (``x``: (W, M, n)) and the actions themselves."""
+        A = self.model.num_actions
+        W = bth.shape[0]
+        if not self.candidates:
+            e = self.model.expand_all(bx, bth, bom, np.full(bth.shape, goal))
+            e["action"] = np.broadcast_to(np.arange(A)[None, :], (W, A))
+            return e
+        M = self.candidates
+        torque = self.model._subset_sums(self.model.spring_forces_torque(bx))     # (W, A)
+        order = np.argsort(torque, axis=1, kind="stable")
+        ts = np.take_along_axis(torque, order, axis=1)
+        targets = ts[:, :1] + (ts[:, -1:] - ts[:, :1]) * np.linspace(0.0, 1.0, M)[None, :]
+        pos = np.clip(np.array([np.searchsorted(ts[w], targets[w]) for w in range(W)]), 0, A - 1)
+        lower = np.clip(pos - 1, 0, A - 1)
+        rows = np.arange(W)[:, None]
+        pick = np.where(np.abs(ts[rows, lower] - targets) <= np.abs(ts[rows, pos] - targets), lower, pos)
+        act = order[rows, pick]                                                     # (W, M)
+        res = self.model.step(np.repeat(bx, M, axis=0), np.repeat(bth, M), np.repeat(bom, M),
+                              np.full(W * M, goal), act.ravel())
+        return {"theta": res.theta.reshape(W, M), "omega": res.omega.reshape(W, M),
+                "reward": res.reward.reshape(W, M), "outcome": res.outcome.reshape(W, M),
+                "x": res.x.reshape(W, M, self.n), "action": act}
 
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
@@ -60,9 +95,9 @@ class BeamPlanner(Policy):
         best_goal = (-np.inf, -1)
         best_run = (-np.inf, -1)
         for depth in range(self.horizon):
-            e = self.model.expand_all(bx, bth, bom, np.full(bth.shape, goal))
-            cum = ret[:, None] + e["reward"]                                   # (W, A)
-            fa = np.broadcast_to(first[:, None] if depth else np.arange(A)[None, :], cum.shape)
+            e = self._expand(bx, bth, bom, goal)
+            cum = ret[:, None] + e["reward"]                                   # (W, M)
+            fa = np.broadcast_to(first[:, None], cum.shape) if depth else e["action"]
             reached = e["outcome"] == Outcome.GOAL_REACHED
             if reached.any():
                 i = np.argmax(np.where(reached, cum, -np.inf))
