@@ -1,10 +1,14 @@
 """Decision time of the beam-search planner (the reference controller).
 
     source env.sh && python benchmarks/bench_planner.py --n 3 5 8 10 --reps 20
+    python benchmarks/bench_planner.py --n 10 12 --candidates 64 --score-episodes 100
 
 Median and max seconds of one ``act()`` on report-start observations (the
 same observations as ``era peers table``'s latency column, fewer of them:
 at n = 10 one decision takes about half a second). Figures, not assertions.
+``--candidates M``: the planner expanding M torque-spread actions per state;
+``--score-episodes E``: also its test average on the first E report starts
+(seed 0) and the wall time of that evaluation.
 """
 from __future__ import annotations
 
@@ -18,6 +22,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, nargs="+", default=[3, 5, 8, 10])
     ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--candidates", type=int, default=0, help="actions expanded per state (0: all 2^n)")
+    ap.add_argument("--score-episodes", type=int, default=0, help="also evaluate on this many test starts")
     args = ap.parse_args()
     import time
 
@@ -25,7 +31,7 @@ def main() -> int:
     from era_sim.model import ERAModel, report_test_starts
 
     for n in args.n:
-        pol = load_policy("planner", n=n)
+        pol = load_policy("planner", n=n, candidates=args.candidates)
         p = pol.params
         th, om, g = report_test_starts(100, 0, p)
         obs = ERAModel(p).observation(np.zeros((100, n)), -np.asarray(p.r)[None, :] * th[:, None], th, om, g)
@@ -36,7 +42,16 @@ def main() -> int:
             pol.act(obs[i % 100])
             ts.append(time.perf_counter() - t)
         print(f"planner n={n:2d}: decision p50 {1e3 * np.median(ts):8.1f} ms, max {1e3 * max(ts):8.1f} ms "
-              f"({args.reps} decisions, width {pol.width}, horizon {pol.horizon})", flush=True)
+              f"({args.reps} decisions, width {pol.width}, horizon {pol.horizon}, "
+              f"candidates {pol.candidates or 'all'})", flush=True)
+        if args.score_episodes:
+            from era_controller.evaluate import evaluate_policy
+
+            t = time.perf_counter()
+            r = evaluate_policy(pol, episodes=args.score_episodes, seed=0)
+            print(f"planner n={n:2d}: test average {r.mean_return:.3f} +- {r.stderr:.3f}, success "
+                  f"{100 * r.success_rate:.0f}% on {r.episodes} starts ({time.perf_counter() - t:.0f} s)",
+                  flush=True)
     return 0
 
 

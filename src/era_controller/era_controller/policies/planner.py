@@ -19,7 +19,10 @@ actions only: those whose start torque is nearest to M torques spread evenly
 between the state's smallest and largest (the torque of every action is one
 cheap subset sum, its full step is not). That keeps the cost at
 ``width * horizon * M`` model steps for n = 12 and 16, where all 2^n would
-take seconds a decision; it is a heuristic, so its return is a lower figure.
+take seconds a decision. It is a heuristic with no guarantee either way; on
+the 100 test starts at n = 10, M = 64 scores 98.69 against the full search's
+98.08 (the full beam fills with near-copies of a few states' children), at
+44 ms a decision against 364 ms.
 
 Its return is an achievable figure for what a policy can score on a start;
 its decision time (``width * horizon * 2^n`` model steps, milliseconds to
