@@ -128,7 +128,9 @@ def clean_stale_fastdds_shm(shm_dir: str = SHM_DIR, min_age_s: float = 2.0) -> l
     ``min_age_s`` are left alone, so a participant that is starting right now
     (lock file created, not yet locked) is never touched. Files of other
     users cannot be removed and are skipped. Returns the paths removed.
-    ``ERA_SHM_CLEAN=0`` turns it off.
+    ``ERA_SHM_CLEAN=0`` turns it off. (A window remains: while this probes a
+    zombie port's lock, for microseconds, a participant opening that very port
+    would take it for a live one.)
     """
     if os.environ.get("ERA_SHM_CLEAN", "1") == "0":
         return []
