@@ -6,6 +6,7 @@ import pytest
 from era_controller.evaluate import evaluate_policy
 from era_controller.learning.checkpoint import (load_checkpoint_policy, pretrained_path,
                                                 read_checkpoint, shipped_pretrained)
+from era_controller.policies import load_policy
 
 
 def test_pretrained_spec_resolver():
@@ -29,4 +30,6 @@ def test_pretrained_reproduces_recorded_score(n):
     r = evaluate_policy(pol, episodes=ev["episodes"], seed=ev["seed"])
     assert r.mean_return == ev["mean_return"]
     assert r.success_rate == ev["success_rate"]
-    assert r.success_rate >= 0.95   # what the shipped ones reach (see the report)
+    # the shipped controller as `make demo` runs it: the network with the goal lock
+    locked = evaluate_policy(load_policy(f"lock:{path}", n=n), episodes=ev["episodes"], seed=ev["seed"])
+    assert locked.success_rate >= 0.99 and locked.mean_return >= r.mean_return
