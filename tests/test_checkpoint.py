@@ -261,8 +261,9 @@ def test_atomic_write_leaves_no_temp(agent, tmp_path):
 
 def test_pretrained_missing_lists_shipped():
     shipped = shipped_pretrained()
-    with pytest.raises(CheckpointError, match=r"no pretrained checkpoint for n=12; shipped: "):
-        pretrained_path(12)
+    missing = max(set(range(1, 17)) - set(shipped))  # a preset with no shipped checkpoint
+    with pytest.raises(CheckpointError, match=rf"no pretrained checkpoint for n={missing}; shipped: "):
+        pretrained_path(missing)
     if shipped:
         with pytest.raises(CheckpointError, match="n=" + str(shipped[0])):
-            pretrained_path(12)
+            pretrained_path(missing)
