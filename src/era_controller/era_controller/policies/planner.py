@@ -22,7 +22,8 @@ cheap subset sum, its full step is not). That keeps the cost at
 take seconds a decision. It is a heuristic with no guarantee either way; on
 the 100 test starts at n = 10, M = 64 scores 98.69 against the full search's
 98.08 (the full beam fills with near-copies of a few states' children), at
-44 ms a decision against 364 ms.
+80.5 ms a decision beside two training jobs against 363.9 ms idle
+(``benchmarks/bench_planner.py``, with and without ``--candidates 64``).
 
 Its return is an achievable figure for what a policy can score on a start;
 its decision time (``width * horizon * 2^n`` model steps, milliseconds to
