@@ -21,8 +21,19 @@ DEMO_ARGS ?= --n 5 --policy lock:pretrained --episodes 20 --starts report --seed
 demo: setup
 	@$(RUN) python -m era_controller.loop $(DEMO_ARGS)
 
+# pytest killed by a signal (rc >= 128: so far only a segmentation fault
+# inside rclpy's EventsExecutor / Fast DDS, in a run beside SIGKILLed node
+# processes, 2 of 5 fresh-clone runs) is said loudly, with the crash report
+# above it, and the suite runs once more; a failing test (rc 1) is never rerun.
 test: setup
-	@$(RUN) cd $(ROOT) && python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	@$(RUN) cd $(ROOT) && export PYTHONUNBUFFERED=1 ERA_CRASH_LOG=$$(mktemp /tmp/era-pytest-crash.XXXXXX) && \
+	  python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	  if [ $$rc -ge 128 ]; then \
+	    echo "make test: pytest was killed by signal $$((rc - 128)); its crash report:" >&2; cat "$$ERA_CRASH_LOG" >&2; \
+	    echo "make test: running the suite once more" >&2; \
+	    python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	  fi; \
+	  rm -f "$$ERA_CRASH_LOG"; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5): failing" >&2; fi; \
 	  exit $$rc
 
