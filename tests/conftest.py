@@ -11,33 +11,33 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 from rosharness import RosHarness, configure_ros_environment  # noqa: E402
 
-# A crash report that survives pytest's output capture. rclpy's EventsExecutor
-# calls faulthandler.enable() with sys.stderr, which under pytest is a capture
-# file lost with the process; point every such call at ERA_CRASH_LOG (a file
-# `make test` prints when pytest dies of a signal), with all threads, so a
-# segmentation fault in a node says where it happened.
-import faulthandler  # noqa: E402
-
-_CRASH_LOG = open(os.environ.get("ERA_CRASH_LOG") or os.devnull, "w", buffering=1)
-faulthandler.enable(file=_CRASH_LOG, all_threads=True)
-
-
-class _FaulthandlerToRealStderr:
-    def __getattr__(self, name):
-        return getattr(faulthandler, name)
-
-    def enable(self, *args, **kwargs):
-        faulthandler.enable(file=_CRASH_LOG, all_threads=True)
-
-
-try:
-    import rclpy.experimental.events_executor as _events_executor  # noqa: E402
-
-    _events_executor.faulthandler = _FaulthandlerToRealStderr()
-except ImportError:  # core tests without the ROS workspace
-    pass
-
 ROS_DOMAIN = configure_ros_environment()
+
+# A crash report that survives pytest's output capture (set ERA_CRASH_LOG;
+# `make test` does, and prints the file when pytest dies of a signal).
+# rclpy's EventsExecutor calls faulthandler.enable() with sys.stderr, which
+# under pytest is a capture file lost with the process; every such call is
+# pointed at ERA_CRASH_LOG instead, with all threads, so a segmentation fault
+# in a node says where it happened.
+if os.environ.get("ERA_CRASH_LOG"):
+    import faulthandler
+
+    _CRASH_LOG = open(os.environ["ERA_CRASH_LOG"], "w", buffering=1)
+    faulthandler.enable(file=_CRASH_LOG, all_threads=True)
+
+    class _FaulthandlerToCrashLog:
+        def __getattr__(self, name):
+            return getattr(faulthandler, name)
+
+        def enable(self, *args, **kwargs):
+            faulthandler.enable(file=_CRASH_LOG, all_threads=True)
+
+    try:
+        import rclpy.experimental.events_executor as _events_executor
+
+        _events_executor.faulthandler = _FaulthandlerToCrashLog()
+    except ImportError:  # core tests without the ROS workspace
+        pass
 
 
 def pytest_report_header(config):

@@ -73,3 +73,6 @@ def test_cli_json(capsys):
     assert out[0]["n"] == 3 and out[0]["proven"] == 4
     assert out[0]["policies"]["greedy"]["mean_gap"] >= 0
     assert main(["optimum", "--n", "3", "--episodes", "2", "--policy", "bogus"]) == 2
+    assert main(["optimum", "--n", "3", "--episodes", "0"]) == 2
+    assert main(["optimum", "--n", "3", "--episodes", "2", "--frontier-limit", "0"]) == 2
+    assert "must be >= 1" in capsys.readouterr().err

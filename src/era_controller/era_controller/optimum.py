@@ -106,6 +106,8 @@ def optimal_returns(n: int, episodes: int = 100, seed: int = 0, params: Optional
     from .policies import load_policy
     from .policies.planner import BeamPlanner
 
+    if int(episodes) < 1 or int(frontier_limit) < 1:
+        raise ValueError(f"optimum: episodes and frontier limit must be >= 1, got {episodes}, {frontier_limit}")
     p = params if params is not None else load_params(n=n)
     if params is not None and policies:
         raise ValueError("policies are compared on the packaged parameters only")
@@ -140,8 +142,8 @@ def _run(args: argparse.Namespace) -> int:
                             frontier_limit=args.frontier_limit)
         results.append(r)
         if not args.json:
-            print(f"n={n}: optimum {r.optimum_mean:.4f} +- {r.optimum_stderr:.2f} on {r.episodes} starts (seed {r.seed}), proven on "
-                  f"{r.proven}/{r.episodes}, {r.wall_s:.1f} s")
+            print(f"n={n}: optimum {r.optimum_mean:.4f} +- {r.optimum_stderr:.2f} on {r.episodes} starts "
+                  f"(seed {r.seed}), proven on {r.proven}/{r.episodes}, {r.wall_s:.1f} s")
             for spec, s in r.policies.items():
                 print(f"  {spec:>12}: {s['mean_return']:.4f}, gap to the optimum {s['mean_gap']:.4f}, "
                       f"within 1e-4 of it on {s['optimal_starts']}/{r.episodes} starts")

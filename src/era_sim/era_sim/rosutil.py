@@ -118,10 +118,11 @@ def clean_stale_fastdds_shm(shm_dir: str = SHM_DIR, min_age_s: float = 2.0) -> l
     file (``*_el``, ``*_sl``) that its owner holds with ``flock`` while it
     lives. A process killed outright (SIGKILL, the OOM killer) leaves them
     behind, possibly half-written, and a participant that later opens such a
-    port can crash inside Fast DDS (eProsima/Fast-DDS#6501). A CI run of our
-    fault tests, which SIGKILL nodes, died of a segmentation fault right
-    after one. So every ERA node, and the test harness, calls this before it
-    creates its participant.
+    port can crash inside Fast DDS (eProsima/Fast-DDS#6501). Our fault tests
+    SIGKILL nodes, and CI runs of them have died of a segmentation fault (one
+    of them with this clean-up in place, so it is not the only cause). Every
+    ERA node, and the test harness, calls this before it creates its
+    participant.
 
     It does what eProsima's ``fastdds shm clean`` does (a file whose lock
     nobody holds is a zombie), with one more guard: lock files younger than
@@ -147,28 +148,28 @@ def clean_stale_fastdds_shm(shm_dir: str = SHM_DIR, min_age_s: float = 2.0) -> l
         if m:
             groups.setdefault(f"fastdds_{m.group(1)}", []).append(name)
     now = time.time()
+
+    def in_use(lock: str) -> bool:
+        """Young, unreadable, or flock-ed by a living owner (our probe lock
+        is dropped again when the descriptor closes)."""
+        path = os.path.join(shm_dir, lock)
+        try:
+            if now - os.stat(path).st_mtime < min_age_s:
+                return True
+            fd = os.open(path, os.O_RDONLY)
+        except OSError:
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return False
+        except OSError:
+            return True
+        finally:
+            os.close(fd)
+
     removed = []
     for base, locks in groups.items():
-        stale = True
-        for lock in locks:
-            path = os.path.join(shm_dir, lock)
-            try:
-                if now - os.stat(path).st_mtime < min_age_s:
-                    stale = False
-                    break
-                fd = os.open(path, os.O_RDONLY)
-            except OSError:
-                stale = False
-                break
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held by a living owner: fails
-            except OSError:
-                stale = False
-            finally:
-                os.close(fd)  # closing drops our probe lock
-            if not stale:
-                break
-        if not stale:
+        if any(in_use(lock) for lock in locks):
             continue
         for name in [base, f"sem.{base}_mutex"] + locks:
             path = os.path.join(shm_dir, name)

@@ -298,11 +298,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="era-table1")
-    sub = ap.add_subparsers(dest="command")
-    add_parser(sub)
-    args = ap.parse_args(["table1"] + list(sys.argv[1:] if argv is None else argv))
-    return int(args.func(args) or 0)
+    from ..cli import main as cli_main
+    return cli_main(["table1"] + list(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":

@@ -91,7 +91,6 @@ class BeamPlanner(Policy):
         return np.array([self.act(o) for o in obs], dtype=np.int64)
 
     def _plan(self, x, theta, omega, goal) -> int:
-        A = self.model.num_actions
         bx = x[None, :]
         bth, bom = np.array([theta]), np.array([omega])
         first = np.array([-1], dtype=np.int64)
