@@ -59,7 +59,7 @@ def ros():
 
 # After the summary, leave without interpreter finalization. With rclpy
 # contexts, Fast DDS and torch threads in one process, pytest has been seen
-# to print its summary and then never exit, spinning a core: 4 of 8 full
+# to print its summary and then never exit, spinning a core: 5 of 8 full
 # runs here, at finalization (a SIGABRT dump showed no Python frame left).
 # `ERA_PYTEST_HARD_EXIT=0` keeps the normal exit.
 def pytest_sessionfinish(session, exitstatus):
