@@ -69,3 +69,44 @@ def test_candidate_planner_expands_the_actions_nearest_to_spread_torques():
 def test_planner_refuses_bad_candidate_counts(m):
     with pytest.raises(ValueError, match="candidates"):
         load_policy("planner", n=3, candidates=m)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 9, 12])
+def test_meet_in_the_middle_finds_the_nearest_subset_sum(n):
+    from era_controller.policies.planner import _subset_sums, nearest_subset_sums
+
+    rng = np.random.default_rng(n)
+    f = rng.normal(size=(4, n))
+    f[0, 0] = 0.0                                      # a spring with no force: ties between actions
+    targets = np.concatenate([rng.normal(size=(4, 7)) * 2, f.clip(max=0).sum(1, keepdims=True),
+                              f.clip(min=0).sum(1, keepdims=True)], axis=1)
+    a = nearest_subset_sums(f, targets)
+    assert a.shape == targets.shape and a.dtype == np.int64 and a.min() >= 0 and a.max() < 1 << n
+    sums = _subset_sums(f)
+    got = np.abs(np.take_along_axis(sums, a, axis=1) - targets)
+    best = np.abs(sums[:, None, :] - targets[:, :, None]).min(axis=2)
+    np.testing.assert_allclose(got, best, rtol=0, atol=1e-12)
+
+
+def test_candidate_planner_at_large_n_expands_the_nearest_actions_without_sorting_them_all(monkeypatch):
+    import era_controller.policies.planner as planner
+
+    monkeypatch.setattr(planner, "MITM_MIN_N", 5)      # the n >= 13 path, checked at n = 5
+    pl = planner.BeamPlanner(n=5, horizon=6, width=8, candidates=6)
+    m = pl.model
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-0.02, 0.05, (3, 5))
+    th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
+    e = pl._expand(x, th, om, 0.1)
+    torque = m._subset_sums(m.spring_forces_torque(x))
+    for w in range(3):
+        t = torque[w, e["action"][w]]
+        np.testing.assert_allclose([t[0], t[-1]], [torque[w].min(), torque[w].max()], atol=1e-12)
+        targets = torque[w].min() + (torque[w].max() - torque[w].min()) * np.linspace(0, 1, 6)
+        best = np.abs(torque[w][None, :] - targets[:, None]).min(axis=1)
+        np.testing.assert_allclose(np.abs(t - targets), best, atol=1e-12)
+    # the sorting path (n <= 12) picks actions exactly as near
+    monkeypatch.setattr(planner, "MITM_MIN_N", 13)
+    a_sort = pl._expand(x, th, om, 0.1)["action"]
+    np.testing.assert_allclose(np.take_along_axis(torque, a_sort, 1), np.take_along_axis(torque, e["action"], 1),
+                               atol=1e-12)

@@ -118,8 +118,8 @@ def _fit(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, ba
 def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, episodes: int = 40,
             label_steps: int = 40, epochs: int = 30, batch: int = 256, lr: float = 1e-3,
             hidden=(256, 256), planner_width: int = 32, planner_horizon: int = 16,
-            planner_candidates: int = 0, seed: int = 0,
-            eval_episodes: int = 100, eval_seed: int = 0, max_candidates: int = 1024,
+            planner_candidates: int = 0, seed: int = 0, neighbours: str = "integer",
+            critic_action: str = "scalar+onehot", eval_episodes: int = 100, eval_seed: int = 0, max_candidates: int = 1024,
             max_wall_s: Optional[float] = None, threads: int = 1, data=(), log=print) -> dict:
     """Train by DAgger from the planner; write ``out_dir``/best.*, last.*,
     iterations.csv, summary.json and labels.npz (every labelled state so far).
@@ -132,8 +132,8 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
     torch.set_num_threads(int(threads))
     A = 1 << int(n)
     k = A if k is None else int(k)
-    cfg = WolpertingerConfig(n=n, k=k, neighbours="integer", actor_hidden=tuple(hidden),
-                             critic_hidden=tuple(hidden), lr_actor=lr, lr_critic=lr, seed=seed,
+    cfg = WolpertingerConfig(n=n, k=k, neighbours=neighbours, critic_action=critic_action,
+                             actor_hidden=tuple(hidden), critic_hidden=tuple(hidden), lr_actor=lr, lr_critic=lr, seed=seed,
                              eval_episodes=eval_episodes, eval_seed=eval_seed, eval_target_networks=False,
                              model_targets=False, episodes=iterations)
     agent = WolpertingerAgent(cfg)
@@ -223,6 +223,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--planner-candidates", type=int, default=0,
                    help="actions the planner expands per state, spread by torque (0: all 2^n; "
                         "64 makes n = 12 and 16 affordable)")
+    p.add_argument("--neighbours", choices=("integer", "hamming", "torque"), default="integer",
+                   help="the actor's neighbour scheme (default integer; torque: by each action's torque)")
+    p.add_argument("--critic-action", choices=("scalar", "scalar+bits", "scalar+onehot"),
+                   default="scalar+onehot",
+                   help="the critic's action input (default scalar+onehot: 2^n + 1 wide; scalar+bits: "
+                        "n + 1, what fits n = 16)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=100)
     p.add_argument("--max-wall-s", type=float, default=None)
@@ -239,7 +245,7 @@ def _run(args) -> int:
                 label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
                 planner_width=args.planner_width, planner_horizon=args.planner_horizon,
                 planner_candidates=args.planner_candidates, seed=args.seed,
-                eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
+                neighbours=args.neighbours, critic_action=args.critic_action, eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
     print(f"best {s['best_score']:.3f} at iteration {s['best_eval']['iteration']} "
           f"({s['labels']} planner labels, {s['wall_s']:.0f} s); checkpoint {s['best_checkpoint']}")
     return 0

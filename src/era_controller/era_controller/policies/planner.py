@@ -37,7 +37,55 @@ from era_sim.model import Outcome
 
 from .base import Policy
 
-__all__ = ["BeamPlanner"]
+__all__ = ["BeamPlanner", "nearest_subset_sums", "MITM_MIN_N"]
+
+#: from this n on, candidate actions come from :func:`nearest_subset_sums`
+#: (meet in the middle) instead of sorting all 2^n torques of every beam state
+MITM_MIN_N = 13
+
+
+def _subset_sums(c: np.ndarray) -> np.ndarray:
+    """``out[..., a] = sum_{i in a} c[..., i]`` (c: (..., m)), (..., 2^m)."""
+    out = np.zeros(c.shape[:-1] + (1 << c.shape[-1],), dtype=np.float64)
+    for j in range(c.shape[-1]):
+        h = 1 << j
+        out[..., h:2 * h] = out[..., :h] + c[..., j:j + 1]
+    return out
+
+
+def nearest_subset_sums(forces: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """For each row ``w`` and target ``t``: the action (a bit set over the n
+    springs) whose torque ``sum_{i in a} forces[w, i]`` is nearest to ``t``.
+
+    Meet in the middle: the subset sums of the low ``n // 2`` springs and of
+    the high ones (2^(n/2) each); the high ones sorted; for every low sum a
+    binary search for ``t - low``. O(2^(n/2) log) a target instead of the
+    O(2^n log 2^n) sort of every torque: at n = 16, 256 sums instead of
+    65,536. Exact up to float rounding (the sums are added in another order
+    than ERAModel's, so of two actions whose torques differ by ~1e-16 either
+    may be returned); ties go to the lower low-half action.
+    ``forces``: (W, n); ``targets``: (W, M); returns (W, M) int64.
+    """
+    forces = np.asarray(forces, dtype=np.float64)
+    targets = np.asarray(targets, dtype=np.float64)
+    W, n = forces.shape
+    h = n // 2
+    low = _subset_sums(forces[:, :h])                          # (W, 2^h)
+    high = _subset_sums(forces[:, h:])                         # (W, 2^(n-h))
+    order = np.argsort(high, axis=1, kind="stable")
+    hs = np.take_along_axis(high, order, axis=1)
+    nh = hs.shape[1]
+    q = targets[:, :, None] - low[:, None, :]                  # (W, M, 2^h): wanted high sum
+    pos = np.stack([np.searchsorted(hs[w], q[w]) for w in range(W)])
+    cand = np.stack([np.clip(pos - 1, 0, nh - 1), np.clip(pos, 0, nh - 1)], axis=-1)  # (W, M, 2^h, 2)
+    rows = np.arange(W)[:, None, None, None]
+    err = np.abs(q[..., None] - hs[rows, cand])                # |low + high - t|
+    M, L = targets.shape[1], low.shape[1]
+    flat = err.reshape(W, M, 2 * L).argmin(axis=2)             # (W, M): best (low, side)
+    lo_idx = flat // 2
+    hi_sorted = np.take_along_axis(cand.reshape(W, M, 2 * L), flat[..., None], axis=2)[..., 0]
+    hi_idx = order[np.arange(W)[:, None], hi_sorted]
+    return (lo_idx.astype(np.int64) | (hi_idx.astype(np.int64) << h))
 
 
 class BeamPlanner(Policy):
@@ -71,6 +119,25 @@ class BeamPlanner(Policy):
             e["action"] = np.broadcast_to(np.arange(A)[None, :], (W, A))
             return e
         M = self.candidates
+        if self.n >= MITM_MIN_N:
+            f = self.model.spring_forces_torque(bx)                                 # (W, n)
+            lo, hi = np.minimum(f, 0.0).sum(axis=1), np.maximum(f, 0.0).sum(axis=1)
+            targets = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, M)[None, :]
+            act = nearest_subset_sums(f, targets)                                   # (W, M)
+        else:
+            act = self._nearest_by_sort(bx, M)
+        res = self.model.step(np.repeat(bx, M, axis=0), np.repeat(bth, M), np.repeat(bom, M),
+                              np.full(W * M, goal), act.ravel())
+        return {"theta": res.theta.reshape(W, M), "omega": res.omega.reshape(W, M),
+                "reward": res.reward.reshape(W, M), "outcome": res.outcome.reshape(W, M),
+                "x": res.x.reshape(W, M, self.n), "action": act}
+
+    def _nearest_by_sort(self, bx, M: int) -> np.ndarray:
+        """The M actions nearest to M torques spread over each state's range,
+        by sorting all 2^n torques (W, M): the n <= 12 rule behind the
+        published figures."""
+        A = self.model.num_actions
+        W = bx.shape[0]
         torque = self.model._subset_sums(self.model.spring_forces_torque(bx))     # (W, A)
         order = np.argsort(torque, axis=1, kind="stable")
         ts = np.take_along_axis(torque, order, axis=1)
@@ -79,12 +146,7 @@ class BeamPlanner(Policy):
         lower = np.clip(pos - 1, 0, A - 1)
         rows = np.arange(W)[:, None]
         pick = np.where(np.abs(ts[rows, lower] - targets) <= np.abs(ts[rows, pos] - targets), lower, pos)
-        act = order[rows, pick]                                                     # (W, M)
-        res = self.model.step(np.repeat(bx, M, axis=0), np.repeat(bth, M), np.repeat(bom, M),
-                              np.full(W * M, goal), act.ravel())
-        return {"theta": res.theta.reshape(W, M), "omega": res.omega.reshape(W, M),
-                "reward": res.reward.reshape(W, M), "outcome": res.outcome.reshape(W, M),
-                "x": res.x.reshape(W, M, self.n), "action": act}
+        return order[rows, pick]                                                    # (W, M)
 
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
