@@ -1,6 +1,6 @@
 """Closed-loop benchmark: lockstep steps/s and realtime period jitter.
 
-    source env.sh && python benchmarks/bench_loop.py [--quick] [--typed] [--keep-awake]
+    source env.sh && python benchmarks/bench_loop.py [--quick]
 
 Prints, for greedy at n = 5 and 10:
 - lockstep control steps/s with sim_node and policy_node in one process
@@ -8,11 +8,6 @@ Prints, for greedy at n = 5 and 10:
   talking over DDS on loopback);
 - realtime at 20 Hz and 500 Hz: timer period jitter p50/p99/max and missed
   deadlines (periods over 1.5x nominal), with greedy answering every state.
-With ``--keep-awake``, every figure is also taken with ERA_KEEP_AWAKE=1
-(era_sim.keepawake: idle-priority spinners keep the CPUs from halting),
-alternating with the default in the same run, and the cost of one
-``publish()`` to a reader in another process is printed with the reader's CPU
-busy and idle: the mechanism behind the difference.
 Figures, not assertions: the machine is shared and noisy.
 """
 
@@ -28,16 +23,9 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 
 
-def _keep(on: bool):
-    """ERA_KEEP_AWAKE for this process's run_loop and for the subprocesses."""
-    os.environ["ERA_KEEP_AWAKE"] = "1" if on else "0"
-
-
 def one_process(n: int, episodes: int) -> dict:
     """Best of three runs; also the process CPU time per step (all threads),
-    which a busy machine inflates less than the wall time. With
-    ERA_KEEP_AWAKE=1 the CPU time includes none of the spinners' (other
-    processes)."""
+    which a busy machine inflates less than the wall time."""
     from era_controller.loop import run_loop
 
     run_loop(n=n, episodes=3, seed=1)  # warm-up (imports, discovery)
@@ -61,11 +49,6 @@ def two_processes(n: int, episodes: int) -> dict:
     from era_sim.rosutil import STREAM_QOS, make_executor
     from era_controller.policy_node import PolicyNode
 
-    from era_sim.keepawake import from_env
-
-    keep = from_env()  # the parent's spinners, as a policy_node's main would start them
-    if keep is not None:
-        keep.start()
     rclpy.init()
     executor = make_executor()
     pol = PolicyNode(parameter_overrides=[Parameter("n", value=n)])
@@ -89,8 +72,6 @@ def two_processes(n: int, episodes: int) -> dict:
         listener.destroy_node()
         executor.shutdown()
         rclpy.shutdown()
-        if keep is not None:
-            keep.stop()
     # rate between the first and the last summary (excludes start-up and discovery)
     steps = sum(s for _, s in got[1:])
     wall = got[-1][0] - got[0][0]
@@ -106,11 +87,6 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
     from era_sim.sim_node import SimNode
     from era_controller.policy_node import PolicyNode
 
-    from era_sim.keepawake import from_env
-
-    keep = from_env()
-    if keep is not None:
-        keep.start()
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     ex = make_executor(ctx)
@@ -136,75 +112,6 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
         sim.destroy_node()
         ex.shutdown()
         rclpy.shutdown(context=ctx)
-        if keep is not None:
-            keep.stop()
-    return out
-
-
-def _reader(seconds: float) -> int:
-    """--reader: a subscriber in its own process, for publish_cost()."""
-    import rclpy
-
-    from era_msgs.msg import ClutchCommand
-    from era_sim.rosutil import COMMAND_QOS, make_executor
-
-    rclpy.init()
-    ex = make_executor()
-    node = rclpy.create_node("bench_reader")
-    node.create_subscription(ClutchCommand, "bench_wake", lambda data: None, COMMAND_QOS, raw=True)
-    ex.add_node(node)
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        ex.spin_once(timeout_sec=0.1)
-    node.destroy_node()
-    ex.shutdown()
-    rclpy.shutdown()
-    return 0
-
-
-def publish_cost(samples: int = 1000) -> dict:
-    """p50 of one publish() of a ClutchCommand to a reader in another process,
-    back to back (the reader's CPU stays busy) and after a 2 ms pause (it has
-    gone idle), with ERA_KEEP_AWAKE as set by the caller."""
-    import numpy as np
-    import rclpy
-
-    from era_msgs.msg import ClutchCommand
-    from era_sim import cdr
-    from era_sim.keepawake import from_env
-    from era_sim.rosutil import COMMAND_QOS
-
-    keep = from_env()
-    if keep is not None:
-        keep.start()
-    rclpy.init()
-    node = rclpy.create_node("bench_writer")
-    pub = node.create_publisher(ClutchCommand, "bench_wake", COMMAND_QOS)
-    data = cdr.encode_command(0, 0, "era_joint", 0, 0, 5, [True, False, True, False, False], "greedy")
-    reader = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--reader", "60"],
-                              env=dict(os.environ, ERA_KEEP_AWAKE="0"))
-    out = {}
-    try:
-        deadline = time.monotonic() + 30
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)
-        for label, pause in (("busy", 0.0), ("idle", 0.002)):
-            ts = []
-            for _ in range(samples):
-                t = time.perf_counter()
-                pub.publish(data)
-                ts.append(time.perf_counter() - t)
-                if pause:
-                    time.sleep(pause)
-            out[label] = round(float(np.median(ts)) * 1e6, 1)
-    finally:
-        reader.kill()
-        reader.wait()
-        node.destroy_node()
-        rclpy.shutdown()
-        if keep is not None:
-            keep.stop()
     return out
 
 
@@ -213,57 +120,30 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="fewer episodes, shorter realtime runs")
     ap.add_argument("--typed", action="store_true",
                     help="also run the one-process loop with rclpy's typed messages (ERA_FAST_CDR=0)")
-    ap.add_argument("--keep-awake", action="store_true",
-                    help="also take every figure with ERA_KEEP_AWAKE=1, alternating with the default")
-    ap.add_argument("--reader", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.reader is not None:
-        return _reader(args.reader)
     episodes = 60 if args.quick else 300
     seconds = 3.0 if args.quick else 10.0
-    keeps = (False, True) if args.keep_awake else (False,)
-
-    def tag(keep):
-        return " keep-awake" if keep else ""
-
     print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")
-    if args.keep_awake:
-        print("== publish() to a reader in another process (p50)")
-        for keep in keeps:
-            _keep(keep)
-            r = publish_cost()
-            print(f"  {'keep-awake' if keep else 'default   '}: reader's CPU busy {r['busy']} us, "
-                  f"after a 2 ms pause {r['idle']} us")
     print("== lockstep, greedy (train starts, seed 0)")
     for n in (5, 10):
         for typed in ((False, True) if args.typed else (False,)):
             # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
             os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
-            for keep in keeps:
-                _keep(keep)
-                r = one_process(n, episodes)
-                print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}{tag(keep)}: "
-                      f"{r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in {r['wall_s']:.2f} s, "
-                      f"{r['cpu_us_per_step']:.0f} us CPU a step; decision p50 {r['latency']['p50_us']} us, "
-                      f"p99 {r['latency']['p99_us']} us)")
+            r = one_process(n, episodes)
+            print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s  "
+                  f"({r['steps']} steps in {r['wall_s']:.2f} s, {r['cpu_us_per_step']:.0f} us CPU a step; "
+                  f"decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
         os.environ["ERA_FAST_CDR"] = "1"
-        for rep in range(2 if args.keep_awake else 1):
-            for keep in keeps:
-                _keep(keep)
-                r = two_processes(n, episodes)
-                print(f"  n={n:2d} two processes{tag(keep)}: {r['steps_per_s']:8.0f} steps/s  ({r['steps']} "
-                      f"steps in {r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, "
-                      f"p99 {r['latency']['p99_us']} us)")
+        r = two_processes(n, episodes)
+        print(f"  n={n:2d} two processes: {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
+              f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
     print("== realtime, greedy, one process")
     for n in (5,):
         for rate in (20.0, 500.0):
-            for keep in keeps:
-                _keep(keep)
-                r = realtime(n, rate, seconds)
-                print(f"  n={n} {rate:5.0f} Hz{tag(keep)}: {r['ticks']} ticks  jitter p50 {r['jitter_p50_us']} us, "
-                      f"p99 {r['jitter_p99_us']} us, max {r['jitter_max_us']} us; missed deadlines "
-                      f"{r['missed_deadlines']}; held (no fresh command) {r['held']}")
-    _keep(False)
+            r = realtime(n, rate, seconds)
+            print(f"  n={n} {rate:5.0f} Hz: {r['ticks']} ticks  jitter p50 {r['jitter_p50_us']} us, "
+                  f"p99 {r['jitter_p99_us']} us, max {r['jitter_max_us']} us; missed deadlines "
+                  f"{r['missed_deadlines']}; held (no fresh command) {r['held']}")
     return 0
 
 

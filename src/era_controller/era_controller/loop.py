@@ -87,12 +87,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
 
     from .policy_node import PolicyNode
 
-    from era_sim.keepawake import from_env
-
     own_context = context is None
-    # ERA_KEEP_AWAKE=1: idle-priority spinners keep the CPUs from halting
-    # (era_sim.keepawake); a bad value is refused here, before anything starts
-    keep_awake = from_env() if own_context else None
     if own_context:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         clean_stale_fastdds_shm()  # before our participant opens any port
@@ -106,8 +101,6 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
     nodes = []
     result = LoopResult()
     try:
-        if keep_awake is not None:
-            keep_awake.start()
         sims, policies = [], []
         # extra nodes (a recorder) first, so they hear the very first messages
         if extra_nodes is not None:
@@ -186,8 +179,6 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         executor.shutdown()
         if own_context and context.ok():
             rclpy.shutdown(context=context)
-        if keep_awake is not None:
-            keep_awake.stop()
 
 
 def format_episode(rec: dict) -> str:

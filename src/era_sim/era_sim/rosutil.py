@@ -187,30 +187,11 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
 
     ``until(node)`` ends the spin when it returns true (e.g. a sim_node that
     has run its episodes). Ctrl-C exits cleanly with status 0.
-    ``ERA_KEEP_AWAKE=1`` keeps the idle CPUs awake meanwhile
-    (:mod:`era_sim.keepawake`); a bad value exits with status 2.
     """
-    from .keepawake import from_env
-
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    try:
-        keep_awake = from_env()
-        if keep_awake is not None:
-            keep_awake.start()
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        return _spin_node(node_factory, args, until)
-    finally:
-        if keep_awake is not None:
-            keep_awake.stop()
-
-
-def _spin_node(node_factory, args, until) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     clean_stale_fastdds_shm()  # before our participant opens any port
     # Our own Ctrl-C / SIGTERM handling (a flag, see StopSignals), so the
     # context is still valid while the node logs its summary and finishes
