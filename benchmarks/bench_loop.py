@@ -1,6 +1,6 @@
 """Closed-loop benchmark: lockstep steps/s and realtime period jitter.
 
-    source env.sh && python benchmarks/bench_loop.py [--quick]
+    source env.sh && python benchmarks/bench_loop.py [--quick] [--typed] [--wake]
 
 Prints, for greedy at n = 5 and 10:
 - lockstep control steps/s with sim_node and policy_node in one process
@@ -8,6 +8,9 @@ Prints, for greedy at n = 5 and 10:
   talking over DDS on loopback);
 - realtime at 20 Hz and 500 Hz: timer period jitter p50/p99/max and missed
   deadlines (periods over 1.5x nominal), with greedy answering every state.
+With ``--wake``, first the cost of one ``publish()`` to a reader in another
+process, with the reader's CPU busy (back to back) and idle (after a 2 ms
+pause): what a two-process lockstep hop pays for waking the other side.
 Figures, not assertions: the machine is shared and noisy.
 """
 
@@ -115,15 +118,84 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
     return out
 
 
+def _reader(seconds: float) -> int:
+    """--reader: a subscriber in its own process, for publish_cost()."""
+    import rclpy
+
+    from era_msgs.msg import ClutchCommand
+    from era_sim.rosutil import COMMAND_QOS, make_executor
+
+    rclpy.init()
+    ex = make_executor()
+    node = rclpy.create_node("bench_reader")
+    node.create_subscription(ClutchCommand, "bench_wake", lambda data: None, COMMAND_QOS, raw=True)
+    ex.add_node(node)
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.1)
+    node.destroy_node()
+    ex.shutdown()
+    rclpy.shutdown()
+    return 0
+
+
+def publish_cost(samples: int = 1000) -> dict:
+    """p50 of one publish() of a ClutchCommand (bytes) to a reader in another
+    process: back to back (the reader's CPU stays busy) and after a 2 ms pause
+    (it has gone idle)."""
+    import numpy as np
+    import rclpy
+
+    from era_msgs.msg import ClutchCommand
+    from era_sim import cdr
+    from era_sim.rosutil import COMMAND_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_writer")
+    pub = node.create_publisher(ClutchCommand, "bench_wake", COMMAND_QOS)
+    data = cdr.encode_command(0, 0, "era_joint", 0, 0, 5, [True, False, True, False, False], "greedy")
+    reader = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--reader", "60"])
+    out = {}
+    try:
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        for label, pause in (("busy", 0.0), ("idle", 0.002)):
+            ts = []
+            for _ in range(samples):
+                t = time.perf_counter()
+                pub.publish(data)
+                ts.append(time.perf_counter() - t)
+                if pause:
+                    time.sleep(pause)
+            out[label] = round(float(np.median(ts)) * 1e6, 1)
+    finally:
+        reader.kill()
+        reader.wait()
+        node.destroy_node()
+        rclpy.shutdown()
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer episodes, shorter realtime runs")
     ap.add_argument("--typed", action="store_true",
                     help="also run the one-process loop with rclpy's typed messages (ERA_FAST_CDR=0)")
+    ap.add_argument("--wake", action="store_true",
+                    help="first, publish() to another process with its CPU busy and idle")
+    ap.add_argument("--reader", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.reader is not None:
+        return _reader(args.reader)
     episodes = 60 if args.quick else 300
     seconds = 3.0 if args.quick else 10.0
     print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")
+    if args.wake:
+        r = publish_cost()
+        print(f"== publish() to a reader in another process (p50): its CPU busy {r['busy']} us, "
+              f"idle (after a 2 ms pause) {r['idle']} us")
     print("== lockstep, greedy (train starts, seed 0)")
     for n in (5, 10):
         for typed in ((False, True) if args.typed else (False,)):

@@ -82,3 +82,17 @@ def test_distill_refuses_labels_outside_the_action_range(tmp_path):
     np.savez(bad, obs=np.zeros((3, 9)), labels=np.array([0, 8, 1]))   # n=3: actions 0..7
     with pytest.raises(ValueError, match="labels outside"):
         distill(3, str(tmp_path / "d"), iterations=1, episodes=2, data=[str(bad)], log=lambda *_: None)
+
+
+def test_distill_with_torque_neighbours_and_a_bits_critic_round_trips(tmp_path):
+    """The n = 16 configuration (critic n + 1 wide, neighbours by torque), at n = 4."""
+    out = tmp_path / "tq"
+    distill(4, str(out), k=6, iterations=1, episodes=4, label_steps=5, epochs=2, eval_episodes=8,
+            neighbours="torque", critic_action="scalar+bits", log=lambda *_: None)
+    meta = json.load(open(out / "best.json"))
+    assert (meta["neighbours"], meta["critic_action"], meta["critic_action_dim"], meta["k"]) == \
+        ("torque", "scalar+bits", 5, 6)
+    pol = load_policy(str(out / "best.json"), n=4)
+    assert pol.scheme.name == "torque" and pol.k == 6
+    r = evaluate_policy(pol, episodes=8, seed=0)
+    assert r.mean_return == pytest.approx(meta["evaluation"]["mean_return"], abs=1e-9)
