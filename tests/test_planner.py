@@ -38,6 +38,16 @@ def test_planner_refuses_a_degenerate_search(kw):
         load_policy("planner", n=3, **kw)
 
 
+def _expand_three_states(pl):
+    """Three random beam states of an n = 5 planner, expanded: (x, th, om,
+    expansion, every action's start torque (3, 2^n))."""
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-0.02, 0.05, (3, 5))
+    th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
+    m = pl.model
+    return x, th, om, pl._expand(x, th, om, 0.1), m._subset_sums(m.spring_forces_torque(x))
+
+
 def test_candidate_planner_expands_the_actions_nearest_to_spread_torques():
     from era_controller.policies.planner import BeamPlanner
 
@@ -45,11 +55,7 @@ def test_candidate_planner_expands_the_actions_nearest_to_spread_torques():
     assert BeamPlanner(n=5, horizon=6, width=8, candidates=32).candidates == 0  # all of them: the full search
     pl = BeamPlanner(n=5, horizon=6, width=8, candidates=6)
     m = pl.model
-    rng = np.random.default_rng(1)
-    x = rng.uniform(-0.02, 0.05, (3, 5))
-    th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
-    e = pl._expand(x, th, om, 0.1)
-    torque = m._subset_sums(m.spring_forces_torque(x))
+    x, th, om, e, torque = _expand_three_states(pl)
     assert e["action"].shape == (3, 6) and e["reward"].shape == (3, 6)
     for w in range(3):
         t = torque[w, e["action"][w]]
@@ -93,12 +99,7 @@ def test_candidate_planner_at_large_n_expands_the_nearest_actions_without_sortin
 
     monkeypatch.setattr(planner, "MITM_MIN_N", 5)      # the n >= 13 path, checked at n = 5
     pl = planner.BeamPlanner(n=5, horizon=6, width=8, candidates=6)
-    m = pl.model
-    rng = np.random.default_rng(1)
-    x = rng.uniform(-0.02, 0.05, (3, 5))
-    th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
-    e = pl._expand(x, th, om, 0.1)
-    torque = m._subset_sums(m.spring_forces_torque(x))
+    x, th, om, e, torque = _expand_three_states(pl)
     for w in range(3):
         t = torque[w, e["action"][w]]
         np.testing.assert_allclose([t[0], t[-1]], [torque[w].min(), torque[w].max()], atol=1e-12)
