@@ -79,7 +79,8 @@ def test_planner_refuses_bad_candidate_counts(m):
 
 @pytest.mark.parametrize("n", [1, 2, 5, 9, 12])
 def test_meet_in_the_middle_finds_the_nearest_subset_sum(n):
-    from era_controller.policies.planner import _subset_sums, nearest_subset_sums
+    from era_controller.policies.planner import nearest_subset_sums
+    from era_sim.model import subset_sums
 
     rng = np.random.default_rng(n)
     f = rng.normal(size=(4, n))
@@ -88,7 +89,7 @@ def test_meet_in_the_middle_finds_the_nearest_subset_sum(n):
                               f.clip(min=0).sum(1, keepdims=True)], axis=1)
     a = nearest_subset_sums(f, targets)
     assert a.shape == targets.shape and a.dtype == np.int64 and a.min() >= 0 and a.max() < 1 << n
-    sums = _subset_sums(f)
+    sums = subset_sums(f)
     got = np.abs(np.take_along_axis(sums, a, axis=1) - targets)
     best = np.abs(sums[:, None, :] - targets[:, :, None]).min(axis=2)
     np.testing.assert_allclose(got, best, rtol=0, atol=1e-12)

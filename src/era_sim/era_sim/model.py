@@ -81,6 +81,7 @@ __all__ = [
     "StepResult",
     "OneStep",
     "ERAModel",
+    "subset_sums",
     "Start",
     "reference_step",
     "training_start",
@@ -160,6 +161,17 @@ def _rowsum_seq(M: np.ndarray) -> np.ndarray:
     return acc
 
 
+def subset_sums(c: np.ndarray) -> np.ndarray:
+    """``out[..., a] = sum_{i in a} c[..., i]`` over the last axis (m wide), for
+    every bit set ``a`` of the m entries: (..., 2^m), accumulated in index order."""
+    c = np.asarray(c, dtype=np.float64)
+    out = np.zeros(c.shape[:-1] + (1 << c.shape[-1],), dtype=np.float64)
+    for j in range(c.shape[-1]):
+        h = 1 << j
+        out[..., h:2 * h] = out[..., :h] + c[..., j:j + 1]
+    return out
+
+
 class ERAModel:
     """Vectorised ERA dynamics built from :class:`ActuatorParams`."""
 
@@ -193,13 +205,8 @@ class ERAModel:
 
     # ------------------------------------------------------------------
     def _subset_sums(self, c: np.ndarray) -> np.ndarray:
-        """``out[..., a] = sum_{i in a} c[..., i]`` accumulated in spring order."""
-        c = np.asarray(c, dtype=np.float64)
-        out = np.zeros(c.shape[:-1] + (self.num_actions,), dtype=np.float64)
-        for j in range(self.n):
-            h = 1 << j
-            out[..., h:2 * h] = out[..., :h] + c[..., j:j + 1]
-        return out
+        """``out[..., a] = sum_{i in a} c[..., i]`` for the n springs (see :func:`subset_sums`)."""
+        return subset_sums(c)
 
     def spring_forces_torque(self, x: np.ndarray) -> np.ndarray:
         """Per-spring torque contribution ``r (k x + b)`` for displacements x[..., n]."""

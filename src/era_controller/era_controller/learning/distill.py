@@ -119,7 +119,8 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
             label_steps: int = 40, epochs: int = 30, batch: int = 256, lr: float = 1e-3,
             hidden=(256, 256), planner_width: int = 32, planner_horizon: int = 16,
             planner_candidates: int = 0, seed: int = 0, neighbours: str = "integer",
-            critic_action: str = "scalar+onehot", eval_episodes: int = 100, eval_seed: int = 0, max_candidates: int = 1024,
+            critic_action: str = "scalar+onehot", eval_episodes: int = 100, eval_seed: int = 0,
+            max_candidates: int = 1024,
             max_wall_s: Optional[float] = None, threads: int = 1, data=(), log=print) -> dict:
     """Train by DAgger from the planner; write ``out_dir``/best.*, last.*,
     iterations.csv, summary.json and labels.npz (every labelled state so far).
@@ -133,7 +134,8 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
     A = 1 << int(n)
     k = A if k is None else int(k)
     cfg = WolpertingerConfig(n=n, k=k, neighbours=neighbours, critic_action=critic_action,
-                             actor_hidden=tuple(hidden), critic_hidden=tuple(hidden), lr_actor=lr, lr_critic=lr, seed=seed,
+                             actor_hidden=tuple(hidden), critic_hidden=tuple(hidden), lr_actor=lr,
+                             lr_critic=lr, seed=seed,
                              eval_episodes=eval_episodes, eval_seed=eval_seed, eval_target_networks=False,
                              model_targets=False, episodes=iterations)
     agent = WolpertingerAgent(cfg)
@@ -245,7 +247,8 @@ def _run(args) -> int:
                 label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
                 planner_width=args.planner_width, planner_horizon=args.planner_horizon,
                 planner_candidates=args.planner_candidates, seed=args.seed,
-                neighbours=args.neighbours, critic_action=args.critic_action, eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
+                neighbours=args.neighbours, critic_action=args.critic_action,
+                eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
     print(f"best {s['best_score']:.3f} at iteration {s['best_eval']['iteration']} "
           f"({s['labels']} planner labels, {s['wall_s']:.0f} s); checkpoint {s['best_checkpoint']}")
     return 0

@@ -19,7 +19,9 @@ actions only: those whose start torque is nearest to M torques spread evenly
 between the state's smallest and largest (the torque of every action is one
 cheap subset sum, its full step is not). That keeps the cost at
 ``width * horizon * M`` model steps for n = 12 and 16, where all 2^n would
-take seconds a decision. It is a heuristic with no guarantee either way; on
+take seconds a decision (from n = 13 the M nearest actions are found by meet
+in the middle, :func:`nearest_subset_sums`, not by sorting all 2^n torques of
+every beam state). It is a heuristic with no guarantee either way; on
 the 100 test starts at n = 10, M = 64 scores 98.69 against the full search's
 98.08 (the full beam fills with near-copies of a few states' children), at
 80.5 ms a decision beside two training jobs against 363.9 ms idle
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from era_sim.model import Outcome
+from era_sim.model import Outcome, subset_sums
 
 from .base import Policy
 
@@ -42,15 +44,6 @@ __all__ = ["BeamPlanner", "nearest_subset_sums", "MITM_MIN_N"]
 #: from this n on, candidate actions come from :func:`nearest_subset_sums`
 #: (meet in the middle) instead of sorting all 2^n torques of every beam state
 MITM_MIN_N = 13
-
-
-def _subset_sums(c: np.ndarray) -> np.ndarray:
-    """``out[..., a] = sum_{i in a} c[..., i]`` (c: (..., m)), (..., 2^m)."""
-    out = np.zeros(c.shape[:-1] + (1 << c.shape[-1],), dtype=np.float64)
-    for j in range(c.shape[-1]):
-        h = 1 << j
-        out[..., h:2 * h] = out[..., :h] + c[..., j:j + 1]
-    return out
 
 
 def nearest_subset_sums(forces: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -70,8 +63,8 @@ def nearest_subset_sums(forces: np.ndarray, targets: np.ndarray) -> np.ndarray:
     targets = np.asarray(targets, dtype=np.float64)
     W, n = forces.shape
     h = n // 2
-    low = _subset_sums(forces[:, :h])                          # (W, 2^h)
-    high = _subset_sums(forces[:, h:])                         # (W, 2^(n-h))
+    low = subset_sums(forces[:, :h])                          # (W, 2^h)
+    high = subset_sums(forces[:, h:])                         # (W, 2^(n-h))
     order = np.argsort(high, axis=1, kind="stable")
     hs = np.take_along_axis(high, order, axis=1)
     nh = hs.shape[1]
