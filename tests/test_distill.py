@@ -96,3 +96,14 @@ def test_distill_with_torque_neighbours_and_a_bits_critic_round_trips(tmp_path):
     assert pol.scheme.name == "torque" and pol.k == 6
     r = evaluate_policy(pol, episodes=8, seed=0)
     assert r.mean_return == pytest.approx(meta["evaluation"]["mean_return"], abs=1e-9)
+
+
+@pytest.mark.parametrize("flag,value", [("--neighbours", "banana"), ("--critic-action", "onehot")])
+def test_era_distill_refuses_an_unknown_scheme_with_the_choices(flag, value, capsys):
+    from era_controller.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["distill", "--n", "3", flag, value, "--out", "unused"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"invalid choice: '{value}'" in err and flag in err
