@@ -5,12 +5,14 @@ SHELL := /bin/bash
 ROOT := $(abspath $(dir $(lastword $(MAKEFILE_LIST))))
 RUN := source $(ROOT)/env.sh &&
 
-.PHONY: help setup demo test bench clean
+.PHONY: help setup demo test fuzz stress bench clean
 
 help:
 	@echo "make setup   build .venv/, install/ and env.sh (idempotent)"
 	@echo "make demo    run the main job"
 	@echo "make test    run the test suite"
+	@echo "make fuzz    wide random hypothesis searches (FUZZ_MINUTES, FUZZ_FACTOR)"
+	@echo "make stress  the fault tests STRESS_RUNS times: crashes, hangs, lost transitions"
 	@echo "make bench   run the benchmarks (prints figures)"
 
 setup:
@@ -36,6 +38,11 @@ test: setup
 	  rm -f "$$ERA_CRASH_LOG"; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5): failing" >&2; fi; \
 	  exit $$rc
+
+FUZZ_MINUTES ?= 0
+FUZZ_FACTOR ?= 20
+fuzz: setup
+	@$(RUN) cd $(ROOT) && python scripts/fuzz.py --minutes $(FUZZ_MINUTES) --factor $(FUZZ_FACTOR)
 
 bench: setup
 	@$(RUN) for b in $(ROOT)/benchmarks/bench_*.py; do echo "== $$b"; python $$b || exit 1; done

@@ -9,6 +9,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+import fuzzing  # noqa: E402,F401 - registers and loads the hypothesis profile
 from rosharness import RosHarness, configure_ros_environment  # noqa: E402
 
 ROS_DOMAIN = configure_ros_environment()
@@ -43,7 +44,8 @@ if os.environ.get("ERA_CRASH_LOG"):
 def pytest_report_header(config):
     return (
         f"ROS_DOMAIN_ID={ROS_DOMAIN} ROS_AUTOMATIC_DISCOVERY_RANGE="
-        f"{os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+        f"{os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']} hypothesis profile {fuzzing.PROFILE}"
+        f" (x{fuzzing.FACTOR} examples)"
     )
 
 

@@ -9,6 +9,8 @@ import pytest
 
 pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
 from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from fuzzing import examples  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
@@ -80,14 +82,14 @@ def view_fields(v, names):
             for k in names}
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300))
 @given(states())
 def test_encode_state_is_what_rclpy_reads(f):
     raw = cdr.encode_state(**f)
     assert same(list(state_fields(deserialize_message(raw, ActuatorState)).values()), list(f.values()))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300))
 @given(states())
 def test_decode_state_reads_what_rclpy_writes(f):
     raw = serialize_message(typed_state(f))
@@ -99,7 +101,7 @@ def test_decode_state_reads_what_rclpy_writes(f):
     assert same(list(view_fields(other, f).values()), list(f.values()))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300))
 @given(commands())
 def test_command_codec_both_ways(f):
     raw = cdr.encode_command(**f)
@@ -111,7 +113,7 @@ def test_command_codec_both_ways(f):
     assert isinstance(v, cdr.CommandView) and view_fields(v, f) == f
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200))
 @given(states(), st.data())
 def test_truncated_or_corrupted_state_bytes_raise_cdr_error_or_decode(f, data):
     raw = bytearray(serialize_message(typed_state(f)))
@@ -129,7 +131,7 @@ def test_truncated_or_corrupted_state_bytes_raise_cdr_error_or_decode(f, data):
     assert len(v.spring_displacement) == len(v.spring_force) or not isinstance(v, cdr.StateView)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200))
 @given(commands(), st.data())
 def test_truncated_or_corrupted_command_bytes_raise_cdr_error_or_decode(f, data):
     raw = bytearray(serialize_message(typed_command(f)))
@@ -145,6 +147,7 @@ def test_truncated_or_corrupted_command_bytes_raise_cdr_error_or_decode(f, data)
     assert isinstance(v.action, int) and all(isinstance(c, bool) for c in v.clutches)
 
 
+@settings(max_examples=examples(100))
 @given(st.binary(max_size=300))
 def test_junk_bytes_raise_cdr_error(junk):
     for decode in (lambda b: cdr.decode_state(b, 5), cdr.decode_command):

@@ -14,21 +14,27 @@ import math
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from era_sim.params import ParamsError, default_params_path, load_params, params_from_dict
+from fuzzing import examples
 from era_sim.session import ArmSession, CommandRejected
 
 N = 3
-floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
-                   st.floats(min_value=-2.0, max_value=2.0))
+# The extremes every numeric input is tried with (explicitly below, and as
+# part of every random draw): zero both ways, subnormals, huge, non-finite.
+TINY = (5e-324, 2.225073858507203e-309)
+EXTREME_FLOATS = (0.0, -0.0) + TINY + (1e300, 1.7e308, math.inf, -math.inf, math.nan, -1.0)
+EXTREMES = EXTREME_FLOATS + (10**400, True, "1", None, [], {})
+floats = st.one_of(st.sampled_from(EXTREME_FLOATS), st.floats(allow_nan=True, allow_infinity=True),
+                   st.floats(min_value=-2.0, max_value=2.0), st.floats(min_value=-300.0, max_value=300.0))
 uint32 = st.integers(min_value=0, max_value=2**32 - 1)
 commands = st.tuples(st.integers(min_value=0, max_value=3),             # episode
                      st.integers(min_value=0, max_value=3),             # step
                      st.one_of(st.integers(min_value=0, max_value=15), uint32),  # action
                      st.lists(st.booleans(), min_size=0, max_size=6))   # clutches
-ROS_SETTINGS = settings(max_examples=40, deadline=None,
+ROS_SETTINGS = settings(max_examples=examples(40),
                         suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                HealthCheck.too_slow])
 
@@ -38,7 +44,7 @@ def _valid_command(sess, episode, step, action, clutches):
             and len(clutches) == N and list(clutches) == [bool(action >> i & 1) for i in range(N)])
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(400))
 @given(st.lists(commands, min_size=1, max_size=12))
 def test_session_accepts_exactly_the_commands_that_answer_the_current_step(cmds):
     sess = ArmSession(n=N, seed=0)
@@ -64,14 +70,21 @@ reset_requests = st.fixed_dictionaries({
     "clutches": st.one_of(st.integers(min_value=0, max_value=2**N), uint32)})
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # |velocity| ~ 1e308 is finite
-@settings(max_examples=300, deadline=None)
+def _normal(v):
+    return math.isfinite(v) and (v == 0.0 or abs(v) >= 2.2250738585072014e-308)
+
+
+@settings(max_examples=examples(300))
 @given(reset_requests)
+@example({"goal": 0.0, "angle": 0.0, "velocity": 1e308, "clutches": 0})  # overflowed the energy
+@example({"goal": 0.0, "angle": 0.0, "velocity": 227.0, "clutches": 0})  # just past the limit
+@example({"goal": 5e-324, "angle": 0.0, "velocity": 0.0, "clutches": 0})
 def test_session_start_options_are_validated_before_anything_moves(req):
     sess = ArmSession(n=N, seed=0)
     first = sess.start()
     p = sess.params
-    expect_ok = (all(math.isfinite(req[k]) for k in ("goal", "angle", "velocity"))
+    expect_ok = (all(_normal(req[k]) for k in ("goal", "angle", "velocity"))
+                 and abs(req["velocity"]) <= p.velocity_limit
                  and p.angle_min <= req["goal"] <= p.angle_max
                  and p.angle_min <= req["angle"] <= p.angle_max
                  and req["clutches"] < 2**N
@@ -100,12 +113,15 @@ _PATHS = [("arm", "mass"), ("arm", "length"), ("arm", "angle_min_deg"), ("arm", 
           ("integration", "dt"), ("integration", "control_rate_hz"), ("springs", "displacement_min"),
           ("springs", "displacement_max"), ("springs", "wrap_radius"), ("goal_lock", "window_deg"),
           ("presets", 3, "k"), ("presets", 3, "b"), ("rewards", "goal")]
-junk = st.one_of(st.none(), st.booleans(), st.text(max_size=5), floats, st.integers(-5, 5),
+junk = st.one_of(st.sampled_from(EXTREMES), st.none(), st.booleans(), st.text(max_size=5), floats,
+                 st.integers(-5, 5), st.integers(min_value=-10**400, max_value=10**400),
                  st.lists(floats, max_size=5), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(400))
 @given(st.lists(st.tuples(st.sampled_from(_PATHS), junk, st.booleans()), min_size=1, max_size=3))
+# found by a random run (OverflowError in 1/(rate*dt)); kept
+@example([(("integration", "control_rate_hz"), 2.225073858507203e-309, False)])
 def test_mutated_actuator_yaml_is_refused_with_a_reason_or_loads_valid(edits):
     doc = copy.deepcopy(_BASE)
     for path, value, delete in edits:
@@ -126,6 +142,70 @@ def test_mutated_actuator_yaml_is_refused_with_a_reason_or_loads_valid(edits):
     assert np.all(p.k > 0) and np.all(p.r > 0) and p.mass > 0 and p.length > 0 and p.dt > 0
     assert p.angle_min < p.angle_max and p.x_min < p.x_max
     assert all(math.isfinite(v) for v in (p.mass, p.length, p.dt, p.angle_min, p.angle_max))
+
+
+def _numeric_leaves(node, path=()):
+    """Every numeric leaf of the packaged YAML that an n=3 load reads."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if path == ("presets",) and key != N or path == ("published_table1",) and key != N:
+                continue
+            yield from _numeric_leaves(value, path + (key,))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _numeric_leaves(value, path + (i,))
+    elif isinstance(node, (int, float)) and not isinstance(node, bool):
+        yield path
+
+
+def _field_name(path):
+    """The name a ParamsError gives: dotted keys, list indices in brackets."""
+    return ".".join(str(k) for i, k in enumerate(path) if not isinstance(k, int) or i == 1)
+
+
+YAML_LEAVES = list(_numeric_leaves(_BASE))
+
+
+def test_every_numeric_yaml_field_was_found():
+    names = {_field_name(p) for p in YAML_LEAVES}
+    assert {"arm.mass", "integration.dt", "integration.control_rate_hz", "goal_lock.velocity",
+            "rewards.discount", "reset.omega", "presets.3.k", "presets.3.b", "springs.wrap_radius",
+            "published_table1.3.greedy"} <= names
+    assert len(YAML_LEAVES) >= 25
+
+
+@pytest.mark.parametrize("path", YAML_LEAVES, ids=lambda p: ".".join(map(str, p)))
+def test_every_numeric_yaml_field_refuses_the_extremes_by_name(path):
+    for value in EXTREMES:
+        doc = copy.deepcopy(_BASE)
+        node = doc
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+        try:
+            p = params_from_dict(doc, n=N)
+        except ParamsError as exc:
+            assert _field_name(path) in str(exc), (path, value, str(exc))
+            continue
+        # only plain finite, normal numbers in a sane range load
+        assert type(value) in (int, float) and _normal(value) and abs(value) < 1e300, (path, value)
+        assert p.n == N and np.all(np.isfinite(p.k)) and np.all(np.isfinite(p.b)) and p.dt > 0
+
+
+@pytest.mark.parametrize("field", ["goal", "angle", "velocity", "clutches"])
+def test_every_reset_option_refuses_the_extremes_by_name(field):
+    sess = ArmSession(n=N, seed=0)
+    first = sess.start()
+    for value in EXTREMES:
+        req = {"goal": 0.1, "angle": 0.0, "velocity": 0.0, "clutches": 0, field: value}
+        try:
+            sess.check_options(req)
+        except ValueError as exc:
+            assert str(exc).startswith(field), (field, value, str(exc))
+            assert sess.state is first and sess.running
+            continue
+        # accepted: a plain finite number in range (None means "not given")
+        assert value is None or (type(value) in (int, float) and value in (0.0, -1.0)), (field, value)
 
 
 def test_yaml_that_would_construct_python_objects_is_refused(tmp_path):
@@ -191,6 +271,25 @@ def test_reset_service_refuses_bad_requests_and_keeps_the_episode(ros, sim_alone
     else:
         assert not randomize and resp.message.startswith("rejected:")
         assert sim.session.state is before and sim.session.running
+
+
+def test_reset_service_refuses_every_extreme_by_name_and_keeps_the_episode(ros, sim_alone):
+    sim, _, client = sim_alone
+    for field in ("goal", "angle", "velocity"):
+        for value in EXTREME_FLOATS:
+            before = sim.session.state
+            req = {"goal": 0.1, "angle": 0.0, "velocity": 0.0, field: value}
+            resp = ros.call(client, ResetEpisode.Request(randomize=False, seed=-1, clutches=0, **req))
+            if value in (0.0, -1.0):  # finite, normal, in range (-1 rad is inside the angle limits)
+                assert resp.success, (field, value, resp.message)
+                continue
+            assert not resp.success and resp.message.startswith(f"rejected: {field}"), (field, value, resp.message)
+            assert sim.session.state is before and sim.session.running
+    for clutches in (2**N, 2**32 - 1):
+        before = sim.session.state
+        resp = ros.call(client, ResetEpisode.Request(randomize=False, seed=-1, goal=0.1, clutches=clutches))
+        assert not resp.success and resp.message.startswith("rejected: clutches")
+        assert sim.session.state is before
 
 
 param_values = st.one_of(st.booleans(), st.integers(min_value=-2**63, max_value=2**63 - 1), floats,

@@ -10,10 +10,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fuzzing import examples
+
 from era_controller.learning.checkpoint import CheckpointError, pretrained_path
 from era_controller.policies import load_policy
 
-FILE_SETTINGS = settings(max_examples=60, deadline=None,
+FILE_SETTINGS = settings(max_examples=examples(60),
                          suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 

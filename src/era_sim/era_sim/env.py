@@ -64,7 +64,7 @@ Info
 """
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 import gymnasium as gym
@@ -98,6 +98,8 @@ def _observation_space(p: ActuatorParams) -> spaces.Box:
 
 def _clutch_mask(value: Any, n: int, B: Optional[int] = None) -> np.ndarray:
     """Clutches option -> int64 bit masks, shape (B,) (B=None: scalar shape ())."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"clutches: expected an int bit mask or a 0/1 sequence of length {n}, got {value!r}")
     arr = np.asarray(value)
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.integer)
                                    or np.issubdtype(arr.dtype, np.floating)
@@ -136,14 +138,23 @@ def _action_int(action: Any, n: int) -> int:
 
 
 def _float_option(name: str, value: Any, shape, lo=None, hi=None) -> np.ndarray:
+    """A reset option as float64: numbers only (no bool, no text), finite, not
+    subnormal, within ``[lo, hi]`` when given; ValueError naming ``name``."""
+    if isinstance(value, (bool, np.bool_, str, bytes, Mapping)):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
     try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "iuf":
+            raise TypeError(raw.dtype)
+        arr = raw.astype(np.float64)
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}: expected a number, got {value!r}") from None
     if shape is not None and arr.shape not in ((), shape):
         raise ValueError(f"{name}: expected shape {shape} (or a scalar), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: must be finite, got {value!r}")
+    if np.any((arr != 0.0) & (np.abs(arr) < np.finfo(np.float64).tiny)):
+        raise ValueError(f"{name}: subnormal values are refused, got {value!r}")
     if lo is not None and (np.any(arr < lo) or np.any(arr > hi)):
         raise ValueError(f"{name}: must be within [{lo:.6g}, {hi:.6g}], got {value!r}")
     if shape is None:
@@ -183,7 +194,7 @@ class _StateMixin:
         if options.get("velocity") is not None:
             v = options["velocity"]
             out["velocity"] = _float_option("velocity", v if B is not None else [v] if np.ndim(v) == 0 else v,
-                                            shape)
+                                            shape, -p.velocity_limit, p.velocity_limit)
         if options.get("clutches") is not None:
             m = _clutch_mask(options["clutches"], n, B)
             out["clutches"] = np.atleast_1d(m)

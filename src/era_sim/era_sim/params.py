@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
@@ -60,7 +61,9 @@ __all__ = [
     "load_params",
     "load_yaml",
     "params_from_dict",
+    "LIMITS",
     "MAX_SPRINGS",
+    "velocity_limit",
 ]
 
 #: largest supported number of springs (2^16 actions)
@@ -144,6 +147,11 @@ class ActuatorParams:
         return self.gravity * self.mass * self.length
 
     @property
+    def velocity_limit(self) -> float:
+        """See :func:`velocity_limit`: the largest sane |velocity|, rad/s."""
+        return velocity_limit(self.angle_min, self.angle_max, self.dt)
+
+    @property
     def num_actions(self) -> int:
         return 1 << self.n
 
@@ -155,6 +163,41 @@ class ActuatorParams:
     def __repr__(self) -> str:  # compact
         return (f"ActuatorParams(n={self.n}, preset={self.preset}, source={self.source!r}, "
                 f"k={self.k.tolist()}, b={self.b.tolist()})")
+
+
+#: The range every numeric field of the YAML must lie in, as
+#: ``(low, high, low_open)``; a value outside is refused with a
+#: :class:`ParamsError` naming the field and the range. These are sanity
+#: bounds (generous around any actuator this model describes), not design
+#: values: they keep every derived quantity finite (``1/(rate*dt)``, the
+#: inertia, a step's torque) so that nothing overflows later.
+LIMITS: Mapping[str, Tuple[float, float, bool]] = {
+    "k": (0.0, 1e7, True),                  # N/m, stiffness
+    "b": (-1e7, 1e7, False),                # N, force offset
+    "wrap_radius": (1e-6, 10.0, False),     # m
+    "displacement": (-10.0, 10.0, False),   # m, spring displacement limits
+    "gravity": (-1e3, 1e3, False),          # m/s^2
+    "mass": (1e-6, 1e6, False),             # kg
+    "length": (1e-6, 100.0, False),         # m
+    "angle_deg": (-180.0, 180.0, False),    # deg, arm angle limits
+    "dt": (1e-6, 1.0, False),               # s, Euler substep
+    "control_rate_hz": (1e-3, 1e6, False),  # Hz
+    "substeps": (1.0, 1e5, False),          # 1 / (rate * dt)
+    "max_episode_steps": (1.0, 1e9, False),
+    "window_deg": (0.0, 180.0, True),       # deg, goal-lock window
+    "lock_velocity": (0.0, 1e3, True),      # rad/s
+    "reward": (-1e9, 1e9, False),
+    "fraction": (0.0, 1.0, False),          # discount, reset fractions
+}
+
+
+def velocity_limit(angle_min: float, angle_max: float, dt: float) -> float:
+    """The largest sane arm speed, rad/s: one that crosses the whole angle
+    range in one substep, ``(angle_max - angle_min) / dt``. A faster arm
+    leaves its range before the integrator has seen it move, so no state,
+    reset or YAML bound may exceed it (227 rad/s for the packaged arm).
+    """
+    return (angle_max - angle_min) / dt
 
 
 # --------------------------------------------------------------------------
@@ -169,19 +212,40 @@ def _get(section: Mapping, key: str, where: str) -> Any:
     return section[key]
 
 
-def _num(value: Any, name: str) -> float:
+def _num(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float] = None,
+         lo_open: bool = False) -> float:
+    """A finite, representable number within ``[lo, hi]`` (``(lo, hi]`` if
+    ``lo_open``), or a :class:`ParamsError` naming ``name`` and the range.
+
+    Refused besides non-numbers and non-finite values: integers too large for
+    a float (``10**400``) and subnormals (``5e-324``, ``2.2e-309``), which
+    lose their precision and turn into ``inf`` as soon as something divides by
+    them (``1 / (rate * dt)``).
+    """
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParamsError(f"{name}: expected a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise ParamsError(f"{name}: {value!r} is too large to be a number here") from None
     if not math.isfinite(v):
         raise ParamsError(f"{name}: must be finite, got {value!r}")
+    if v != 0.0 and abs(v) < sys.float_info.min:
+        raise ParamsError(f"{name}: {value!r} is subnormal (too close to zero to compute with)")
+    if lo is not None and hi is not None:
+        inside = (lo < v if lo_open else lo <= v) and v <= hi
+        if not inside:
+            low = "(" if lo_open else "["
+            raise ParamsError(f"{name}: must be within {low}{lo:g}, {hi:g}], got {value!r}")
     return v
 
 
-def _num_list(value: Any, name: str) -> np.ndarray:
+def _num_list(value: Any, name: str, lo: Optional[float] = None, hi: Optional[float] = None,
+              lo_open: bool = False) -> np.ndarray:
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
         raise ParamsError(f"{name}: expected a list of numbers, got {value!r}")
-    arr = np.array([_num(v, f"{name}[{i}]") for i, v in enumerate(value)], dtype=np.float64)
+    arr = np.array([_num(v, f"{name}[{i}]", lo, hi, lo_open) for i, v in enumerate(value)],
+                   dtype=np.float64)
     return arr
 
 
@@ -251,8 +315,8 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
         known = ", ".join(str(p) for p in sorted(preset_keys)) or "none"
         raise ParamsError(f"n: unknown preset n={n} (presets in file: {known})")
 
-    k = _num_list(_get(table, "k", prefix), f"{prefix}.k")
-    b = _num_list(_get(table, "b", prefix), f"{prefix}.b")
+    k = _num_list(_get(table, "k", prefix), f"{prefix}.k", *LIMITS["k"])
+    b = _num_list(_get(table, "b", prefix), f"{prefix}.b", *LIMITS["b"])
     n_file = len(k)
     if n is None:
         n = n_file
@@ -262,70 +326,60 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
         raise ParamsError(f"{prefix}.k: length {len(k)} does not match n={n}")
     if len(b) != n:
         raise ParamsError(f"{prefix}.b: length {len(b)} does not match n={n}")
-    if np.any(k <= 0):
-        raise ParamsError(f"{prefix}.k: stiffness must be positive, got {k.tolist()}")
 
     r_raw = _get(spr, "wrap_radius", "springs")
     if isinstance(r_raw, (list, tuple)):
-        r = _num_list(r_raw, "springs.wrap_radius")
+        r = _num_list(r_raw, "springs.wrap_radius", *LIMITS["wrap_radius"])
         if len(r) != n:
             raise ParamsError(f"springs.wrap_radius: length {len(r)} does not match n={n}")
     else:
-        r = np.full(n, _num(r_raw, "springs.wrap_radius"))
-    if np.any(r <= 0):
-        raise ParamsError(f"springs.wrap_radius: radius must be positive, got {r.tolist()}")
+        r = np.full(n, _num(r_raw, "springs.wrap_radius", *LIMITS["wrap_radius"]))
 
-    x_min = _num(_get(spr, "displacement_min", "springs"), "springs.displacement_min")
-    x_max = _num(_get(spr, "displacement_max", "springs"), "springs.displacement_max")
+    x_min = _num(_get(spr, "displacement_min", "springs"), "springs.displacement_min",
+                 *LIMITS["displacement"])
+    x_max = _num(_get(spr, "displacement_max", "springs"), "springs.displacement_max",
+                 *LIMITS["displacement"])
     if not x_min < x_max:
         raise ParamsError(f"springs.displacement_min ({x_min}) must be < springs.displacement_max ({x_max})")
 
     # ---- arm --------------------------------------------------------------
-    g = _num(_get(arm, "gravity", "arm"), "arm.gravity")
-    m = _num(_get(arm, "mass", "arm"), "arm.mass")
-    L = _num(_get(arm, "length", "arm"), "arm.length")
-    if m <= 0:
-        raise ParamsError(f"arm.mass: must be positive, got {m}")
-    if L <= 0:
-        raise ParamsError(f"arm.length: must be positive, got {L}")
-    amin = _num(_get(arm, "angle_min_deg", "arm"), "arm.angle_min_deg")
-    amax = _num(_get(arm, "angle_max_deg", "arm"), "arm.angle_max_deg")
+    g = _num(_get(arm, "gravity", "arm"), "arm.gravity", *LIMITS["gravity"])
+    m = _num(_get(arm, "mass", "arm"), "arm.mass", *LIMITS["mass"])
+    L = _num(_get(arm, "length", "arm"), "arm.length", *LIMITS["length"])
+    amin = _num(_get(arm, "angle_min_deg", "arm"), "arm.angle_min_deg", *LIMITS["angle_deg"])
+    amax = _num(_get(arm, "angle_max_deg", "arm"), "arm.angle_max_deg", *LIMITS["angle_deg"])
     if not amin < amax:
         raise ParamsError(f"arm.angle_min_deg ({amin}) must be < arm.angle_max_deg ({amax})")
 
     # ---- integration ------------------------------------------------------
-    dt = _num(_get(integ, "dt", "integration"), "integration.dt")
-    rate = _num(_get(integ, "control_rate_hz", "integration"), "integration.control_rate_hz")
-    if dt <= 0:
-        raise ParamsError(f"integration.dt: must be positive, got {dt}")
-    if rate <= 0:
-        raise ParamsError(f"integration.control_rate_hz: must be positive, got {rate}")
+    dt = _num(_get(integ, "dt", "integration"), "integration.dt", *LIMITS["dt"])
+    rate = _num(_get(integ, "control_rate_hz", "integration"), "integration.control_rate_hz",
+                *LIMITS["control_rate_hz"])
     frame_skip = 1.0 / (rate * dt)
-    substeps = int(round(frame_skip))
-    if substeps < 1 or abs(frame_skip - substeps) > 1e-6:
+    max_sub = LIMITS["substeps"][1]
+    if not 1.0 - 1e-6 <= frame_skip <= max_sub or abs(frame_skip - round(frame_skip)) > 1e-6:
         raise ParamsError(
-            f"integration.control_rate_hz: 1/(rate*dt) = {frame_skip} must be a positive integer")
-    mes = _num(_get(integ, "max_episode_steps", "integration"), "integration.max_episode_steps")
-    if mes < 1 or mes != int(mes):
-        raise ParamsError(f"integration.max_episode_steps: must be a positive integer, got {mes}")
+            f"integration.control_rate_hz: 1/(rate*dt) = {frame_skip:g} must be a whole number of "
+            f"substeps in [1, {max_sub:g}]")
+    substeps = int(round(frame_skip))
+    mes = _num(_get(integ, "max_episode_steps", "integration"), "integration.max_episode_steps",
+               *LIMITS["max_episode_steps"])
+    if mes != int(mes):
+        raise ParamsError(f"integration.max_episode_steps: must be a whole number, got {mes}")
 
     # ---- goal lock, rewards, reset ----------------------------------------
-    window = _num(_get(lock, "window_deg", "goal_lock"), "goal_lock.window_deg")
-    lockv = _num(_get(lock, "velocity", "goal_lock"), "goal_lock.velocity")
-    if window <= 0:
-        raise ParamsError(f"goal_lock.window_deg: must be positive, got {window}")
-    if lockv <= 0:
-        raise ParamsError(f"goal_lock.velocity: must be positive, got {lockv}")
-    r_inv = _num(_get(rew, "invalid", "rewards"), "rewards.invalid")
-    r_goal = _num(_get(rew, "goal", "rewards"), "rewards.goal")
-    disc = _num(rew.get("discount", 0.99), "rewards.discount")
+    window = _num(_get(lock, "window_deg", "goal_lock"), "goal_lock.window_deg", *LIMITS["window_deg"])
+    lockv = _num(_get(lock, "velocity", "goal_lock"), "goal_lock.velocity", *LIMITS["lock_velocity"])
+    r_inv = _num(_get(rew, "invalid", "rewards"), "rewards.invalid", *LIMITS["reward"])
+    r_goal = _num(_get(rew, "goal", "rewards"), "rewards.goal", *LIMITS["reward"])
+    disc = _num(rew.get("discount", 0.99), "rewards.discount", *LIMITS["fraction"])
 
-    tf = _num(_get(rst, "theta_fraction_of_limits", "reset"), "reset.theta_fraction_of_limits")
-    gf = _num(_get(rst, "goal_fraction_of_limits", "reset"), "reset.goal_fraction_of_limits")
-    for name, f in (("reset.theta_fraction_of_limits", tf), ("reset.goal_fraction_of_limits", gf)):
-        if not 0.0 <= f <= 1.0:
-            raise ParamsError(f"{name}: must be in [0, 1], got {f}")
-    om = _num_list(_get(rst, "omega", "reset"), "reset.omega")
+    tf = _num(_get(rst, "theta_fraction_of_limits", "reset"), "reset.theta_fraction_of_limits",
+              *LIMITS["fraction"])
+    gf = _num(_get(rst, "goal_fraction_of_limits", "reset"), "reset.goal_fraction_of_limits",
+              *LIMITS["fraction"])
+    vmax = velocity_limit(math.radians(amin), math.radians(amax), dt)
+    om = _num_list(_get(rst, "omega", "reset"), "reset.omega", -vmax, vmax)
     if len(om) != 2 or not om[0] <= om[1]:
         raise ParamsError(f"reset.omega: expected [low, high] with low <= high, got {om.tolist()}")
 
@@ -339,8 +393,40 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
         reward_invalid=r_inv, reward_goal=r_goal, discount=disc,
         theta_fraction=tf, omega_low=float(om[0]), omega_high=float(om[1]), goal_fraction=gf,
         preset=preset_id, source=source,
-        published=dict(doc.get("published_table1") or {}),
+        published=_published_table(doc.get("published_table1")),
     )
+
+
+def _published_table(table: Any) -> dict:
+    """``published_table1`` validated: ``{n: {"greedy": float, "trained": {k: float}}}``
+    with integer ``n`` and ``k`` (both optional per row)."""
+    name = "published_table1"
+    if table is None:
+        return {}
+    if not isinstance(table, Mapping):
+        raise ParamsError(f"{name}: must be a mapping {{n: {{greedy: ..., trained: {{k: ...}}}}}}")
+
+    def count(key: Any, where: str) -> int:
+        if isinstance(key, bool) or not isinstance(key, (int, str)) or not str(key).isdigit():
+            raise ParamsError(f"{where}: key {key!r} is not a whole number")
+        return int(key)
+
+    out: dict = {}
+    for n_key, row in table.items():
+        n = count(n_key, name)
+        where = f"{name}.{n_key}"
+        if not isinstance(row, Mapping):
+            raise ParamsError(f"{where}: must be a mapping with greedy and/or trained")
+        entry: dict = {}
+        if "greedy" in row:
+            entry["greedy"] = _num(row["greedy"], f"{where}.greedy", *LIMITS["reward"])
+        trained = row.get("trained", {})
+        if not isinstance(trained, Mapping):
+            raise ParamsError(f"{where}.trained: must be a mapping {{k: mean return}}")
+        entry["trained"] = {count(k, f"{where}.trained"): _num(v, f"{where}.trained.{k}", *LIMITS["reward"])
+                            for k, v in trained.items()}
+        out[n] = entry
+    return out
 
 
 _CACHE: dict = {}

@@ -155,18 +155,12 @@ def _greedy(n: int, episodes: int, seed: int) -> dict:
 
 def _published(n: int, k: int) -> Optional[float]:
     from era_sim.params import load_params
-    pub = load_params(n).published or {}
-    row = pub.get(n) or pub.get(str(n)) or {}
-    tr = row.get("trained") or {}
-    v = tr.get(k, tr.get(str(k)))
-    return None if v is None else float(v)
+    return load_params(n).published.get(n, {}).get("trained", {}).get(k)
 
 
 def _published_greedy(n: int) -> Optional[float]:
     from era_sim.params import load_params
-    pub = load_params(n).published or {}
-    row = pub.get(n) or pub.get(str(n)) or {}
-    return None if row.get("greedy") is None else float(row["greedy"])
+    return load_params(n).published.get(n, {}).get("greedy")
 
 
 def summarise(out: str, seed: int = 0) -> List[dict]:
