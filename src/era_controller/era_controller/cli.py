@@ -20,6 +20,8 @@ import importlib
 import sys
 from typing import Dict, List, Optional
 
+from .argtypes import ArgumentParser
+
 #: subcommand -> module defining it (imported only when that command runs,
 #: so `era eval` does not pay for importing torch or rclpy)
 SUBCOMMANDS: Dict[str, str] = {
@@ -39,7 +41,7 @@ SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))
 
 
 def build_parser(only: Optional[str] = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="era", description="Energy-Recycling Actuator tools")
+    parser = ArgumentParser(prog="era", description="Energy-Recycling Actuator tools")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     modules = [SUBCOMMANDS[only]] if only in SUBCOMMANDS else SUBCOMMAND_MODULES

@@ -28,6 +28,8 @@ from typing import List, Optional
 
 import numpy as np
 
+from .argtypes import ArgumentParser
+
 
 @dataclass
 class LoopResult:
@@ -188,7 +190,7 @@ def format_episode(rec: dict) -> str:
 
 
 def build_parser(parser: Optional[argparse.ArgumentParser] = None) -> argparse.ArgumentParser:
-    p = parser or argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0])
+    p = parser or ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=5, help="number of springs (default 5)")
     p.add_argument("--policy", default="greedy",
                    help="greedy | pd | random | pretrained | checkpoint path (default greedy)")

@@ -55,6 +55,7 @@ import torch
 
 from era_sim.model import ERAModel, Outcome, training_start
 
+from ..argtypes import ArgumentParser
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint, versions
 
@@ -305,7 +306,7 @@ def run_train(args) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="era-train")
+    ap = ArgumentParser(prog="era-train")
     sub = ap.add_subparsers(dest="command")
     add_train_parser(sub)
     args = ap.parse_args(["train"] + list(sys.argv[1:] if argv is None else argv))
