@@ -82,6 +82,34 @@ def test_metadata_that_lies_is_refused_or_harmless(shipped, tmp_path, key, value
     assert 0 <= pol.act(np.zeros(9)) < 8
 
 
+EXTREMES = [0, -0.0, 5e-324, 2.2e-309, 1e300, 1.7e308, float("inf"), float("-inf"), float("nan"), -1,
+            10**400, True, "1", None, [], {}]
+NUMERIC_META = [("n",), ("k",), ("format_version",), ("critic_action_dim",), ("actor_sizes", 1),
+                ("critic_sizes", 0), ("obs_offset", 2), ("obs_scale", 0), ("actuator", "n"),
+                ("evaluation", "mean_return"), ("evaluation", "episodes"), ("evaluation", "seed")]
+
+
+@pytest.mark.parametrize("path", NUMERIC_META, ids=lambda p: ".".join(map(str, p)))
+def test_every_numeric_metadata_field_refuses_the_extremes(shipped, tmp_path, path):
+    """Each extreme in each numeric field: a CheckpointError naming the field,
+    or (for a value that changes nothing that matters) a policy that acts."""
+    for i, value in enumerate(EXTREMES):
+        d = _copy(shipped, tmp_path / str(i))
+        meta = json.loads((d / "policy.json").read_text())
+        node = meta
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+        (d / "policy.json").write_text(json.dumps(meta))
+        try:
+            pol = load_policy(str(d), n=3)
+        except CheckpointError as exc:
+            assert str(path[0]) in str(exc) or str(path[-1]) in str(exc), (path, value, str(exc))
+            continue
+        assert type(value) in (int, float) and value in (0, -1), (path, value)  # harmless in that field
+        assert 0 <= pol.act(np.zeros(9)) < 8
+
+
 def test_a_pickle_renamed_to_safetensors_is_never_unpickled(tmp_path):
     import pickle
 

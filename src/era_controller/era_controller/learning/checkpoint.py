@@ -51,6 +51,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import tempfile
 from typing import Dict, List, Optional, Tuple
 
@@ -200,8 +201,8 @@ def save_checkpoint(prefix, agent, evaluation: Optional[dict] = None, extra: Opt
 # ----------------------------------------------------------------------
 def _int(meta, key, where="metadata") -> int:
     v = meta.get(key)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise CheckpointError(f"{where}: {key!r} must be an integer, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int) or not -2**63 <= v < 2**64:
+        raise CheckpointError(f"{where}: {key!r} must be an integer (64-bit), got {_show(v)}")
     return v
 
 
@@ -214,19 +215,44 @@ def _str(meta, key, choices=None, where="metadata") -> str:
     return v
 
 
+#: the widest layer a checkpoint may declare (today's widest is 1,024; the
+#: n = 16 critic's input is 2n+3+n+1 = 52): a lying width cannot make a load
+#: allocate gigabytes
+MAX_LAYER_WIDTH = 1 << 16
+#: how many layers (sizes entries) at most
+MAX_LAYERS = 64
+
+
 def _sizes(meta, key) -> List[int]:
     v = meta.get(key)
-    if not isinstance(v, list) or len(v) < 2 or any(isinstance(s, bool) or not isinstance(s, int)
-                                                    or s < 1 for s in v):
-        raise CheckpointError(f"metadata: {key!r} must be a list of >= 2 positive integers, got {v!r}")
+    if not isinstance(v, list) or not 2 <= len(v) <= MAX_LAYERS or any(
+            isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= MAX_LAYER_WIDTH for s in v):
+        raise CheckpointError(f"metadata: {key!r} must be a list of 2 to {MAX_LAYERS} integers in "
+                              f"[1, {MAX_LAYER_WIDTH}], got {_show(v)}")
     return v
 
 
-def _floats(meta, key, length) -> np.ndarray:
+def _finite(v) -> bool:
+    """A plain finite, normal number (no bool, no int beyond a float, no subnormal)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        f = float(v)
+    except OverflowError:
+        return False
+    return math.isfinite(f) and (f == 0.0 or abs(f) >= sys.float_info.min)
+
+
+def _show(v, limit: int = 120) -> str:
+    s = repr(v)
+    return s if len(s) <= limit else s[:limit] + "..."
+
+
+def _floats(meta, key, length, lo: float, hi: float) -> np.ndarray:
     v = meta.get(key)
-    if not isinstance(v, list) or len(v) != length or any(
-            isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) for s in v):
-        raise CheckpointError(f"metadata: {key!r} must be a list of {length} finite numbers, got {v!r}")
+    if not isinstance(v, list) or len(v) != length or not all(_finite(s) and lo <= s <= hi for s in v):
+        raise CheckpointError(f"metadata: {key!r} must be a list of {length} finite numbers "
+                              f"within [{lo:g}, {hi:g}] (not subnormal), got {_show(v)}")
     return np.asarray(v, dtype=np.float64)
 
 
@@ -283,10 +309,9 @@ def _validate_meta(meta: dict) -> dict:
     if cad != d_a:
         raise CheckpointError(f"metadata: critic_action_dim {cad} does not match critic_action "
                               f"{enc!r} for n={n} (expected {d_a})")
-    _floats(meta, "obs_offset", obs_dim)
-    sc = _floats(meta, "obs_scale", obs_dim)
-    if np.any(sc <= 0):
-        raise CheckpointError(f"metadata: obs_scale entries must be positive, got {sc.tolist()}")
+    # observation = (raw - offset) / scale; sanity bounds around any actuator's ranges
+    _floats(meta, "obs_offset", obs_dim, -1e6, 1e6)
+    _floats(meta, "obs_scale", obs_dim, 1e-6, 1e6)
     act = meta["actuator"]
     if not isinstance(act, dict):
         raise CheckpointError(f"metadata: 'actuator' must be an object, got {act!r}")
@@ -305,8 +330,9 @@ def _validate_meta(meta: dict) -> dict:
         for key in ("episodes", "seed", "k"):
             _int(ev, key, "metadata.evaluation")
         mr = ev.get("mean_return")
-        if isinstance(mr, bool) or not isinstance(mr, (int, float)) or not math.isfinite(mr):
-            raise CheckpointError(f"metadata.evaluation: 'mean_return' must be a finite number, got {mr!r}")
+        if not _finite(mr) or not -1e9 <= mr <= 1e9:
+            raise CheckpointError("metadata.evaluation: 'mean_return' must be a finite number within "
+                                  f"[-1e9, 1e9], got {_show(mr)}")
     _str(meta, "tensors_sha256")
     return meta
 
