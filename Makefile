@@ -44,6 +44,10 @@ FUZZ_FACTOR ?= 20
 fuzz: setup
 	@$(RUN) cd $(ROOT) && python scripts/fuzz.py --minutes $(FUZZ_MINUTES) --factor $(FUZZ_FACTOR)
 
+STRESS_RUNS ?= 20
+stress: setup
+	@$(RUN) cd $(ROOT) && python scripts/stress.py --runs $(STRESS_RUNS)
+
 bench: setup
 	@$(RUN) for b in $(ROOT)/benchmarks/bench_*.py; do echo "== $$b"; python $$b || exit 1; done
 

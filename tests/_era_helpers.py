@@ -1,4 +1,5 @@
 """Test helpers: YAML constants read directly, and the published equations written out by hand."""
+import json
 import math
 import os
 
@@ -25,3 +26,13 @@ def constants(n):
         r=d["springs"]["wrap_radius"], k=list(pre["k"]), b=list(pre["b"]),
         invalid=d["rewards"]["invalid"], goal=d["rewards"]["goal"],
     )
+
+
+def stress_report(test: str, **figures) -> None:
+    """Append one JSON line of a fault test's figures (e.g. ``published``,
+    ``received``) to ``$ERA_STRESS_REPORT``, which ``make stress`` reads; a
+    no-op otherwise."""
+    path = os.environ.get("ERA_STRESS_REPORT")
+    if path:
+        with open(path, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps({"test": test, **figures}) + "\n")

@@ -16,6 +16,10 @@ from era_sim.rosutil import STREAM_QOS  # noqa: E402
 from era_sim.sim_node import SimNode  # noqa: E402
 from era_controller.policy_node import PolicyNode  # noqa: E402
 
+from _era_helpers import stress_report  # noqa: E402
+
+pytestmark = pytest.mark.fault
+
 
 def _start(args):
     exe = shutil.which(args[0])
@@ -52,6 +56,11 @@ def test_killed_policy_process_realtime_sim_holds_and_resumes_with_a_new_control
                        what="control by the new controller")
     finally:
         _stop(policy)
+    # every transition the sim published through both controllers' lives arrived
+    ros.spin_until(lambda: len(transitions) >= sim.counters["steps"], timeout=10, what="the last transitions")
+    stress_report("killed_policy", published=sim.counters["steps"], received=len(transitions))
+    order = [(t.episode, t.step) for t in transitions]
+    assert order == sorted(order) and len(set(order)) == len(order) == sim.counters["steps"]
 
 
 def test_restarted_sim_process_is_served_by_the_running_controller(ros):

@@ -45,6 +45,7 @@ def test_sim_node_executable_runs_its_episodes_against_an_in_process_controller(
     assert "sim_node counters: steps=" in out
 
 
+@pytest.mark.fault
 def test_policy_node_executable_stops_cleanly_on_sigterm_and_logs_its_latency():
     proc = subprocess.Popen([_exe("policy_node"), "--ros-args", "-p", "n:=3"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -73,6 +74,7 @@ def test_policy_node_with_a_bad_initial_policy_says_so_and_runs_its_fallback():
     assert "unknown policy spec 'bogus'" in proc.stderr
 
 
+@pytest.mark.fault
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
     """Ctrl-C or SIGTERM mid-run: the summary of what ran, exit 130, promptly

@@ -26,6 +26,8 @@ from era_sim.record_node import DEFAULT_TOPICS, KNOWN_TYPES, LATCHED, RecordNode
 from era_sim.sim_node import SimNode  # noqa: E402
 from era_controller.policy_node import PolicyNode  # noqa: E402
 
+from _era_helpers import stress_report  # noqa: E402
+
 N = 3
 
 
@@ -333,6 +335,7 @@ def _loop_with_process_recorder(ros, proc, episodes):
     return col, sim
 
 
+@pytest.mark.fault
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_sigkilled_recorder_leaves_a_readable_prefix(ros, tmp_path, storage):
     path = tmp_path / "killed"
@@ -355,6 +358,8 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(ros, tmp_path, storage):
         bag.reindex(path)
         tr = bag.read_transitions(path, n=N)
     k = len(tr["step"])
+    same = sum(1 for t, e, st in zip(col.transitions, tr["episode"], tr["step"]) if (t.episode, t.step) == (e, st))
+    stress_report(f"sigkilled_recorder_{storage}", published=k, received=same)  # the prefix, intact
     assert k >= 200 and k <= len(col.transitions)
     assert [(e, s) for e, s in zip(tr["episode"], tr["step"])] == \
         [(t.episode, t.step) for t in col.transitions[:k]]
@@ -368,6 +373,7 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(ros, tmp_path, storage):
     assert "bag " not in proc.stdout.read()  # no clean shutdown happened
 
 
+@pytest.mark.fault
 def test_sigint_finishes_the_bag_cleanly(ros, tmp_path):
     path = tmp_path / "clean"
     proc = _record_process(path, flush_period=0.2)
@@ -390,6 +396,7 @@ def test_sigint_finishes_the_bag_cleanly(ros, tmp_path):
     assert counts["/episodes"] == 2
     assert meta["message_count"] == sum(counts.values()) == len(mcap_messages(files))
     tr = bag.read_transitions(path, n=N)
+    stress_report("sigint_recorder", published=sim.counters["steps"], received=len(tr["step"]))
     assert tr["step"].tolist() == [t.step for t in col.transitions]
 
 

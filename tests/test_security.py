@@ -91,6 +91,7 @@ def _fastdds_files(shm_dir="/dev/shm"):
 
 
 
+@pytest.mark.fault
 def test_stale_shared_memory_of_a_killed_node_is_cleaned_and_live_files_are_kept(ros, tmp_path):
     """What a SIGKILLed node leaves in /dev/shm goes (see
     era_sim.rosutil.clean_stale_fastdds_shm); what living participants hold,

@@ -122,6 +122,7 @@ while True:                      # save (and promote) as fast as it can until ki
 """
 
 
+@pytest.mark.fault
 def test_a_trainer_killed_while_saving_leaves_best_loadable(tmp_path):
     import random
     import signal
