@@ -26,6 +26,7 @@ def main() -> int:
 
     from era_msgs.msg import ActuatorState, ClutchCommand
     from era_sim import cdr
+    from era_sim.layout import action_of_bools
 
     xs, fs, cl = [0.01 * i for i in range(n)], [-1.5 * i for i in range(n)], [bool(i % 2) for i in range(n)]
     state = dict(sec=1, nanosec=2, frame_id="era_joint", episode=3, step=4, angle=0.1, velocity=0.2, goal=0.3,
@@ -33,7 +34,7 @@ def main() -> int:
     typed = ActuatorState()
     typed.header.frame_id = "era_joint"
     typed.spring_displacement, typed.spring_force, typed.clutches = xs, fs, cl
-    cmd = ClutchCommand(action=sum(1 << i for i, b in enumerate(cl) if b), clutches=cl, policy="greedy")
+    cmd = ClutchCommand(action=action_of_bools(cl), clutches=cl, policy="greedy")
     cmd.header.frame_id = "era_joint"
     raw_s, raw_c = serialize_message(typed), serialize_message(cmd)
     rows = [

@@ -6,12 +6,14 @@ import shutil
 import signal
 import subprocess
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
 from rclpy.parameter import Parameter  # noqa: E402
 
 from era_msgs.msg import EpisodeSummary, Transition  # noqa: E402
+from era_sim.layout import action_of_bools, observation_layout  # noqa: E402
 from era_sim.rosutil import STREAM_QOS  # noqa: E402
 from era_sim.sim_node import SimNode  # noqa: E402
 from era_controller.policy_node import PolicyNode  # noqa: E402
@@ -48,7 +50,7 @@ def test_killed_policy_process_realtime_sim_holds_and_resumes_with_a_new_control
         ros.spin_until(lambda: sim.counters["commands_held"] >= held + 10, timeout=10, what="holding")
         # a defined command: the clutches the arm already had
         for t in transitions[-5:]:
-            assert t.action == int(sum(1 << i for i in range(3) if t.observation[i] > 0.5))
+            assert t.action == action_of_bools(np.asarray(t.observation)[observation_layout(3).slices["clutches"]] > 0.5)
         assert sim.counters["commands_rejected"] == 0
         accepted = sim.counters["commands_accepted"]
         policy = _start(["policy_node", "--ros-args", "-p", "n:=3"])

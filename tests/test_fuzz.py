@@ -17,11 +17,13 @@ import yaml
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from era_sim.layout import action_of_bools, bit_list, observation_layout, observation_width
 from era_sim.params import ParamsError, default_params_path, load_params, params_from_dict
 from fuzzing import examples
 from era_sim.session import ArmSession, CommandRejected
 
 N = 3
+W = observation_width(N)
 # The extremes every numeric input is tried with (explicitly below, and as
 # part of every random draw): zero both ways, subnormals, huge, non-finite.
 TINY = (5e-324, 2.225073858507203e-309)
@@ -41,7 +43,7 @@ ROS_SETTINGS = settings(max_examples=examples(40),
 
 def _valid_command(sess, episode, step, action, clutches):
     return (episode == sess.episode and step == sess.step_index and action < 2**N
-            and len(clutches) == N and list(clutches) == [bool(action >> i & 1) for i in range(N)])
+            and len(clutches) == N and list(clutches) == bit_list(action, N))
 
 
 @settings(max_examples=examples(400))
@@ -99,7 +101,7 @@ def test_session_start_options_are_validated_before_anything_moves(req):
     sess.abort()
     s = sess.start(req)
     assert (s.angle, s.velocity, s.goal) == (req["angle"], req["velocity"], req["goal"])
-    assert int(sum(1 << i for i, c in enumerate(s.clutches) if c)) == req["clutches"]
+    assert action_of_bools(s.clutches) == req["clutches"]
 
 
 # ---------------------------------------------------------------- actuator YAML
@@ -335,8 +337,8 @@ def test_policy_node_parameters_fuzzed(ros, name, value):
             assert not ok
         if not ok:
             assert pol.policy_label == label and pol._pending is None
-        obs = np.zeros(2 * N + 3)
-        obs[2 * N + 2] = 0.2
+        obs = np.zeros(W)
+        obs[observation_layout(N).index["goal"]] = 0.2
         policy = pol._pending[0] if pol._pending else pol.policy
         assert 0 <= policy.act(obs) < 2**N  # whatever runs next is a working policy
     finally:

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from era_sim.model import (ERAModel, Outcome, action_bits, reference_step, report_test_starts,
-                           training_start)
+from era_sim.layout import action_bits, action_to_bits
+from era_sim.model import ERAModel, Outcome, reference_step, report_test_starts, training_start
 from era_sim.params import load_params, params_from_dict
 
 from _era_helpers import constants, raw_yaml
@@ -65,7 +65,7 @@ def test_single_substep_by_hand():
 @pytest.mark.parametrize("n,action", [(1, 1), (2, 2), (2, 3)])
 def test_control_step_by_hand(n, action):
     c = constants(n)
-    u = [(action >> i) & 1 for i in range(n)]
+    u = action_to_bits(action, n).tolist()
     x = [0.005 * (i + 1) for i in range(n)]
     theta, omega, goal = 0.1, -0.4, -0.3
     e_before = sum(c["k"][i] * x[i] ** 2 / 2 + c["b"][i] * x[i] for i in range(n))

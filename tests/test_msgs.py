@@ -9,6 +9,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
 from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transition  # noqa: E402
 from era_msgs.srv import ResetEpisode  # noqa: E402
+from era_sim.layout import bit_list  # noqa: E402
 
 
 def _clutch_command():
@@ -16,7 +17,7 @@ def _clutch_command():
     m.episode = 2**40 + 3
     m.step = 17
     m.action = 0b10110
-    m.clutches = [bool(0b10110 >> i & 1) for i in range(5)]
+    m.clutches = bit_list(0b10110, 5)
     m.policy = "greedy"
     return m
 

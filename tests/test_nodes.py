@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
@@ -11,6 +12,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transition  # noqa: E402
 from era_msgs.srv import ResetEpisode  # noqa: E402
 from era_sim.env import ERAEnv  # noqa: E402
+from era_sim.layout import action_of_bools, observation_layout  # noqa: E402
 from era_sim.model import Outcome, report_test_starts  # noqa: E402
 from era_sim.rosutil import STREAM_QOS  # noqa: E402
 from era_sim.sim_node import SimNode  # noqa: E402
@@ -265,7 +267,7 @@ def test_realtime_holds_the_last_command_when_the_controller_goes_quiet(ros):
     assert sim.counters["steps"] > steps_at_quiet  # the arm keeps being simulated
     ros.spin_for(0.2)
     for t in rec.transitions[-3:]:  # all decided by the hold: the clutches it had
-        assert t.action == int(sum(1 << i for i in range(3) if t.observation[i] > 0.5))
+        assert t.action == action_of_bools(np.asarray(t.observation)[observation_layout(3).slices["clutches"]] > 0.5)
     # a controller that comes back takes over again
     accepted = sim.counters["commands_accepted"]
     make_policy(ros, n=3, policy="greedy")

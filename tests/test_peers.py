@@ -12,13 +12,15 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("safetensors")
 
-from era_controller.peers import CheckpointError, compose_action, bits_of, load_peer_policy  # noqa: E402
+from era_controller.peers import CheckpointError, load_peer_policy  # noqa: E402
+from era_sim.layout import action_to_bits, bits_to_action, observation_width  # noqa: E402
 from era_controller.peers.common import PeerPolicy, observation_scaling_np  # noqa: E402
 from era_controller.peers.runner import PeerConfig  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
 from era_sim.params import load_params  # noqa: E402
 
 N = 3
+W = observation_width(N)
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +50,7 @@ def test_smoke_checkpoint_loads_and_acts(trained, method):
     pol = load_peer_policy(os.path.join(d, "best"), n=N)
     assert pol.method == method and pol.n == N
     rng = np.random.default_rng(0)
-    obs = rng.normal(size=(50, 2 * N + 3))
+    obs = rng.normal(size=(50, W))
     a = pol.act_batch(obs)
     assert a.shape == (50,) and a.dtype == np.int64 and np.all((a >= 0) & (a < 2 ** N))
     assert 0 <= pol.act(obs[0]) < 2 ** N
@@ -108,19 +110,19 @@ def test_refuses_wrong_n_and_tampering(trained, method, tmp_path):
 
 def test_action_composition_by_hand():
     bits = np.array([[1, 0, 1, 1], [0, 0, 0, 0], [1, 1, 1, 1], [0, 1, 0, 0]])
-    assert compose_action(bits).tolist() == [1 + 4 + 8, 0, 15, 2]
-    assert bits_of(np.array([13, 0, 15, 2]), 4).tolist() == bits.tolist()
-    from era_sim.model import action_bits
+    assert bits_to_action(bits).tolist() == [1 + 4 + 8, 0, 15, 2]
+    assert action_to_bits(np.array([13, 0, 15, 2]), 4).tolist() == bits.tolist()
+    from era_sim.layout import action_bits
     a = np.arange(32)
-    assert np.array_equal(bits_of(a, 5), action_bits(5).astype(np.int64))
+    assert np.array_equal(action_to_bits(a, 5), action_bits(5).astype(np.int64))
 
 
 def _bdq_policy_with_bias(n, out_bias):
     p = load_params(n)
-    sizes = {"torso": [2 * n + 3, 4], "value": [4, 3, 1], "branch_hidden": 2}
+    sizes = {"torso": [observation_width(n), 4], "value": [4, 3, 1], "branch_hidden": 2}
     off, sc = observation_scaling_np(p)
     rng = np.random.default_rng(1)
-    T = {"torso.layers.0.weight": rng.normal(size=(4, 2 * n + 3)), "torso.layers.0.bias": np.zeros(4),
+    T = {"torso.layers.0.weight": rng.normal(size=(4, observation_width(n))), "torso.layers.0.bias": np.zeros(4),
          "value.layers.0.weight": rng.normal(size=(3, 4)), "value.layers.0.bias": np.zeros(3),
          "value.layers.1.weight": rng.normal(size=(1, 3)), "value.layers.1.bias": np.array([0.7]),
          "branch.hidden.weight": np.zeros((n, 2, 4)), "branch.hidden.bias": np.zeros((n, 2)),
@@ -132,7 +134,7 @@ def test_bdq_greedy_action_is_per_branch_argmax_composed():
     n = 3
     # branch 0 prefers 1, branch 1 prefers 0, branch 2 prefers 1  ->  bits (1,0,1) -> 1 + 4 = 5
     pol = _bdq_policy_with_bias(n, [[0.0, 2.0], [1.0, -1.0], [-0.5, 0.5]])
-    obs = np.random.default_rng(0).normal(size=(7, 2 * n + 3))
+    obs = np.random.default_rng(0).normal(size=(7, observation_width(n)))
     assert pol.act_batch(obs).tolist() == [5] * 7
     q = pol.scores(obs)                                     # (B, n, 2)
     # dueling identity: mean_a Q_i(s, a) = V(s), the same for every branch
@@ -146,17 +148,17 @@ def test_bdq_torch_and_numpy_agree_and_target_by_hand():
     from era_controller.peers.value import BranchingQ, bdq_targets
     n = 4
     torch.manual_seed(0)
-    net = BranchingQ(2 * n + 3, n, [16, 16], 8, 8)
+    net = BranchingQ(observation_width(n), n, [16, 16], 8, 8)
     p = load_params(n)
     off, sc = observation_scaling_np(p)
-    sizes = {"torso": [2 * n + 3, 16, 16], "value": [16, 8, 1], "branch_hidden": 8}
+    sizes = {"torso": [observation_width(n), 16, 16], "value": [16, 8, 1], "branch_hidden": 8}
     pol = PeerPolicy(p, "bdq", sizes, net.tensors(), off, sc)
-    obs = np.random.default_rng(2).normal(size=(5, 2 * n + 3))
+    obs = np.random.default_rng(2).normal(size=(5, observation_width(n)))
     z = torch.from_numpy(((obs - off) / sc).astype(np.float32))
     with torch.no_grad():
         qt = net(z).numpy()
     assert np.allclose(qt, pol.scores(obs), atol=1e-4)
-    assert pol.act_batch(obs).tolist() == compose_action(qt.argmax(axis=2)).tolist()
+    assert pol.act_batch(obs).tolist() == bits_to_action(qt.argmax(axis=2)).tolist()
     # target: online picks argmax per branch, target net evaluates it, mean over branches
     q_on = torch.tensor([[[1.0, 2.0], [3.0, 0.0]]])           # argmax: branch0 -> 1, branch1 -> 0
     q_tg = torch.tensor([[[10.0, 20.0], [30.0, 40.0]]])       # evaluated: 20, 30 -> mean 25
@@ -176,14 +178,14 @@ def test_ppo_multibinary_log_prob_by_hand():
     assert float(lp) == pytest.approx(hand, rel=1e-12)
     # over all 2^n actions the probabilities sum to one, and the entropy matches
     L = torch.tensor([logits], dtype=torch.float64).expand(8, 3)
-    allbits = torch.from_numpy(bits_of(np.arange(8), 3))
+    allbits = torch.from_numpy(action_to_bits(np.arange(8), 3))
     probs = torch.exp(bernoulli_log_prob(L, allbits))
     assert float(probs.sum()) == pytest.approx(1.0, rel=1e-12)
     ent_hand = -sum(float(pr) * math.log(float(pr)) for pr in probs)
     assert float(bernoulli_entropy(L[:1])) == pytest.approx(ent_hand, rel=1e-9)
     # action number of bits (1, 0, 1) is 5; the greedy (mode) action of these logits too
-    assert compose_action(np.array([bits])).tolist() == [5]
-    assert compose_action(np.array([logits]) > 0).tolist() == [5]
+    assert bits_to_action(np.array([bits])).tolist() == [5]
+    assert bits_to_action(np.array([logits]) > 0).tolist() == [5]
 
 
 def test_cli_registered():

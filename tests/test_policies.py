@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from era_controller.policies import POLICY_REGISTRY, load_policy, register_policy
+from era_sim.layout import observation_layout
 from era_sim.model import ERAModel, reference_step
 from era_sim.params import load_params
 
@@ -18,14 +19,20 @@ def _obs_batch(p, rng, count, wide=False):
         x = -p.r[None, :] * theta[:, None] + rng.normal(0, 0.005, (count, n))
     goal = rng.uniform(0.8 * p.angle_min, 0.8 * p.angle_max, count)
     clutches = rng.integers(0, 2, (count, n))
-    return np.concatenate([clutches, x, theta[:, None], omega[:, None], goal[:, None]], axis=1)
+    return observation_layout(n).build(clutches, x, theta, omega, goal)
+
+
+def xtog(o, n):
+    """(spring_displacement, angle, velocity, goal) of one observation."""
+    f = observation_layout(n).split(np.asarray(o)[None])
+    return f.spring_displacement[0], float(f.angle[0]), float(f.velocity[0]), float(f.goal[0])
 
 
 def brute_greedy(p, o):
     n = p.n
     best, best_a = -np.inf, None
     for a in range(1 << n):
-        r = reference_step(p, o[n:2 * n], o[2 * n], o[2 * n + 1], o[2 * n + 2], a)["reward"]
+        r = reference_step(p, *xtog(o, n), a)["reward"]
         if r > best:
             best, best_a = r, a
     return best_a
@@ -33,11 +40,11 @@ def brute_greedy(p, o):
 
 def brute_pd(p, o, kp=2.5, kd=0.9):
     n = p.n
-    theta, omega, goal = o[2 * n], o[2 * n + 1], o[2 * n + 2]
+    x, theta, omega, goal = xtog(o, n)
     target = kp * (goal - theta) - kd * omega
     best_err, best_a = np.inf, None
     for a in range(1 << n):
-        ref = reference_step(p, o[n:2 * n], theta, omega, goal, a)
+        ref = reference_step(p, x, theta, omega, goal, a)
         if ref["reward"] > -200 and abs(ref["torque"] - target) < best_err:
             best_err, best_a = abs(ref["torque"] - target), a
     return brute_greedy(p, o) if best_a is None else best_a
@@ -135,8 +142,8 @@ def test_single_state_fast_path_equals_the_batched_rewards_and_decisions(n):
     greedy, pd = load_policy("greedy", n=n), load_policy("pd", n=n)
     for t in range(100):
         obs, _ = env.reset(seed=t)
-        obs[2 * n + 1] = rng.uniform(-2, 2)
-        x, th, om, g = obs[n:2 * n], obs[2 * n], obs[2 * n + 1], obs[2 * n + 2]
+        obs[env.model.layout.index["velocity"]] = rng.uniform(-2, 2)
+        x, th, om, g = xtog(obs, n)
         r1, t1 = greedy.model.one_state_rewards(x, th, om, g)
         r2, t2 = greedy.model.all_action_rewards(x[None], th, om, g)
         assert np.array_equal(r1, r2[0]) and np.array_equal(t1, t2[0])
@@ -155,12 +162,11 @@ def test_greedy_action_equals_the_full_argmax_including_spring_limits(n):
     obs = np.vstack([_obs_batch(p, rng, 60), _obs_batch(p, rng, 60, wide=True)])
     # springs pushed to the range edges: most actions leave it
     edge = _obs_batch(p, rng, 60, wide=True)
-    edge[:, n:2 * n] = rng.choice([p.x_min, p.x_max], (60, n)) + rng.normal(0, 1e-4, (60, n))
+    edge[:, m.layout.slices["spring_displacement"]] = rng.choice([p.x_min, p.x_max], (60, n)) + rng.normal(0, 1e-4, (60, n))
     obs = np.vstack([obs, edge])
     for o in obs:
-        x, th, om, g = o[n:2 * n], o[2 * n], o[2 * n + 1], o[2 * n + 2]
+        x, th, om, g = xtog(o, n)
         full = int(np.argmax(m.one_state_rewards(x, th, om, g)[0]))
         assert m.greedy_action(x, th, om, g) == full
         assert m.greedy_action(x, th, om, g, max_probes=1) == full
-    assert load_policy("greedy", n=n).act(obs[0]) == int(np.argmax(m.one_state_rewards(
-        obs[0][n:2 * n], obs[0][2 * n], obs[0][2 * n + 1], obs[0][2 * n + 2])[0]))
+    assert load_policy("greedy", n=n).act(obs[0]) == int(np.argmax(m.one_state_rewards(*xtog(obs[0], n))[0]))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from era_sim.env import ERAEnv
+from era_sim.layout import bit_list
 from era_sim.model import Outcome, report_test_starts
 from era_sim.session import ArmSession, CommandRejected
 
@@ -15,7 +16,7 @@ def _run_episode(session, policy_fn):
     while True:
         s = session.state
         action = policy_fn(s.observation)
-        session.check_command(s.episode, s.step, action, [bool(action >> i & 1) for i in range(session.n)])
+        session.check_command(s.episode, s.step, action, bit_list(action, session.n))
         rec = session.apply(action, "test")
         records.append(rec)
         total += rec.transition.reward

@@ -41,6 +41,7 @@ from rclpy.node import Node
 
 from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
+from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
 from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
 
@@ -110,6 +111,7 @@ class PolicyNode(Node):
         self.declare_parameter("fallback", "greedy", ParameterDescriptor(
             description="policy used when the main one fails at decision time"))
         self.n = int(self.get_parameter("n").value)
+        self._layout = observation_layout(self.n)
         self.params_file = self.get_parameter("params_file").value or None
         self._spec = {name: self.get_parameter(name).value for name in ("policy", "checkpoint", "k", "fallback")}
 
@@ -176,13 +178,10 @@ class PolicyNode(Node):
                 f"n={n}: ignored", throttle_duration_sec=1.0)
             self.counters["held_invalid_state"] += 1
             return
-        obs = np.empty(2 * n + 3)
-        obs[:n] = clutches
-        obs[n:2 * n] = msg.spring_displacement
-        obs[2 * n:] = (msg.angle, msg.velocity, msg.goal)
+        obs = self._layout.row(clutches, msg.spring_displacement, msg.angle, msg.velocity, msg.goal)
         label = self.policy_label
         if not np.all(np.isfinite(obs)):
-            action = int(sum(1 << i for i, c in enumerate(clutches) if c))
+            action = action_of_bools(clutches)
             label = "hold"
             self.counters["held_invalid_state"] += 1
             self.get_logger().warning(
@@ -199,7 +198,7 @@ class PolicyNode(Node):
                                         throttle_duration_sec=1.0)
         bits = self._bit_lists.get(action)
         if bits is None:
-            bits = self._bit_lists[action] = [bool(action >> i & 1) for i in range(n)]
+            bits = self._bit_lists[action] = bit_list(action, n)
         if self._fast:
             self.pub_command.publish(cdr.encode_command(msg.sec, msg.nanosec, msg.frame_id, msg.episode,
                                                         msg.step, action, bits, label))

@@ -46,6 +46,8 @@ from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Un
 
 import numpy as np
 
+from .layout import observation_width
+
 STORAGES = {"mcap": ".mcap", "sqlite3": ".db3"}
 ERA_TYPES = ("ActuatorState", "ClutchCommand", "EpisodeSummary", "Transition")
 TRANSITION_TYPE = "era_msgs/msg/Transition"
@@ -631,18 +633,18 @@ def _require_topic(paths, msgtype: str, basename: str) -> None:
 
 
 def read_transitions(paths, n: Optional[int] = None, topic: Optional[str] = None) -> Dict[str, np.ndarray]:
-    """Every era_msgs/Transition of the bags as arrays: ``obs`` (N, 2n+3), ``action``,
+    """Every era_msgs/Transition of the bags as arrays: ``obs`` (N, width), ``action``,
     ``reward``, ``next_obs``, ``terminated``, ``truncated``, ``episode``, ``step``
     (and ``topic``, the topic index into ``topics`` for multi-arm bags).
 
-    ``n``: the arm's springs, checked against the observation width (2n+3).
+    ``n``: the arm's springs, checked against the observation width (:mod:`era_sim.layout`).
     Bags without transitions, or with observations of another width, are refused.
     """
     _require_topic(paths, TRANSITION_TYPE, "transitions")
     cols = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated",
                             "episode", "step", "topic")}
     topics: List[str] = []
-    width = None if n is None else 2 * int(n) + 3
+    width = None if n is None else observation_width(int(n))
     for m in iter_messages(paths, topics=[topic] if topic else None, msgtypes=[TRANSITION_TYPE]):
         t = m.msg
         w = len(t.observation)

@@ -33,6 +33,8 @@ import os
 import struct
 from typing import List, Optional, Sequence
 
+from .layout import action_of_bools
+
 __all__ = ["CdrError", "StateView", "CommandView", "encode_state", "decode_state",
            "encode_command", "decode_command", "view_of", "problem", "self_check"]
 
@@ -262,11 +264,11 @@ def self_check(n: int) -> Optional[str]:
                                             list(v.clutches), v.reward, v.outcome) != (
                 2**40 + 3, 17, xs, bits, -0.0625, 4):
             return "ActuatorState: decode_state differs from rclpy's serialisation"
-        raw = encode_command(7, 123, "era_joint", 5, 9, sum(1 << i for i, b in enumerate(bits) if b), bits,
+        raw = encode_command(7, 123, "era_joint", 5, 9, action_of_bools(bits), bits,
                              "greedy")
         c = deserialize_message(raw, ClutchCommand)
         if (c.episode, c.step, c.action, list(c.clutches), c.policy, c.header.frame_id) != (
-                5, 9, sum(1 << i for i, b in enumerate(bits) if b), bits, "greedy", "era_joint"):
+                5, 9, action_of_bools(bits), bits, "greedy", "era_joint"):
             return "ClutchCommand: encode_command differs from rclpy's deserialisation"
         v = decode_command(serialize_message(c))
         if not isinstance(v, CommandView) or (v.episode, v.step, v.action, v.clutches, v.policy) != (

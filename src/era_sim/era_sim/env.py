@@ -7,27 +7,16 @@ conditions live in :mod:`era_sim.model`.
 Action Space
 ------------
 ``Discrete(2**n)``: the action number; bit ``i`` (least significant first)
-engages spring ``i`` (``1``) or locks it (``0``).
+engages spring ``i`` (``1``) or locks it (``0``) (:mod:`era_sim.layout`).
 
 Observation Space
 -----------------
-``Box(float64, shape=(2n+3,))``
-
-=============  =====================  ===================  ==================
-index          observation            min                  max
-=============  =====================  ===================  ==================
-0 .. n-1       clutches (applied      0                    1
-               bits u_i)
-n .. 2n-1      spring_displacement x  -inf (ends outside   +inf
-               (m)                    [x_min, x_max])
-2n             angle theta (rad)      -inf (ends outside   +inf
-                                      [angle_min, max])
-2n+1           velocity omega (rad/s) -inf                 +inf
-2n+2           goal (rad)             angle_min            angle_max
-=============  =====================  ===================  ==================
-
-The unbounded entries keep a terminal observation (which may lie just past
-a limit) inside the box.
+``Box(float64, shape=(observation_width(n),))``, the fields of
+:mod:`era_sim.layout` in its column order: ``clutches`` (n, in [0, 1]),
+``spring_displacement`` (n, m), ``angle`` (rad), ``velocity`` (rad/s), ``goal``
+(rad, in [angle_min, angle_max]). Displacement, angle and velocity are
+unbounded so that a terminal observation (which may lie just past a limit)
+stays inside the box; leaving the ranges ends the episode.
 
 Rewards
 -------
@@ -78,6 +67,7 @@ try:  # gymnasium >= 1.1
 except ImportError:  # pragma: no cover
     from gymnasium.vector.vector_env import AutoresetMode
 
+from .layout import bits_to_action, observation_layout
 from .model import ERAModel, Outcome, start_from_uniforms
 from .params import ActuatorParams, load_params
 
@@ -90,9 +80,7 @@ _OPTION_KEYS = ("goal", "angle", "velocity", "clutches", "spring_displacement")
 
 
 def _observation_space(p: ActuatorParams) -> spaces.Box:
-    n = p.n
-    low = np.concatenate([np.zeros(n), np.full(n, -np.inf), [-np.inf, -np.inf, p.angle_min]])
-    high = np.concatenate([np.ones(n), np.full(n, np.inf), [np.inf, np.inf, p.angle_max]])
+    low, high = observation_layout(p.n).bounds(p)
     return spaces.Box(low=low, high=high, dtype=np.float64)
 
 
@@ -118,7 +106,7 @@ def _clutch_mask(value: Any, n: int, B: Optional[int] = None) -> np.ndarray:
         bits = np.broadcast_to(arr, bits_shape)
         if not np.all((bits == 0) | (bits == 1)):
             raise ValueError(f"clutches: entries must be 0 or 1, got {value!r}")
-        return (bits.astype(np.int64) << np.arange(n)).sum(axis=-1).astype(np.int64)
+        return bits_to_action(bits)
     raise ValueError(f"clutches: expected an int bit mask or a 0/1 sequence of length {n}, "
                      f"got shape {arr.shape}")
 
@@ -216,7 +204,7 @@ class _StateMixin:
     def _draw_starts(self, rngs: Sequence[np.random.Generator]) -> dict:
         u = np.stack([g.random(self.params.n + 3) for g in rngs])
         s = start_from_uniforms(self.params, u)
-        mask = (s.clutches.astype(np.int64) << np.arange(self.params.n)).sum(axis=1)
+        mask = bits_to_action(s.clutches)
         return {"clutches": mask, "x": s.spring_displacement, "angle": s.angle,
                 "velocity": s.velocity, "goal": s.goal}
 

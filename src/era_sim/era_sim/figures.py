@@ -12,7 +12,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .model import action_bits
+from .layout import action_bits
 from .params import ActuatorParams, load_params
 
 __all__ = ["torque_range", "write_fig3"]

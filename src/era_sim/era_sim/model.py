@@ -6,13 +6,8 @@ driven by ``n`` affine springs (force ``k_i x_i + b_i``) wrapped on radius
 stretches/relaxes with the joint) or *locked* (held in place, keeping its
 elastic energy).  Angles are radians, ``theta = 0`` is the arm horizontal.
 
-Action
-------
-=====================  ====================================================
-action ``a``           integer in ``[0, 2^n)``
-bit ``i`` of ``a``     (least significant first) ``u_i = 1``: spring ``i``
-                       engaged; ``0``: locked.  ``action_bits[a, i]``.
-=====================  ====================================================
+The action (an integer in ``[0, 2^n)``, bit ``i`` engaging spring ``i``) and
+the observation are defined in :mod:`era_sim.layout`, their one owner.
 
 One control step (``substeps = 1 / (rate * dt) = 5`` Euler substeps with the
 action held), exactly as published::
@@ -74,6 +69,7 @@ from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
+from .layout import action_bits, action_to_bits, observation_layout
 from .params import ActuatorParams, load_params
 
 __all__ = [
@@ -87,7 +83,6 @@ __all__ = [
     "training_start",
     "start_from_uniforms",
     "report_test_starts",
-    "action_bits",
 ]
 
 
@@ -100,12 +95,6 @@ class Outcome(IntEnum):
     SPRING_OUT_OF_RANGE = 3
     TIMEOUT = 4
     ABORTED = 5
-
-
-def action_bits(n: int) -> np.ndarray:
-    """(2^n, n) float64 table, ``[a, i] = (a >> i) & 1``."""
-    a = np.arange(1 << n, dtype=np.int64)[:, None]
-    return ((a >> np.arange(n, dtype=np.int64)[None, :]) & 1).astype(np.float64)
 
 
 class StepResult:
@@ -183,8 +172,8 @@ class ERAModel:
         self.params = p
         self.n = p.n
         self.num_actions = 1 << p.n
-        self.action_bits = action_bits(p.n)                     # (A, n)
-        self.action_bits.setflags(write=False)
+        self.action_bits = action_bits(p.n)                     # (A, n), read-only
+        self.layout = observation_layout(p.n)
         self._k = np.asarray(p.k, dtype=np.float64)
         self._b = np.asarray(p.b, dtype=np.float64)
         self._r = np.asarray(p.r, dtype=np.float64)
@@ -527,19 +516,12 @@ class ERAModel:
 
     # ------------------------------------------------------------------
     def observation(self, clutches, x, theta, omega, goal) -> np.ndarray:
-        """Stack ``[clutches(n), spring_displacement(n), angle, velocity, goal]`` -> (B, 2n+3)."""
-        clutches = np.atleast_2d(np.asarray(clutches, dtype=np.float64))
-        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        cols = [np.atleast_1d(np.asarray(v, dtype=np.float64))[:, None] for v in (theta, omega, goal)]
-        return np.concatenate([clutches, x] + cols, axis=1)
+        """The (B, width) observation (:mod:`era_sim.layout`) of B arms."""
+        return self.layout.build(clutches, x, theta, omega, goal)
 
     def split_observation(self, obs):
-        """Inverse of :meth:`observation`: (clutches, x, theta, omega, goal) from (B, 2n+3)."""
-        obs = np.asarray(obs, dtype=np.float64)
-        n = self.n
-        if obs.ndim != 2 or obs.shape[1] != 2 * n + 3:
-            raise ValueError(f"observation must have shape (B, {2 * n + 3}) for n={n}, got {obs.shape}")
-        return obs[:, :n], obs[:, n:2 * n], obs[:, 2 * n], obs[:, 2 * n + 1], obs[:, 2 * n + 2]
+        """Inverse of :meth:`observation`: (clutches, x, theta, omega, goal)."""
+        return self.layout.split(obs)
 
 
 # ----------------------------------------------------------------------
@@ -557,7 +539,7 @@ def reference_step(params: ActuatorParams, x, theta: float, omega: float, goal: 
     k = [float(v) for v in p.k]
     b = [float(v) for v in p.b]
     r = [float(v) for v in p.r]
-    u = [(int(action) >> i) & 1 for i in range(n)]
+    u = action_to_bits(int(action), n).tolist()
     x = [float(v) for v in x]
     theta = float(theta)
     omega = float(omega)

@@ -53,6 +53,8 @@ from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 import yaml
 
+from .layout import observation_width
+
 __all__ = [
     "ActuatorParams",
     "ParamsError",
@@ -157,8 +159,8 @@ class ActuatorParams:
 
     @property
     def obs_dim(self) -> int:
-        """Observation width: clutches(n), spring_displacement(n), angle, velocity, goal."""
-        return 2 * self.n + 3
+        """Observation width (:func:`era_sim.layout.observation_width`)."""
+        return observation_width(self.n)
 
     def __repr__(self) -> str:  # compact
         return (f"ActuatorParams(n={self.n}, preset={self.preset}, source={self.source!r}, "

@@ -12,6 +12,7 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw
 
+from .layout import bit_list
 from .params import ActuatorParams
 
 __all__ = ["render_rgb", "WIDTH", "HEIGHT"]
@@ -61,11 +62,12 @@ def render_rgb(params: ActuatorParams, clutches: int, spring_displacement, angle
         return bottom - (v - p.x_min) / span * (bottom - top)
 
     y0 = ypix(0.0)
+    bits = bit_list(int(clutches), n)
     for i in range(n):
         x0 = left + i * w + 0.15 * w
         x1 = left + (i + 1) * w - 0.15 * w
         d.rectangle([x0, top, x1, bottom], fill=_TRACK)
-        color = _ENGAGED if (int(clutches) >> i) & 1 else _LOCKED
+        color = _ENGAGED if bits[i] else _LOCKED
         yv = ypix(float(x[i])) if math.isfinite(float(x[i])) else y0
         d.rectangle([x0, min(y0, yv), x1, max(y0, yv) + 1], fill=color)
     d.line([(left, y0), (right, y0)], fill=(0, 0, 0), width=1)

@@ -25,6 +25,7 @@ from typing import Optional
 import numpy as np
 
 from .env import ERAEnv
+from .layout import bit_list, observation_layout
 from .model import Outcome, report_test_starts
 from .params import ActuatorParams, load_params
 
@@ -129,6 +130,7 @@ class ArmSession:
             self._report_starts = report_test_starts(count, 0 if seed is None else seed, self.params)
         self._first_reset_seed = seed
         self._gml = self.params.gravity * self.params.mass * self.params.length
+        self._layout = observation_layout(self.params.n)
         self.completed = 0  # episodes ended (any outcome)
         self._episode: Optional[_Episode] = None
         self._next_number = 0
@@ -168,15 +170,15 @@ class ArmSession:
         # is the env's state, and reading it costs no dict or copy per field.
         obs = self._obs
         p = self.params
-        n = self.n
-        bits = obs[:n] != 0.0
-        x = obs[n:2 * n].copy()
-        angle = float(obs[2 * n])
+        sl, ix = self._layout.slices, self._layout.index
+        bits = obs[sl["clutches"]] != 0.0
+        x = obs[sl["spring_displacement"]].copy()
+        angle = float(obs[ix["angle"]])
         force = bits * (p.k * x + p.b)
         torque = float(np.dot(p.r, force) - self._gml * math.cos(angle))
         return StateSnapshot(
             episode=self._episode.number, step=self.env.steps, angle=angle,
-            velocity=float(obs[2 * n + 1]), goal=float(obs[2 * n + 2]), torque=torque,
+            velocity=float(obs[ix["velocity"]]), goal=float(obs[ix["goal"]]), torque=torque,
             spring_displacement=x, spring_force=force, clutches=bits, reward=reward,
             outcome=int(outcome), observation=obs.copy())
 
@@ -247,7 +249,7 @@ class ArmSession:
             raise CommandRejected(f"action {action} out of range [0, {1 << self.n}) for n={self.n}")
         if len(clutches) != self.n:
             raise CommandRejected(f"clutches has length {len(clutches)}, expected n={self.n}")
-        bits = [bool(action >> i & 1) for i in range(self.n)]
+        bits = bit_list(action, self.n)
         if [bool(c) for c in clutches] != bits:
             raise CommandRejected(f"clutches {[int(bool(c)) for c in clutches]} disagree with action "
                                   f"{action} (bits {[int(b) for b in bits]})")

@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from era_sim.layout import observation_width
+
 from .neighbours import NeighbourScheme, make_neighbours
 from .scaling import OMEGA_SCALE, observation_scaling  # noqa: F401 (re-exported)
 from .policy import WolpertingerPolicy, action_feature_table
@@ -341,7 +343,7 @@ class WolpertingerAgent:
             raise ValueError(f"params are for n={self.params.n}, config for n={c.n}")
         self.n = c.n
         self.num_actions = 1 << c.n
-        self.obs_dim = 2 * c.n + 3
+        self.obs_dim = observation_width(c.n)
         self.scheme: NeighbourScheme = make_neighbours(c.neighbours, c.n, c.k, params=self.params)
         self.obs_offset, self.obs_scale = observation_scaling(self.params)
         feats = action_feature_table(self.scheme, c.critic_action)

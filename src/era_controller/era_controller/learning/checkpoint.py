@@ -26,10 +26,10 @@ format_version     ``1``
 n, k               spring count, stored neighbour count
 neighbours         ``integer`` | ``hamming`` | ``torque``
 critic_action      ``scalar`` | ``scalar+bits`` | ``scalar+onehot``
-actor_sizes        ``[2n+3, hidden..., 1]``
-critic_sizes       ``[2n+3, hidden..., 1]`` (>= 2 hidden layers)
+actor_sizes        ``[width, hidden..., 1]`` (width: the observation's, era_sim.layout)
+critic_sizes       ``[width, hidden..., 1]`` (>= 2 hidden layers)
 critic_action_dim  d_a: 1 (scalar), 1+n (scalar+bits), 1+2^n (scalar+onehot)
-obs_offset/scale   lists of ``2n+3`` floats: ``(obs - offset) / scale``
+obs_offset/scale   lists of ``width`` floats: ``(obs - offset) / scale``
 actuator           ``{"n", "fingerprint", "source"}``; fingerprint = sha256
                    of n and the float64 k, b, r arrays (:func:`actuator_fingerprint`)
 training_config    the full :class:`WolpertingerConfig` as a dict
@@ -56,6 +56,8 @@ import tempfile
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
+
+from era_sim.layout import observation_width
 
 __all__ = ["CheckpointError", "FORMAT", "FORMAT_VERSION", "save_checkpoint", "read_checkpoint",
            "load_checkpoint_policy", "pretrained_path", "pretrained_dir", "shipped_pretrained",
@@ -216,7 +218,7 @@ def _str(meta, key, choices=None, where="metadata") -> str:
 
 
 #: the widest layer a checkpoint may declare (today's widest is 1,024; the
-#: n = 16 critic's input is 2n+3+n+1 = 52): a lying width cannot make a load
+#: n = 16 critic's input is 52 wide): a lying width cannot make a load
 #: allocate gigabytes
 MAX_LAYER_WIDTH = 1 << 16
 #: how many layers (sizes entries) at most
@@ -295,7 +297,7 @@ def _validate_meta(meta: dict) -> dict:
         raise CheckpointError(f"metadata: k must be in [1, 2^n = {1 << n}], got {k}")
     _str(meta, "neighbours", tuple(SCHEMES))
     enc = _str(meta, "critic_action", ("scalar", "scalar+bits", "scalar+onehot"))
-    obs_dim = 2 * n + 3
+    obs_dim = observation_width(n)
     d_a = {"scalar": 1, "scalar+bits": 1 + n, "scalar+onehot": 1 + (1 << n)}[enc]
     a_sizes = _sizes(meta, "actor_sizes")
     c_sizes = _sizes(meta, "critic_sizes")

@@ -41,6 +41,7 @@ from typing import Optional
 import numpy as np
 import torch
 
+from era_sim.layout import bits_to_action, observation_width
 from era_sim.model import Outcome, training_start
 
 from .agent import WolpertingerAgent, WolpertingerConfig
@@ -52,12 +53,12 @@ __all__ = ["distill", "add_parser"]
 def _rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
     """Run ``episodes`` training starts under ``actor_fn`` (batched); label each
     visited state (up to ``label_steps`` per episode) with ``label_fn``.
-    Returns (observations (N, 2n+3), labels (N,))."""
+    Returns (observations (N, width), labels (N,))."""
     p, n = model.params, model.n
     st = training_start(rng, p, size=episodes)
     x = st.spring_displacement.astype(np.float64).copy()
     th, om, g = (np.asarray(v, dtype=np.float64).copy() for v in (st.angle, st.velocity, st.goal))
-    cl = (st.clutches.astype(np.int64) << np.arange(n)).sum(axis=1)
+    cl = bits_to_action(st.clutches)
     alive = np.ones(episodes, dtype=bool)
     obs_all, lab_all = [], []
     for t in range(min(label_steps, model.params.max_episode_steps)):
@@ -73,7 +74,7 @@ def _rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
         x[idx], th[idx], om[idx], cl[idx] = r.x, r.theta, r.omega, act
         alive[idx[r.outcome != Outcome.RUNNING]] = False
     if not obs_all:
-        return np.zeros((0, 2 * n + 3)), np.zeros(0, dtype=np.int64)
+        return np.zeros((0, observation_width(n))), np.zeros(0, dtype=np.int64)
     return np.concatenate(obs_all), np.concatenate(lab_all)
 
 
@@ -153,11 +154,11 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
         json.dump({"config": cfg.to_dict(), "distill": method, "versions": versions(),
                    "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, fh, indent=2)
     t0 = time.time()
-    X = np.zeros((0, 2 * n + 3))
+    X = np.zeros((0, observation_width(n)))
     Y = np.zeros(0, dtype=np.int64)
     for f in data:
         with np.load(f) as z:
-            if z["obs"].ndim != 2 or z["obs"].shape[1] != 2 * n + 3 or len(z["obs"]) != len(z["labels"]):
+            if z["obs"].ndim != 2 or z["obs"].shape[1] != observation_width(n) or len(z["obs"]) != len(z["labels"]):
                 raise ValueError(f"{f}: labelled states for another n (obs {z['obs'].shape}), expected n={n}")
             if len(z["labels"]) and not (0 <= z["labels"].min() and z["labels"].max() < A):
                 raise ValueError(f"{f}: labels outside [0, 2^{n})")

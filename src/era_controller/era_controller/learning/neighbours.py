@@ -152,7 +152,7 @@ class TorqueNeighbours(NeighbourScheme):
             params = load_params(n)
         if params.n != self.n:
             raise ValueError(f"params are for n={params.n}, scheme for n={self.n}")
-        from era_sim.model import action_bits
+        from era_sim.layout import action_bits
         x_mid = 0.5 * (params.x_min + params.x_max)
         per_spring = np.asarray(params.r) * (np.asarray(params.k) * x_mid + np.asarray(params.b))
         u = action_bits(self.n)

@@ -8,7 +8,7 @@ and when it beats the best so far, points the ``<dir>/best`` symlink at it
 and calls ``on_better(path, evaluation)``. :class:`ProcessTrainer` runs one
 in a child process for ``trainer_node``; :func:`train_offline` runs one on bags.
 
-Transitions are checked before they are used (width ``2n+3``, finite, action
+Transitions are checked before they are used (observation width, finite, action
 in range); bad ones are counted and dropped, never trained on.
 """
 
@@ -20,6 +20,8 @@ from collections import deque
 from typing import Callable, Optional
 
 import numpy as np
+
+from era_sim.layout import observation_width
 
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint
@@ -33,11 +35,11 @@ class TransitionError(ValueError):
 
 def check_transitions(n: int, obs, action, reward, next_obs, terminated) -> None:
     """Raise TransitionError unless the arrays are a valid batch for n springs."""
-    width = 2 * n + 3
+    width = observation_width(n)
     obs, next_obs = np.asarray(obs, np.float64), np.asarray(next_obs, np.float64)
     action, reward = np.asarray(action), np.asarray(reward, np.float64)
     if obs.ndim != 2 or obs.shape[1] != width or next_obs.shape != obs.shape:
-        raise TransitionError(f"observations must have width 2n+3 = {width} for n={n}, "
+        raise TransitionError(f"observations must have width {width} for n={n}, "
                               f"got {obs.shape} and {next_obs.shape}")
     m = obs.shape[0]
     if action.shape != (m,) or reward.shape != (m,) or np.asarray(terminated).shape != (m,):

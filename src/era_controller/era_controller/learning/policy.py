@@ -16,6 +16,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from era_sim.layout import action_bits
+
 from ..policies.base import Policy
 from .neighbours import NeighbourScheme, make_neighbours
 
@@ -42,8 +44,7 @@ def action_feature_table(scheme: NeighbourScheme, encoding: str) -> np.ndarray:
     if enc == "scalar":
         pass
     elif enc == "scalar+bits":
-        a = np.arange(A, dtype=np.int64)[:, None]
-        cols.append(2.0 * ((a >> np.arange(n)[None, :]) & 1) - 1.0)
+        cols.append(2.0 * action_bits(n) - 1.0)
     elif enc == "scalar+onehot":
         cols.append(np.eye(A))
     else:

@@ -53,6 +53,7 @@ from collections import deque
 import numpy as np
 import torch
 
+from era_sim.layout import bits_to_action
 from era_sim.model import ERAModel, Outcome, training_start
 
 from ..argtypes import ArgumentParser
@@ -97,7 +98,7 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
     rng = np.random.default_rng(cfg.seed)
     B = int(cfg.num_envs)
     s = training_start(rng, p, size=B)
-    clutch = (s.clutches.astype(np.int64) << np.arange(p.n)).sum(axis=1)
+    clutch = bits_to_action(s.clutches)
     x, th, om, goal = s.spring_displacement.copy(), s.angle.copy(), s.velocity.copy(), s.goal.copy()
     steps = np.zeros(B, np.int64)
     ep_ret = np.zeros(B)
@@ -187,7 +188,7 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
                 ns = training_start(rng, p, size=idx.size)
                 clutch = clutch.copy()
                 x = x.copy(); th = th.copy(); om = om.copy(); goal = goal.copy()
-                clutch[idx] = (ns.clutches.astype(np.int64) << np.arange(p.n)).sum(axis=1)
+                clutch[idx] = bits_to_action(ns.clutches)
                 x[idx], th[idx], om[idx], goal[idx] = ns.spring_displacement, ns.angle, ns.velocity, ns.goal
                 steps[idx] = 0
                 ep_ret[idx] = 0.0

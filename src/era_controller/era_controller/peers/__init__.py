@@ -8,11 +8,11 @@ the ``era peers`` command in :mod:`.cli`.
 from __future__ import annotations
 
 from ..policies import register_spec_resolver
-from .common import (CheckpointError, PeerPolicy, bits_of, compose_action, load_peer_policy,
-                     read_peer, resolve_peer_spec, save_peer)
+from .common import (CheckpointError, PeerPolicy, load_peer_policy, read_peer, resolve_peer_spec,
+                     save_peer)
 
 __all__ = ["PeerPolicy", "load_peer_policy", "read_peer", "save_peer", "resolve_peer_spec",
-           "compose_action", "bits_of", "CheckpointError", "train"]
+           "CheckpointError", "train"]
 
 _REGISTERED = False
 

@@ -45,6 +45,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from era_sim.layout import bits_to_action, observation_width
 from era_sim.model import ERAModel, Outcome, training_start
 from era_sim.params import load_params
 
@@ -54,25 +55,13 @@ from ..learning.scaling import observation_scaling as observation_scaling_np
 from ..policies.base import Policy
 
 __all__ = ["BatchedArms", "bench_envs", "evaluate_numpy_policy", "save_peer", "read_peer",
-           "load_peer_policy", "PeerPolicy", "expected_shapes", "compose_action", "bits_of",
+           "load_peer_policy", "PeerPolicy", "expected_shapes",
            "FORMAT", "METHODS", "resolve_peer_spec", "observation_scaling_np", "latency_p50"]
 
 FORMAT = "era-peer"
 FORMAT_VERSION = 1
 METHODS = ("dqn", "bdq", "ppo")
 _PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".npz", ".npy")
-
-
-def compose_action(bits: np.ndarray) -> np.ndarray:
-    """(B, n) 0/1 bits -> (B,) action numbers ``sum_i bit_i << i``."""
-    bits = np.asarray(bits).astype(np.int64)
-    return (bits << np.arange(bits.shape[-1], dtype=np.int64)).sum(axis=-1)
-
-
-def bits_of(action: np.ndarray, n: int) -> np.ndarray:
-    """(B,) action numbers -> (B, n) 0/1 int64 bits (bit i = (a >> i) & 1)."""
-    a = np.asarray(action, dtype=np.int64)
-    return (a[..., None] >> np.arange(n, dtype=np.int64)) & 1
 
 
 # ----------------------------------------------------------------------
@@ -87,7 +76,7 @@ class BatchedArms:
         self.T = int(max_episode_steps or params.max_episode_steps)
         self.rng = np.random.default_rng(seed)
         s = training_start(self.rng, params, size=self.B)
-        self.clutch = compose_action(s.clutches)
+        self.clutch = bits_to_action(s.clutches)
         self.x = s.spring_displacement.copy()
         self.th, self.om, self.goal = s.angle.copy(), s.velocity.copy(), s.goal.copy()
         self.steps = np.zeros(self.B, np.int64)
@@ -115,7 +104,7 @@ class BatchedArms:
             self.finished_returns.extend(self.ep_ret[idx].tolist())
             self.finished_success.extend((res.outcome[idx] == Outcome.GOAL_REACHED).tolist())
             s = training_start(self.rng, self.params, size=idx.size)
-            self.clutch[idx] = compose_action(s.clutches)
+            self.clutch[idx] = bits_to_action(s.clutches)
             self.x[idx] = s.spring_displacement
             self.th[idx], self.om[idx], self.goal[idx] = s.angle, s.velocity, s.goal
             self.steps[idx] = 0
@@ -166,7 +155,7 @@ def _layer_names(prefix: str, sizes: List[int]) -> Dict[str, Tuple[int, ...]]:
 
 def expected_shapes(method: str, n: int, sizes: dict) -> Dict[str, Tuple[int, ...]]:
     """Exact tensor names/shapes a checkpoint of ``method`` must hold."""
-    obs = 2 * n + 3
+    obs = observation_width(n)
     if method == "dqn":
         q = sizes["q"]
         if q[0] != obs or q[-1] != (1 << n):
@@ -244,8 +233,8 @@ class PeerPolicy(Policy):
         if self.method == "dqn":
             return np.argmax(s, axis=1).astype(np.int64)
         if self.method == "bdq":
-            return compose_action(np.argmax(s, axis=2))
-        return compose_action(s > 0.0)
+            return bits_to_action(np.argmax(s, axis=2))
+        return bits_to_action(s > 0.0)
 
 
 # ----------------------------------------------------------------------
@@ -322,7 +311,7 @@ def _validate(meta: dict) -> dict:
         hb = sz.get("branch_hidden")
         if isinstance(hb, bool) or not isinstance(hb, int) or hb < 1:
             raise CheckpointError(f"metadata: sizes.branch_hidden must be a positive integer, got {hb!r}")
-    obs = 2 * n + 3
+    obs = observation_width(n)
     for k in ("obs_offset", "obs_scale"):
         v = meta[k]
         if not isinstance(v, list) or len(v) != obs or any(

@@ -16,7 +16,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .common import BatchedArms, compose_action
+from era_sim.layout import bits_to_action, observation_width
+
+from .common import BatchedArms
 from .runner import MLP, PeerConfig, Tracker, tensors_np
 
 __all__ = ["train_ppo", "bernoulli_log_prob", "bernoulli_entropy"]
@@ -37,7 +39,7 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)
     n = cfg.n
-    obs_dim = 2 * n + 3
+    obs_dim = observation_width(n)
     sizes = {"actor": [obs_dim, *cfg.hidden, n], "critic": [obs_dim, *cfg.hidden, 1]}
     actor = MLP(sizes["actor"], final_std=0.01)
     critic = MLP(sizes["critic"], final_std=1.0 / np.sqrt(cfg.hidden[-1]))
@@ -73,7 +75,7 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
                 v = critic(ot).squeeze(1)
                 u = torch.bernoulli(torch.sigmoid(logits))
                 lp = bernoulli_log_prob(logits, u)
-            a = compose_action(u.numpy())
+            a = bits_to_action(u.numpy())
             nxt, rew, term, trunc, after = arms.step(a)
             r = (rew * cfg.reward_scale).astype(np.float32)
             if trunc.any():   # bootstrap the time limit from V(terminal observation)

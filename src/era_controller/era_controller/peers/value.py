@@ -20,7 +20,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .common import BatchedArms, bits_of, compose_action
+from era_sim.layout import action_to_bits, bits_to_action, observation_width
+
+from .common import BatchedArms
 from .runner import MLP, PeerConfig, Replay, Tracker, linear, tensors_np
 
 __all__ = ["train_dqn", "train_bdq", "BranchingQ", "bdq_targets"]
@@ -70,7 +72,7 @@ def _train_value(cfg: PeerConfig, out_dir: str, log=print) -> dict:
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)
     n = cfg.n
-    obs_dim = 2 * n + 3
+    obs_dim = observation_width(n)
     if cfg.method == "dqn":
         sizes = {"q": [obs_dim, *cfg.hidden, 1 << n]}
         net, tgt = MLP(sizes["q"]), MLP(sizes["q"])
@@ -102,13 +104,13 @@ def _train_value(cfg: PeerConfig, out_dir: str, log=print) -> dict:
         if cfg.method == "dqn":
             a = q.argmax(dim=1).numpy()
         else:
-            a = compose_action(q.argmax(dim=2).numpy())
+            a = bits_to_action(q.argmax(dim=2).numpy())
         rnd = rng.random(cfg.num_envs) < eps
         if rnd.any():
             a = a.copy()
             a[rnd] = rng.integers(0, A, size=int(rnd.sum()))
         nxt, rew, term, trunc, obs = arms.step(a)
-        store_a = a if cfg.method == "dqn" else bits_of(a, n)
+        store_a = a if cfg.method == "dqn" else action_to_bits(a, n)
         buf.add(z, store_a, (rew * cfg.reward_scale).astype(np.float32), tr.scale_obs(nxt),
                 term.astype(np.float32))
         env_steps += cfg.num_envs

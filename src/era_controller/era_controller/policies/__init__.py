@@ -1,7 +1,7 @@
 """ERA policies behind one loader.
 
 ``load_policy(spec, n=..., params_file=None, **kw)`` returns a :class:`Policy`
-(``.name``, ``.n``, ``act(obs) -> int``, ``act_batch(obs[B, 2n+3]) -> int64[B]``).
+(``.name``, ``.n``, ``act(obs) -> int``, ``act_batch(obs[B, width]) -> int64[B]``).
 
 =========  ==============================================================
 spec       policy

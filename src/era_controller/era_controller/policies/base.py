@@ -1,7 +1,6 @@
 """Policy base class: observation parsing shared by all ERA policies.
 
-Observation layout (width ``2n+3``): ``[clutches(n), spring_displacement(n),
-angle, velocity, goal]``, as produced by :class:`era_sim.env.ERAEnv`.
+The observation layout and the action encoding are :mod:`era_sim.layout`'s.
 """
 from __future__ import annotations
 
@@ -27,7 +26,7 @@ class Policy:
 
     @property
     def obs_dim(self) -> int:
-        return 2 * self.n + 3
+        return self.params.obs_dim
 
     def _check_batch(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
@@ -37,7 +36,7 @@ class Policy:
         return obs
 
     def act(self, obs) -> int:
-        """Action number for one observation of width 2n+3."""
+        """Action number for one observation (era_sim.layout)."""
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape != (self.obs_dim,):
             raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
@@ -50,8 +49,8 @@ class Policy:
         if obs.shape != (self.obs_dim,):
             raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
                              f"n={self.n}, got {obs.shape}")
-        n = self.n
-        return obs[n:2 * n], float(obs[2 * n]), float(obs[2 * n + 1]), float(obs[2 * n + 2])
+        f = self.model.layout.split(obs[None, :])
+        return f.spring_displacement[0], float(f.angle[0]), float(f.velocity[0]), float(f.goal[0])
 
     def act_batch(self, obs) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
