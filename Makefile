@@ -28,7 +28,8 @@ demo: setup
 # processes, 2 of 5 fresh-clone runs) is said loudly, with the crash report
 # above it, and the suite runs once more; a failing test (rc 1) is never rerun.
 test: setup
-	@$(RUN) cd $(ROOT) && export PYTHONUNBUFFERED=1 ERA_CRASH_LOG=$$(mktemp /tmp/era-pytest-crash.XXXXXX) && \
+	@$(RUN) cd $(ROOT) && echo "make test: ruff check (ruff.toml)" && ruff check src tests benchmarks scripts && \
+	  export PYTHONUNBUFFERED=1 ERA_CRASH_LOG=$$(mktemp /tmp/era-pytest-crash.XXXXXX) && \
 	  python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
 	  if [ $$rc -ge 128 ]; then \
 	    echo "make test: pytest was killed by signal $$((rc - 128)); its crash report:" >&2; cat "$$ERA_CRASH_LOG" >&2; \

@@ -51,7 +51,8 @@ def main() -> int:
         while time.monotonic() < t_end:   # warm-up: learner process start, replay warm-up
             ex.spin_once(timeout_sec=0.01)
         trainer.trainer.poll()
-        r0, u0, s0, t0 = trainer.trainer.received, trainer.trainer.updates, sum(s.counters["steps"] for s in sims), time.monotonic()
+        r0, u0 = trainer.trainer.received, trainer.trainer.updates
+        s0, t0 = sum(s.counters["steps"] for s in sims), time.monotonic()
         t_end = t0 + args.seconds
         while time.monotonic() < t_end:
             ex.spin_once(timeout_sec=0.01)

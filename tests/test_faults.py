@@ -50,7 +50,8 @@ def test_killed_policy_process_realtime_sim_holds_and_resumes_with_a_new_control
         ros.spin_until(lambda: sim.counters["commands_held"] >= held + 10, timeout=10, what="holding")
         # a defined command: the clutches the arm already had
         for t in transitions[-5:]:
-            assert t.action == action_of_bools(np.asarray(t.observation)[observation_layout(3).slices["clutches"]] > 0.5)
+            held = np.asarray(t.observation)[observation_layout(3).slices["clutches"]] > 0.5
+            assert t.action == action_of_bools(held)
         assert sim.counters["commands_rejected"] == 0
         accepted = sim.counters["commands_accepted"]
         policy = _start(["policy_node", "--ros-args", "-p", "n:=3"])

@@ -125,7 +125,8 @@ def test_end_conditions_and_order():
     p = load_params(3)
     m = ERAModel(p)
     # angle low / high
-    assert _one(m, -p.r * (p.angle_min + 1e-3), p.angle_min + 1e-3, -2.0, 0.0, 0) == (Outcome.ANGLE_OUT_OF_RANGE, -200.0)
+    assert _one(m, -p.r * (p.angle_min + 1e-3), p.angle_min + 1e-3, -2.0, 0.0, 0) == \
+        (Outcome.ANGLE_OUT_OF_RANGE, -200.0)
     assert _one(m, -p.r * (p.angle_max - 1e-3), p.angle_max - 1e-3, 2.0, 0.0, 0) == (Outcome.ANGLE_OUT_OF_RANGE, -200.0)
     # spring low (engaged spring 0 shortens with positive velocity) / high
     assert _one(m, [p.x_min + 1e-5, 0, 0], 0.0, 1.0, 0.5, 1) == (Outcome.SPRING_OUT_OF_RANGE, -200.0)

@@ -79,7 +79,8 @@ def _mutate(fn):
 BAD = [
     ("b length", lambda d: d["presets"][3].__setitem__("b", [1.0, 2.0]), 3, r"presets\.3\.b"),
     ("k length", lambda d: d["presets"][3].__setitem__("k", [1.0, 2.0, 3.0, 4.0]), 3, r"presets\.3\.k"),
-    ("negative k", lambda d: d["presets"][3].__setitem__("k", [-1.0, 2.0, 3.0]), 3, r"presets\.3\.k\[0\]: must be within \(0, "),
+    ("negative k", lambda d: d["presets"][3].__setitem__("k", [-1.0, 2.0, 3.0]), 3,
+     r"presets\.3\.k\[0\]: must be within \(0, "),
     ("zero radius", lambda d: d["springs"].__setitem__("wrap_radius", 0.0), 3, r"springs\.wrap_radius"),
     ("angle order", lambda d: d["arm"].__setitem__("angle_min_deg", 50.0), 3, r"arm\.angle_min_deg"),
     ("spring order", lambda d: d["springs"].__setitem__("displacement_min", 0.1), 3, r"springs\.displacement_min"),

@@ -162,7 +162,8 @@ def test_greedy_action_equals_the_full_argmax_including_spring_limits(n):
     obs = np.vstack([_obs_batch(p, rng, 60), _obs_batch(p, rng, 60, wide=True)])
     # springs pushed to the range edges: most actions leave it
     edge = _obs_batch(p, rng, 60, wide=True)
-    edge[:, m.layout.slices["spring_displacement"]] = rng.choice([p.x_min, p.x_max], (60, n)) + rng.normal(0, 1e-4, (60, n))
+    edge[:, m.layout.slices["spring_displacement"]] = (rng.choice([p.x_min, p.x_max], (60, n))
+                                                       + rng.normal(0, 1e-4, (60, n)))
     obs = np.vstack([obs, edge])
     for o in obs:
         x, th, om, g = xtog(o, n)

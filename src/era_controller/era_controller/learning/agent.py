@@ -229,8 +229,8 @@ class MLP(nn.Module):
         return torch.tanh(x) if self.tanh else x
 
     def numpy_layers(self):
-        return [(l.weight.detach().cpu().numpy().astype(np.float64),
-                 l.bias.detach().cpu().numpy().astype(np.float64)) for l in self.layers]
+        return [(layer.weight.detach().cpu().numpy().astype(np.float64),
+                 layer.bias.detach().cpu().numpy().astype(np.float64)) for layer in self.layers]
 
 
 class Critic(nn.Module):
@@ -280,8 +280,8 @@ class Critic(nn.Module):
         return self._rest(torch.relu(self.layers[1](h)[:, None, :] + table[cand]))
 
     def numpy_layers(self):
-        return ([(l.weight.detach().cpu().numpy().astype(np.float64),
-                  l.bias.detach().cpu().numpy().astype(np.float64)) for l in self.layers],
+        return ([(layer.weight.detach().cpu().numpy().astype(np.float64),
+                  layer.bias.detach().cpu().numpy().astype(np.float64)) for layer in self.layers],
                 self.action_in.weight.detach().cpu().numpy().astype(np.float64))
 
 

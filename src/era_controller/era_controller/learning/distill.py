@@ -31,7 +31,6 @@ saves at run time).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os

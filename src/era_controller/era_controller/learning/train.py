@@ -187,7 +187,7 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
                 csv_fh.flush()
                 ns = training_start(rng, p, size=idx.size)
                 clutch = clutch.copy()
-                x = x.copy(); th = th.copy(); om = om.copy(); goal = goal.copy()
+                x, th, om, goal = x.copy(), th.copy(), om.copy(), goal.copy()
                 clutch[idx] = bits_to_action(ns.clutches)
                 x[idx], th[idx], om[idx], goal[idx] = ns.spring_displacement, ns.angle, ns.velocity, ns.goal
                 steps[idx] = 0

@@ -62,7 +62,7 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
         if cfg.lr_decay:
             for g in opt.param_groups:
                 g["lr"] = cfg.lr * max(0.05, 1.0 - it / n_iters)
-        O = np.zeros((T, B, obs_dim), np.float32)
+        OBS = np.zeros((T, B, obs_dim), np.float32)
         U = np.zeros((T, B, n), np.float32)
         LP = np.zeros((T, B), np.float32)
         V = np.zeros((T, B), np.float32)
@@ -82,7 +82,7 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
                 with torch.no_grad():
                     vt = critic(torch.from_numpy(tr.scale_obs(nxt[trunc]))).squeeze(1).numpy()
                 r[trunc] += cfg.gamma * vt
-            O[t], U[t], LP[t], V[t], R[t], D[t] = obs, u.numpy(), lp.numpy(), v.numpy(), r, term | trunc
+            OBS[t], U[t], LP[t], V[t], R[t], D[t] = obs, u.numpy(), lp.numpy(), v.numpy(), r, term | trunc
             obs = tr.scale_obs(after)
             env_steps += B
         with torch.no_grad():
@@ -96,7 +96,7 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
             last = delta + cfg.gamma * cfg.gae_lambda * nonterm * last
             adv[t] = last
         ret = adv + V
-        fo = torch.from_numpy(O.reshape(T * B, obs_dim))
+        fo = torch.from_numpy(OBS.reshape(T * B, obs_dim))
         fu = torch.from_numpy(U.reshape(T * B, n))
         flp = torch.from_numpy(LP.reshape(-1))
         fadv = torch.from_numpy(adv.reshape(-1))
