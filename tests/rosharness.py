@@ -113,11 +113,19 @@ class RosHarness:
     def close(self) -> None:
         import rclpy
 
-        for node in list(self.nodes):
+        # all nodes off the executor and the executor down before any node's
+        # entities go, as the nodes' own main does (era_sim.rosutil.close_node)
+        nodes, self.nodes = list(self.nodes), []
+        for node in nodes:
             try:
-                self.remove(node)
+                self.executor.remove_node(node)
             except Exception:  # noqa: BLE001 - teardown must not mask the test's own error
                 pass
         self.executor.shutdown()
+        for node in nodes:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001
+                pass
         if self.context.ok():
             rclpy.shutdown(context=self.context)

@@ -172,13 +172,16 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         result.latency = [p.latency_summary() for p in policies]
         return result
     finally:
+        # every node off the executor and the executor down before any node's
+        # entities go (see era_sim.rosutil.close_node)
         for node in nodes:
             try:
                 executor.remove_node(node)
             except Exception:  # noqa: BLE001 - best-effort teardown
                 pass
-            node.destroy_node()
         executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
         if own_context and context.ok():
             rclpy.shutdown(context=context)
 

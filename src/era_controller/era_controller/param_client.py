@@ -96,7 +96,7 @@ def run_param_command(args) -> int:
     import rclpy
     from rclpy.node import Node
 
-    from era_sim.rosutil import make_executor
+    from era_sim.rosutil import close_node, make_executor
 
     rclpy.init()
     node = Node(f"era_param_{os.getpid()}")
@@ -117,5 +117,5 @@ def run_param_command(args) -> int:
         print(f"era param: {exc}", file=sys.stderr)
         return 1
     finally:
-        node.destroy_node()
+        close_node(executor, node)
         rclpy.shutdown()

@@ -181,6 +181,23 @@ def clean_stale_fastdds_shm(shm_dir: str = SHM_DIR, min_age_s: float = 2.0) -> l
     return removed
 
 
+def close_node(executor, node) -> None:
+    """Tear a node down in the order that leaves no callback behind: take it
+    off the executor and shut the executor down (no event can fire into it any
+    more) before its entities are destroyed. Destroying publishers and
+    subscriptions while the EventsExecutor may still deliver their events is a
+    known crash (ros2/rclpy#1644, ros2/rclcpp#2437). Either may be ``None``."""
+    if executor is not None:
+        if node is not None:
+            try:
+                executor.remove_node(node)
+            except Exception:  # noqa: BLE001 - never added, or already removed
+                pass
+        executor.shutdown()
+    if node is not None:
+        node.destroy_node()
+
+
 def spin_node_main(node_factory: Callable[[], object], args=None,
                    until: Optional[Callable[[object], bool]] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
@@ -198,7 +215,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     # what it was writing.
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node = executor = None
     stop = StopSignals()
     try:
         with stop:
@@ -211,7 +228,6 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
-        if node is not None:
-            node.destroy_node()
+        close_node(executor, node)
         if rclpy.ok():
             rclpy.shutdown()
