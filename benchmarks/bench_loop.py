@@ -103,8 +103,7 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
         t_end = time.monotonic() + 1.0
         while time.monotonic() < t_end:  # warm-up
             ex.spin_once(timeout_sec=0.01)
-        sim._tick_intervals.clear()
-        sim._last_tick = None
+        sim.reset_tick_stats()
         held0 = sim.counters["commands_held"]
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:

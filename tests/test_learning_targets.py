@@ -23,10 +23,10 @@ def _reference_loss(agent, s):
     raw = agent.replay.raw[agent.replay.last_index]
     m = agent.model
     _, x, th, om, g = m.split_observation(raw)
-    core = m._all_actions_core(x, th, om, g)
+    core = m.all_actions_core(x, th, om, g)
     B, A = core["theta"].shape
     n = agent.n
-    xn = x[:, None, :] - m._ur[None, :, :] * core["S"][:, :, None]
+    xn = x[:, None, :] - m.engaged_radius[None, :, :] * core["S"][:, :, None]
     nobs = np.concatenate([np.broadcast_to(m.action_bits[None], (B, A, n)), xn,
                            core["theta"][..., None], core["omega"][..., None],
                            np.broadcast_to(g[:, None, None], (B, A, 1))], axis=2).reshape(B * A, -1)

@@ -5,7 +5,7 @@ import pytest
 
 from era_controller.evaluate import run_episodes
 from era_controller.policies import load_policy
-from era_sim.model import ERAModel, Outcome, report_test_starts
+from era_sim.model import ERAModel, Outcome, report_test_starts, subset_sums
 from era_sim.params import load_params
 
 
@@ -45,7 +45,7 @@ def _expand_three_states(pl):
     x = rng.uniform(-0.02, 0.05, (3, 5))
     th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
     m = pl.model
-    return x, th, om, pl._expand(x, th, om, 0.1), m._subset_sums(m.spring_forces_torque(x))
+    return x, th, om, pl._expand(x, th, om, 0.1), subset_sums(m.spring_forces_torque(x))
 
 
 def test_candidate_planner_expands_the_actions_nearest_to_spread_torques():

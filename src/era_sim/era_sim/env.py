@@ -201,6 +201,13 @@ class _StateMixin:
                                  f"[{p.x_min}, {p.x_max}]")
         return out
 
+    def check_options(self, options: Optional[dict]) -> None:
+        """Raise ``ValueError`` (naming the option) if ``reset(options=...)``
+        would refuse ``options``; checked on a throwaway draw, so neither the
+        state nor the start generator moves."""
+        if options is not None:
+            self._apply_options(self._draw_starts([np.random.default_rng(0)]), options, None)
+
     def _draw_starts(self, rngs: Sequence[np.random.Generator]) -> dict:
         u = np.stack([g.random(self.params.n + 3) for g in rngs])
         s = start_from_uniforms(self.params, u)

@@ -178,9 +178,9 @@ class ERAModel:
         self._b = np.asarray(p.b, dtype=np.float64)
         self._r = np.asarray(p.r, dtype=np.float64)
         self._kr2 = self._r * self._r * self._k                 # r^2 k per spring
-        self._ur = self.action_bits * self._r                   # (A, n) u*r
+        self.engaged_radius = self.action_bits * self._r         # (A, n) u*r
         # subset sums of r^2 k over engaged springs, in spring order (doubling)
-        self.stiffness_table = self._subset_sums(self._kr2)     # (A,)
+        self.stiffness_table = subset_sums(self._kr2)     # (A,)
         self.stiffness_table.setflags(write=False)
         self._gml = p.gravity * p.mass * p.length
         self._J = p.inertia
@@ -189,14 +189,10 @@ class ERAModel:
         self._half_k = 0.5 * self._k
         # Python-float copies for step_one
         self._scalar = {"k": self._k.tolist(), "b": self._b.tolist(), "r": self._r.tolist(),
-                        "ur": self._ur.tolist(), "half_k": self._half_k.tolist(),
+                        "ur": self.engaged_radius.tolist(), "half_k": self._half_k.tolist(),
                         "stiffness": self.stiffness_table.tolist()}
 
     # ------------------------------------------------------------------
-    def _subset_sums(self, c: np.ndarray) -> np.ndarray:
-        """``out[..., a] = sum_{i in a} c[..., i]`` for the n springs (see :func:`subset_sums`)."""
-        return subset_sums(c)
-
     def spring_forces_torque(self, x: np.ndarray) -> np.ndarray:
         """Per-spring torque contribution ``r (k x + b)`` for displacements x[..., n]."""
         return self._r * (self._k * x + self._b)
@@ -262,7 +258,7 @@ class ERAModel:
             T0 = T0 + u[:, i] * c0[:, i]
         K = self.stiffness_table[action]
         th, om, S, work = self._integrate(T0, K, theta, omega)
-        x_new = x - self._ur[action] * S[:, None]
+        x_new = x - self.engaged_radius[action] * S[:, None]
         p = self.params
         spring_bad = np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1)
         reward, outcome = self._classify(th, om, goal, spring_bad)
@@ -328,11 +324,13 @@ class ERAModel:
                        elastic_energy=elastic, gravitational_energy=gml * math.sin(th),
                        kinetic_energy=0.5 * J * om * om, spring_work=work)
 
-    def _all_actions_core(self, x, theta, omega, goal):
-        """Batched all-action step. x (B, n); theta... (B,). Returns dict of (B, A)."""
+    def all_actions_core(self, x, theta, omega, goal):
+        """Batched all-action step of B states under all 2^n actions: x (B, n);
+        theta, omega, goal (B,). Returns a dict of (B, A) fields (``theta``,
+        ``omega``, ``S`` the running sum of ``dt * omega``, ...)."""
         p = self.params
         c0 = self.spring_forces_torque(x)                       # (B, n)
-        T0 = self._subset_sums(c0)                              # (B, A)
+        T0 = subset_sums(c0)                              # (B, A)
         th, om, S, work = self._integrate(T0, self.stiffness_table, theta[:, None], omega[:, None])
         # spring range as an interval on S: engaged spring i is valid for
         # (x0_i - x_max)/r_i <= S <= (x0_i - x_min)/r_i; a locked one iff x0_i in range
@@ -356,7 +354,7 @@ class ERAModel:
 
     def _one_state_integrate(self, x, theta: float, omega: float):
         """Every action from ONE state: ``(T0, theta, omega, S)``, each (2^n,)."""
-        T0 = self._subset_sums(self._r * (self._k * x + self._b))     # (A,)
+        T0 = subset_sums(self._r * (self._k * x + self._b))     # (A,)
         K = self.stiffness_table
         dt, J, gml = self._dt, self._J, self._gml
         # theta and omega start as Python floats and become arrays once the
@@ -377,7 +375,7 @@ class ERAModel:
 
     def _direct_spring_check(self) -> bool:
         """Whether one-state spring checks use the new displacements (small
-        2^n * n) rather than the interval bounds of :meth:`_all_actions_core`."""
+        2^n * n) rather than the interval bounds of :meth:`all_actions_core`."""
         return self.num_actions * self.n <= (1 << 14)
 
     def one_state_rewards(self, x, theta: float, omega: float, goal: float
@@ -397,10 +395,10 @@ class ERAModel:
         theta, omega, goal = float(theta), float(omega), float(goal)
         gml = self._gml
         if not self._direct_spring_check():
-            r = self._all_actions_core(x[None, :], np.array([theta]), np.array([omega]), np.array([goal]))
+            r = self.all_actions_core(x[None, :], np.array([theta]), np.array([omega]), np.array([goal]))
             return r["reward"][0], r["T0"][0] - gml * math.cos(theta)
         T0, th, om, S = self._one_state_integrate(x, theta, omega)
-        x_new = x - self._ur * S[:, None]
+        x_new = x - self.engaged_radius * S[:, None]
         spring_bad = (x_new > p.x_max).any(axis=1) | (x_new < p.x_min).any(axis=1)
         reward, _ = self._classify(th, om, goal, spring_bad)
         return reward, T0 - gml * math.cos(theta)
@@ -441,7 +439,7 @@ class ERAModel:
                     if v > x_max or v < x_min:
                         bad = True
                         break
-            else:   # the interval bounds of _all_actions_core, one action
+            else:   # the interval bounds of all_actions_core, one action
                 lo, hi = -math.inf, math.inf
                 for i in range(self.n):
                     if u[i] != 0.0:
@@ -466,8 +464,8 @@ class ERAModel:
         theta = np.atleast_1d(np.asarray(theta, dtype=np.float64))
         omega = np.atleast_1d(np.asarray(omega, dtype=np.float64))
         goal = np.atleast_1d(np.asarray(goal, dtype=np.float64))
-        r = self._all_actions_core(x, theta, omega, goal)
-        x_new = x[:, None, :] - self._ur[None, :, :] * r["S"][:, :, None]
+        r = self.all_actions_core(x, theta, omega, goal)
+        x_new = x[:, None, :] - self.engaged_radius[None, :, :] * r["S"][:, :, None]
         return {"theta": r["theta"], "omega": r["omega"], "reward": r["reward"],
                 "outcome": r["outcome"], "x": x_new}
 
@@ -489,7 +487,7 @@ class ERAModel:
         cs = max(1, chunk_elems // A)
         for s in range(0, B, cs):
             e = min(B, s + cs)
-            r = self._all_actions_core(x[s:e], theta[s:e], omega[s:e], goal[s:e])
+            r = self.all_actions_core(x[s:e], theta[s:e], omega[s:e], goal[s:e])
             reward[s:e] = r["reward"]
             torque[s:e] = r["T0"] - self._gml * np.cos(theta[s:e])[:, None]
         return reward, torque
@@ -500,9 +498,9 @@ class ERAModel:
         th0 = np.asarray([theta], dtype=np.float64).reshape(1)
         om0 = np.asarray([omega], dtype=np.float64).reshape(1)
         g0 = np.asarray([goal], dtype=np.float64).reshape(1)
-        r = self._all_actions_core(x, th0, om0, g0)
+        r = self.all_actions_core(x, th0, om0, g0)
         S = r["S"][0]
-        x_new = x - self._ur * S[:, None]
+        x_new = x - self.engaged_radius * S[:, None]
         th, om = r["theta"][0], r["omega"][0]
         T0 = r["T0"][0]
         return StepResult(

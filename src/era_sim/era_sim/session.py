@@ -188,10 +188,7 @@ class ArmSession:
 
         Checked on a throwaway draw, so the start generator does not move.
         """
-        if options is None:
-            return
-        probe = self.env._draw_starts([np.random.default_rng(0)])
-        self.env._apply_options(probe, options, None)
+        self.env.check_options(options)
 
     def start(self, options: Optional[dict] = None, seed: Optional[int] = None) -> StateSnapshot:
         """Start the next episode (the caller ends the running one first).

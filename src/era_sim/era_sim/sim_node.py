@@ -353,6 +353,12 @@ class SimNode(Node):
         msg.reward, msg.outcome = snap.reward, snap.outcome
         return msg
 
+    def reset_tick_stats(self) -> None:
+        """Forget the realtime timer periods measured so far (a new rate, a
+        benchmark's warm-up)."""
+        self._tick_intervals.clear()
+        self._last_tick = None
+
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
         for prm in params:
@@ -371,8 +377,7 @@ class SimNode(Node):
         for prm in params:
             if prm.name == "control_rate":
                 self.control_rate = float(prm.value)
-                self._tick_intervals.clear()
-                self._last_tick = None
+                self.reset_tick_stats()
                 if self._rt_timer is not None:
                     self._rt_timer.cancel()
                     self.destroy_timer(self._rt_timer)

@@ -446,9 +446,9 @@ class WolpertingerAgent:
         _, x, th, om, g = m.split_observation(raw)
         n = self.n
         if acts is None:                                       # every action (subset sums)
-            core = m._all_actions_core(x, th, om, g)               # (B, A) fields
+            core = m.all_actions_core(x, th, om, g)               # (B, A) fields
             B, A = core["theta"].shape
-            xn = x[:, None, :] - m._ur[None, :, :] * core["S"][:, :, None]       # (B, A, n)
+            xn = x[:, None, :] - m.engaged_radius[None, :, :] * core["S"][:, :, None]       # (B, A, n)
             nobs = np.concatenate([np.broadcast_to(m.action_bits[None], (B, A, n)), xn,
                                    core["theta"][..., None], core["omega"][..., None],
                                    np.broadcast_to(g[:, None, None], (B, A, 1))], axis=2).reshape(B * A, -1)

@@ -101,7 +101,8 @@ class OnlineTrainer:
         self.received += len(batch[1])
         return len(batch[1])
 
-    def _drain(self) -> int:
+    def drain_inbox(self) -> int:
+        """Move the transitions handed to :meth:`add` into the replay buffer; returns how many."""
         batches = list(self._inbox)
         self._inbox.clear()
         a = self.agent
@@ -120,7 +121,7 @@ class OnlineTrainer:
         """
         # Updates owed for the data received; when data arrives faster than the
         # learner can use it, the backlog is capped so fresh data keeps flowing in.
-        self._credit = min(self._credit + self._drain() * self.ratio, 2.0 * max_updates)
+        self._credit = min(self._credit + self.drain_inbox() * self.ratio, 2.0 * max_updates)
         if len(self.agent.replay) < min(self.warmup, self.agent.replay.capacity):
             return 0
         todo = int(min(self._credit, max_updates))
@@ -195,7 +196,7 @@ def train_offline(bags, config: WolpertingerConfig, out_dir: str, updates: int,
         cfg = WolpertingerConfig.from_dict({**cfg.to_dict(), "replay_size": m})
     trainer = OnlineTrainer(cfg, out_dir, warmup=min(m, cfg.batch_size), save_every=save_every)
     trainer.add(t["obs"], t["action"], t["reward"], t["next_obs"], t["terminated"])
-    trainer._drain()
+    trainer.drain_inbox()
     t0 = time.time()
     while trainer.updates < updates:
         trainer.train_updates(min(1000, updates - trainer.updates))

@@ -131,7 +131,7 @@ class BeamPlanner(Policy):
         published figures."""
         A = self.model.num_actions
         W = bx.shape[0]
-        torque = self.model._subset_sums(self.model.spring_forces_torque(bx))     # (W, A)
+        torque = subset_sums(self.model.spring_forces_torque(bx))     # (W, A)
         order = np.argsort(torque, axis=1, kind="stable")
         ts = np.take_along_axis(torque, order, axis=1)
         targets = ts[:, :1] + (ts[:, -1:] - ts[:, :1]) * np.linspace(0.0, 1.0, M)[None, :]
