@@ -23,19 +23,19 @@ DEMO_ARGS ?= --n 5 --policy lock:pretrained --episodes 20 --starts report --seed
 demo: setup
 	@$(RUN) python -m era_controller.loop $(DEMO_ARGS)
 
-# pytest killed by a signal (rc >= 128: so far only a segmentation fault
-# inside rclpy's EventsExecutor / Fast DDS, in a run beside SIGKILLed node
-# processes, 2 of 5 fresh-clone runs) is said loudly, with the crash report
-# above it, and the suite runs once more; a failing test (rc 1) is never rerun.
+# The linter, then the suite once. Hypothesis runs its derandomised `ci`
+# profile (tests/fuzzing.py), so a run cannot go red by chance. If pytest dies
+# of a signal, the crash report (faulthandler, every thread) is printed; a
+# failure is never retried. A run still going after ERA_TEST_TIMEOUT seconds
+# (default 3000; a full run takes 3-6 minutes here) is a hang: SIGABRT makes
+# faulthandler print every thread's stack into that report, and it fails.
 test: setup
 	@$(RUN) cd $(ROOT) && echo "make test: ruff check (ruff.toml)" && ruff check src tests benchmarks scripts && \
 	  export PYTHONUNBUFFERED=1 ERA_CRASH_LOG=$$(mktemp /tmp/era-pytest-crash.XXXXXX) && \
-	  python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
-	  if [ $$rc -ge 128 ]; then \
-	    echo "make test: pytest was killed by signal $$((rc - 128)); its crash report:" >&2; cat "$$ERA_CRASH_LOG" >&2; \
-	    echo "make test: running the suite once more" >&2; \
-	    python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
-	  fi; \
+	  timeout -s ABRT -k 30 $${ERA_TEST_TIMEOUT:-3000} python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	  if [ $$rc -eq 124 ]; then echo "make test: pytest hung (no exit after $${ERA_TEST_TIMEOUT:-3000} s)" >&2; fi; \
+	  if [ $$rc -gt 128 ]; then echo "make test: pytest was killed by signal $$((rc - 128))" >&2; fi; \
+	  if [ $$rc -eq 124 ] || [ $$rc -gt 128 ]; then echo "make test: crash report:" >&2; cat "$$ERA_CRASH_LOG" >&2; fi; \
 	  rm -f "$$ERA_CRASH_LOG"; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5): failing" >&2; fi; \
 	  exit $$rc

@@ -36,7 +36,7 @@ def one_run(root: str, timeout: float, extra) -> dict:
     with tempfile.TemporaryDirectory(prefix="era-stress-") as tmp:
         report = os.path.join(tmp, "report.jsonl")
         log = os.path.join(tmp, "pytest.log")
-        env = dict(os.environ, ERA_STRESS_REPORT=report, PYTHONFAULTHANDLER="1", ERA_PYTEST_HARD_EXIT="0")
+        env = dict(os.environ, ERA_STRESS_REPORT=report, PYTHONFAULTHANDLER="1")
         cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "fault", *extra]
         t0 = time.monotonic()
         with open(log, "w") as out:

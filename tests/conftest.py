@@ -57,22 +57,3 @@ def ros():
         yield harness
     finally:
         harness.close()
-
-
-# After the summary, leave without interpreter finalization. With rclpy
-# contexts, Fast DDS and torch threads in one process, pytest has been seen
-# to print its summary and then never exit, spinning a core: 5 of 8 full
-# runs here, at finalization (a SIGABRT dump showed no Python frame left).
-# `ERA_PYTEST_HARD_EXIT=0` keeps the normal exit.
-def pytest_sessionfinish(session, exitstatus):
-    session.config._era_exitstatus = int(exitstatus)
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_unconfigure(config):
-    status = getattr(config, "_era_exitstatus", None)
-    if status is None or os.environ.get("ERA_PYTEST_HARD_EXIT", "1") == "0":
-        return
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(status)
