@@ -12,10 +12,10 @@ import torch
 from safetensors.numpy import save_file as np_save_file
 
 from era_controller.learning.agent import WolpertingerAgent, WolpertingerConfig
-from era_controller.learning.checkpoint import (CheckpointError, actuator_fingerprint,
-                                                load_checkpoint_policy, pretrained_path,
-                                                read_checkpoint, save_checkpoint, shipped_pretrained)
-from era_sim.params import load_params
+from era_controller.artifacts import pretrained_path, shipped_pretrained
+from era_controller.learning.checkpoint import (CheckpointError, load_checkpoint_policy, read_checkpoint,
+                                                save_checkpoint)
+from era_sim.params import actuator_fingerprint, fields_fingerprint, load_params
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_directory_form(agent, tmp_path):
 
 
 def test_wrong_n_refused(ckpt):
-    with pytest.raises(CheckpointError, match=r"checkpoint is for n=3, this actuator has n=5"):
+    with pytest.raises(CheckpointError, match=r"artifact is for n=3, this actuator has n=5"):
         load_checkpoint_policy(ckpt, n=5)
 
 
@@ -92,7 +92,7 @@ def test_wrong_actuator_refused(ckpt, tmp_path):
     doc["presets"][3]["k"][0] = 360.0
     f = tmp_path / "other.yaml"
     f.write_text(yaml.safe_dump(doc))
-    with pytest.raises(CheckpointError, match="different actuator"):
+    with pytest.raises(CheckpointError, match=r"made for another actuator .* differs in k$"):
         load_checkpoint_policy(ckpt, n=3, params_file=str(f))
 
 
@@ -162,11 +162,16 @@ def test_metadata_wrong_obs_width(ckpt):
 
 
 def test_metadata_lies_about_n(ckpt):
-    # n=5 declared, but sizes are for n=3: caught as inconsistent metadata
+    # n=5 declared, but the observation scaling (and the sizes) are for n=3:
+    # caught as inconsistent metadata before any weight is read
     def fn(m):
         m["n"] = 5
-        m["actuator"]["n"] = 5
+        m["actuator"]["fields"]["n"] = 5
+        m["actuator"]["fingerprint"] = fields_fingerprint(m["actuator"]["fields"])  # a consistent liar
     _edit_meta(ckpt, fn)
+    with pytest.raises(CheckpointError, match=r"'obs_offset' must be a list of 13 finite numbers"):
+        load_checkpoint_policy(ckpt)
+    _edit_meta(ckpt, lambda m: m.update(obs_offset=[0.0] * 13, obs_scale=[1.0] * 13))
     with pytest.raises(CheckpointError, match=r"actor_sizes \[9, 16, 8, 1\] must start with "
                                               r"the observation width 13 \(n=5\)"):
         load_checkpoint_policy(ckpt)
@@ -176,7 +181,7 @@ def test_metadata_lies_about_n(ckpt):
     ("k", "2", r"'k' must be an integer"),
     ("k", True, r"'k' must be an integer"),
     ("neighbours", "euclid", r"'neighbours' must be one of"),
-    ("format_version", 99, r"format_version 99 is not supported"),
+    ("format_version", 99, r"format_version 99 of era-wolpertinger is not supported"),
     ("obs_scale", [1.0] * 8, r"'obs_scale' must be a list of 9 finite numbers"),
     ("evaluation", {"episodes": 5, "seed": 0, "k": 2, "mean_return": "high"},
      r"'mean_return' must be a finite number"),
@@ -267,3 +272,44 @@ def test_pretrained_missing_lists_shipped():
     if shipped:
         with pytest.raises(CheckpointError, match="n=" + str(shipped[0])):
             pretrained_path(missing)
+
+
+@pytest.mark.parametrize("path,value,field", [
+    (("arm", "mass"), 10.0, "mass"), (("arm", "length"), 0.7, "length"),
+    (("integration", "dt"), 0.005, "dt"), (("rewards", "goal"), 50.0, "reward_goal"),
+    (("rewards", "invalid"), -100.0, "reward_invalid"), (("goal_lock", "window_deg"), 2.0, "goal_window"),
+    (("integration", "max_episode_steps"), 200, "max_episode_steps")])
+def test_the_fingerprint_refuses_another_physics_naming_the_field(ckpt, tmp_path, path, value, field):
+    """An artifact made for the packaged actuator is refused for one whose
+    mass, length, time step, rewards or episode rules differ, by name."""
+    import yaml
+    from era_sim.params import default_params_path
+    doc = yaml.safe_load(open(default_params_path()))
+    doc[path[0]][path[1]] = value
+    if path == ("integration", "dt"):
+        doc["integration"]["control_rate_hz"] = 20.0  # 10 substeps: still whole
+    f = tmp_path / "other.yaml"
+    f.write_text(yaml.safe_dump(doc))
+    with pytest.raises(CheckpointError, match=rf"made for another actuator .* differs in .*\b{field}\b"):
+        load_checkpoint_policy(ckpt, n=3, params_file=str(f))
+    # the same file with the packaged numbers loads
+    g = tmp_path / "same.yaml"
+    g.write_text(yaml.safe_dump(yaml.safe_load(open(default_params_path()))))
+    assert load_checkpoint_policy(ckpt, n=3, params_file=str(g)).n == 3
+
+
+def test_a_version_1_artifact_is_refused_until_upgraded(ckpt):
+    from era_controller.artifacts import legacy_fingerprint_v1, upgrade_artifact
+    meta = json.load(open(ckpt + ".json"))
+    old = dict(meta, format_version=1, actuator={"n": 3, "fingerprint": legacy_fingerprint_v1(load_params(3)),
+                                                 "source": "packaged"})
+    json.dump(old, open(ckpt + ".json", "w"))
+    with pytest.raises(CheckpointError, match=r"format_version 1 .*era artifact upgrade"):
+        load_checkpoint_policy(ckpt)
+    upgrade_artifact(ckpt)
+    assert load_checkpoint_policy(ckpt).n == 3
+    assert json.load(open(ckpt + ".json"))["upgraded_from"]["format_version"] == 1
+    # an artifact for another k/b/r is not upgraded for this actuator
+    json.dump(dict(old, actuator={"n": 3, "fingerprint": "0" * 64}), open(ckpt + ".json", "w"))
+    with pytest.raises(CheckpointError, match="not upgraded"):
+        upgrade_artifact(ckpt)

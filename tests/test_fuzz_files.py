@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from fuzzing import examples
 
-from era_controller.learning.checkpoint import CheckpointError, pretrained_path
+from era_controller.artifacts import CheckpointError, pretrained_path
 from era_controller.policies import load_policy
 
 FILE_SETTINGS = settings(max_examples=examples(60),
@@ -85,7 +85,8 @@ def test_metadata_that_lies_is_refused_or_harmless(shipped, tmp_path, key, value
 EXTREMES = [0, -0.0, 5e-324, 2.2e-309, 1e300, 1.7e308, float("inf"), float("-inf"), float("nan"), -1,
             10**400, True, "1", None, [], {}]
 NUMERIC_META = [("n",), ("k",), ("format_version",), ("critic_action_dim",), ("actor_sizes", 1),
-                ("critic_sizes", 0), ("obs_offset", 2), ("obs_scale", 0), ("actuator", "n"),
+                ("critic_sizes", 0), ("obs_offset", 2), ("obs_scale", 0), ("actuator", "fields", "n"),
+                ("actuator", "fields", "mass"), ("actuator", "fields", "dt"),
                 ("evaluation", "mean_return"), ("evaluation", "episodes"), ("evaluation", "seed")]
 
 

@@ -61,9 +61,11 @@ def test_smoke_checkpoint_loads_and_acts(trained, method):
     assert r.mean_return == pytest.approx(meta["evaluation"]["mean_return"], rel=1e-4, abs=1e-3)
     # spec resolver: peer:<method>:<path> and peer:<path>
     assert load_policy(f"peer:{method}:{d}/best", n=N).act(obs[0]) == pol.act(obs[0])
-    assert load_policy(f"peer:{d}", n=N).method == method      # a run directory means its best
-    # NB: "peer:<path>.json" / ".safetensors" is claimed first by the Wolpertinger resolver
-    # (registered earlier in policies/__init__), so peer specs use the suffix-less prefix.
+    assert load_policy(f"peer:{d}/best.json", n=N).method == method
+    assert load_policy(f"{d}/best", n=N).method == method      # a plain artifact path too
+    # one directory convention for every artifact: a directory means its policy.*
+    with pytest.raises(CheckpointError, match=r"policy\.json' does not exist"):
+        load_policy(f"peer:{d}", n=N)
     other = {"dqn": "ppo", "bdq": "dqn", "ppo": "bdq"}[method]
     with pytest.raises(CheckpointError, match="policy"):
         load_policy(f"peer:{other}:{d}/best", n=N)
@@ -88,7 +90,7 @@ def test_refuses_wrong_n_and_tampering(trained, method, tmp_path):
     shutil.copy(src + ".safetensors", p + ".safetensors")
     meta = json.load(open(src + ".json"))
     meta["n"] = 4
-    meta["actuator"]["n"] = 4
+    meta["actuator"]["fields"]["n"] = 4
     json.dump(meta, open(p + ".json", "w"))
     with pytest.raises(CheckpointError):
         load_peer_policy(p)

@@ -4,13 +4,13 @@ from __future__ import annotations
 import pytest
 
 from era_controller.evaluate import evaluate_policy
-from era_controller.learning.checkpoint import (load_checkpoint_policy, pretrained_path,
-                                                read_checkpoint, shipped_pretrained)
+from era_controller.artifacts import pretrained_path, shipped_pretrained
+from era_controller.learning.checkpoint import load_checkpoint_policy, read_checkpoint
 from era_controller.policies import load_policy
 
 
 def test_pretrained_spec_resolver():
-    from era_controller.learning.checkpoint import resolve_spec
+    from era_controller.artifacts import resolve_spec
     pol = resolve_spec("pretrained", n=3)
     assert pol.n == 3 and pol.name == "pretrained"
     assert resolve_spec("greedy", n=3) is None

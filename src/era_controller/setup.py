@@ -27,5 +27,15 @@ setup(
             "trainer_node = era_controller.trainer_node:main",
             "closed_loop = era_controller.loop:main",
         ],
+        # policy specs beyond the registry's names (era_controller.policies)
+        "era_controller.policy_specs": [
+            "artifact = era_controller.artifacts:resolve_spec",
+            "peer = era_controller.peers.common:resolve_peer_spec",
+        ],
+        # artifact formats (era_controller.artifacts): format name = module:ArtifactFormat
+        "era_controller.artifact_formats": [
+            "era-wolpertinger = era_controller.learning.checkpoint:WOLPERTINGER",
+            "era-peer = era_controller.peers.common:PEER",
+        ],
     },
 )

@@ -36,6 +36,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "param": "era_controller.param_client",  # era param set/get
     "bag": "era_controller.bag_cli",         # era bag info/episodes/reindex
     "peers": "era_controller.peers.cli",     # era peers train/table/bench (DQN, PPO, BDQ)
+    "artifact": "era_controller.artifact_cli",  # era artifact info/upgrade
 }
 SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))
 

@@ -65,6 +65,10 @@ __all__ = [
     "params_from_dict",
     "LIMITS",
     "MAX_SPRINGS",
+    "actuator_fields",
+    "actuator_fingerprint",
+    "fields_fingerprint",
+    "fingerprint_differences",
     "velocity_limit",
 ]
 
@@ -200,6 +204,53 @@ def velocity_limit(angle_min: float, angle_max: float, dt: float) -> float:
     reset or YAML bound may exceed it (227 rad/s for the packaged arm).
     """
     return (angle_max - angle_min) / dt
+
+
+# --------------------------------------------------------------------------
+# the actuator fingerprint (its one owner)
+# --------------------------------------------------------------------------
+#: ActuatorParams fields that do not change the dynamics, the rewards or the
+#: episode rules (where the numbers came from, and the published table)
+_NOT_FINGERPRINTED = ("preset", "source", "published")
+
+
+def actuator_fields(params: "ActuatorParams") -> dict:
+    """Every field of ``params`` that changes the dynamics, the rewards or the
+    episode rules, as plain JSON values (arrays as lists of floats): what an
+    artifact records, so that a mismatch can be named field by field."""
+    from dataclasses import fields as dc_fields
+
+    out = {}
+    for f in dc_fields(params):
+        if f.name in _NOT_FINGERPRINTED:
+            continue
+        v = getattr(params, f.name)
+        out[f.name] = [float(x) for x in np.asarray(v).ravel()] if isinstance(v, np.ndarray) else v
+    return out
+
+
+def actuator_fingerprint(params: "ActuatorParams") -> str:
+    """sha256 hex over :func:`actuator_fields` (canonical JSON, exact float
+    reprs): equal only for actuators that behave identically."""
+    return fields_fingerprint(actuator_fields(params))
+
+
+def fields_fingerprint(fields: Mapping[str, Any]) -> str:
+    """The fingerprint of recorded :func:`actuator_fields` (ValueError if they
+    are not plain JSON numbers / lists of numbers)."""
+    import hashlib
+    import json
+
+    text = json.dumps({"era-actuator": 2, **fields}, sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def fingerprint_differences(recorded: Mapping[str, Any], params: "ActuatorParams") -> list:
+    """The names of the fields whose recorded values differ from ``params``
+    (missing or extra names count too), sorted."""
+    now = actuator_fields(params)
+    names = set(now) | set(recorded)
+    return sorted(name for name in names if recorded.get(name, object()) != now.get(name, object()))
 
 
 # --------------------------------------------------------------------------

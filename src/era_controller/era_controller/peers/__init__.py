@@ -1,30 +1,17 @@
 """Peer RL baselines for the ERA (DQN, PPO with a MultiBinary policy, BDQ).
 
-Importing this package registers the ``peer:<path>`` / ``peer:<method>:<path>``
-policy specs (see :mod:`.common`).  Training entry points (torch) live in
-:mod:`.value` (``train_dqn``, ``train_bdq``) and :mod:`.ppo` (``train_ppo``);
-the ``era peers`` command in :mod:`.cli`.
+Their policies are ``era-peer`` artifacts (:mod:`.common`), loaded like any
+other (``peer:[<method>:]<path>`` or a plain artifact path, through the entry
+points in ``setup.py``). Training entry points (torch) live in :mod:`.value`
+(``train_dqn``, ``train_bdq``) and :mod:`.ppo` (``train_ppo``); the ``era
+peers`` command in :mod:`.cli`.
 """
 from __future__ import annotations
 
-from ..policies import register_spec_resolver
-from .common import (CheckpointError, PeerPolicy, load_peer_policy, read_peer, resolve_peer_spec,
-                     save_peer)
+from .common import CheckpointError, PeerPolicy, load_peer_policy, read_peer, resolve_peer_spec, save_peer
 
 __all__ = ["PeerPolicy", "load_peer_policy", "read_peer", "save_peer", "resolve_peer_spec",
            "CheckpointError", "train"]
-
-_REGISTERED = False
-
-
-def _register() -> None:
-    global _REGISTERED
-    if not _REGISTERED:
-        register_spec_resolver(resolve_peer_spec)
-        _REGISTERED = True
-
-
-_register()
 
 
 def train(cfg, out_dir: str, log=print) -> dict:

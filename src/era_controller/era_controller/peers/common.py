@@ -13,33 +13,23 @@ against :class:`era_sim.env.ERAVectorEnv` (see :func:`bench_envs`).
 
 Checkpoints
 -----------
-A checkpoint is a prefix ``P`` with ``P.safetensors`` (float32 tensors) and
-``P.json`` (metadata).  ``format = "era-peer"``, ``format_version = 1``,
-``method`` in ``dqn | bdq | ppo``, ``n``, ``sizes`` (method-specific layer
-sizes from which the exact tensor names and shapes are derived),
-``obs_offset``/``obs_scale`` (``(obs - offset) / scale``), ``actuator``
-(n + k/b/r fingerprint, as the Wolpertinger checkpoints), ``training_config``,
-``versions``, ``evaluation`` and ``tensors_sha256``.  The loader goes through
-``json.load`` and ``safetensors.safe_open`` only (never unpickles), refuses
-pickle suffixes, missing/extra tensors, wrong shapes/dtypes, non-finite
-values, a sha256 mismatch, another method or another actuator (n or
-fingerprint).  Errors are :class:`CheckpointError` (a ``ValueError``).
+The ``era-peer`` format of the one artifact container
+(:mod:`era_controller.artifacts`: files, common metadata, checks, loader),
+``format_version`` 2. Its own keys: ``method`` in ``dqn | bdq | ppo`` and
+``sizes`` (method-specific layer sizes from which the exact tensor names and
+shapes are derived, :func:`expected_shapes`).
 
 Policy
 ------
 :class:`PeerPolicy` runs the loaded weights in numpy float64 (no torch at
 act time): DQN ``argmax_a Q``, BDQ per-branch argmax composed as
 ``sum_i bit_i << i``, PPO the mode of the factorised Bernoulli (bit i = 1 iff
-logit_i > 0).  Specs: ``peer:<prefix-or-run-dir>`` or ``peer:<method>:<prefix-or-run-dir>`` (no ``.json``/
-``.safetensors`` suffix: the Wolpertinger resolver, registered first, claims those) through
-:func:`era_controller.policies.register_spec_resolver` (registered when
-``era_controller.peers`` is imported; ``era peers ...`` and the tests do that).
+logit_i > 0).  Specs: ``peer:<path>`` or ``peer:<method>:<path>`` (the
+``era_controller.policy_specs`` entry point :func:`resolve_peer_spec`); a plain
+artifact path loads a peer policy too.
 """
 from __future__ import annotations
 
-import json
-import math
-import os
 import time
 from typing import Dict, List, Optional, Tuple
 
@@ -49,8 +39,9 @@ from era_sim.layout import bits_to_action, observation_width
 from era_sim.model import ERAModel, Outcome, training_start
 from era_sim.params import load_params
 
-from ..learning.checkpoint import (CheckpointError, _atomic_write, _read_meta, _sha256_file,
-                                   actuator_fingerprint, versions)
+from ..artifacts import (ArtifactFormat, CheckpointError, load_artifact_policy, read_artifact, register_format,
+                         show, write_artifact)
+from ..learning.checkpoint import MAX_LAYER_WIDTH, MAX_LAYERS
 from ..learning.scaling import observation_scaling as observation_scaling_np
 from ..policies.base import Policy
 
@@ -59,9 +50,9 @@ __all__ = ["BatchedArms", "bench_envs", "evaluate_numpy_policy", "save_peer", "r
            "FORMAT", "METHODS", "resolve_peer_spec", "observation_scaling_np", "latency_p50"]
 
 FORMAT = "era-peer"
-FORMAT_VERSION = 1
+#: 2: the actuator block records every field (version 1: n, k, b, r only)
+FORMAT_VERSION = 2
 METHODS = ("dqn", "bdq", "ppo")
-_PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".npz", ".npy")
 
 
 # ----------------------------------------------------------------------
@@ -238,69 +229,22 @@ class PeerPolicy(Policy):
 
 
 # ----------------------------------------------------------------------
-# checkpoints
+# the era-peer artifact format
 # ----------------------------------------------------------------------
-def _resolve_prefix(path) -> str:
-    p = os.fspath(path)
-    low = p.lower()
-    if low.endswith(_PICKLE_SUFFIXES):
-        raise CheckpointError(f"{p!r} looks like a pickle/torch file; only safetensors peer "
-                              "checkpoints are loaded, pickles never are")
-    if os.path.isdir(p):
-        return os.path.join(p, "best")
-    for suf in (".safetensors", ".json"):
-        if low.endswith(suf):
-            return p[: -len(suf)]
-    return p
-
-
-def save_peer(prefix: str, method: str, params, sizes: dict, tensors: Dict[str, np.ndarray],
-              obs_offset, obs_scale, training_config: dict, evaluation: Optional[dict]) -> str:
-    from safetensors.numpy import save_file
-    exp = expected_shapes(method, params.n, sizes)
-    tens = {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)) for k, v in tensors.items()}
-    if set(tens) != set(exp) or any(tuple(tens[k].shape) != exp[k] for k in exp):
-        raise CheckpointError(f"save_peer: tensors do not match the declared sizes for {method}")
-    st = prefix + ".safetensors"
-    _atomic_write(st, lambda tmp: save_file(tens, tmp, metadata={"format": FORMAT}))
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "method": method, "n": int(params.n),
-            "sizes": sizes, "obs_offset": [float(v) for v in obs_offset],
-            "obs_scale": [float(v) for v in obs_scale],
-            "actuator": {"n": int(params.n), "fingerprint": actuator_fingerprint(params),
-                         "source": str(params.source)},
-            "training_config": training_config, "versions": versions(), "evaluation": evaluation,
-            "tensors_sha256": _sha256_file(st)}
-    text = json.dumps(meta, indent=2, allow_nan=False)
-
-    def wj(tmp):
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
-    _atomic_write(prefix + ".json", wj)
-    return prefix
-
-
 def _posint_list(v, key) -> List[int]:
-    if not isinstance(v, list) or len(v) < 2 or any(isinstance(s, bool) or not isinstance(s, int) or s < 1
-                                                    for s in v):
-        raise CheckpointError(f"metadata: sizes.{key} must be a list of >= 2 positive integers, got {v!r}")
+    if not isinstance(v, list) or not 2 <= len(v) <= MAX_LAYERS or any(
+            isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= MAX_LAYER_WIDTH for s in v):
+        raise CheckpointError(f"metadata: sizes.{key} must be a list of 2 to {MAX_LAYERS} integers in "
+                              f"[1, {MAX_LAYER_WIDTH}], got {show(v)}")
     return v
 
 
-def _validate(meta: dict) -> dict:
-    req = ("format", "format_version", "method", "n", "sizes", "obs_offset", "obs_scale", "actuator",
-           "training_config", "versions", "evaluation", "tensors_sha256")
-    missing = [k for k in req if k not in meta]
-    if missing:
-        raise CheckpointError(f"metadata: missing key(s) {missing}")
-    if meta["format"] != FORMAT:
-        raise CheckpointError(f"metadata: format is {meta['format']!r}, expected {FORMAT!r}")
-    if meta["format_version"] != FORMAT_VERSION or isinstance(meta["format_version"], bool):
-        raise CheckpointError(f"metadata: format_version {meta['format_version']!r} is not supported")
-    n = meta["n"]
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 16:
-        raise CheckpointError(f"metadata: n must be an integer in [1, 16], got {n!r}")
+def _validate(meta: dict) -> None:
+    for key in ("method", "sizes"):
+        if key not in meta:
+            raise CheckpointError(f"metadata: missing key(s) {[key]}")
     if meta["method"] not in METHODS:
-        raise CheckpointError(f"metadata: method must be one of {list(METHODS)}, got {meta['method']!r}")
+        raise CheckpointError(f"metadata: method must be one of {list(METHODS)}, got {show(meta['method'])}")
     sz = meta["sizes"]
     if not isinstance(sz, dict):
         raise CheckpointError("metadata: 'sizes' must be an object")
@@ -309,80 +253,46 @@ def _validate(meta: dict) -> dict:
         _posint_list(sz.get(k), k)
     if meta["method"] == "bdq":
         hb = sz.get("branch_hidden")
-        if isinstance(hb, bool) or not isinstance(hb, int) or hb < 1:
-            raise CheckpointError(f"metadata: sizes.branch_hidden must be a positive integer, got {hb!r}")
-    obs = observation_width(n)
-    for k in ("obs_offset", "obs_scale"):
-        v = meta[k]
-        if not isinstance(v, list) or len(v) != obs or any(
-                isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) for s in v):
-            raise CheckpointError(f"metadata: {k!r} must be a list of {obs} finite numbers")
-    if any(s <= 0 for s in meta["obs_scale"]):
-        raise CheckpointError("metadata: obs_scale entries must be positive")
-    act = meta["actuator"]
-    if not isinstance(act, dict) or act.get("n") != n or not isinstance(act.get("fingerprint"), str):
-        raise CheckpointError(f"metadata: 'actuator' must be an object with n={n} and a fingerprint")
-    if not isinstance(meta["tensors_sha256"], str):
-        raise CheckpointError("metadata: tensors_sha256 must be a string")
-    return meta
+        if isinstance(hb, bool) or not isinstance(hb, int) or not 1 <= hb <= MAX_LAYER_WIDTH:
+            raise CheckpointError(f"metadata: sizes.branch_hidden must be an integer in [1, {MAX_LAYER_WIDTH}], "
+                                  f"got {show(hb)}")
+    expected_shapes(meta["method"], meta["n"], sz)
 
 
-def read_peer(path) -> Tuple[dict, Dict[str, np.ndarray]]:
-    """Validated ``(metadata, tensors)`` of a peer checkpoint; raises :class:`CheckpointError`."""
-    from safetensors import safe_open
-    prefix = _resolve_prefix(path)
-    meta = _validate(_read_meta(prefix + ".json"))
-    st = prefix + ".safetensors"
-    if not os.path.isfile(st):
-        raise CheckpointError(f"checkpoint weights {st!r} do not exist")
-    with open(st, "rb") as fh:
-        head = fh.read(16)
-    if len(head) < 9 or head[8:9] != b"{":
-        raise CheckpointError(f"{st!r} is not a valid safetensors file (no JSON header); not loaded")
-    exp = expected_shapes(meta["method"], meta["n"], meta["sizes"])
-    out = {}
-    try:
-        with safe_open(st, framework="numpy") as f:
-            names = set(f.keys())
-            if names != set(exp):
-                raise CheckpointError(f"{st!r}: tensors {sorted(names ^ set(exp))} missing or unexpected")
-            for k in sorted(exp):
-                arr = f.get_tensor(k)
-                if tuple(arr.shape) != exp[k]:
-                    raise CheckpointError(f"{st!r}: tensor {k} has shape {tuple(arr.shape)}, expected {exp[k]}")
-                if arr.dtype != np.float32:
-                    raise CheckpointError(f"{st!r}: tensor {k} has dtype {arr.dtype}, expected float32")
-                if not np.all(np.isfinite(arr)):
-                    raise CheckpointError(f"{st!r}: tensor {k} has non-finite values")
-                out[k] = np.array(arr)
-    except CheckpointError:
-        raise
-    except Exception as exc:
-        raise CheckpointError(f"{st!r} is not a valid safetensors file: {type(exc).__name__}: {exc}") from None
-    if _sha256_file(st) != meta["tensors_sha256"]:
-        raise CheckpointError(f"{st!r}: sha256 does not match the metadata tensors_sha256 (tampered, or "
-                              "weights and metadata from different checkpoints)")
-    return meta, out
-
-
-def load_peer_policy(path, n: Optional[int] = None, method: Optional[str] = None,
-                     params_file=None, name: Optional[str] = None) -> PeerPolicy:
-    """:class:`PeerPolicy` from a checkpoint; refuses another n, method or actuator."""
-    meta, tensors = read_peer(path)
-    cn = meta["n"]
-    if n is not None and int(n) != cn:
-        raise CheckpointError(f"checkpoint is for n={cn}, this actuator has n={int(n)}")
+def _build(meta, tensors, params, method: Optional[str] = None, name: Optional[str] = None, **_):
     if method is not None and method != meta["method"]:
         raise CheckpointError(f"checkpoint holds a {meta['method']!r} policy, {method!r} was asked for")
-    params = load_params(cn, params_file)
-    if actuator_fingerprint(params) != meta["actuator"]["fingerprint"]:
-        raise CheckpointError("checkpoint was trained on a different actuator (k/b/r fingerprint differs)")
     return PeerPolicy(params, meta["method"], meta["sizes"], tensors, meta["obs_offset"],
                       meta["obs_scale"], name=name or f"peer-{meta['method']}")
 
 
+PEER = register_format(ArtifactFormat(FORMAT, FORMAT_VERSION, _validate,
+                                      lambda meta: expected_shapes(meta["method"], meta["n"], meta["sizes"]),
+                                      _build))
+
+
+def save_peer(prefix: str, method: str, params, sizes: dict, tensors: Dict[str, np.ndarray],
+              obs_offset, obs_scale, training_config: dict, evaluation: Optional[dict]) -> str:
+    """Write a peer policy as an ``era-peer`` artifact; returns the prefix."""
+    return write_artifact(prefix, PEER, tensors, {"method": method, "sizes": sizes}, params, obs_offset,
+                          obs_scale, training_config, evaluation)
+
+
+def read_peer(path) -> Tuple[dict, Dict[str, np.ndarray]]:
+    """Validated ``(metadata, tensors)`` of a peer artifact; raises :class:`CheckpointError`."""
+    return read_artifact(path, expect_format=FORMAT)
+
+
+def load_peer_policy(path, n: Optional[int] = None, method: Optional[str] = None,
+                     params_file=None, name: Optional[str] = None) -> PeerPolicy:
+    """:class:`PeerPolicy` from an artifact; refuses another n, method or actuator."""
+    return load_artifact_policy(path, n=n, params_file=params_file, expect_format=FORMAT, method=method,
+                                name=name)
+
+
 def resolve_peer_spec(spec: str, n: int = 5, params_file=None, **kw):
-    """``peer:<path>`` / ``peer:<method>:<path>``; ``None`` for other specs."""
+    """``peer:<path>`` / ``peer:<method>:<path>`` (an ``era_controller.policy_specs``
+    entry point); ``None`` for other specs."""
     s = spec.strip()
     if not s.lower().startswith("peer:"):
         return None
@@ -392,6 +302,9 @@ def resolve_peer_spec(spec: str, n: int = 5, params_file=None, **kw):
     if len(head) == 2 and head[0].lower() in METHODS:
         method, rest = head[0].lower(), head[1]
     return load_peer_policy(rest, n=n, method=method, params_file=params_file)
+
+
+resolve_peer_spec.spec_forms = ("peer:[<method>:]<path>",)
 
 
 # ----------------------------------------------------------------------

@@ -15,7 +15,7 @@ import torch.nn as nn
 from era_sim.params import load_params
 
 from .common import PeerPolicy, evaluate_numpy_policy, observation_scaling_np, save_peer
-from ..learning.checkpoint import versions
+from ..artifacts import versions
 
 __all__ = ["PeerConfig", "MLP", "Replay", "Tracker", "linear"]
 

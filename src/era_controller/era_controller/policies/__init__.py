@@ -18,11 +18,15 @@ lock:SPEC  SPEC (any spec here), except that it takes the goal lock
            whenever one step can reach it (exact: see ``goal_lock``)
 =========  ==============================================================
 
-Extension point: ``register_policy(name, factory)`` adds a spec (``factory(n=,
+Extension points: ``register_policy(name, factory)`` adds a spec (``factory(n=,
 params_file=, **kw) -> Policy``); ``register_spec_resolver(fn)`` adds a
-resolver tried for specs not in the registry (e.g. checkpoint paths or
-"pretrained:..."): ``fn(spec, n=, params_file=, **kw)`` returns a Policy or
-``None`` to pass.
+resolver tried for specs not in the registry: ``fn(spec, n=, params_file=,
+**kw)`` returns a Policy or ``None`` to pass, and ``fn.spec_forms`` lists
+the forms it accepts (for messages). Packages add resolvers through the
+``era_controller.policy_specs`` entry points (``setup.py``), loaded on the
+first spec the registry does not know: the learned-policy artifacts
+(``pretrained``, ``pretrained:<n>``, an artifact path) and the peer baselines
+(``peer:[<method>:]<path>``) come in that way. This module knows no format.
 """
 from __future__ import annotations
 
@@ -62,8 +66,28 @@ def register_spec_resolver(fn: Callable[..., Optional[Policy]]) -> None:
     _RESOLVERS.append(fn)
 
 
+def _entry_point_resolvers() -> None:
+    """Register the ``era_controller.policy_specs`` entry points, once."""
+    global _ENTRY_POINTS_LOADED
+    if _ENTRY_POINTS_LOADED:
+        return
+    _ENTRY_POINTS_LOADED = True
+    from importlib.metadata import entry_points
+
+    for ep in sorted(entry_points(group="era_controller.policy_specs"), key=lambda e: e.name):
+        fn = ep.load()
+        if fn not in _RESOLVERS:
+            _RESOLVERS.append(fn)
+
+
+_ENTRY_POINTS_LOADED = False
+
+
 def known_specs() -> List[str]:
-    return sorted(POLICY_REGISTRY)
+    """The registry's names, then the forms every resolver accepts."""
+    _entry_point_resolvers()
+    forms = [f for fn in _RESOLVERS for f in getattr(fn, "spec_forms", ())]
+    return sorted(POLICY_REGISTRY) + [f"{GOAL_LOCK_PREFIX}<spec>"] + forms
 
 
 def load_policy(spec: str, n: int = 5, params_file=None, **kw) -> Policy:
@@ -78,24 +102,9 @@ def load_policy(spec: str, n: int = 5, params_file=None, **kw) -> Policy:
         return GoalLockPolicy(load_policy(inner, n=n, params_file=params_file, **kw))
     if key in POLICY_REGISTRY:
         return POLICY_REGISTRY[key](n=n, params_file=params_file, **kw)
+    _entry_point_resolvers()
     for fn in _RESOLVERS:
         pol = fn(spec, n=n, params_file=params_file, **kw)
         if pol is not None:
             return pol
-    raise ValueError(f"unknown policy spec {spec!r}; known specs: {', '.join(known_specs())}, "
-                     f"pretrained, a checkpoint path, or peer:[<method>:]<path>")
-
-
-def _checkpoint_resolver(spec, n=5, params_file=None, **kw):
-    """``pretrained``, ``pretrained:<n>``, a Wolpertinger checkpoint path, or a
-    peer baseline ``peer:[<method>:]<path>`` (loading imports no torch)."""
-    if spec.strip().lower().startswith("peer:"):
-        from ..peers.common import resolve_peer_spec
-
-        return resolve_peer_spec(spec, n=n, params_file=params_file)
-    from ..learning.checkpoint import resolve_spec
-
-    return resolve_spec(spec, n=n, params_file=params_file, **kw)
-
-
-register_spec_resolver(_checkpoint_resolver)
+    raise ValueError(f"unknown policy spec {spec!r}; known specs: {', '.join(known_specs())}")
