@@ -30,7 +30,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from era_sim.model import ERAModel, Outcome, report_test_starts
+from era_sim.model import Outcome, Start, report_test_starts
+from era_sim.rollout import BatchedArms
 from era_sim.params import ActuatorParams, load_params
 
 from .policies import Policy, load_policy
@@ -58,34 +59,19 @@ def run_episodes(policy: Policy, theta0, omega0, goal, params: Optional[Actuator
                  max_episode_steps: Optional[int] = None, clutches0=None):
     """Run one episode per start, batched. Returns ``(returns, steps, outcomes)`` arrays."""
     p = params if params is not None else policy.params
-    model = ERAModel(p)
-    T = int(max_episode_steps or p.max_episode_steps)
     theta = np.array(theta0, dtype=np.float64)
-    omega = np.array(omega0, dtype=np.float64)
-    goal = np.array(goal, dtype=np.float64)
     E = theta.shape[0]
-    x = -np.asarray(p.r)[None, :] * theta[:, None]
     clutches = np.zeros(E, dtype=np.int64) if clutches0 is None else np.array(clutches0, dtype=np.int64)
-    returns = np.zeros(E)
-    steps = np.zeros(E, dtype=np.int64)
-    outcome = np.full(E, int(Outcome.TIMEOUT), dtype=np.int64)
-    active = np.ones(E, dtype=bool)
+    starts = Start(clutches, -np.asarray(p.r)[None, :] * theta[:, None], theta,
+                   np.array(omega0, dtype=np.float64), np.array(goal, dtype=np.float64))
+    arms = BatchedArms(p, starts=starts, max_episode_steps=max_episode_steps)
     policy.reset()
-    for _ in range(T):
-        idx = np.flatnonzero(active)
+    while True:
+        idx = arms.active_arms()
         if idx.size == 0:
             break
-        obs = model.observation(model.action_bits[clutches[idx]], x[idx], theta[idx],
-                                omega[idx], goal[idx])
-        a = np.asarray(policy.act_batch(obs), dtype=np.int64)
-        res = model.step(x[idx], theta[idx], omega[idx], goal[idx], a)
-        x[idx], theta[idx], omega[idx], clutches[idx] = res.x, res.theta, res.omega, a
-        returns[idx] += res.reward
-        steps[idx] += 1
-        done = res.outcome != Outcome.RUNNING
-        outcome[idx[done]] = res.outcome[done]
-        active[idx[done]] = False
-    return returns, steps, outcome
+        arms.step(policy.act_batch(arms.observation(idx)), idx)
+    return arms.returns, arms.steps, arms.outcome
 
 
 def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 0,

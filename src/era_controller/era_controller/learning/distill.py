@@ -40,8 +40,8 @@ from typing import Optional
 import numpy as np
 import torch
 
-from era_sim.layout import bits_to_action, observation_width
-from era_sim.model import Outcome, training_start
+from era_sim.layout import observation_width
+from era_sim.rollout import BatchedArms
 
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint, versions
@@ -54,24 +54,17 @@ def _rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
     visited state (up to ``label_steps`` per episode) with ``label_fn``.
     Returns (observations (N, width), labels (N,))."""
     p, n = model.params, model.n
-    st = training_start(rng, p, size=episodes)
-    x = st.spring_displacement.astype(np.float64).copy()
-    th, om, g = (np.asarray(v, dtype=np.float64).copy() for v in (st.angle, st.velocity, st.goal))
-    cl = bits_to_action(st.clutches)
-    alive = np.ones(episodes, dtype=bool)
+    arms = BatchedArms(p, episodes, rng=rng, max_episode_steps=min(label_steps, p.max_episode_steps), model=model)
     obs_all, lab_all = [], []
-    for t in range(min(label_steps, model.params.max_episode_steps)):
-        idx = np.flatnonzero(alive)
+    while True:
+        idx = arms.active_arms()
         if idx.size == 0:
             break
-        obs = model.observation(model.action_bits[cl[idx]], x[idx], th[idx], om[idx], g[idx])
+        obs = arms.observation(idx)
         labels = np.array([label_fn(o) for o in obs], dtype=np.int64)
         obs_all.append(obs)
         lab_all.append(labels)
-        act = labels if actor_fn is None else np.asarray(actor_fn(obs), dtype=np.int64)
-        r = model.step(x[idx], th[idx], om[idx], g[idx], act)
-        x[idx], th[idx], om[idx], cl[idx] = r.x, r.theta, r.omega, act
-        alive[idx[r.outcome != Outcome.RUNNING]] = False
+        arms.step(labels if actor_fn is None else np.asarray(actor_fn(obs), dtype=np.int64), idx)
     if not obs_all:
         return np.zeros((0, observation_width(n))), np.zeros(0, dtype=np.int64)
     return np.concatenate(obs_all), np.concatenate(lab_all)

@@ -53,8 +53,8 @@ from collections import deque
 import numpy as np
 import torch
 
-from era_sim.layout import bits_to_action
-from era_sim.model import ERAModel, Outcome, training_start
+from era_sim.model import ERAModel, Outcome
+from era_sim.rollout import BatchedArms
 
 from ..argtypes import ArgumentParser
 from .agent import WolpertingerAgent, WolpertingerConfig
@@ -97,11 +97,8 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
 
     rng = np.random.default_rng(cfg.seed)
     B = int(cfg.num_envs)
-    s = training_start(rng, p, size=B)
-    clutch = bits_to_action(s.clutches)
-    x, th, om, goal = s.spring_displacement.copy(), s.angle.copy(), s.velocity.copy(), s.goal.copy()
-    steps = np.zeros(B, np.int64)
-    ep_ret = np.zeros(B)
+    # the same generator draws the starts, the restarts and the warm-up actions
+    arms = BatchedArms(p, B, rng=rng, max_episode_steps=T, model=model)
 
     csv_fh = open(os.path.join(out_dir, "episodes.csv"), "w", newline="", encoding="utf-8")
     wr = csv.writer(csv_fh)
@@ -125,21 +122,17 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
     t_learn = time.time()
     try:
         while episodes < cfg.episodes:
-            obs = model.observation(model.action_bits[clutch], x, th, om, goal)
+            obs = arms.observation()
             if env_steps < cfg.warmup_steps:
                 a = rng.integers(0, agent.num_actions, size=B).astype(np.int64)
             else:
                 a, _ = agent.act(obs, _noise(cfg, episodes))
-            res = model.step(x, th, om, goal, a)
-            steps += 1
+            # fixed episodes here: this loop logs each ended arm, then restarts it
+            st = arms.step(a, next_observation=True)
+            res, term, trunc = st.result, st.terminated, st.truncated
             env_steps += B
-            term = res.outcome != Outcome.RUNNING
-            trunc = ~term & (steps >= T)
-            nobs = model.observation(model.action_bits[a], res.x, res.theta, res.omega, goal)
-            agent.replay.add(agent.scale_obs(obs), a, res.reward, agent.scale_obs(nobs),
+            agent.replay.add(agent.scale_obs(obs), a, res.reward, agent.scale_obs(st.next_observation),
                              term.astype(np.float32), raw=obs)
-            x, th, om, clutch = res.x, res.theta, res.omega, a
-            ep_ret += res.reward
             if len(agent.replay) >= max(cfg.batch_size, cfg.warmup_steps):
                 credit += B * cfg.updates_per_step
                 while credit >= 1.0:
@@ -150,9 +143,9 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
                 idx = np.flatnonzero(done)
                 for i in idx:
                     episodes += 1
-                    recent.append(float(ep_ret[i]))
+                    recent.append(float(arms.returns[i]))
                     avg = float(np.mean(recent))
-                    outc = Outcome.TIMEOUT if trunc[i] else Outcome(int(res.outcome[i]))
+                    outc = Outcome(int(arms.outcome[i]))
                     ev_val = ""
                     if next_eval is not None and episodes >= next_eval:
                         next_eval += cfg.eval_every
@@ -167,7 +160,7 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
                                                    "wall_s": time.time() - t0})
                         else:
                             evals_since_best += 1
-                    wr.writerow([episodes, f"{ep_ret[i]:.6f}", int(steps[i]), outc.name, f"{avg:.6f}",
+                    wr.writerow([episodes, f"{arms.returns[i]:.6f}", int(arms.steps[i]), outc.name, f"{avg:.6f}",
                                  ev_val, f"{time.time() - t0:.3f}"])
                     if bar is not None:
                         bar.update(1)
@@ -185,13 +178,7 @@ def train(config: WolpertingerConfig, out_dir: str, progress: bool = True, threa
                 if stop_reason != "episodes":
                     break
                 csv_fh.flush()
-                ns = training_start(rng, p, size=idx.size)
-                clutch = clutch.copy()
-                x, th, om, goal = x.copy(), th.copy(), om.copy(), goal.copy()
-                clutch[idx] = bits_to_action(ns.clutches)
-                x[idx], th[idx], om[idx], goal[idx] = ns.spring_displacement, ns.angle, ns.velocity, ns.goal
-                steps[idx] = 0
-                ep_ret[idx] = 0.0
+                arms.restart_arms(idx)
                 agent.reset_noise(done)
     finally:
         csv_fh.close()

@@ -2,14 +2,14 @@
 
 Batched arms
 ------------
-:class:`BatchedArms` steps ``B`` arms together through :meth:`ERAModel.step`
-(one numpy call per control step for all arms) and restarts each finished
-arm from a fresh :func:`era_sim.model.training_start` (one generator seeded
-from the run seed).  A step returns the *terminal* observation of finished
-arms (so TD targets / GAE can bootstrap truncated episodes from it) and the
-fresh start separately.  ``terminated`` = GOAL / ANGLE / SPRING end (no
-bootstrap); ``truncated`` = the 100-step limit (bootstrap).  It was measured
-against :class:`era_sim.env.ERAVectorEnv` (see :func:`bench_envs`).
+The peers step their arms through the one batched rollout,
+:class:`era_sim.rollout.BatchedArms` with ``restart=True``: each finished arm
+restarts from a fresh training start (one generator seeded from the run
+seed); a step gives the *terminal* observation of finished arms (so TD
+targets / GAE can bootstrap truncated episodes from it) and the fresh start
+separately. ``terminated`` = GOAL / ANGLE / SPRING end (no bootstrap);
+``truncated`` = the 100-step limit (bootstrap). :func:`bench_envs` measures it
+against :class:`era_sim.env.ERAVectorEnv`.
 
 Checkpoints
 -----------
@@ -36,7 +36,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from era_sim.layout import bits_to_action, observation_width
-from era_sim.model import ERAModel, Outcome, training_start
+from era_sim.model import ERAModel
 from era_sim.params import load_params
 
 from ..artifacts import (ArtifactFormat, CheckpointError, load_artifact_policy, read_artifact, register_format,
@@ -45,7 +45,7 @@ from ..learning.checkpoint import MAX_LAYER_WIDTH, MAX_LAYERS
 from ..learning.scaling import observation_scaling as observation_scaling_np
 from ..policies.base import Policy
 
-__all__ = ["BatchedArms", "bench_envs", "evaluate_numpy_policy", "save_peer", "read_peer",
+__all__ = ["bench_envs", "evaluate_numpy_policy", "save_peer", "read_peer",
            "load_peer_policy", "PeerPolicy", "expected_shapes",
            "FORMAT", "METHODS", "resolve_peer_spec", "observation_scaling_np", "latency_p50"]
 
@@ -55,61 +55,14 @@ FORMAT_VERSION = 2
 METHODS = ("dqn", "bdq", "ppo")
 
 
-# ----------------------------------------------------------------------
-class BatchedArms:
-    """``B`` training arms stepped together through :meth:`ERAModel.step`."""
-
-    def __init__(self, params, num_envs: int, seed: int, max_episode_steps: Optional[int] = None):
-        self.params = params
-        self.model = ERAModel(params)
-        self.n = params.n
-        self.B = int(num_envs)
-        self.T = int(max_episode_steps or params.max_episode_steps)
-        self.rng = np.random.default_rng(seed)
-        s = training_start(self.rng, params, size=self.B)
-        self.clutch = bits_to_action(s.clutches)
-        self.x = s.spring_displacement.copy()
-        self.th, self.om, self.goal = s.angle.copy(), s.velocity.copy(), s.goal.copy()
-        self.steps = np.zeros(self.B, np.int64)
-        self.ep_ret = np.zeros(self.B)
-        self.finished_returns: List[float] = []
-        self.finished_success: List[bool] = []
-
-    def obs(self) -> np.ndarray:
-        m = self.model
-        return m.observation(m.action_bits[self.clutch], self.x, self.th, self.om, self.goal)
-
-    def step(self, action: np.ndarray):
-        """Returns ``(next_obs_terminal, reward, terminated, truncated, obs_after_reset)``."""
-        a = np.asarray(action, dtype=np.int64)
-        res = self.model.step(self.x, self.th, self.om, self.goal, a)
-        self.x, self.th, self.om, self.clutch = res.x, res.theta, res.omega, a
-        self.steps += 1
-        term = res.outcome != Outcome.RUNNING
-        trunc = ~term & (self.steps >= self.T)
-        nxt = self.obs()
-        self.ep_ret += res.reward
-        done = term | trunc
-        if done.any():
-            idx = np.flatnonzero(done)
-            self.finished_returns.extend(self.ep_ret[idx].tolist())
-            self.finished_success.extend((res.outcome[idx] == Outcome.GOAL_REACHED).tolist())
-            s = training_start(self.rng, self.params, size=idx.size)
-            self.clutch[idx] = bits_to_action(s.clutches)
-            self.x[idx] = s.spring_displacement
-            self.th[idx], self.om[idx], self.goal[idx] = s.angle, s.velocity, s.goal
-            self.steps[idx] = 0
-            self.ep_ret[idx] = 0.0
-        return nxt, res.reward.copy(), term, trunc, self.obs()
-
-
 def bench_envs(n: int = 5, num_envs: int = 64, steps: int = 300, seed: int = 0) -> dict:
-    """Env-steps per second of :class:`BatchedArms` vs :class:`ERAVectorEnv` (random actions)."""
+    """Env-steps per second of :class:`era_sim.rollout.BatchedArms` vs :class:`ERAVectorEnv` (random actions)."""
     from era_sim.env import ERAVectorEnv
+    from era_sim.rollout import BatchedArms
     p = load_params(n)
     rng = np.random.default_rng(seed)
     acts = rng.integers(0, 1 << n, size=(steps, num_envs))
-    arms = BatchedArms(p, num_envs, seed)
+    arms = BatchedArms(p, num_envs, seed=seed, restart=True)
     t = time.perf_counter()
     for a in acts:
         arms.step(a)

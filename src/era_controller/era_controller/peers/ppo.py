@@ -17,8 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from era_sim.layout import bits_to_action, observation_width
-
-from .common import BatchedArms
+from era_sim.rollout import BatchedArms
 from .runner import MLP, PeerConfig, Tracker, tensors_np
 
 __all__ = ["train_ppo", "bernoulli_log_prob", "bernoulli_entropy"]
@@ -53,8 +52,8 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
         return t
 
     B, T = cfg.num_envs, cfg.rollout
-    arms = BatchedArms(tr.params, B, cfg.seed)
-    obs = tr.scale_obs(arms.obs())
+    arms = BatchedArms(tr.params, B, seed=cfg.seed, restart=True)
+    obs = tr.scale_obs(arms.observation())
     env_steps, updates = 0, 0
     n_iters = max(1, cfg.steps // (B * T))
     it = 0
@@ -76,7 +75,9 @@ def train_ppo(cfg: PeerConfig, out_dir: str, log=print) -> dict:
                 u = torch.bernoulli(torch.sigmoid(logits))
                 lp = bernoulli_log_prob(logits, u)
             a = bits_to_action(u.numpy())
-            nxt, rew, term, trunc, after = arms.step(a)
+            st = arms.step(a, next_observation=True)
+            nxt, rew, term, trunc, after = (st.next_observation, st.result.reward, st.terminated, st.truncated,
+                                            arms.observation())
             r = (rew * cfg.reward_scale).astype(np.float32)
             if trunc.any():   # bootstrap the time limit from V(terminal observation)
                 with torch.no_grad():

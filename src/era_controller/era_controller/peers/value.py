@@ -21,8 +21,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from era_sim.layout import action_to_bits, bits_to_action, observation_width
-
-from .common import BatchedArms
+from era_sim.rollout import BatchedArms
 from .runner import MLP, PeerConfig, Replay, Tracker, linear, tensors_np
 
 __all__ = ["train_dqn", "train_bdq", "BranchingQ", "bdq_targets"]
@@ -89,10 +88,10 @@ def _train_value(cfg: PeerConfig, out_dir: str, log=print) -> dict:
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     tr = Tracker(cfg, out_dir, sizes, log=log)
     rng = np.random.default_rng(cfg.seed + 1)
-    arms = BatchedArms(tr.params, cfg.num_envs, cfg.seed)
+    arms = BatchedArms(tr.params, cfg.num_envs, seed=cfg.seed, restart=True)
     buf = Replay(cfg.buffer_size, obs_dim, 1 if cfg.method == "dqn" else n, rng)
     A = 1 << n
-    obs = arms.obs()
+    obs = arms.observation()
     env_steps, updates = 0, 0
     loss_fn = (lambda a, b: F.smooth_l1_loss(a, b, reduction="none")) if cfg.huber else \
         (lambda a, b: (a - b) ** 2)
@@ -109,7 +108,8 @@ def _train_value(cfg: PeerConfig, out_dir: str, log=print) -> dict:
         if rnd.any():
             a = a.copy()
             a[rnd] = rng.integers(0, A, size=int(rnd.sum()))
-        nxt, rew, term, trunc, obs = arms.step(a)
+        st = arms.step(a, next_observation=True)
+        nxt, rew, term, obs = st.next_observation, st.result.reward, st.terminated, arms.observation()
         store_a = a if cfg.method == "dqn" else action_to_bits(a, n)
         buf.add(z, store_a, (rew * cfg.reward_scale).astype(np.float32), tr.scale_obs(nxt),
                 term.astype(np.float32))
