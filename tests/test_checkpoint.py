@@ -313,3 +313,50 @@ def test_a_version_1_artifact_is_refused_until_upgraded(ckpt):
     json.dump(dict(old, actuator={"n": 3, "fingerprint": "0" * 64}), open(ckpt + ".json", "w"))
     with pytest.raises(CheckpointError, match="not upgraded"):
         upgrade_artifact(ckpt)
+
+
+def test_special_files_are_never_opened(ckpt, tmp_path):
+    """A link to /proc/kmsg (reads block forever), a FIFO, a directory: refused
+    from their stat alone, in well under a second."""
+    import time
+    cases = []
+    if os.path.exists("/proc/kmsg"):
+        d = tmp_path / "kmsg"
+        d.mkdir()
+        shutil.copy(ckpt + ".safetensors", d / "policy.safetensors")
+        os.symlink("/proc/kmsg", d / "policy.json")
+        cases.append((d, r"empty \(or a /proc-style file"))
+    f = tmp_path / "fifo"
+    f.mkdir()
+    os.mkfifo(f / "policy.json")
+    shutil.copy(ckpt + ".safetensors", f / "policy.safetensors")
+    cases.append((f, "is a FIFO, not a regular file"))
+    w = tmp_path / "weights_fifo"
+    w.mkdir()
+    shutil.copy(ckpt + ".json", w / "policy.json")
+    os.mkfifo(w / "policy.safetensors")
+    cases.append((w, "is a FIFO, not a regular file"))
+    for path, msg in cases:
+        t = time.monotonic()
+        with pytest.raises(CheckpointError, match=msg):
+            load_checkpoint_policy(path)
+        assert time.monotonic() - t < 1.0
+
+
+def test_a_sparse_oversized_weights_file_is_refused_before_any_tensor_is_read(ckpt):
+    """The weights file must be exactly what the declared shapes need: a file
+    grown to 1.2 GB (sparse: no disk used) is refused from its size alone."""
+    with open(ckpt + ".safetensors", "r+b") as fh:
+        fh.truncate(1_200_000_000)
+    with pytest.raises(CheckpointError, match=r"is 1200000000 bytes \(limit"):
+        load_checkpoint_policy(ckpt)
+
+
+def test_declared_shapes_beyond_the_weight_limit_are_refused_from_the_metadata(ckpt):
+    from era_controller.artifacts import MAX_TENSOR_BYTES
+
+    def fn(m):
+        m["actor_sizes"] = [9, 65536, 65536, 1]
+    _edit_meta(ckpt, fn)
+    with pytest.raises(CheckpointError, match=rf"declares \d+ bytes of weights \(limit {MAX_TENSOR_BYTES}\)"):
+        load_checkpoint_policy(ckpt)
