@@ -272,3 +272,24 @@ def test_realtime_holds_the_last_command_when_the_controller_goes_quiet(ros):
     accepted = sim.counters["commands_accepted"]
     make_policy(ros, n=3, policy="greedy")
     ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 3, what="resumed control")
+
+
+def test_sim_node_takes_its_rate_and_episode_length_from_the_actuator_yaml(ros, tmp_path):
+    """No node default shadows the YAML: a file with a 10 Hz control rate and
+    50-step episodes gives a sim_node with exactly those, unless overridden."""
+    import yaml
+    from era_sim.params import default_params_path
+    from rclpy.parameter import Parameter as P
+
+    doc = yaml.safe_load(open(default_params_path()))
+    doc["integration"]["control_rate_hz"] = 10.0
+    doc["integration"]["max_episode_steps"] = 50
+    f = tmp_path / "slow.yaml"
+    f.write_text(yaml.safe_dump(doc))
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[P("n", value=3),
+                                                                     P("params_file", value=str(f))]))
+    assert sim.control_rate == 10.0 and sim.get_parameter("control_rate").value == 10.0
+    assert sim.get_parameter("max_episode_steps").value == 50 and sim.session.max_episode_steps == 50
+    ros.remove(sim)
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[P("n", value=3)]))
+    assert sim.control_rate == 20.0 and sim.session.max_episode_steps == 100  # the packaged YAML's

@@ -68,8 +68,8 @@ def _param(name, value):
 
 def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int = 0,
              starts: str = "report", mode: str = "lockstep", arms: int = 1,
-             checkpoint: str = "", k: int = 0, control_rate: float = 20.0,
-             params_file: str = "", max_episode_steps: int = 100,
+             checkpoint: str = "", k: int = 0, control_rate: Optional[float] = None,
+             params_file: str = "", max_episode_steps: Optional[int] = None,
              on_episode=None, timeout: Optional[float] = None, extra_nodes=None,
              context=None) -> LoopResult:
     """Run the loop until every arm has run ``episodes``; return what happened.
@@ -77,6 +77,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
     ``on_episode(arm, EpisodeSummary)`` is called for each summary (printing).
     ``extra_nodes(context, namespaces) -> [Node]`` adds nodes (e.g. a recorder).
     ``context``: an initialised rclpy Context to use (tests); else one is made.
+    ``control_rate``, ``max_episode_steps``: ``None`` takes the actuator YAML's.
     """
     import rclpy
     from rclpy.node import Node
@@ -112,11 +113,13 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
             pol = PolicyNode(namespace=ns, context=context, parameter_overrides=[
                 _param("n", n), _param("params_file", params_file), _param("policy", policy),
                 _param("checkpoint", checkpoint), _param("k", k)])
-            sim = SimNode(namespace=ns, context=context, parameter_overrides=[
-                _param("n", n), _param("params_file", params_file), _param("mode", mode),
-                _param("seed", seed), _param("episodes", episodes), _param("starts", starts),
-                _param("control_rate", float(control_rate)),
-                _param("max_episode_steps", max_episode_steps)])
+            overrides = [_param("n", n), _param("params_file", params_file), _param("mode", mode),
+                         _param("seed", seed), _param("episodes", episodes), _param("starts", starts)]
+            if control_rate is not None:
+                overrides.append(_param("control_rate", float(control_rate)))
+            if max_episode_steps is not None:
+                overrides.append(_param("max_episode_steps", int(max_episode_steps)))
+            sim = SimNode(namespace=ns, context=context, parameter_overrides=overrides)
             policies.append(pol)
             sims.append(sim)
             nodes += [pol, sim]
@@ -204,7 +207,8 @@ def build_parser(parser: Optional[argparse.ArgumentParser] = None) -> argparse.A
     p.add_argument("--starts", choices=("report", "train"), default="report",
                    help="report: the report's test starts (clutches zero); train: training draws")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--control-rate", type=float, default=20.0, help="Hz (realtime)")
+    p.add_argument("--control-rate", type=float, default=None,
+                   help="Hz (realtime; default: the actuator YAML's control rate)")
     p.add_argument("--arms", type=int, default=1, help="arms, each in its own namespace")
     p.add_argument("--params-file", default="", help="actuator YAML (default: packaged)")
     p.add_argument("--quiet", action="store_true", help="summary only")

@@ -21,8 +21,8 @@ name               type                             when
 =================  ===============================  =====================================
 
 Parameters: ``n`` (5), ``params_file`` (''), ``mode`` (``lockstep`` |
-``realtime``), ``control_rate`` (20.0 Hz), ``seed`` (-1: none), ``episodes``
-(0: forever), ``max_episode_steps`` (100), ``command_timeout`` (0.5 s),
+``realtime``), ``control_rate`` (the YAML's, 20.0 Hz), ``seed`` (-1: none), ``episodes``
+(0: forever), ``max_episode_steps`` (the YAML's, 100), ``command_timeout`` (0.5 s),
 ``starts`` (``train`` | ``report``), ``republish_period`` (1.0 s),
 ``exit_when_done`` (true). ``n``, ``params_file``, ``mode``, ``seed``,
 ``starts`` and ``max_episode_steps`` are read-only once running.
@@ -57,6 +57,7 @@ from sensor_msgs.msg import JointState
 
 from . import cdr
 from .model import Outcome
+from .params import load_params
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
                       spin_node_main)
 from .session import STARTS, ArmSession, CommandRejected
@@ -77,15 +78,19 @@ class SimNode(Node):
         p = self.declare_parameter
         p("n", 5, _ro("number of springs (a preset of params_file)"))
         p("params_file", "", _ro("actuator YAML; empty: the packaged era_params.yaml"))
+        # the actuator first: its YAML gives the defaults of the rate and the episode length
+        params = load_params(self.get_parameter("n").value, self.get_parameter("params_file").value or None)
         p("mode", "lockstep", _ro("lockstep | realtime"))
-        p("control_rate", 20.0, ParameterDescriptor(
-            description="realtime control rate (Hz); lockstep: simulated time per step",
+        p("control_rate", float(params.control_rate_hz), ParameterDescriptor(
+            description="realtime control rate (Hz); lockstep: simulated time per step "
+                        "(default: the actuator YAML's integration.control_rate_hz)",
             floating_point_range=[FloatingPointRange(from_value=0.1, to_value=10000.0)]))
         p("seed", -1, _ro("seed of the start draws; -1: none"))
         p("episodes", 0, ParameterDescriptor(
             description="episodes to run; 0: forever",
             integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)]))
-        p("max_episode_steps", 100, _ro("control steps before an episode times out"))
+        p("max_episode_steps", int(params.max_episode_steps),
+          _ro("control steps before an episode times out (default: the actuator YAML's)"))
         p("command_timeout", 0.5, ParameterDescriptor(
             description="realtime: hold the clutches when no command is newer than this (s)",
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=3600.0)]))
