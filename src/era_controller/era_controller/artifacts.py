@@ -222,6 +222,16 @@ def atomic_write(path: str, write: Callable[[str], None]) -> None:
         raise
 
 
+def write_meta(json_path: str, meta: Mapping) -> None:
+    """Write an artifact's metadata atomically (no NaN or inf: refused)."""
+    text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    atomic_write(json_path, write)
+
+
 def sha256_file(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -293,12 +303,7 @@ def write_artifact(prefix, fmt: ArtifactFormat, tensors: Mapping[str, np.ndarray
     st_path = prefix + ".safetensors"
     atomic_write(st_path, lambda tmp: save_file(tens, tmp, metadata={"format": fmt.name}))
     full["tensors_sha256"] = sha256_file(st_path)
-    text = json.dumps(full, indent=2, allow_nan=False)
-
-    def write_json(tmp):
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
-    atomic_write(prefix + ".json", write_json)
+    write_meta(prefix + ".json", full)
     return prefix
 
 
@@ -559,10 +564,5 @@ def upgrade_artifact(path, params_file=None) -> str:
     new = {**meta, "format_version": fmt.version, "actuator": actuator_block(params)}
     new["upgraded_from"] = {"format_version": 1, "actuator": act}
     validate_common(new)
-    text = json.dumps(new, indent=2, allow_nan=False)
-
-    def write_json(tmp):
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
-    atomic_write(prefix + ".json", write_json)
+    write_meta(prefix + ".json", new)
     return prefix
