@@ -211,20 +211,32 @@ class WolpertingerConfig:
 
 
 class MLP(nn.Module):
-    """ReLU MLP; ``layers`` is a ModuleList of Linear (names ``layers.{i}.weight``)."""
+    """The torch ReLU MLP of every learner (Wolpertinger actor, peers' nets).
 
-    def __init__(self, sizes: List[int], final_init: float = 3e-3, tanh: bool = False):
+    ``layers`` is a ModuleList of Linear (names ``layers.{i}.weight/bias``).
+    The output is linear, ``tanh``-squashed, or rectified (``relu_last``).
+    The last layer starts as PyTorch's default, or ``U(-final_init,
+    final_init)`` (weight and bias; DDPG), or ``N(0, final_std)`` with a zero
+    bias (PPO).
+    """
+
+    def __init__(self, sizes: List[int], final_init: float = 0.0, tanh: bool = False, relu_last: bool = False,
+                 final_std: Optional[float] = None):
         super().__init__()
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         if final_init:
             nn.init.uniform_(self.layers[-1].weight, -final_init, final_init)
             nn.init.uniform_(self.layers[-1].bias, -final_init, final_init)
+        if final_std is not None:
+            nn.init.normal_(self.layers[-1].weight, 0.0, final_std)
+            nn.init.zeros_(self.layers[-1].bias)
         self.tanh = tanh
+        self.relu_last = relu_last
 
     def forward(self, x):
         for j, lin in enumerate(self.layers):
             x = lin(x)
-            if j < len(self.layers) - 1:
+            if j < len(self.layers) - 1 or self.relu_last:
                 x = torch.relu(x)
         return torch.tanh(x) if self.tanh else x
 

@@ -42,6 +42,7 @@ from era_sim.params import load_params
 from ..artifacts import (ArtifactFormat, CheckpointError, load_artifact_policy, read_artifact, register_format,
                          show, write_artifact)
 from ..learning.checkpoint import MAX_LAYER_WIDTH, MAX_LAYERS
+from ..learning.policy import mlp_forward
 from ..learning.scaling import observation_scaling as observation_scaling_np
 from ..policies.base import Policy
 
@@ -79,16 +80,8 @@ def bench_envs(n: int = 5, num_envs: int = 64, steps: int = 300, seed: int = 0) 
 
 
 # ----------------------------------------------------------------------
-# numpy networks (what a loaded checkpoint runs)
+# numpy networks (what a loaded checkpoint runs; the MLP is learning.policy's)
 # ----------------------------------------------------------------------
-def _mlp_np(x, layers):
-    for j, (W, b) in enumerate(layers):
-        x = x @ W.T + b
-        if j < len(layers) - 1:
-            x = np.maximum(x, 0.0)
-    return x
-
-
 def _layer_names(prefix: str, sizes: List[int]) -> Dict[str, Tuple[int, ...]]:
     out = {}
     for i in range(len(sizes) - 1):
@@ -160,16 +153,16 @@ class PeerPolicy(Policy):
         """DQN: Q (B, 2^n); BDQ: per-branch Q (B, n, 2); PPO: logits (B, n)."""
         z = (obs - self.obs_offset) / self.obs_scale
         if self.method == "dqn":
-            return _mlp_np(z, self._q)
+            return mlp_forward(z, self._q)
         if self.method == "bdq":
-            h = np.maximum(_mlp_np(z, self._torso), 0.0)
-            v = _mlp_np(h, self._value)                                       # (B, 1)
+            h = np.maximum(mlp_forward(z, self._torso), 0.0)
+            v = mlp_forward(h, self._value)                                       # (B, 1)
             nb, k, H = self._bh_w.shape
             hb = np.maximum((h @ self._bh_w.reshape(nb * k, H).T).reshape(-1, nb, k) + self._bh_b, 0.0)
             adv = np.matmul(hb.transpose(1, 0, 2), self._bo_w.transpose(0, 2, 1)).transpose(1, 0, 2) \
                 + self._bo_b                                                  # (B, n, 2)
             return v[:, :, None] + adv - adv.mean(axis=2, keepdims=True)
-        return _mlp_np(z, self._actor)
+        return mlp_forward(z, self._actor)
 
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)

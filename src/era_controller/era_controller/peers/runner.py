@@ -16,6 +16,7 @@ from era_sim.params import load_params
 
 from .common import PeerPolicy, evaluate_numpy_policy, observation_scaling_np, save_peer
 from ..artifacts import versions
+from ..learning.agent import MLP
 
 __all__ = ["PeerConfig", "MLP", "Replay", "Tracker", "linear"]
 
@@ -67,25 +68,6 @@ class PeerConfig:
 
 def linear(start: float, end: float, frac: float) -> float:
     return start + (end - start) * min(1.0, max(0.0, frac))
-
-
-class MLP(nn.Module):
-    """ReLU MLP; parameters named ``layers.{i}.weight/bias``; ``relu_last`` also rectifies the output."""
-
-    def __init__(self, sizes: List[int], relu_last: bool = False, final_std: Optional[float] = None):
-        super().__init__()
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
-        self.relu_last = relu_last
-        if final_std is not None:
-            nn.init.normal_(self.layers[-1].weight, 0.0, final_std)
-            nn.init.zeros_(self.layers[-1].bias)
-
-    def forward(self, x):
-        for j, lin in enumerate(self.layers):
-            x = lin(x)
-            if j < len(self.layers) - 1 or self.relu_last:
-                x = torch.relu(x)
-        return x
 
 
 def tensors_np(module: nn.Module, prefix: str) -> Dict[str, np.ndarray]:
