@@ -45,7 +45,7 @@ from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
 from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
 
-from .policies import POLICY_REGISTRY, load_policy
+from .policies import POLICY_REGISTRY, known_specs, load_policy
 
 
 class PolicySpecError(ValueError):
@@ -102,9 +102,9 @@ class PolicyNode(Node):
         self.declare_parameter("params_file", "", ParameterDescriptor(
             description="actuator YAML; empty: the packaged one", read_only=True))
         self.declare_parameter("policy", "greedy", ParameterDescriptor(
-            description="greedy | pd | random | pretrained | checkpoint | <checkpoint path>"))
+            description="a policy spec: " + " | ".join(known_specs()) + " | checkpoint (the `checkpoint` parameter)"))
         self.declare_parameter("checkpoint", "", ParameterDescriptor(
-            description="checkpoint path; setting it swaps to it"))
+            description="an artifact path; setting it swaps to it"))
         self.declare_parameter("k", 0, ParameterDescriptor(
             description="Wolpertinger neighbours (0: the checkpoint's)",
             integer_range=[IntegerRange(from_value=0, to_value=1 << 16, step=1)]))
