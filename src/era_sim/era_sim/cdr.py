@@ -35,7 +35,12 @@ from typing import List, Optional, Sequence
 
 from .layout import action_of_bools
 
-__all__ = ["CdrError", "StateView", "CommandView", "encode_state", "decode_state",
+#: the largest ClutchCommand any ERA controller sends (n <= 16 clutches,
+#: frame_id and policy label a few dozen bytes each), with room to spare: a
+#: bigger message is refused before it is decoded
+MAX_COMMAND_BYTES = 4096
+
+__all__ = ["MAX_COMMAND_BYTES", "CdrError", "StateView", "CommandView", "encode_state", "decode_state",
            "encode_command", "decode_command", "view_of", "problem", "self_check"]
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"

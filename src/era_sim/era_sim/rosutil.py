@@ -36,7 +36,12 @@ STREAM_DEPTH = 100_000
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+# Commands: a deep queue, because every publisher on the topic shares it. At
+# depth 10 a flood of bad commands (10,000/s from another process) evicted the
+# controller's before sim_node read them, and the lockstep loop fell to 1% of
+# its rate waiting for its republish; at 1,000 it keeps its rate
+# (benchmarks/bench_flood.py).
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,

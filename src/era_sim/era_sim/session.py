@@ -33,7 +33,15 @@ STARTS = ("train", "report")
 
 
 class CommandRejected(ValueError):
-    """A clutch command that cannot be applied; the message says why."""
+    """A clutch command that cannot be applied; the message says why and
+    ``reason`` names the kind: ``not_running``, ``out_of_range``,
+    ``wrong_length``, ``bits_disagree`` or ``stale``."""
+
+    REASONS = ("not_running", "out_of_range", "wrong_length", "bits_disagree", "stale")
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass
@@ -241,18 +249,18 @@ class ArmSession:
         ``clutches`` must have length n and agree with ``action`` bit for bit.
         """
         if not self.running:
-            raise CommandRejected("no episode is running")
+            raise CommandRejected("not_running", "no episode is running")
         if not 0 <= action < (1 << self.n):
-            raise CommandRejected(f"action {action} out of range [0, {1 << self.n}) for n={self.n}")
+            raise CommandRejected("out_of_range", f"action {action} out of range [0, {1 << self.n}) for n={self.n}")
         if len(clutches) != self.n:
-            raise CommandRejected(f"clutches has length {len(clutches)}, expected n={self.n}")
+            raise CommandRejected("wrong_length", f"clutches has length {len(clutches)}, expected n={self.n}")
         bits = bit_list(action, self.n)
         if [bool(c) for c in clutches] != bits:
-            raise CommandRejected(f"clutches {[int(bool(c)) for c in clutches]} disagree with action "
-                                  f"{action} (bits {[int(b) for b in bits]})")
+            raise CommandRejected("bits_disagree", f"clutches {[int(bool(c)) for c in clutches]} disagree with "
+                                                   f"action {action} (bits {[int(b) for b in bits]})")
         if episode != self._episode.number or step != self.step_index:
-            raise CommandRejected(f"stale command for episode {episode} step {step}; current is "
-                                  f"episode {self._episode.number} step {self.step_index}")
+            raise CommandRejected("stale", f"stale command for episode {episode} step {step}; current is "
+                                           f"episode {self._episode.number} step {self.step_index}")
 
     def apply(self, action: int, policy: str = "") -> StepRecord:
         """Step the running episode under ``action`` (already validated)."""

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
+from collections import Counter, deque
 from typing import Optional
 
 import numpy as np
@@ -122,6 +122,9 @@ class SimNode(Node):
         self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
                          "commands_rejected": 0, "commands_malformed": 0, "commands_held": 0,
                          "states_republished": 0}
+        self.rejects: Counter = Counter()        # refused commands by reason (CommandRejected.REASONS, ...)
+        self._rejects_logged: dict = {}
+        self._last_reject = ("", "")
         # The per-step messages as bytes packed by era_sim.cdr (a third of
         # rclpy's typed cost), unless its check against rclpy fails.
         problem = cdr.problem(self.n)
@@ -256,11 +259,17 @@ class SimNode(Node):
             self._start_episode(None, None)
 
     def _on_command_bytes(self, data: bytes) -> None:
+        # the size first: a huge message is refused before a byte of it is decoded
+        if len(data) > cdr.MAX_COMMAND_BYTES:
+            self.counters["commands_malformed"] += 1
+            self.rejects["oversized"] += 1
+            return
         try:
             msg = cdr.decode_command(data)
         except cdr.CdrError as exc:
             self.counters["commands_malformed"] += 1
-            self.get_logger().warning(f"malformed clutch_command dropped: {exc}", throttle_duration_sec=1.0)
+            self.rejects["malformed"] += 1
+            self._last_reject = ("?", f"malformed: {exc}")
             return
         self._on_command(msg)
 
@@ -273,17 +282,17 @@ class SimNode(Node):
                 # realtime: any command of the running episode that is not from the future
                 s.check_command(s.episode, s.step_index, msg.action, msg.clutches)
                 if msg.episode != s.episode or msg.step > s.step_index:
-                    raise CommandRejected(f"stale command for episode {msg.episode} step {msg.step}; "
-                                          f"current is episode {s.episode} step {s.step_index}")
+                    raise CommandRejected("stale", f"stale command for episode {msg.episode} step {msg.step}; "
+                                                   f"current is episode {s.episode} step {s.step_index}")
         except CommandRejected as exc:
-            text = str(exc)
-            if text.startswith("stale") or text.startswith("no episode"):
+            # counted, never logged one by one (a log call costs more than the
+            # attack: see _log_rejects, once a second)
+            if exc.reason in ("stale", "not_running"):
                 self.counters["commands_stale"] += 1
-                self.get_logger().debug(f"dropped command: {text}")
             else:
                 self.counters["commands_rejected"] += 1
-                self.get_logger().warning(f"rejected clutch_command from {msg.policy or '?'}: {text}",
-                                          throttle_duration_sec=1.0)
+                self._last_reject = (msg.policy, str(exc))
+            self.rejects[exc.reason] += 1
             return
         self.counters["commands_accepted"] += 1
         self._policy = msg.policy
@@ -411,8 +420,21 @@ class SimNode(Node):
                 "jitter_max_us": round(float(jitter.max()), 1),
                 "missed_deadlines": int(np.count_nonzero(iv > 1.5 * period))}
 
+    def _log_rejects(self) -> None:
+        """One log line a second for the commands refused since the last one."""
+        new = {k: v - self._rejects_logged.get(k, 0) for k, v in self.rejects.items()
+               if v != self._rejects_logged.get(k, 0) and k not in ("stale", "not_running")}
+        if new:
+            who, text = self._last_reject
+            self.get_logger().warning(
+                f"refused {sum(new.values())} clutch_command(s) in the last second ("
+                + ", ".join(f"{k} {v}" for k, v in sorted(new.items())) + f"); the last from {who or '?'}: {text}")
+        self._rejects_logged = dict(self.rejects)
+
     def _publish_diagnostics(self) -> None:
+        self._log_rejects()
         values = dict(self.counters)
+        values.update({f"refused_{k}": v for k, v in sorted(self.rejects.items())})
         if self.mode == "realtime":
             values.update(self.period_stats())
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index)
