@@ -91,36 +91,70 @@ def _fastdds_files(shm_dir="/dev/shm"):
 
 
 
+def _flocks():
+    """{pid: {inode, ...}} of the flock()s held now (from /proc/locks; waiters skipped)."""
+    held: dict = {}
+    with open("/proc/locks") as fh:
+        for line in fh:
+            parts = line.split()
+            if "->" in parts or len(parts) < 6 or parts[1] != "FLOCK":
+                continue
+            held.setdefault(int(parts[4]), set()).add(int(parts[5].split(":")[-1]))
+    return held
+
+
+def _participant_files(pids, shm_dir="/dev/shm"):
+    """The Fast DDS files of the participants of ``pids``: every lock file one
+    of them holds, with its segment or port and the port's mutex."""
+    inodes = set().union(*(_flocks().get(pid, set()) for pid in pids))
+    out = set()
+    for f in _fastdds_files(shm_dir):
+        try:
+            if os.stat(os.path.join(shm_dir, f)).st_ino not in inodes:
+                continue
+        except OSError:
+            continue
+        base = f.rsplit("_", 1)[0]
+        out |= {f, base, f"sem.{base}_mutex"}
+    return out & _fastdds_files(shm_dir)
+
+
 @pytest.mark.fault
 def test_stale_shared_memory_of_a_killed_node_is_cleaned_and_live_files_are_kept(ros, tmp_path):
     """What a SIGKILLed node leaves in /dev/shm goes (see
     era_sim.rosutil.clean_stale_fastdds_shm); what living participants hold,
-    and what a starting one has only just created, stays."""
+    and what a starting one has only just created, stays. The participants are
+    told apart by the flocks they hold (/proc/locks), so another DDS process on
+    the machine (a second test run) neither confuses the test nor is harmed by
+    it: every clean-up here keeps files under 2 s old, as the nodes' own does."""
     from era_sim.rosutil import clean_stale_fastdds_shm
 
     ros.node("alive")  # this process's participant: its files are locked
-    clean_stale_fastdds_shm(min_age_s=0.0)  # zombies of earlier runs on this machine
-    mine = _fastdds_files()
+    clean_stale_fastdds_shm()  # zombies of earlier runs on this machine
+    mine = _participant_files([os.getpid()])
     assert any(f.endswith("_el") for f in mine), "no Fast DDS lock files: is the SHM transport on?"
     proc = subprocess.Popen([shutil.which("policy_node"), "--ros-args", "-p", "n:=3"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not any(f.endswith("_el") for f in _fastdds_files() - mine):
+        while time.monotonic() < deadline and not any(f.endswith("_el") for f in _participant_files([proc.pid])):
             time.sleep(0.2)
-        time.sleep(0.5)
-        theirs = _fastdds_files() - mine
+        time.sleep(2.5)   # its files older than the clean-up's 2 s guard
+        theirs = _participant_files([proc.pid])
         assert any(f.endswith("_el") for f in theirs), "the policy_node process made no Fast DDS lock file"
-        removed = {os.path.basename(p) for p in clean_stale_fastdds_shm(min_age_s=0.0)}
-        assert not removed & (mine | theirs), "removed files of living participants"
+        living = _participant_files(list(_flocks()))
+        removed = {os.path.basename(p) for p in clean_stale_fastdds_shm()}
+        assert not removed & living, "removed files of living participants"
+        assert mine | theirs <= living
     finally:
         proc.kill()
         proc.wait(timeout=30)
-    # killed: its files go (segment, port, lock, port mutex), ours stay
-    removed = {os.path.basename(p) for p in clean_stale_fastdds_shm(min_age_s=0.0)}
+    # killed: its files go (segment, port, lock, port mutex), ours and every living one's stay
+    living = _participant_files(list(_flocks()))
+    removed = {os.path.basename(p) for p in clean_stale_fastdds_shm()}
     assert theirs <= removed, (theirs, removed)
     assert any(f.startswith("fastdds_port") for f in removed)  # its ports too: what #6501 opens
-    assert not removed & mine, removed & mine
+    assert not removed & living, removed & living
     assert mine <= _fastdds_files()
     # a lock file nobody holds but created just now (a participant starting): kept
     fresh = tmp_path / "fastdds_port4242_el"
