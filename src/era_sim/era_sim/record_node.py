@@ -110,6 +110,7 @@ class RecordNode(Node):
         self.lost: Dict[str, int] = {}
         self._pending: Dict[str, Optional[str]] = {}  # topic -> type, awaiting its first message/type
         self._subs = {}
+        self.recording = True   # False once the bag could not be written (a full disk)
         self._last_msg = time.monotonic()
         self.episodes_recorded = 0
         for spec in gp("topics").value:
@@ -167,7 +168,15 @@ class RecordNode(Node):
             if topic in self._pending:  # first message: the publishers are known now
                 writer.add_topic(topic, msgtype, _offered_qos(self, topic))
                 del self._pending[topic]
-            writer.write(topic, data)
+            if writer.closed:
+                return
+            try:
+                writer.write(topic, data)
+            except (BagError, OSError) as exc:   # a split that could not be written
+                if not writer.closed:
+                    writer.abort(exc)
+                self._stop_recording(f"bag {self.path}: {writer.failure or exc}; recording stopped")
+                return
             self._last_msg = time.monotonic()
             if is_episode:
                 self.episodes_recorded += 1
@@ -204,7 +213,19 @@ class RecordNode(Node):
 
     def flush(self) -> None:
         if not self.writer.closed:
-            self.writer.flush()
+            try:
+                self.writer.flush()
+            except BagError as exc:
+                self._stop_recording(str(exc))
+
+    def _stop_recording(self, why: str) -> None:
+        """A bag that cannot be written (a full disk): say so once and keep
+        running, dropping what arrives (the loop does not depend on us). The
+        subscriptions stay: destroying one from inside its own callback is an
+        EventsExecutor crash (era_sim.rosutil.close_node)."""
+        if self.recording:
+            self.get_logger().error(why)
+        self.recording = False
 
     def counters_line(self) -> str:
         parts = []

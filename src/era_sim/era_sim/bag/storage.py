@@ -12,6 +12,13 @@ data written so far; the next flush overwrites that summary with the next chunk
 and a new summary. So between flushes the file on disk is a complete, indexed
 MCAP of everything flushed. A sqlite3 file commits (and checkpoints its WAL) at
 every flush.
+
+A full disk never costs the bag: the space a flush needs is reserved
+(``posix_fallocate``) before the previous summary is overwritten, so a flush
+that cannot complete raises ``OSError`` (``ENOSPC``) with the file on disk
+still the complete, indexed one of the previous flush; sqlite3 rolls a
+failed commit back by itself. Either way the file is then :meth:`abort`-ed
+(closed without another write).
 """
 
 from __future__ import annotations
@@ -90,6 +97,9 @@ def mcap_file_class():
             data_end = self.bio.tell()
             super().close(VERSION, metadata)  # summary + footer into the buffer
             buf = self.bio.getvalue()
+            # every block this write needs, before a byte of the good summary goes:
+            # out of space here leaves the file as the previous flush made it
+            os.posix_fallocate(self.fd, self.bio.base, len(buf))
             written = os.pwrite(self.fd, buf, self.bio.base)
             if written != len(buf):
                 raise OSError(f"short write to {self.path}: {written} of {len(buf)} bytes")
@@ -152,6 +162,13 @@ def sqlite_file_class():
         def flush(self, metadata: str) -> None:  # noqa: ARG002
             self.conn.commit()
             self.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
+
+        def abort(self) -> None:
+            """Close without committing (a failed flush: sqlite rolls it back)."""
+            try:
+                self.conn.rollback()
+            finally:
+                self.conn.close()
 
         def close(self, version: int, metadata: str) -> None:
             self.cursor.execute("INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)",

@@ -101,6 +101,7 @@ class BagWriter:
         self._file_episodes = 0
         self._last_ts = 0
         self.closed = False
+        self.failure: Optional[str] = None   # why the bag was aborted (a full disk), if it was
         self._open_file()
 
     # -- files
@@ -174,11 +175,37 @@ class BagWriter:
         self.write_metadata()
 
     def flush(self) -> None:
-        """Make everything written so far durable and readable (see the module doc)."""
+        """Make everything written so far durable and readable (see the module doc).
+
+        A flush that fails (a full disk: ``OSError`` ``ENOSPC``; sqlite3's
+        ``database or disk is full``) aborts the bag: it is closed without
+        another write, so its files and metadata stay those of the last flush
+        that completed, and :attr:`failure` says why. Raises
+        :class:`BagError` naming the cause."""
         if self.closed:
             return
-        self._file.flush(self.metadata_text())
-        self.write_metadata()
+        try:
+            self._file.flush(self.metadata_text())
+            self.write_metadata()
+        except Exception as exc:  # noqa: BLE001 - OSError, sqlite3.Error: the cause is named
+            self.abort(exc)
+            raise BagError(f"bag {self.path}: {self.failure}; recording stopped, the bag holds "
+                           "everything up to the last flush") from exc
+
+    def abort(self, cause: BaseException) -> None:
+        """Stop writing at once: close the file without writing to it again."""
+        import errno
+        import sqlite3
+
+        full = (isinstance(cause, OSError) and cause.errno in (errno.ENOSPC, errno.EDQUOT)) or (
+            isinstance(cause, sqlite3.OperationalError) and "full" in str(cause))
+        self.failure = ("disk full" if full else "write failed") + f" ({type(cause).__name__}: {cause})"
+        self.closed = True
+        try:
+            self._file.abort()
+        except Exception:  # noqa: BLE001 - already failing; the bag on disk is what counts
+            pass
+        self._file = None
 
     def close(self) -> None:
         if self.closed:
