@@ -165,3 +165,33 @@ def test_one_trainer_learns_from_two_arms_in_two_namespaces(ros, tmp_path):
     # everything both arms published reached the one trainer
     assert trainer.trainer.received >= 0.9 * (seen["arm0"] + seen["arm1"])
     ros.spin_until(lambda: trainer.promoted, timeout=120, what="a checkpoint learned from both arms")
+
+
+_ORPHANED = r"""
+import os, signal, sys, time
+import numpy as np
+from era_controller.learning.agent import WolpertingerConfig
+from era_controller.learning.online import ProcessTrainer
+cfg = WolpertingerConfig(n=3, k=2, batch_size=8, eval_episodes=2, actor_hidden=(16, 16), critic_hidden=(16, 16))
+tr = ProcessTrainer(cfg, sys.argv[1], warmup=10**9, save_every=10**9)
+time.sleep(1.0)
+os.kill(tr.learner_pid, signal.SIGKILL)   # the learner dies without a word
+time.sleep(1.0)
+w = 9
+for _ in range(40):   # far more than a pipe holds: the queue's feeder thread blocks for good
+    tr.add(np.zeros((500, w)), np.zeros(500, np.int64), np.zeros(500), np.zeros((500, w)), np.zeros(500, bool))
+    tr.poll()
+print("exiting", flush=True)
+"""
+
+
+@pytest.mark.fault
+def test_a_process_whose_learner_died_with_data_queued_still_exits(tmp_path):
+    """What hung pytest after its summary: a Queue's feeder thread blocked on a
+    pipe to a dead learner, joined by multiprocessing at interpreter exit."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _ORPHANED, str(tmp_path / "ck")], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0 and "exiting" in proc.stdout, proc.stderr[-2000:]

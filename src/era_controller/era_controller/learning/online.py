@@ -300,6 +300,14 @@ class ProcessTrainer:
         self.best_prefix: Optional[str] = None
         ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
         self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
+        # A Queue's feeder thread writes into a pipe only the learner reads. Once
+        # the learner is gone (stopped, terminated, killed) a full pipe blocks that
+        # thread for good, and multiprocessing joins it at interpreter exit: the
+        # process never exits (seen: pytest hung after its summary, its main thread
+        # in multiprocessing.queues._finalize_join, the feeder in send_bytes). What
+        # is still queued for a learner that is gone is worth nothing: never join.
+        self._inbox.cancel_join_thread()
+        self._stopped = False
         self._proc = ctx.Process(target=_worker, name="era-learner", daemon=True,
                                  args=(config.to_dict(), self.dir, options, self._inbox, self._outbox))
         self._proc.start()
@@ -317,7 +325,7 @@ class ProcessTrainer:
     def poll(self) -> None:
         import queue as _queue
 
-        if self._pending:
+        if self._pending and not self._stopped:
             parts = list(zip(*self._pending))
             self._pending = []
             self._inbox.put(("data", *[np.concatenate(p) for p in parts]))
@@ -344,6 +352,11 @@ class ProcessTrainer:
     def updates(self) -> int:
         return int(self._stats.get("updates", 0))
 
+    @property
+    def learner_pid(self) -> Optional[int]:
+        """The learner process's pid (for diagnostics and fault tests)."""
+        return self._proc.pid
+
     def stop(self, timeout: float = 30.0) -> None:
         if self._proc.is_alive():
             self.poll()
@@ -353,3 +366,5 @@ class ProcessTrainer:
                 self._proc.terminate()
                 self._proc.join(5)
         self.poll()
+        self._stopped = True
+        self._inbox.close()
