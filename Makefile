@@ -29,11 +29,12 @@ demo: setup
 # failure is never retried. A run still going after ERA_TEST_TIMEOUT seconds
 # (default 3000; a full run takes 3-6 minutes here) is a hang: SIGABRT makes
 # faulthandler print every thread's stack into that report, and it fails.
+# --foreground keeps pytest in the terminal's process group, so Ctrl-C reaches it.
 test: setup
 	@$(RUN) cd $(ROOT) && echo "make test: ruff check (ruff.toml)" && ruff check src tests benchmarks scripts && \
 	  export PYTHONUNBUFFERED=1 ERA_CRASH_LOG=$$(mktemp /tmp/era-pytest-crash.XXXXXX) && \
-	  timeout -s ABRT -k 30 $${ERA_TEST_TIMEOUT:-3000} python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
-	  if [ $$rc -eq 124 ]; then echo "make test: pytest hung (no exit after $${ERA_TEST_TIMEOUT:-3000} s)" >&2; fi; \
+	  timeout --foreground -s ABRT -k 30 $${ERA_TEST_TIMEOUT:-3000} python -m pytest -q $(PYTEST_ARGS); rc=$$?; \
+	  if [ $$rc -eq 124 ] || [ $$rc -eq 137 ]; then echo "make test: pytest hung (no exit after $${ERA_TEST_TIMEOUT:-3000} s)" >&2; rc=124; fi; \
 	  if [ $$rc -gt 128 ]; then echo "make test: pytest was killed by signal $$((rc - 128))" >&2; fi; \
 	  if [ $$rc -eq 124 ] || [ $$rc -gt 128 ]; then echo "make test: crash report:" >&2; cat "$$ERA_CRASH_LOG" >&2; fi; \
 	  rm -f "$$ERA_CRASH_LOG"; \

@@ -138,3 +138,35 @@ def test_record_node_says_disk_full_and_the_loop_runs_on(ros, tmp_path, monkeypa
     monkeypatch.undo()
     kept = _steps(path)    # the bag of the last complete flush reads, indexed
     assert len(kept) > 0 and bag.bag_info(path)["message_count"] >= len(kept)
+
+
+def test_a_write_that_hits_a_full_disk_aborts_the_bag_and_everything_after_is_one_bag_error(tmp_path):
+    """sqlite3 can hit the full disk at an INSERT (its cache spilling), not only
+    at a commit; and a topic whose first message comes after that must not
+    reach the closed storage (an AttributeError there brought record_node down)."""
+    import sqlite3
+
+    path = tmp_path / "b"
+    w = _writer(path, "sqlite3")
+    for i in range(20):
+        w.write(TOPIC, _transition(i))
+    w.flush()
+
+    class FullCursor:
+        def __init__(self, cur):
+            self._cur = cur
+
+        def execute(self, *a, **k):
+            raise sqlite3.OperationalError("database or disk is full")
+
+        def __getattr__(self, name):
+            return getattr(self._cur, name)
+    w._file.cursor = FullCursor(w._file.cursor)
+    with pytest.raises(BagError, match="disk full"):
+        w.write(TOPIC, _transition(20))
+    assert w.closed
+    with pytest.raises(BagError, match="is closed .*disk full"):
+        w.add_topic("/episodes", "era_msgs/msg/EpisodeSummary", [])
+    with pytest.raises(BagError, match="is closed"):
+        w.write(TOPIC, _transition(21))
+    assert _steps(path) == list(range(20))

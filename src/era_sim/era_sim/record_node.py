@@ -165,17 +165,15 @@ class RecordNode(Node):
         is_episode = msgtype == "era_msgs/msg/EpisodeSummary"
 
         def cb(data: bytes) -> None:
-            if topic in self._pending:  # first message: the publishers are known now
-                writer.add_topic(topic, msgtype, _offered_qos(self, topic))
-                del self._pending[topic]
-            if writer.closed:
+            if writer.closed:   # a bag that could not be written: nothing more goes in
                 return
             try:
+                if topic in self._pending:  # first message: the publishers are known now
+                    writer.add_topic(topic, msgtype, _offered_qos(self, topic))
+                    del self._pending[topic]
                 writer.write(topic, data)
-            except (BagError, OSError) as exc:   # a split that could not be written
-                if not writer.closed:
-                    writer.abort(exc)
-                self._stop_recording(f"bag {self.path}: {writer.failure or exc}; recording stopped")
+            except BagError as exc:   # a write or split that could not be completed
+                self._stop_recording(str(exc))
                 return
             self._last_msg = time.monotonic()
             if is_episode:

@@ -124,6 +124,8 @@ class BagWriter:
         """Register ``topic`` of ``msgtype`` (``pkg/msg/Type``) with the publishers'
         offered QoS profiles (rosbags Qos, see :func:`make_qos`)."""
         msgtype = normalize_type(msgtype)
+        if self.closed:
+            raise BagError(f"bag {self.path} is closed" + (f" ({self.failure})" if self.failure else ""))
         if topic in self.topics:
             raise BagError(f"topic {topic} is already in the bag")
         if msgtype not in self.store.fielddefs:
@@ -132,21 +134,21 @@ class BagWriter:
         c = _Conn(topic, msgtype, conn, qos_yaml(offered_qos))
         self.topics[topic] = c
         self.counters[topic]  # noqa: B018 - listed in the counters even with no message
-        self._register(c)
+        self._guarded(self._register, c)
 
     # -- messages
     def write(self, topic: str, data: bytes, timestamp: Optional[int] = None) -> None:
         """Write one serialized (CDR) message. Timestamps (receive time, ns) are made
         strictly increasing, so every reader's time order is the arrival order."""
         if self.closed:
-            raise BagError(f"bag {self.path} is closed")
+            raise BagError(f"bag {self.path} is closed" + (f" ({self.failure})" if self.failure else ""))
         c = self.topics.get(topic)
         if c is None:
             raise BagError(f"topic {topic} was not added to the bag")
         ts = time.time_ns() if timestamp is None else int(timestamp)
         ts = max(ts, self._last_ts + 1)
         self._last_ts = ts
-        self._file.write(c.conn, ts, data)
+        self._guarded(self._file.write, c.conn, ts, data)
         fs = self.files[-1]
         fs.start, fs.end, fs.count = min(fs.start, ts), max(fs.end, ts), fs.count + 1
         cnt = self.counters[topic]
@@ -159,7 +161,7 @@ class BagWriter:
         if self.max_bag_size > 0 and self.file_size() >= self.max_bag_size:
             split = True
         if split:
-            self.split()
+            self._guarded(self.split)
 
     def file_size(self) -> int:
         """Bytes of the current file, written and pending."""
@@ -174,6 +176,20 @@ class BagWriter:
         self._open_file()
         self.write_metadata()
 
+    def _guarded(self, fn, *args):
+        """``fn(*args)`` on the storage; a failure (a full disk: ``OSError``,
+        sqlite3's ``database or disk is full``) aborts the bag and is raised as
+        one :class:`BagError` naming the cause."""
+        try:
+            return fn(*args)
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - OSError, sqlite3.Error: the cause is named
+            if not self.closed:
+                self.abort(exc)
+            raise BagError(f"bag {self.path}: {self.failure}; recording stopped, the bag holds "
+                           "everything up to the last flush") from exc
+
     def flush(self) -> None:
         """Make everything written so far durable and readable (see the module doc).
 
@@ -184,13 +200,8 @@ class BagWriter:
         :class:`BagError` naming the cause."""
         if self.closed:
             return
-        try:
-            self._file.flush(self.metadata_text())
-            self.write_metadata()
-        except Exception as exc:  # noqa: BLE001 - OSError, sqlite3.Error: the cause is named
-            self.abort(exc)
-            raise BagError(f"bag {self.path}: {self.failure}; recording stopped, the bag holds "
-                           "everything up to the last flush") from exc
+        self._guarded(self._file.flush, self.metadata_text())
+        self._guarded(self.write_metadata)
 
     def abort(self, cause: BaseException) -> None:
         """Stop writing at once: close the file without writing to it again."""
