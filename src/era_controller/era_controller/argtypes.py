@@ -33,6 +33,12 @@ BOUNDS: Dict[str, Tuple[float, float]] = {
     "target_score": (-1e9, 1e9),
     "gamma": (0.0, 1.0), "tau": (0.0, 1.0), "random_action_prob": (0.0, 1.0),
 }
+#: counts that make no sense at 0 (0 would mean an empty run, a zero-width
+#: layer or no label at all): at least 1, at most the default's 10**12
+BOUNDS.update({name: (1, 10**12) for name in (
+    "label_steps", "hidden", "num_envs", "max_episode_steps", "iterations", "epochs", "batch_size", "steps",
+    "updates", "save_every", "replay_size", "planner_width", "planner_horizon", "reps", "patience",
+    "policy_delay", "frontier_limit")})
 DEFAULT_INT = (0, 10**12)
 DEFAULT_FLOAT = (0.0, 1e12)
 

@@ -70,7 +70,9 @@ class BatchedArms:
         self.params = params
         self.model = model if model is not None else ERAModel(params)
         self.n = params.n
-        self.max_episode_steps = int(max_episode_steps or params.max_episode_steps)
+        self.max_episode_steps = int(params.max_episode_steps if max_episode_steps is None else max_episode_steps)
+        if self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps!r}")
         self.restart = bool(restart)
         self.rng = rng if rng is not None else np.random.default_rng(seed)
         if starts is None:
@@ -110,6 +112,9 @@ class BatchedArms:
         stay ended or restart (see the module doc)."""
         a = np.asarray(actions, dtype=np.int64)
         m = self.model
+        if idx is None and not self.restart and not self.active.all():
+            raise ValueError("BatchedArms.step: some arms have ended (restart=False): step active_arms(), "
+                             "or restart_arms() them first")
         if idx is None:
             res = m.step(self.x, self.theta, self.omega, self.goal, a)
             # copies: a restart below must not write into the result handed back
