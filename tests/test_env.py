@@ -200,3 +200,44 @@ def test_fig3(tmp_path):
     assert mid[1] == pytest.approx(p.r[0] * p.b[0])
     out = write_fig3(str(tmp_path / "f.png"), n=5)
     assert Image.open(out).size[0] > 100
+
+
+EXTREMES = [0.0, -0.0, 5e-324, 2.2e-309, 1e300, 1.7e308, float("inf"), float("-inf"), float("nan"), -1.0,
+            10**400, True, "1", None, [], {}]
+
+
+def test_env_actions_and_spring_displacement_refuse_the_extremes_by_name():
+    from era_sim.env import ERAEnv, ERAVectorEnv
+
+    env = ERAEnv(n=3)
+    env.reset(seed=0)
+    for bad in (float("inf"), float("nan"), 10**400, "1", None, [], {}, 8, -1, 2.5):
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+    venv = ERAVectorEnv(2, n=3)
+    venv.reset(seed=0)
+    for bad in ([float("inf")] * 2, [10**400] * 2, ["1", "1"], [8, 0], [0.5, 0]):
+        with pytest.raises(ValueError, match="actions"):
+            venv.step(bad)
+    for value in EXTREMES:
+        if value is None:   # None means "not given"
+            continue
+        for opt in ([value] * 3, value):
+            if isinstance(opt, list) and type(value) is float and value == 0.0:
+                env.check_options({"spring_displacement": opt})   # 0 is a valid displacement
+                continue
+            with pytest.raises(ValueError, match="spring_displacement"):
+                env.check_options({"spring_displacement": opt})
+
+
+def test_a_refused_reset_moves_neither_the_generator_nor_the_state():
+    from era_sim.env import ERAEnv, ERAVectorEnv
+
+    for make in (lambda: ERAEnv(n=3), lambda: ERAVectorEnv(3, n=3)):
+        a, b = make(), make()
+        oa, _ = a.reset(seed=5)
+        b.reset(seed=5)
+        with pytest.raises(ValueError):
+            a.reset(seed=99, options={"velocity": float("inf")})
+        assert np.array_equal(a._obs(), oa)                    # the state did not move
+        assert np.array_equal(a.reset()[0], b.reset()[0])     # nor did the generator

@@ -117,7 +117,8 @@ def _action_int(action: Any, n: int) -> int:
         a = int(action)
     else:
         arr = np.asarray(action)
-        if arr.size != 1 or arr.dtype.kind not in "iuf" or float(arr.reshape(-1)[0]) != int(arr.reshape(-1)[0]):
+        if (arr.size != 1 or arr.dtype.kind not in "iuf" or not np.isfinite(arr.reshape(-1)[0])
+                or float(arr.reshape(-1)[0]) != int(arr.reshape(-1)[0])):
             raise ValueError(f"action must be an integer in [0, {1 << n}), got {action!r}")
         a = int(arr.reshape(-1)[0])
     if not 0 <= a < (1 << n):
@@ -187,13 +188,12 @@ class _StateMixin:
             m = _clutch_mask(options["clutches"], n, B)
             out["clutches"] = np.atleast_1d(m)
         if options.get("spring_displacement") is not None:
-            v = np.asarray(options["spring_displacement"], dtype=np.float64) \
-                if not isinstance(options["spring_displacement"], (str, bytes)) else None
-            if v is None or v.shape not in ((n,), (size, n)):
+            # numbers only, checked like every option, then the shape
+            v = _float_option("spring_displacement", options["spring_displacement"], None, p.x_min, p.x_max)
+            if v.shape not in ((n,), (size, n)):
                 raise ValueError(f"spring_displacement: expected length {n}"
                                  + ("" if B is None else f" or shape ({B}, {n})"))
-            out["x"] = _float_option("spring_displacement", v, None, p.x_min, p.x_max)
-            out["x"] = np.broadcast_to(out["x"], (size, n)).astype(np.float64)
+            out["x"] = np.broadcast_to(v, (size, n)).astype(np.float64)
         elif options.get("angle") is not None:
             x = out["x"]
             if np.any(x < p.x_min) or np.any(x > p.x_max):
@@ -309,6 +309,7 @@ class ERAEnv(_StateMixin, gym.Env):
         return {k: (int(v[0]) if v.dtype.kind in "iu" else float(v[0])) for k, v in info.items()}
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        self.check_options(options)   # refused before the generator or the state moves
         super().reset(seed=seed)
         start = self._draw_starts([self.np_random])
         start = self._apply_options(start, options, None)
@@ -413,9 +414,11 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
             out["_" + k] = mask.copy()
         return out
 
-    def _reset_envs(self, idx: np.ndarray, options: Optional[dict] = None) -> dict:
-        """Draw starts for env indices ``idx`` (one rng draw each) and set them."""
-        start = self._draw_starts([self._rngs[i] for i in idx])
+    def _reset_envs(self, idx: np.ndarray, options: Optional[dict] = None, rngs=None,
+                    dry_run: bool = False) -> dict:
+        """Draw starts for env indices ``idx`` (one rng draw each, from ``rngs``
+        or the envs' own) and set them (``dry_run``: only check the options)."""
+        start = self._draw_starts(rngs if rngs is not None else [self._rngs[i] for i in idx])
         if options:
             opts = {}
             for k, v in options.items():
@@ -442,6 +445,8 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
                     a = a[idx]
                 opts[k] = a
             start = self._apply_options(start, opts, len(idx))
+        if dry_run:
+            return start
         self._clutches[idx] = start["clutches"]
         self._x[idx] = start["x"]
         self._theta[idx] = start["angle"]
@@ -453,11 +458,6 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
 
     def reset(self, *, seed=None, options: Optional[dict] = None):
         B = self.num_envs
-        if seed is not None:
-            seeds = [seed + i for i in range(B)] if isinstance(seed, (int, np.integer)) else list(seed)
-            if len(seeds) != B:
-                raise ValueError(f"seed: expected an int or {B} seeds, got {len(seeds)}")
-            self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
         if options and options.get("reset_mask") is not None:
             mask = np.asarray(options["reset_mask"], dtype=bool)
             if mask.shape != (B,):
@@ -465,6 +465,15 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
         else:
             mask = np.ones(B, dtype=bool)
         idx = np.flatnonzero(mask)
+        seeds = None
+        if seed is not None:
+            seeds = [seed + i for i in range(B)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != B:
+                raise ValueError(f"seed: expected an int or {B} seeds, got {len(seeds)}")
+        if options:   # refused before any generator or state moves: a dry run on throwaway draws
+            self._reset_envs(idx, options, rngs=[np.random.default_rng(0) for _ in idx], dry_run=True)
+        if seeds is not None:
+            self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
         self._reset_envs(idx, options)
         info = self._state_info(self._clutches, self._x, self._theta, self._omega)
         return self._obs(), self._with_masks(info)
@@ -472,8 +481,8 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
     def step(self, actions):
         B = self.num_envs
         act = np.asarray(actions)
-        if act.shape != (B,) or not np.all(act == np.round(act)) or np.any(act < 0) \
-                or np.any(act >= (1 << self.n)):
+        if act.shape != (B,) or act.dtype.kind not in "iuf" or not np.all(act == np.round(act)) \
+                or np.any(act < 0) or np.any(act >= (1 << self.n)):
             raise ValueError(f"actions must be {B} integers in [0, {1 << self.n}), got {actions!r}")
         act = act.astype(np.int64)
         res = self.model.step(self._x, self._theta, self._omega, self._goal, act)
