@@ -18,7 +18,9 @@ from hypothesis import HealthCheck, settings
 
 PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "ci")
 
-settings.register_profile("ci", derandomize=True, database=None, deadline=None, print_blob=True)
+# too_slow is the one time-based health check: off, so a slow day cannot fail a run
+settings.register_profile("ci", derandomize=True, database=None, deadline=None, print_blob=True,
+                          suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("fuzz", derandomize=False, database=None, deadline=None, print_blob=True,
                           suppress_health_check=[HealthCheck.too_slow])
 if PROFILE not in ("ci", "fuzz"):

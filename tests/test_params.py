@@ -122,3 +122,34 @@ def test_not_yaml(tmp_path):
         load_params(3, str(f))
     with pytest.raises(ParamsError, match="cannot read"):
         load_params(3, str(tmp_path / "missing.yaml"))
+
+
+@pytest.mark.parametrize("key", [".inf", 5.7, True, 10**400, "²", "05x", -3, 0, 17, "1" * 7])
+def test_preset_and_table_keys_must_be_whole_spring_counts(tmp_path, key):
+    d = raw_yaml()
+    if key is True:
+        del d["presets"][1]   # True and 1 are one dict key: keep True alone
+    d["presets"][key if not isinstance(key, str) or key != ".inf" else float("inf")] = d["presets"][3]
+    f = tmp_path / "p.yaml"
+    f.write_text(yaml.safe_dump(d))
+    with pytest.raises(ParamsError, match="presets: key .* is not a whole number in"):
+        load_params(3, str(f))
+    with pytest.raises(ParamsError, match="presets: key"):
+        available_presets(str(f))
+
+
+def test_two_keys_naming_one_preset_are_refused(tmp_path):
+    d = raw_yaml()
+    d["presets"]["5"] = d["presets"][3]           # 5 and "5": which table is n=5?
+    f = tmp_path / "p.yaml"
+    f.write_text(yaml.safe_dump(d))
+    with pytest.raises(ParamsError, match=r"presets: keys .* both name 5"):
+        load_params(5, str(f))
+
+
+@pytest.mark.parametrize("n", [True, 5.0, "5", 2**70])
+def test_a_spring_count_is_checked_before_the_cache(n):
+    load_params(1)
+    load_params(5)   # warm the cache: True == 1 and 5.0 == 5 must still be refused
+    with pytest.raises(ParamsError, match="n: (expected an integer spring count|must be between)"):
+        load_params(n)

@@ -18,6 +18,8 @@ import math
 import sys
 from typing import Callable, Dict, Tuple
 
+from era_sim.params import LIMITS
+
 INT64_MAX = 2**63 - 1
 
 #: option destination -> (lowest, highest) allowed; sanity bounds, generous
@@ -29,7 +31,7 @@ BOUNDS: Dict[str, Tuple[float, float]] = {
     "episodes": (0, 10**8), "eval_episodes": (1, 10**7), "score_episodes": (1, 10**7),
     "arms": (1, 64),
     "threads": (1, 1024),
-    "control_rate": (0.1, 10000.0),                 # Hz, as sim_node's parameter
+    "control_rate": LIMITS["control_rate_hz"][:2],  # Hz, as the YAML and sim_node's parameter
     "target_score": (-1e9, 1e9),
     "gamma": (0.0, 1.0), "tau": (0.0, 1.0), "random_action_prob": (0.0, 1.0),
 }

@@ -482,7 +482,7 @@ def shipped_pretrained() -> List[int]:
     out = []
     if os.path.isdir(d):
         for f in os.listdir(d):
-            if f.startswith("n") and f.endswith(".json") and f[1:-5].isdigit():
+            if f.startswith("n") and f.endswith(".json") and f[1:-5].isascii() and f[1:-5].isdigit():
                 if os.path.isfile(os.path.join(d, f[:-5] + ".safetensors")):
                     out.append(int(f[1:-5]))
     return sorted(out)
@@ -513,7 +513,7 @@ def resolve_spec(spec: str, n: int = 5, params_file=None, k: Optional[int] = Non
     s = spec.strip()
     if s.lower() == "pretrained" or s.lower().startswith("pretrained:"):
         m = s.split(":", 1)[1] if ":" in s else str(n)
-        if not m.isdigit():
+        if not (m.isascii() and m.isdigit() and len(m) <= 2):
             raise CheckpointError(f"pretrained spec must be 'pretrained' or 'pretrained:<n>', got {spec!r}")
         return load_artifact_policy(pretrained_path(int(m)), n=n, params_file=params_file, k=k, name="pretrained")
     scheme = s.split(":", 1)[0] if ":" in s.split("/", 1)[0] else ""

@@ -187,7 +187,7 @@ LIMITS: Mapping[str, Tuple[float, float, bool]] = {
     "length": (1e-6, 100.0, False),         # m
     "angle_deg": (-180.0, 180.0, False),    # deg, arm angle limits
     "dt": (1e-6, 1.0, False),               # s, Euler substep
-    "control_rate_hz": (1e-3, 1e6, False),  # Hz
+    "control_rate_hz": (0.1, 1e4, False),   # Hz (sim_node's control_rate parameter has the same range)
     "substeps": (1.0, 1e5, False),          # 1 / (rate * dt)
     "max_episode_steps": (1.0, 1e9, False),
     "window_deg": (0.0, 180.0, True),       # deg, goal-lock window
@@ -308,17 +308,47 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def whole_key(key: Any, where: str, hi: int) -> int:
+    """A table key that is a whole number in [1, ``hi``]: an int (not a bool) or
+    a short string of ASCII digits; a ParamsError naming ``where`` otherwise."""
+    if isinstance(key, bool):
+        ok = False
+    elif isinstance(key, int):
+        ok = 1 <= key <= hi
+    else:
+        ok = isinstance(key, str) and 0 < len(key) <= 6 and key.isascii() and key.isdigit() and 1 <= int(key) <= hi
+    if not ok:
+        raise ParamsError(f"{where}: key {key!r} is not a whole number in [1, {hi}]")
+    return int(key)
+
+
+def _count_keys(table: Mapping, where: str, hi: int) -> dict:
+    """{whole number: original key} of a table's keys; two keys naming one number are refused."""
+    out: dict = {}
+    for key in table:
+        k = whole_key(key, where, hi)
+        if k in out:
+            raise ParamsError(f"{where}: keys {out[k]!r} and {key!r} both name {k}")
+        out[k] = key
+    return out
+
+
+def check_spring_count(n: Any) -> int:
+    """``n`` as a spring count in [1, MAX_SPRINGS], or a ParamsError."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise ParamsError(f"n: expected an integer spring count, got {n!r}")
+    if not 1 <= int(n) <= MAX_SPRINGS:
+        raise ParamsError(f"n: must be between 1 and {MAX_SPRINGS}, got {n}")
+    return int(n)
+
+
 def available_presets(params_file: Optional[Union[str, os.PathLike]] = None) -> Tuple[int, ...]:
     """Spring counts that have a preset in ``params_file`` (default packaged)."""
     doc = load_yaml(params_file)
     presets = doc.get("presets") or {}
-    out = []
-    for key in presets:
-        try:
-            out.append(int(key))
-        except (TypeError, ValueError):
-            raise ParamsError(f"presets: key {key!r} is not an integer spring count")
-    return tuple(sorted(out))
+    if not isinstance(presets, Mapping):
+        raise ParamsError("presets: must be a mapping {n: {k: [...], b: [...]}}")
+    return tuple(sorted(_count_keys(presets, "presets", MAX_SPRINGS)))
 
 
 def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict>") -> ActuatorParams:
@@ -326,11 +356,7 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
     if not isinstance(doc, Mapping):
         raise ParamsError("top level must be a mapping")
     if n is not None:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-            raise ParamsError(f"n: expected an integer spring count, got {n!r}")
-        n = int(n)
-        if not 1 <= n <= MAX_SPRINGS:
-            raise ParamsError(f"n: must be between 1 and {MAX_SPRINGS}, got {n}")
+        n = check_spring_count(n)
 
     arm = _get(doc, "arm", "<root>")
     integ = _get(doc, "integration", "<root>")
@@ -347,13 +373,7 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
     prefix = "springs"
     if presets is not None and not isinstance(presets, Mapping):
         raise ParamsError("presets: must be a mapping {n: {k: [...], b: [...]}}")
-    preset_keys = {}
-    if presets:
-        for key in presets:
-            try:
-                preset_keys[int(key)] = key
-            except (TypeError, ValueError):
-                raise ParamsError(f"presets: key {key!r} is not an integer spring count")
+    preset_keys = _count_keys(presets, "presets", MAX_SPRINGS) if presets else {}
     if n is not None and n in preset_keys:
         preset_id = n
         table = presets[preset_keys[n]]
@@ -459,14 +479,9 @@ def _published_table(table: Any) -> dict:
     if not isinstance(table, Mapping):
         raise ParamsError(f"{name}: must be a mapping {{n: {{greedy: ..., trained: {{k: ...}}}}}}")
 
-    def count(key: Any, where: str) -> int:
-        if isinstance(key, bool) or not isinstance(key, (int, str)) or not str(key).isdigit():
-            raise ParamsError(f"{where}: key {key!r} is not a whole number")
-        return int(key)
-
     out: dict = {}
-    for n_key, row in table.items():
-        n = count(n_key, name)
+    for n, n_key in _count_keys(table, name, MAX_SPRINGS).items():
+        row = table[n_key]
         where = f"{name}.{n_key}"
         if not isinstance(row, Mapping):
             raise ParamsError(f"{where}: must be a mapping with greedy and/or trained")
@@ -476,8 +491,8 @@ def _published_table(table: Any) -> dict:
         trained = row.get("trained", {})
         if not isinstance(trained, Mapping):
             raise ParamsError(f"{where}.trained: must be a mapping {{k: mean return}}")
-        entry["trained"] = {count(k, f"{where}.trained"): _num(v, f"{where}.trained.{k}", *LIMITS["reward"])
-                            for k, v in trained.items()}
+        entry["trained"] = {k: _num(trained[key], f"{where}.trained.{key}", *LIMITS["reward"])
+                            for k, key in _count_keys(trained, f"{where}.trained", 1 << MAX_SPRINGS).items()}
         out[n] = entry
     return out
 
@@ -492,6 +507,8 @@ def load_params(n: Optional[int] = 5, params_file: Optional[Union[str, os.PathLi
     ``params_file``: a YAML file of the packaged file's shape (default: packaged).
     The packaged presets are cached (the result is immutable).
     """
+    if n is not None:
+        n = check_spring_count(n)   # before the cache: True or 5.0 must not find n=1 or n=5
     if params_file is None:
         key = n
         if key in _CACHE:

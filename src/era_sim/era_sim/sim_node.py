@@ -57,7 +57,7 @@ from sensor_msgs.msg import JointState
 
 from . import cdr
 from .model import Outcome
-from .params import load_params
+from .params import LIMITS, load_params
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
                       spin_node_main)
 from .session import STARTS, ArmSession, CommandRejected
@@ -84,7 +84,8 @@ class SimNode(Node):
         p("control_rate", float(params.control_rate_hz), ParameterDescriptor(
             description="realtime control rate (Hz); lockstep: simulated time per step "
                         "(default: the actuator YAML's integration.control_rate_hz)",
-            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=10000.0)]))
+            floating_point_range=[FloatingPointRange(from_value=LIMITS["control_rate_hz"][0],
+                                                     to_value=LIMITS["control_rate_hz"][1])]))
         p("seed", -1, _ro("seed of the start draws; -1: none"))
         p("episodes", 0, ParameterDescriptor(
             description="episodes to run; 0: forever",
@@ -263,6 +264,7 @@ class SimNode(Node):
         if len(data) > cdr.MAX_COMMAND_BYTES:
             self.counters["commands_malformed"] += 1
             self.rejects["oversized"] += 1
+            self._last_reject = ("?", f"oversized: {len(data)} bytes (at most {cdr.MAX_COMMAND_BYTES})")
             return
         try:
             msg = cdr.decode_command(data)

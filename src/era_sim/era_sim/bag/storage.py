@@ -16,7 +16,9 @@ every flush.
 A full disk never costs the bag: the space a flush needs is reserved
 (``posix_fallocate``) before the previous summary is overwritten, so a flush
 that cannot complete raises ``OSError`` (``ENOSPC``) with the file on disk
-still the complete, indexed one of the previous flush; sqlite3 rolls a
+still the complete, indexed one of the previous flush (on filesystems that
+overwrite in place: ext4, xfs without reflinks, tmpfs; a copy-on-write one
+such as btrfs or ZFS may still need new blocks to overwrite allocated ones); sqlite3 rolls a
 failed commit back by itself. Either way the file is then :meth:`abort`-ed
 (closed without another write).
 """
