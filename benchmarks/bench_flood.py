@@ -109,9 +109,7 @@ def loop_rate(n: int, seconds: float, flood=None) -> dict:
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()
-        ex.remove_node(pol)
-        close_node(ex, sim)
-        pol.destroy_node()
+        close_node(ex, sim, pol)
         rclpy.shutdown()
 
 

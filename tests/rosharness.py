@@ -113,19 +113,14 @@ class RosHarness:
     def close(self) -> None:
         import rclpy
 
+        from era_sim.rosutil import close_node
+
         # all nodes off the executor and the executor down before any node's
-        # entities go, as the nodes' own main does (era_sim.rosutil.close_node)
+        # entities go, as the nodes' own main does
         nodes, self.nodes = list(self.nodes), []
-        for node in nodes:
-            try:
-                self.executor.remove_node(node)
-            except Exception:  # noqa: BLE001 - teardown must not mask the test's own error
-                pass
-        self.executor.shutdown()
-        for node in nodes:
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001
-                pass
+        try:
+            close_node(self.executor, *nodes)
+        except Exception:  # noqa: BLE001 - teardown must not mask the test's own error
+            pass
         if self.context.ok():
             rclpy.shutdown(context=self.context)

@@ -85,7 +85,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
 
     from era_msgs.msg import EpisodeSummary
     from era_sim.model import Outcome
-    from era_sim.rosutil import STREAM_QOS, StopSignals, clean_stale_fastdds_shm, make_executor
+    from era_sim.rosutil import STREAM_QOS, StopSignals, clean_stale_fastdds_shm, close_node, make_executor
     from era_sim.sim_node import SimNode
 
     from .policy_node import PolicyNode
@@ -175,16 +175,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         result.latency = [p.latency_summary() for p in policies]
         return result
     finally:
-        # every node off the executor and the executor down before any node's
-        # entities go (see era_sim.rosutil.close_node)
-        for node in nodes:
-            try:
-                executor.remove_node(node)
-            except Exception:  # noqa: BLE001 - best-effort teardown
-                pass
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
+        close_node(executor, *nodes)
         if own_context and context.ok():
             rclpy.shutdown(context=context)
 

@@ -186,21 +186,30 @@ def clean_stale_fastdds_shm(shm_dir: str = SHM_DIR, min_age_s: float = 2.0) -> l
     return removed
 
 
-def close_node(executor, node) -> None:
-    """Tear a node down in the order that leaves no callback behind: take it
-    off the executor and shut the executor down (no event can fire into it any
-    more) before its entities are destroyed. Destroying publishers and
+def close_node(executor, *nodes) -> None:
+    """Tear nodes down in the order that leaves no callback behind: take every
+    one off the executor and shut the executor down (no event can fire into
+    them any more) before any entity is destroyed. Destroying publishers and
     subscriptions while the EventsExecutor may still deliver their events is a
-    known crash (ros2/rclpy#1644, ros2/rclcpp#2437). Either may be ``None``."""
+    known crash (ros2/rclpy#1644, ros2/rclcpp#2437). ``executor`` and any node
+    may be ``None``; every node is destroyed even if one raises (the first
+    error is raised after)."""
+    nodes = [n for n in nodes if n is not None]
     if executor is not None:
-        if node is not None:
+        for node in nodes:
             try:
                 executor.remove_node(node)
             except Exception:  # noqa: BLE001 - never added, or already removed
                 pass
         executor.shutdown()
-    if node is not None:
-        node.destroy_node()
+    first = None
+    for node in nodes:
+        try:
+            node.destroy_node()
+        except Exception as exc:  # noqa: BLE001 - the others still go
+            first = first or exc
+    if first is not None:
+        raise first
 
 
 def spin_node_main(node_factory: Callable[[], object], args=None,
