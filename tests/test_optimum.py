@@ -74,5 +74,8 @@ def test_cli_json(capsys):
     assert out[0]["policies"]["greedy"]["mean_gap"] >= 0
     assert main(["optimum", "--n", "3", "--episodes", "2", "--policy", "bogus"]) == 2
     assert main(["optimum", "--n", "3", "--episodes", "0"]) == 2
-    assert main(["optimum", "--n", "3", "--episodes", "2", "--frontier-limit", "0"]) == 2
-    assert "must be >= 1" in capsys.readouterr().err
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:     # refused by the CLI's own range check
+        main(["optimum", "--n", "3", "--episodes", "2", "--frontier-limit", "0"])
+    assert exc.value.code == 2 and "argument --frontier-limit: must be a whole number within [1," in \
+        capsys.readouterr().err
