@@ -12,7 +12,7 @@ torch = pytest.importorskip("torch")
 
 from era_controller.evaluate import evaluate_policy  # noqa: E402
 from era_controller.learning.agent import WolpertingerAgent, WolpertingerConfig  # noqa: E402
-from era_controller.learning.distill import _fit, _rollout, distill  # noqa: E402
+from era_controller.learning.distill import fit_labels, labelled_rollout, distill  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
 from era_controller.policies.planner import BeamPlanner  # noqa: E402
 
@@ -25,7 +25,7 @@ def test_rollout_labels_every_visited_state_with_the_teacher():
         calls.append(o.copy())
         return 5
 
-    X, Y = _rollout(agent.model, None, teacher, np.random.default_rng(0), episodes=4, label_steps=6)
+    X, Y = labelled_rollout(agent.model, None, teacher, np.random.default_rng(0), episodes=4, label_steps=6)
     assert X.shape == (len(calls), 9) and np.all(Y == 5)
     assert 4 <= len(Y) <= 24          # every live arm, at most label_steps each
     np.testing.assert_array_equal(X, np.array(calls))
@@ -35,10 +35,10 @@ def test_fit_learns_a_fixed_labelling():
     """The critic's argmax over all actions must come to reproduce the labels."""
     agent = WolpertingerAgent(WolpertingerConfig(n=3, k=8, model_targets=False, seed=1))
     planner = BeamPlanner(n=3, width=8, horizon=6)
-    X, Y = _rollout(agent.model, None, planner.act, np.random.default_rng(1), episodes=20, label_steps=10)
+    X, Y = labelled_rollout(agent.model, None, planner.act, np.random.default_rng(1), episodes=20, label_steps=10)
     pol0 = agent.greedy_policy()
     before = np.mean(pol0.act_batch(X) == Y)
-    _fit(agent, X, Y, epochs=60, batch=64, rng=np.random.default_rng(2), max_candidates=1024)
+    fit_labels(agent, X, Y, epochs=60, batch=64, rng=np.random.default_rng(2), max_candidates=1024)
     after = np.mean(agent.greedy_policy().act_batch(X) == Y)
     assert after > max(0.6, before + 0.2), (before, after)
 

@@ -68,7 +68,7 @@ def test_a_flush_that_runs_out_of_space_leaves_the_last_complete_bag(tmp_path, m
 
             def __getattr__(self, name):
                 return getattr(self._conn, name)
-        w._file.conn = FullConn(w._file.conn)
+        w.storage_file.conn = FullConn(w.storage_file.conn)
     with pytest.raises(BagError, match="disk full.*recording stopped, the bag holds everything up to the last flush"):
         w.flush()
     assert w.closed and w.failure.startswith("disk full")
@@ -161,7 +161,7 @@ def test_a_write_that_hits_a_full_disk_aborts_the_bag_and_everything_after_is_on
 
         def __getattr__(self, name):
             return getattr(self._cur, name)
-    w._file.cursor = FullCursor(w._file.cursor)
+    w.storage_file.cursor = FullCursor(w.storage_file.cursor)
     with pytest.raises(BagError, match="disk full"):
         w.write(TOPIC, _transition(20))
     assert w.closed

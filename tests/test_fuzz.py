@@ -336,10 +336,10 @@ def test_policy_node_parameters_fuzzed(ros, name, value):
         if name in ("n", "params_file"):
             assert not ok
         if not ok:
-            assert pol.policy_label == label and pol._pending is None
+            assert pol.policy_label == label and pol.pending_swap is None
         obs = np.zeros(W)
         obs[observation_layout(N).index["goal"]] = 0.2
-        policy = pol._pending[0] if pol._pending else pol.policy
+        policy = pol.pending_swap[0] if pol.pending_swap else pol.policy
         assert 0 <= policy.act(obs) < 2**N  # whatever runs next is a working policy
     finally:
         ros.remove(pol)

@@ -36,9 +36,9 @@ def _reference_loss(agent, s):
     with torch.no_grad():
         z2 = agent.actor_t(s2)[:, 0]
         cand = agent.scheme(agent.scheme.denormalise(z2.numpy().astype(np.float64)))
-        q2 = agent._q_candidates(agent.critic_t, s2, cand)
+        q2 = agent.q_candidates(agent.critic_t, s2, cand)
         y = (rew + c.gamma * (1.0 - term) * q2.max(dim=1).values).reshape(B, A)
-    allc = agent._all_actions.expand(B, A)
+    allc = agent.all_action_numbers.expand(B, A)
     return torch.mean((agent.critic.score_index(s, agent.features, allc) - y) ** 2)
 
 
@@ -48,21 +48,21 @@ def test_all_actions_gives_exactly_the_previous_loss(m):
     for _ in range(3):
         o, *_ = agent.replay.sample(agent.cfg.batch_size)
         s = torch.as_tensor(o)
-        assert torch.equal(agent._model_critic_loss(s), _reference_loss(agent, s))
+        assert torch.equal(agent.model_critic_loss(s), _reference_loss(agent, s))
         agent.update()   # move the weights so the next comparison is on different nets
 
 
 def test_subset_actions_are_distinct_and_include_the_taken_one():
     agent = _agent(n=5, k=3, model_target_actions=7)
     taken = agent.rng.integers(0, 32, size=50)
-    a1 = agent._backup_actions(taken, 7)
-    a2 = agent._backup_actions(taken, 7)
+    a1 = agent.backup_actions(taken, 7)
+    a2 = agent.backup_actions(taken, 7)
     assert a1.shape == (50, 7) and a1.dtype == np.int64
     assert np.array_equal(a1[:, 0], taken)
     assert all(len(set(row)) == 7 for row in a1)
     assert a1.min() >= 0 and a1.max() < 32
     assert not np.array_equal(a1, a2)          # fresh draw each update
-    full = agent._backup_actions(taken, 32)
+    full = agent.backup_actions(taken, 32)
     assert all(sorted(row) == list(range(32)) for row in full)
 
 
@@ -70,9 +70,9 @@ def test_subset_loss_uses_m_actions_and_matches_all_action_targets():
     agent = _agent(n=5, k=3, model_target_actions=7)
     o, a, *_ = agent.replay.sample(agent.cfg.batch_size)
     raw = agent.replay.raw[agent.replay.last_index]
-    acts = agent._backup_actions(a, 7)
-    y_sub = agent._model_targets(raw, acts)
-    y_all = agent._model_targets(raw)
+    acts = agent.backup_actions(a, 7)
+    y_sub = agent.model_target_values(raw, acts)
+    y_all = agent.model_target_values(raw)
     assert y_sub.shape == (agent.cfg.batch_size, 7) and y_all.shape == (agent.cfg.batch_size, 32)
     gathered = torch.gather(y_all, 1, torch.as_tensor(acts))
     assert torch.allclose(y_sub, gathered, atol=1e-5, rtol=0)
@@ -80,7 +80,7 @@ def test_subset_loss_uses_m_actions_and_matches_all_action_targets():
     calls = []
     orig = agent.critic.score_index
     agent.critic.score_index = lambda s, f, cand: (calls.append(tuple(cand.shape)), orig(s, f, cand))[1]
-    agent._model_critic_loss(torch.as_tensor(o))
+    agent.model_critic_loss(torch.as_tensor(o))
     assert calls == [(agent.cfg.batch_size, 7)]
 
 
@@ -96,14 +96,14 @@ def test_model_target_k_caps_the_target_candidates():
     agent = _agent(n=5, k=8)
     o, a, *_ = agent.replay.sample(agent.cfg.batch_size)
     raw = agent.replay.raw[agent.replay.last_index]
-    y_k = agent._model_targets(raw)
+    y_k = agent.model_target_values(raw)
     agent.cfg.model_target_k = 8
-    assert torch.equal(agent._model_targets(raw), y_k)
+    assert torch.equal(agent.model_target_values(raw), y_k)
     seen = []
-    orig = agent._q_candidates
-    agent._q_candidates = lambda critic, s, cand: (seen.append(cand.shape[1]), orig(critic, s, cand))[1]
+    orig = agent.q_candidates
+    agent.q_candidates = lambda critic, s, cand: (seen.append(cand.shape[1]), orig(critic, s, cand))[1]
     agent.cfg.model_target_k = 2
-    y_2 = agent._model_targets(raw)
+    y_2 = agent.model_target_values(raw)
     assert seen == [2]
     # integer neighbours: the 2 nearest are among the 8 nearest, so the max cannot grow
     assert bool(torch.all(y_2 <= y_k + 1e-6)) and not torch.equal(y_2, y_k)

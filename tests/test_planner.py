@@ -45,7 +45,7 @@ def _expand_three_states(pl):
     x = rng.uniform(-0.02, 0.05, (3, 5))
     th, om = rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
     m = pl.model
-    return x, th, om, pl._expand(x, th, om, 0.1), subset_sums(m.spring_forces_torque(x))
+    return x, th, om, pl.expand_states(x, th, om, 0.1), subset_sums(m.spring_forces_torque(x))
 
 
 def test_candidate_planner_expands_the_actions_nearest_to_spread_torques():
@@ -109,6 +109,6 @@ def test_candidate_planner_at_large_n_expands_the_nearest_actions_without_sortin
         np.testing.assert_allclose(np.abs(t - targets), best, atol=1e-12)
     # the sorting path (n <= 12) picks actions exactly as near
     monkeypatch.setattr(planner, "MITM_MIN_N", 13)
-    a_sort = pl._expand(x, th, om, 0.1)["action"]
+    a_sort = pl.expand_states(x, th, om, 0.1)["action"]
     np.testing.assert_allclose(np.take_along_axis(torque, a_sort, 1), np.take_along_axis(torque, e["action"], 1),
                                atol=1e-12)

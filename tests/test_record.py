@@ -22,7 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from era_msgs.msg import Transition  # noqa: E402
 from era_sim import bag  # noqa: E402
 from era_sim.bag import BagError, BagWriter, make_qos  # noqa: E402
-from era_sim.record_node import DEFAULT_TOPICS, KNOWN_TYPES, LATCHED, RecordNode, _msg_class  # noqa: E402
+from era_sim.record_node import DEFAULT_TOPICS, KNOWN_TYPES, LATCHED, RecordNode, msg_class  # noqa: E402
 from era_sim.sim_node import SimNode  # noqa: E402
 from era_controller.policy_node import PolicyNode  # noqa: E402
 
@@ -48,7 +48,7 @@ class Collector:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if t in LATCHED
                              else DurabilityPolicy.VOLATILE)
             self.raw["/" + t] = []
-            self.node.create_subscription(_msg_class(KNOWN_TYPES[t]), "/" + t,
+            self.node.create_subscription(msg_class(KNOWN_TYPES[t]), "/" + t,
                                           self.raw["/" + t].append, qos, raw=True)
         self.transitions = []
         self.node.create_subscription(Transition, "/transitions", self.transitions.append,

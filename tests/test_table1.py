@@ -28,11 +28,11 @@ def test_scale_overrides():
 
 
 def test_budget_flag():
-    assert table1._budgets(["7"]) == {n: 7.0 for n in table1.GRID}
-    b = table1._budgets(["3=10", "5=20"])
+    assert table1.parse_budgets(["7"]) == {n: 7.0 for n in table1.GRID}
+    b = table1.parse_budgets(["3=10", "5=20"])
     assert b[3] == 10 and b[5] == 20 and b[8] == table1.DEFAULT_BUDGET_S[8]
     with pytest.raises(ValueError):
-        table1._budgets(["3=0"])
+        table1.parse_budgets(["3=0"])
 
 
 @pytest.mark.slow

@@ -189,8 +189,10 @@ def format_episode(rec: dict) -> str:
 def build_parser(parser: Optional[argparse.ArgumentParser] = None) -> argparse.ArgumentParser:
     p = parser or ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=5, help="number of springs (default 5)")
+    from .policies import known_specs
+
     p.add_argument("--policy", default="greedy",
-                   help="greedy | pd | random | pretrained | checkpoint path (default greedy)")
+                   help="a policy spec: " + " | ".join(known_specs()) + " (default greedy)")
     p.add_argument("--checkpoint", default="", help="checkpoint path (policy 'checkpoint')")
     p.add_argument("--k", type=int, default=0, help="Wolpertinger neighbours (0: the checkpoint's)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per arm (default 10)")

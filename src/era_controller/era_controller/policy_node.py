@@ -124,7 +124,7 @@ class PolicyNode(Node):
             self.get_logger().error(f"{exc}; running the fallback {self._spec['fallback']!r} instead")
             self.policy = self.fallback
             self.policy_label = self._spec["fallback"]
-        self._pending = None  # (policy, label): swapped in at the next decision
+        self.pending_swap = None  # (policy, label): swapped in at the next decision
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.latency = LatencyStats()
@@ -164,9 +164,9 @@ class PolicyNode(Node):
             t0 = time.perf_counter()
         if msg.outcome != Outcome.RUNNING:
             return  # terminal states need no answer
-        if self._pending is not None:
-            self.policy, self.policy_label = self._pending
-            self._pending = None
+        if self.pending_swap is not None:
+            self.policy, self.policy_label = self.pending_swap
+            self.pending_swap = None
             self.counters["swaps"] += 1
             self.get_logger().info(f"swapped to policy {self.policy_label} at episode {msg.episode} "
                                    f"step {msg.step}")
@@ -240,8 +240,8 @@ class PolicyNode(Node):
             self.fallback = fallback
         self._spec = new
         if names & {"policy", "checkpoint", "k"}:
-            self._pending = (pol, self._label_for(new, pol))
-            self.get_logger().info(f"policy {self._pending[1]} loaded; takes over at the next decision")
+            self.pending_swap = (pol, self._label_for(new, pol))
+            self.get_logger().info(f"policy {self.pending_swap[1]} loaded; takes over at the next decision")
         return SetParametersResult(successful=True)
 
     @staticmethod

@@ -59,7 +59,7 @@ def _ro(description: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=description, read_only=True)
 
 
-def _msg_class(msgtype: str):
+def msg_class(msgtype: str):
     import importlib
 
     pkg, _, name = normalize_type(msgtype).split("/")
@@ -108,7 +108,7 @@ class RecordNode(Node):
                                 max_episodes=int(gp("max_episodes").value))
         self.path = path
         self.lost: Dict[str, int] = {}
-        self._pending: Dict[str, Optional[str]] = {}  # topic -> type, awaiting its first message/type
+        self.pending_swap: Dict[str, Optional[str]] = {}  # topic -> type, awaiting its first message/type
         self._subs = {}
         self.recording = True   # False once the bag could not be written (a full disk)
         self._last_msg = time.monotonic()
@@ -118,17 +118,17 @@ class RecordNode(Node):
             topic = self.resolve_topic_name(name.strip())
             base = topic.rsplit("/", 1)[-1]
             msgtype = normalize_type(typ.strip()) if typ.strip() else KNOWN_TYPES.get(base)
-            if topic in self._pending or topic in self._subs:
+            if topic in self.pending_swap or topic in self._subs:
                 continue
-            self._pending[topic] = msgtype
+            self.pending_swap[topic] = msgtype
             if msgtype is not None:
                 self._subscribe(topic, msgtype)
         self._discover_timer = None
-        if any(t is None for t in self._pending.values()):
+        if any(t is None for t in self.pending_swap.values()):
             self._discover_timer = self.create_timer(0.5, self._discover)
         period = float(gp("flush_period").value)
         self.create_timer(max(period, 0.01), self.flush)
-        self.get_logger().info(f"recording {sorted(self._pending)} to {path} ({storage})")
+        self.get_logger().info(f"recording {sorted(self.pending_swap)} to {path} ({storage})")
 
     # -- subscriptions
     def _subscribe(self, topic: str, msgtype: str) -> None:
@@ -136,7 +136,7 @@ class RecordNode(Node):
         if msgtype not in self.writer.store.fielddefs:
             self.get_logger().error(f"not recording {topic}: type {msgtype} is not in the typestore "
                                     f"(ROS 2 Kilted + era_msgs)")
-            self._pending.pop(topic, None)
+            self.pending_swap.pop(topic, None)
             return
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -155,9 +155,9 @@ class RecordNode(Node):
             pass
         cb = self._make_cb(topic, msgtype)
         try:
-            sub = self.create_subscription(_msg_class(msgtype), topic, cb, qos, raw=True, **kwargs)
+            sub = self.create_subscription(msg_class(msgtype), topic, cb, qos, raw=True, **kwargs)
         except Exception:  # noqa: BLE001 - an rmw without the message-lost event
-            sub = self.create_subscription(_msg_class(msgtype), topic, cb, qos, raw=True)
+            sub = self.create_subscription(msg_class(msgtype), topic, cb, qos, raw=True)
         self._subs[topic] = sub
 
     def _make_cb(self, topic: str, msgtype: str):
@@ -168,9 +168,9 @@ class RecordNode(Node):
             if writer.closed:   # a bag that could not be written: nothing more goes in
                 return
             try:
-                if topic in self._pending:  # first message: the publishers are known now
+                if topic in self.pending_swap:  # first message: the publishers are known now
                     writer.add_topic(topic, msgtype, _offered_qos(self, topic))
-                    del self._pending[topic]
+                    del self.pending_swap[topic]
                 writer.write(topic, data)
             except BagError as exc:   # a write or split that could not be completed
                 self._stop_recording(str(exc))
@@ -184,7 +184,7 @@ class RecordNode(Node):
         self.lost[topic] = int(getattr(info, "total_count", self.lost[topic] + 1))
 
     def _discover(self) -> None:
-        waiting = [t for t, typ in self._pending.items() if typ is None and t not in self._subs]
+        waiting = [t for t, typ in self.pending_swap.items() if typ is None and t not in self._subs]
         if not waiting:
             self._discover_timer.cancel()
             return
@@ -192,7 +192,7 @@ class RecordNode(Node):
         for t in waiting:
             if types.get(t):
                 typ = normalize_type(types[t][0])
-                self._pending[t] = typ
+                self.pending_swap[t] = typ
                 self._subscribe(t, typ)
                 self.get_logger().info(f"recording {t} as {typ}")
 
@@ -229,7 +229,7 @@ class RecordNode(Node):
         parts = []
         for t, c in self.writer.counters.items():
             parts.append(f"{t}: {c.messages} msgs {c.bytes} B lost {self.lost.get(t, 0)}")
-        for t in self._pending:
+        for t in self.pending_swap:
             if t not in self.writer.counters:
                 parts.append(f"{t}: 0 msgs")
         return "; ".join(parts)
@@ -239,7 +239,7 @@ class RecordNode(Node):
         w = self.writer
         if w.closed:
             return
-        for t, typ in list(self._pending.items()):
+        for t, typ in list(self.pending_swap.items()):
             if typ is not None and t not in w.topics:
                 try:
                     w.add_topic(t, typ, _offered_qos(self, t))

@@ -385,7 +385,7 @@ class WolpertingerAgent:
                                    obs_offset=self.obs_offset, obs_scale=self.obs_scale)
         from era_sim.model import ERAModel
         self.model = ERAModel(self.params)
-        self._all_actions = torch.arange(self.num_actions)[None, :]
+        self.all_action_numbers = torch.arange(self.num_actions)[None, :]
         self._target_rng = np.random.default_rng(c.seed + 3)   # action subsets (model_target_actions)
         self.updates = 0
         self._ou = None
@@ -400,7 +400,7 @@ class WolpertingerAgent:
     def scale_obs(self, obs) -> np.ndarray:
         return ((np.asarray(obs, np.float64) - self.obs_offset) / self.obs_scale).astype(np.float32)
 
-    def _q_candidates(self, critic: "Critic", s: torch.Tensor, cand: np.ndarray) -> torch.Tensor:
+    def q_candidates(self, critic: "Critic", s: torch.Tensor, cand: np.ndarray) -> torch.Tensor:
         """Q of (B, k) candidate actions for states s (B, D): one pass over the B*k pairs."""
         return critic.score_index(s, self.features, torch.as_tensor(cand))
 
@@ -423,7 +423,7 @@ class WolpertingerAgent:
         if cand.shape[1] == 1:
             a = cand[:, 0]
         else:
-            q = self._q_candidates(self.critic, s, cand).numpy()
+            q = self.q_candidates(self.critic, s, cand).numpy()
             a = cand[np.arange(B), np.argmax(q, axis=1)]
         if self.cfg.random_action_prob > 0 and noise_sigma > 0:
             eps = self.cfg.random_action_prob * noise_sigma / max(self.cfg.noise_start, 1e-12)
@@ -439,7 +439,7 @@ class WolpertingerAgent:
                 self._ou[np.asarray(mask, bool)] = 0.0
 
     # ------------------------------------------------------------------
-    def _backup_actions(self, taken: np.ndarray, m: int) -> np.ndarray:
+    def backup_actions(self, taken: np.ndarray, m: int) -> np.ndarray:
         """(B,) replayed actions -> (B, m) distinct actions per row, ``taken`` first."""
         B, A = taken.shape[0], self.num_actions
         keys = self._target_rng.random((B, A))
@@ -451,7 +451,7 @@ class WolpertingerAgent:
         order = np.argsort(np.take_along_axis(keys, part, axis=1), axis=1)
         return np.take_along_axis(part, order, axis=1).astype(np.int64)
 
-    def _model_targets(self, raw: np.ndarray, acts: Optional[np.ndarray] = None) -> torch.Tensor:
+    def model_target_values(self, raw: np.ndarray, acts: Optional[np.ndarray] = None) -> torch.Tensor:
         """TD targets of simulator backups from raw states (B, D): (B, A), or (B, m) for ``acts``."""
         c = self.cfg
         m = self.model
@@ -479,24 +479,24 @@ class WolpertingerAgent:
             z2 = self.actor_t(s2)[:, 0]
             kt = c.model_target_k or None
             cand = self.scheme(self.scheme.denormalise(z2.numpy().astype(np.float64)), k=kt)
-            q2 = self._q_candidates(self.critic_t, s2, cand)
+            q2 = self.q_candidates(self.critic_t, s2, cand)
             if c.twin_critics:
-                q2 = torch.minimum(q2, self._q_candidates(self.critic2_t, s2, cand))
+                q2 = torch.minimum(q2, self.q_candidates(self.critic2_t, s2, cand))
             return (rew + c.gamma * (1.0 - term) * q2.max(dim=1).values).reshape(B, A)
 
-    def _model_critic_loss(self, s: torch.Tensor) -> torch.Tensor:
+    def model_critic_loss(self, s: torch.Tensor) -> torch.Tensor:
         """Simulator backup: targets for all (or ``model_target_actions``) actions of the sampled states."""
         c = self.cfg
         idx = self.replay.last_index
         raw = self.replay.raw[idx]
         mt = c.model_target_actions
         if mt and mt < self.num_actions:
-            acts = self._backup_actions(self.replay.action[idx], mt)
-            y = self._model_targets(raw, acts)
+            acts = self.backup_actions(self.replay.action[idx], mt)
+            y = self.model_target_values(raw, acts)
             allc = torch.as_tensor(acts)
         else:
-            y = self._model_targets(raw)
-            allc = self._all_actions.expand(*y.shape)
+            y = self.model_target_values(raw)
+            allc = self.all_action_numbers.expand(*y.shape)
         loss = torch.mean((self.critic.score_index(s, self.features, allc) - y) ** 2)
         if c.twin_critics:
             loss = loss + torch.mean((self.critic2.score_index(s, self.features, allc) - y) ** 2)
@@ -506,7 +506,7 @@ class WolpertingerAgent:
         c = self.cfg
         o, a, r, o2, term = self.replay.sample(c.batch_size)
         if c.model_targets:
-            return self._finish_update(torch.as_tensor(o), self._model_critic_loss(torch.as_tensor(o)))
+            return self._finish_update(torch.as_tensor(o), self.model_critic_loss(torch.as_tensor(o)))
         s = torch.as_tensor(o)
         s2 = torch.as_tensor(o2)
         r_t = torch.as_tensor(r) * c.reward_scale
@@ -517,9 +517,9 @@ class WolpertingerAgent:
                 eps = torch.randn_like(z2) * c.target_noise
                 z2 = (z2 + eps.clamp(-2 * c.target_noise, 2 * c.target_noise)).clamp(-1, 1)
             cand = self.scheme(self.scheme.denormalise(z2.numpy().astype(np.float64)))
-            q2 = self._q_candidates(self.critic_t, s2, cand)
+            q2 = self.q_candidates(self.critic_t, s2, cand)
             if c.twin_critics:
-                q2 = torch.minimum(q2, self._q_candidates(self.critic2_t, s2, cand))
+                q2 = torch.minimum(q2, self.q_candidates(self.critic2_t, s2, cand))
             y = r_t + c.gamma * nt * q2.max(dim=1).values
         fa = self.features[torch.as_tensor(a)]
         q = self.critic(s, fa)

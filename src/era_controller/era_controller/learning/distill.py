@@ -49,7 +49,7 @@ from .checkpoint import save_checkpoint, versions
 __all__ = ["distill", "add_parser"]
 
 
-def _rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
+def labelled_rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
     """Run ``episodes`` training starts under ``actor_fn`` (batched); label each
     visited state (up to ``label_steps`` per episode) with ``label_fn``.
     Returns (observations (N, width), labels (N,))."""
@@ -70,7 +70,7 @@ def _rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
     return np.concatenate(obs_all), np.concatenate(lab_all)
 
 
-def _fit(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int,
+def fit_labels(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int,
          rng: np.random.Generator, max_candidates: int) -> dict:
     """Cross-entropy on the critic's scores of every action (or of the label
     plus ``max_candidates - 1`` sampled others when 2^n is larger), MSE of the
@@ -156,7 +156,7 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
                 raise ValueError(f"{f}: labels outside [0, 2^{n})")
             X, Y = np.concatenate([X, z["obs"]]), np.concatenate([Y, z["labels"].astype(np.int64)])
     if len(Y):
-        _fit(agent, X, Y, epochs, batch, rng, max_candidates)
+        fit_labels(agent, X, Y, epochs, batch, rng, max_candidates)
         log(f"started from {len(Y)} labelled states in {len(data)} file(s)")
     best, best_eval, rows = -np.inf, None, []
     csv_path = os.path.join(out_dir, "iterations.csv")
@@ -166,10 +166,10 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
                      "success", "mean_steps", "wall_s"])
         for it in range(iterations):
             actor_fn = None if it == 0 and not len(Y) else agent.greedy_policy().act_batch
-            Xn, Yn = _rollout(model, actor_fn, planner.act, rng, episodes, label_steps)
+            Xn, Yn = labelled_rollout(model, actor_fn, planner.act, rng, episodes, label_steps)
             X, Y = np.concatenate([X, Xn]), np.concatenate([Y, Yn])
             np.savez_compressed(os.path.join(out_dir, "labels.npz"), obs=X, labels=Y)
-            losses = _fit(agent, X, Y, epochs, batch, rng, max_candidates)
+            losses = fit_labels(agent, X, Y, epochs, batch, rng, max_candidates)
             r = evaluate_policy(agent.greedy_policy(), episodes=eval_episodes, seed=eval_seed,
                                 params=agent.params)
             ev = {"episodes": r.episodes, "seed": r.seed, "k": k, "mean_return": r.mean_return,

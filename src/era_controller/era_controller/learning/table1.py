@@ -242,7 +242,7 @@ def write_summary(out: str, seed: int = 0, log=print) -> List[dict]:
 # ----------------------------------------------------------------------
 # CLI
 # ----------------------------------------------------------------------
-def _budgets(specs: Optional[Sequence[str]]) -> Dict[int, float]:
+def parse_budgets(specs: Optional[Sequence[str]]) -> Dict[int, float]:
     b = dict(DEFAULT_BUDGET_S)
     for s in specs or []:
         if "=" in s:
@@ -264,7 +264,7 @@ def _run(args) -> int:
     for n in ns:
         if n not in GRID and not args.k:
             raise ValueError(f"n={n} is not in Table 1 ({sorted(GRID)}); give --k")
-    budgets = _budgets(args.budget_s)
+    budgets = parse_budgets(args.budget_s)
     os.makedirs(args.out, exist_ok=True)
     run_grid(ns, args.k, budgets, args.out, seed=args.seed, threads=args.threads,
              progress=args.progress, log=lambda m: print(m, flush=True))

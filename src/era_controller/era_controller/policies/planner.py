@@ -102,7 +102,7 @@ class BeamPlanner(Policy):
         x, th, om, g = self._one(obs)
         return self._plan(np.asarray(x, dtype=np.float64), th, om, g)
 
-    def _expand(self, bx, bth, bom, goal) -> dict:
+    def expand_states(self, bx, bth, bom, goal) -> dict:
         """Next states of the W beam states under their candidate actions:
         arrays (W, M) (``x``: (W, M, n)) and the actions themselves."""
         A = self.model.num_actions
@@ -153,7 +153,7 @@ class BeamPlanner(Policy):
         best_goal = (-np.inf, -1)
         best_run = (-np.inf, -1)
         for depth in range(self.horizon):
-            e = self._expand(bx, bth, bom, goal)
+            e = self.expand_states(bx, bth, bom, goal)
             cum = ret[:, None] + e["reward"]                                   # (W, M)
             fa = np.broadcast_to(first[:, None], cum.shape) if depth else e["action"]
             reached = e["outcome"] == Outcome.GOAL_REACHED

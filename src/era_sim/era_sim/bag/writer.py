@@ -176,6 +176,11 @@ class BagWriter:
         self._open_file()
         self.write_metadata()
 
+    @property
+    def storage_file(self):
+        """The open storage file (None once closed): for fault-injection tests."""
+        return self._file
+
     def _guarded(self, fn, *args):
         """``fn(*args)`` on the storage; a failure (a full disk: ``OSError``,
         sqlite3's ``database or disk is full``) aborts the bag and is raised as
