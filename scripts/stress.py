@@ -36,7 +36,9 @@ def one_run(root: str, timeout: float, extra) -> dict:
     with tempfile.TemporaryDirectory(prefix="era-stress-") as tmp:
         report = os.path.join(tmp, "report.jsonl")
         log = os.path.join(tmp, "pytest.log")
-        env = dict(os.environ, ERA_STRESS_REPORT=report, PYTHONFAULTHANDLER="1")
+        crash_log = os.path.join(tmp, "crash.log")
+        # faulthandler into a file pytest's capture cannot swallow (tests/conftest.py)
+        env = dict(os.environ, ERA_STRESS_REPORT=report, PYTHONFAULTHANDLER="1", ERA_CRASH_LOG=crash_log)
         cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "fault", *extra]
         t0 = time.monotonic()
         with open(log, "w") as out:
@@ -55,6 +57,8 @@ def one_run(root: str, timeout: float, extra) -> dict:
                 rc = proc.returncode
         wall = time.monotonic() - t0
         text = open(log, errors="replace").read()
+        if os.path.exists(crash_log) and os.path.getsize(crash_log):
+            text += "\n--- faulthandler (every thread) ---\n" + open(crash_log, errors="replace").read()
         figures = []
         if os.path.exists(report):
             figures = [json.loads(line) for line in open(report) if line.strip()]
@@ -86,7 +90,7 @@ def main(argv=None) -> int:
               f"hang {'yes' if r['hang'] else 'no ':3s}  lost transitions {r['lost']:4d} "
               f"(over {r['reports']} reports)  {r['summary']}", flush=True)
         if r["crash"] or r["hang"] or r["failed"]:
-            print("stress: --- that run's output (tail) ---\n" + r["log"][-6000:], flush=True)
+            print("stress: --- that run's output and crash report (tail) ---\n" + r["log"][-12000:], flush=True)
     print(f"stress: {a.runs} runs: {totals['crashes']} crashes, {totals['hangs']} hangs, "
           f"{totals['failed']} failed, {totals['lost']} lost transitions", flush=True)
     return 0 if not any(totals.values()) else 1
