@@ -30,8 +30,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from era_sim.model import Outcome, Start, report_test_starts
-from era_sim.rollout import BatchedArms
+from era_sim.model import Outcome, report_test_starts
+from era_sim.rollout import BatchedArms, rest_starts
 from era_sim.params import ActuatorParams, load_params
 
 from .policies import Policy, load_policy
@@ -59,12 +59,7 @@ def run_episodes(policy: Policy, theta0, omega0, goal, params: Optional[Actuator
                  max_episode_steps: Optional[int] = None, clutches0=None):
     """Run one episode per start, batched. Returns ``(returns, steps, outcomes)`` arrays."""
     p = params if params is not None else policy.params
-    theta = np.array(theta0, dtype=np.float64)
-    E = theta.shape[0]
-    clutches = np.zeros(E, dtype=np.int64) if clutches0 is None else np.array(clutches0, dtype=np.int64)
-    starts = Start(clutches, -np.asarray(p.r)[None, :] * theta[:, None], theta,
-                   np.array(omega0, dtype=np.float64), np.array(goal, dtype=np.float64))
-    arms = BatchedArms(p, starts=starts, max_episode_steps=max_episode_steps)
+    arms = BatchedArms(p, starts=rest_starts(p, theta0, omega0, goal, clutches0), max_episode_steps=max_episode_steps)
     policy.reset()
     while True:
         idx = arms.active_arms()

@@ -12,7 +12,7 @@ goal reached, angle or spring out of range) and *truncated* (``steps`` reached
   leaves :attr:`active` and its return, steps and outcome are final; or
 - restarts at once from a fresh :func:`era_sim.model.training_start` drawn
   from the rollout's generator (``restart=True``, continuing training), after
-  its episode's return and outcome are appended to :attr:`finished`.
+  its episode's return is appended to :attr:`finished_returns`.
 
 Starts are given (``starts=``, e.g. the report's test starts) or drawn from
 the generator. Every array is float64 / int64, one row per arm.
@@ -28,7 +28,7 @@ from .layout import bits_to_action
 from .model import ERAModel, Outcome, Start, StepResult, report_test_starts, training_start
 from .params import ActuatorParams
 
-__all__ = ["BatchedArms", "ArmsStep", "FinishedEpisode", "report_starts"]
+__all__ = ["BatchedArms", "ArmsStep", "rest_starts", "report_starts"]
 
 
 class ArmsStep(NamedTuple):
@@ -41,18 +41,18 @@ class ArmsStep(NamedTuple):
     next_observation: Optional[np.ndarray]  # the state after the step, before any restart
 
 
-class FinishedEpisode(NamedTuple):
-    arm: int
-    episode_return: float
-    steps: int
-    outcome: int
+def rest_starts(params: ActuatorParams, theta, omega, goal, clutches=None) -> Start:
+    """Starts with every spring at rest for its angle (``x = -r * theta``);
+    ``clutches``: action numbers (default all locked)."""
+    theta = np.array(theta, dtype=np.float64)
+    clutches = np.zeros(len(theta), np.int64) if clutches is None else np.array(clutches, dtype=np.int64)
+    return Start(clutches, -np.asarray(params.r)[None, :] * theta[:, None], theta,
+                 np.array(omega, dtype=np.float64), np.array(goal, dtype=np.float64))
 
 
 def report_starts(params: ActuatorParams, count: int = 100, seed: int = 0) -> Start:
     """The report's test starts as a :class:`Start`: clutches zero, springs at rest."""
-    theta, omega, goal = report_test_starts(count, seed, params)
-    x = -np.asarray(params.r)[None, :] * theta[:, None]
-    return Start(np.zeros((len(theta), params.n), np.int8), x, theta, omega, goal)
+    return rest_starts(params, *report_test_starts(count, seed, params))
 
 
 class BatchedArms:
@@ -91,8 +91,7 @@ class BatchedArms:
         self.returns = np.zeros(B)
         self.outcome = np.full(B, int(Outcome.RUNNING), np.int64)
         self.active = np.ones(B, bool)
-        self.finished: List[FinishedEpisode] = []
-        self.finished_returns: List[float] = []   # the same episodes' returns, for running means
+        self.finished_returns: List[float] = []   # restart=True: the ended episodes' returns, in order
 
     # ------------------------------------------------------------------
     def active_arms(self) -> np.ndarray:
@@ -139,10 +138,7 @@ class BatchedArms:
             ended = idx[done]
             self.outcome[ended] = np.where(trunc[done], int(Outcome.TIMEOUT), res.outcome[done])
             if self.restart:
-                for i in ended:
-                    self.finished.append(FinishedEpisode(int(i), float(self.returns[i]), int(self.steps[i]),
-                                                         int(self.outcome[i])))
-                    self.finished_returns.append(float(self.returns[i]))
+                self.finished_returns.extend(self.returns[ended].tolist())
                 self.restart_arms(ended)
             else:
                 self.active[ended] = False
