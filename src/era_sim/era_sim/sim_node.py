@@ -111,7 +111,7 @@ class SimNode(Node):
             raise ValueError(f"parameter starts must be one of {STARTS}, got {starts!r}")
         seed = gp("seed").value
         self.session = ArmSession(
-            n=gp("n").value, params_file=gp("params_file").value or None,
+            params=params,   # the one read above: the YAML is parsed once
             seed=None if seed < 0 else seed, max_episode_steps=gp("max_episode_steps").value,
             starts=starts, episodes=gp("episodes").value)
         self.n = self.session.n
