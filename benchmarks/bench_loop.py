@@ -22,7 +22,9 @@ import subprocess
 import sys
 import time
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+from era_sim.dds import prepare_process  # noqa: E402
+
+prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 
 

@@ -26,7 +26,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+from era_sim.dds import prepare_process  # noqa: E402
+
+prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 
 

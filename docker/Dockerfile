@@ -14,8 +14,7 @@ FROM ros:kilted-ros-base
 
 ARG PIP_EXTRA_INDEX_URL=
 ENV PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL} \
-    ERA_SYSTEM_ROS=1 \
-    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+    ERA_SYSTEM_ROS=1
 
 RUN apt-get update && apt-get install -y --no-install-recommends \
       python3-venv python3-dev python3-numpy python3-colcon-common-extensions \

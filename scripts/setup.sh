@@ -166,10 +166,11 @@ for _era_pkg in era_sim era_controller; do
 done
 export PATH
 unset _era_pkg
-# DDS discovery stays on this machine unless the user chose otherwise, and
-# Fast DDS binds its sockets to loopback (config/fastdds_loopback.xml).
-export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
-export FASTDDS_DEFAULT_PROFILES_FILE="${FASTDDS_DEFAULT_PROFILES_FILE-$ERA_ROOT/config/fastdds_loopback.xml}"
+# DDS stays on this machine unless the user chose otherwise: Fast DDS over
+# UDP on 127.0.0.1 and no shared memory (era_sim/dds.py owns these defaults;
+# the nodes apply the same ones themselves).
+_era_dds="$("$VIRTUAL_ENV/bin/python" -m era_sim.dds --exports 2>/dev/null)" && eval "$_era_dds"
+unset _era_dds
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 EOF
   if [ ! -f "$ROOT/env.sh" ] || ! cmp -s "$tmp" "$ROOT/env.sh"; then

@@ -43,11 +43,14 @@ def claim_domain_id(first: int = 1, last: int = 100) -> int:
 
 def configure_ros_environment() -> int:
     """Loopback-only discovery and a private domain; call before rclpy.init."""
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    from era_sim.dds import LOOPBACK_PROFILE, PROFILE_VAR, RANGE_VAR, configure_loopback
+
+    # the nodes' own loopback setup, whatever the caller's environment says
+    # (UDP on 127.0.0.1 only, no shared memory: era_sim/dds.py)
     os.environ.pop("ROS_STATIC_PEERS", None)
-    # Fast DDS sockets on loopback only (shared memory + UDP on 127.0.0.1)
-    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = os.path.join(
-        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "fastdds_loopback.xml")
+    os.environ[PROFILE_VAR] = LOOPBACK_PROFILE
+    os.environ.pop(RANGE_VAR, None)
+    configure_loopback()
     os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     domain = claim_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
@@ -63,7 +66,8 @@ class RosHarness:
     def __init__(self) -> None:
         import rclpy
 
-        from era_sim.rosutil import clean_stale_fastdds_shm, make_executor
+        from era_sim.dds import clean_stale_fastdds_shm
+        from era_sim.rosutil import make_executor
 
         # Tests SIGKILL node processes; what those leave in /dev/shm must not
         # be opened by the next participant (see clean_stale_fastdds_shm).

@@ -72,7 +72,9 @@ def _as_plain(value):
 
 
 def test_discovery_stays_on_loopback_with_a_private_domain():
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    from era_sim.dds import in_loopback_setup
+
+    assert in_loopback_setup()
     assert 0 <= int(os.environ["ROS_DOMAIN_ID"]) <= 101
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
 import subprocess
@@ -26,7 +25,9 @@ def _exe(name):
 
 
 def test_sim_node_executable_runs_its_episodes_against_an_in_process_controller(ros):
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    from era_sim.dds import in_loopback_setup
+
+    assert in_loopback_setup()
     ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=3)]))
     node = ros.node("listener")
     got = []

@@ -294,7 +294,9 @@ def test_foreign_corrupt_and_non_bags_are_refused_clearly(tmp_path):
 
 def _record_process(path, flush_period=0.1, storage="mcap"):
     env = dict(os.environ)
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env.get("ROS_DOMAIN_ID")
+    from era_sim.dds import in_loopback_setup
+
+    assert in_loopback_setup(env) and env.get("ROS_DOMAIN_ID")
     return subprocess.Popen([sys.executable, "-m", "era_sim.record_node", "--ros-args",
                              "-p", f"output:={path}", "-p", f"flush_period:={flush_period}",
                              "-p", f"storage:={storage}"],

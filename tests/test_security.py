@@ -54,11 +54,12 @@ def _python_child(pid: int) -> int:
 
 
 @pytest.mark.parametrize("exe", ["sim_node", "policy_node"])
-def test_a_node_opens_no_tcp_socket_and_binds_dds_ports_to_loopback(exe):
+def test_a_node_binds_every_socket_to_loopback_and_uses_no_shared_memory(exe):
     path = shutil.which(exe)
     assert path, f"{exe} not on PATH: source env.sh"
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert os.environ["FASTDDS_DEFAULT_PROFILES_FILE"].endswith("fastdds_loopback.xml")
+    from era_sim.dds import in_loopback_setup
+
+    assert in_loopback_setup()
     proc = subprocess.Popen([path, "--ros-args", "-p", "n:=3"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
@@ -67,10 +68,19 @@ def test_a_node_opens_no_tcp_socket_and_binds_dds_ports_to_loopback(exe):
         while time.monotonic() < deadline and not any(p.startswith("udp") for p, *_ in socks):
             time.sleep(0.5)
             socks = _sockets(_python_child(proc.pid))
+        time.sleep(1.0)  # discovery under way: every transport it will use is open
+        socks = _sockets(_python_child(proc.pid))
+        shm = _participant_files([_python_child(proc.pid)])
     finally:
         proc.kill()
         proc.wait(timeout=30)
     assert socks, "the node opened no DDS socket at all"
+    # every socket on loopback, or discovery's multicast group (joined on the
+    # loopback interface only, by the profile's interface list): none on
+    # 0.0.0.0 or on the machine's other addresses, as under LOCALHOST
+    assert all(ip in ("127.0.0.1", "239.255.0.1") for _, ip, _, _ in socks), socks
+    # no shared-memory transport: nothing a SIGKILL could leave in /dev/shm
+    assert not shm, shm
     # no TCP at all: nothing but DDS over UDP is served
     assert not [s for s in socks if s[0].startswith("tcp")], socks
     # DDS's well-known ports for this domain (discovery and user unicast:
@@ -79,7 +89,7 @@ def test_a_node_opens_no_tcp_socket_and_binds_dds_ports_to_loopback(exe):
     base = 7400 + 250 * domain
     well_known = [s for s in socks if base <= s[2] < base + 250]
     assert well_known, socks
-    assert all(ip == "127.0.0.1" for _, ip, _, _ in well_known), well_known
+    assert [ip for _, ip, _, _ in well_known].count("127.0.0.1") >= 2, well_known  # discovery + user unicast
 
 
 
@@ -120,27 +130,52 @@ def _participant_files(pids, shm_dir="/dev/shm"):
 
 
 @pytest.mark.fault
-def test_stale_shared_memory_of_a_killed_node_is_cleaned_and_live_files_are_kept(ros, tmp_path):
+def test_stale_shared_memory_of_a_killed_node_is_cleaned_and_live_files_are_kept(tmp_path):
     """What a SIGKILLed node leaves in /dev/shm goes (see
-    era_sim.rosutil.clean_stale_fastdds_shm); what living participants hold,
+    era_sim.dds.clean_stale_fastdds_shm); what living participants hold,
     and what a starting one has only just created, stays. The participants are
     told apart by the flocks they hold (/proc/locks), so another DDS process on
     the machine (a second test run) neither confuses the test nor is harmed by
     it: every clean-up here keeps files under 2 s old, as the nodes' own does."""
-    from era_sim.rosutil import clean_stale_fastdds_shm
+    from era_sim.dds import RANGE_VAR, clean_stale_fastdds_shm
 
-    ros.node("alive")  # this process's participant: its files are locked
-    clean_stale_fastdds_shm()  # zombies of earlier runs on this machine
-    mine = _participant_files([os.getpid()])
-    assert any(f.endswith("_el") for f in mine), "no Fast DDS lock files: is the SHM transport on?"
-    proc = subprocess.Popen([shutil.which("policy_node"), "--ros-args", "-p", "n:=3"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # The ERA setup uses no shared memory; a user's LOCALHOST range brings
+    # rmw_fastrtps's shared-memory transport back, which is what is cleaned.
+    shm_env = dict(os.environ, **{RANGE_VAR: "LOCALHOST"})
+
+    def start():
+        return subprocess.Popen([shutil.which("policy_node"), "--ros-args", "-p", "n:=3"], env=shm_env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    alive = start()  # a living participant: its files are locked
+    proc = None
     try:
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not any(f.endswith("_el") for f in _participant_files([proc.pid])):
+        while time.monotonic() < deadline and not any(
+                f.endswith("_el") for f in _participant_files([_python_child(alive.pid)])):
+            time.sleep(0.2)
+        mine = _participant_files([_python_child(alive.pid)])
+        assert any(f.endswith("_el") for f in mine), "no Fast DDS lock files: is the SHM transport on?"
+        clean_stale_fastdds_shm()  # zombies of earlier runs on this machine
+        proc = start()
+        _check_killed_node_cleaned(proc, mine, tmp_path)
+    finally:
+        for p in (proc, alive):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(timeout=30)
+
+
+def _check_killed_node_cleaned(proc, mine, tmp_path):
+    from era_sim.dds import clean_stale_fastdds_shm
+
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not any(
+                f.endswith("_el") for f in _participant_files([_python_child(proc.pid)])):
             time.sleep(0.2)
         time.sleep(2.5)   # its files older than the clean-up's 2 s guard
-        theirs = _participant_files([proc.pid])
+        theirs = _participant_files([_python_child(proc.pid)])
         assert any(f.endswith("_el") for f in theirs), "the policy_node process made no Fast DDS lock file"
         living = _participant_files(list(_flocks()))
         removed = {os.path.basename(p) for p in clean_stale_fastdds_shm()}

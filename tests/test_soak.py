@@ -1,7 +1,6 @@
 """A short version of benchmarks/soak.py: three processes, recording on, nothing lost."""
 
 import importlib.util
-import os
 from pathlib import Path
 
 import pytest
@@ -19,7 +18,9 @@ def _soak_module():
 
 @pytest.mark.slow
 def test_short_soak_loses_nothing_and_memory_stays_flat(tmp_path):
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    from era_sim.dds import in_loopback_setup
+
+    assert in_loopback_setup()
     r = _soak_module().soak(seconds=25.0, min_steps=2000, n=5, warmup=10.0, sample_every=1.0,
                             workdir=str(tmp_path), quiet=True)
     assert r["sim_steps"] and r["sim_steps"] >= 2000

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -85,15 +84,15 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
 
     from era_msgs.msg import EpisodeSummary
     from era_sim.model import Outcome
-    from era_sim.rosutil import STREAM_QOS, StopSignals, clean_stale_fastdds_shm, close_node, make_executor
+    from era_sim.dds import prepare_process
+    from era_sim.rosutil import STREAM_QOS, StopSignals, close_node, make_executor
     from era_sim.sim_node import SimNode
 
     from .policy_node import PolicyNode
 
     own_context = context is None
     if own_context:
-        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        clean_stale_fastdds_shm()  # before our participant opens any port
+        prepare_process()  # DDS on loopback, before our participant exists
         context = rclpy.Context()
         from rclpy.signals import SignalHandlerOptions
 

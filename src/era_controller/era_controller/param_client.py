@@ -92,7 +92,9 @@ def add_parser(subparsers) -> None:
 
 
 def run_param_command(args) -> int:
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from era_sim.dds import prepare_process
+
+    prepare_process()  # DDS on loopback, before our participant exists
     import rclpy
     from rclpy.node import Node
 

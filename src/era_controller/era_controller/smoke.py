@@ -9,13 +9,14 @@ what it received, and exits non-zero if anything did not arrive in time.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 
 
 def main(argv=None) -> int:
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from era_sim.dds import prepare_process
+
+    prepare_process()  # DDS on loopback, before our participant exists
     import rclpy
     from rclpy.node import Node
 

@@ -6,7 +6,6 @@ Imports rclpy: only nodes use this module, never the core.
 from __future__ import annotations
 
 import os
-import re
 import signal
 import sys
 from typing import Callable, Mapping, Optional
@@ -110,82 +109,6 @@ class StopSignals:
         self._old.clear()
 
 
-SHM_DIR = "/dev/shm"
-_SHM_LOCK = re.compile(r"^fastdds_(port\d+|[0-9a-f]{16})_(el|sl)$")
-
-
-def clean_stale_fastdds_shm(shm_dir: str = SHM_DIR, min_age_s: float = 2.0) -> list:
-    """Remove the Fast DDS shared-memory files that no living process holds.
-
-    Under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps always
-    adds Fast DDS's shared-memory transport (a profile cannot take it out).
-    Each participant's segment and port in ``/dev/shm`` comes with a lock
-    file (``*_el``, ``*_sl``) that its owner holds with ``flock`` while it
-    lives. A process killed outright (SIGKILL, the OOM killer) leaves them
-    behind, possibly half-written, and a participant that later opens such a
-    port can crash inside Fast DDS (eProsima/Fast-DDS#6501). Our fault tests
-    SIGKILL nodes, and CI runs of them have died of a segmentation fault (one
-    of them with this clean-up in place, so it is not the only cause). Every
-    ERA node, and the test harness, calls this before it creates its
-    participant.
-
-    It does what eProsima's ``fastdds shm clean`` does (a file whose lock
-    nobody holds is a zombie), with one more guard: lock files younger than
-    ``min_age_s`` are left alone, so a participant that is starting right now
-    (lock file created, not yet locked) is never touched. Files of other
-    users cannot be removed and are skipped. Returns the paths removed.
-    ``ERA_SHM_CLEAN=0`` turns it off. (A window remains: while this probes a
-    zombie port's lock, for microseconds, a participant opening that very port
-    would take it for a live one.)
-    """
-    if os.environ.get("ERA_SHM_CLEAN", "1") == "0":
-        return []
-    import fcntl
-    import time
-
-    try:
-        names = os.listdir(shm_dir)
-    except OSError:
-        return []
-    groups: dict = {}
-    for name in names:
-        m = _SHM_LOCK.match(name)
-        if m:
-            groups.setdefault(f"fastdds_{m.group(1)}", []).append(name)
-    now = time.time()
-
-    def in_use(lock: str) -> bool:
-        """Young, unreadable, or flock-ed by a living owner (our probe lock
-        is dropped again when the descriptor closes)."""
-        path = os.path.join(shm_dir, lock)
-        try:
-            if now - os.stat(path).st_mtime < min_age_s:
-                return True
-            fd = os.open(path, os.O_RDONLY)
-        except OSError:
-            return True
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return False
-        except OSError:
-            return True
-        finally:
-            os.close(fd)
-
-    removed = []
-    for base, locks in groups.items():
-        if any(in_use(lock) for lock in locks):
-            continue
-        for name in [base, f"sem.{base}_mutex"] + locks:
-            path = os.path.join(shm_dir, name)
-            try:
-                os.remove(path)
-                removed.append(path)
-            except OSError:
-                pass
-    return removed
-
-
 def close_node(executor, *nodes) -> None:
     """Tear nodes down in the order that leaves no callback behind: take every
     one off the executor and shut the executor down (no event can fire into
@@ -222,8 +145,9 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    clean_stale_fastdds_shm()  # before our participant opens any port
+    from era_sim.dds import prepare_process
+
+    prepare_process()  # DDS on loopback, before our participant exists
     # Our own Ctrl-C / SIGTERM handling (a flag, see StopSignals), so the
     # context is still valid while the node logs its summary and finishes
     # what it was writing.
