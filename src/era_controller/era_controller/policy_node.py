@@ -16,12 +16,20 @@ Parameters
                (and ``policy`` reads ``checkpoint``); '' with ``policy`` a name
 ``k``          Wolpertinger neighbours for learned policies (0: the checkpoint's)
 ``fallback``   used when the policy raises at decision time (``greedy``)
+``load_timeout`` seconds a policy load may take before the set is refused (30)
 ``n``, ``params_file``  the actuator (read-only)
 
 Every change is validated in the set-parameters callback by building the new
 policy there: one that fails to load, or was made for another n, is rejected
 with the reason and the running policy keeps running. The swap takes effect
-at the next decision (callbacks never interleave with a decision).
+at the next decision. The parameter services run on a thread of their own
+(:class:`era_sim.rosutil.ParameterServiceThread`), and the load on another,
+so while a checkpoint loads the running policy keeps deciding and GetParameters
+is answered; the set is answered once the new policy is loaded and checked (a
+parameter never reads a policy that is not running or about to run). A load
+that takes longer than ``load_timeout`` is abandoned and the set refused, and
+a set that arrives while another load is in progress is refused, each with
+the reason.
 
 A state that is not finite, or of the wrong length for n, gets no decision
 from the policy: the node answers by holding the state's clutches (policy
@@ -30,20 +38,22 @@ from the policy: the node answers by holding the state's clutches (policy
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
 from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
 from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
-from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
+from era_sim.rosutil import (COMMAND_QOS, STATE_LISTENER_QOS, ParameterServiceThread, diagnostic_array,
+                             spin_node_main)
 
 from .policies import POLICY_REGISTRY, known_specs, load_policy
 
@@ -96,8 +106,13 @@ class LatencyStats:
 class PolicyNode(Node):
     """The controller node (see the module docstring)."""
 
+    # loads still running after their set was refused for taking too long;
+    # past this many, no new load starts (each may hold memory or a file)
+    MAX_ABANDONED_LOADS = 2
+
     def __init__(self, node_name: str = "policy_node", **kwargs) -> None:
-        super().__init__(node_name, **kwargs)
+        serve_parameters = kwargs.pop("start_parameter_services", True)
+        super().__init__(node_name, start_parameter_services=False, **kwargs)
         self.declare_parameter("n", 5, ParameterDescriptor(description="number of springs", read_only=True))
         self.declare_parameter("params_file", "", ParameterDescriptor(
             description="actuator YAML; empty: the packaged one", read_only=True))
@@ -110,6 +125,9 @@ class PolicyNode(Node):
             integer_range=[IntegerRange(from_value=0, to_value=1 << 16, step=1)]))
         self.declare_parameter("fallback", "greedy", ParameterDescriptor(
             description="policy used when the main one fails at decision time"))
+        self.declare_parameter("load_timeout", 30.0, ParameterDescriptor(
+            description="seconds a policy load may take before the change is refused",
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)]))
         self.n = int(self.get_parameter("n").value)
         self._layout = observation_layout(self.n)
         self.params_file = self.get_parameter("params_file").value or None
@@ -125,11 +143,14 @@ class PolicyNode(Node):
             self.policy = self.fallback
             self.policy_label = self._spec["fallback"]
         self.pending_swap = None  # (policy, label): swapped in at the next decision
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-
         self.latency = LatencyStats()
         self.counters = {"decisions": 0, "held_invalid_state": 0, "malformed_states": 0,
-                         "fallback_decisions": 0, "swaps": 0, "swaps_rejected": 0}
+                         "fallback_decisions": 0, "swaps": 0, "swaps_rejected": 0, "loads_timed_out": 0}
+        self._load_lock = threading.Lock()  # one load at a time
+        self._loading: Optional[tuple] = None  # (what, started) of the load in progress
+        self._abandoned: list = []  # threads of loads given up on
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._parameter_service = ParameterServiceThread(self) if serve_parameters else None
         # actuator_state and clutch_command as bytes (era_sim.cdr), unless the
         # codec's check against rclpy fails
         problem = cdr.problem(self.n)
@@ -225,13 +246,17 @@ class PolicyNode(Node):
         # A checkpoint set on its own means "run this checkpoint".
         if "checkpoint" in names and "policy" not in names and new["checkpoint"]:
             new["policy"] = "checkpoint"
+        timeout = float(next((p.value for p in params if p.name == "load_timeout"),
+                             self.get_parameter("load_timeout").value))
         try:
-            if "fallback" in names:
-                fallback = build_policy(new["fallback"], "", 0, self.n, self.params_file)
             if names & {"policy", "checkpoint", "k"}:
                 if new["policy"] == "checkpoint" and not new["checkpoint"] and "checkpoint" in names:
                     raise PolicySpecError("checkpoint cleared while policy is 'checkpoint': set policy too")
-                pol = build_policy(new["policy"], new["checkpoint"], new["k"], self.n, self.params_file)
+            what = new["checkpoint"] if new["policy"] == "checkpoint" else new["policy"]
+            fallback, pol = self._load(what, timeout, lambda: (
+                build_policy(new["fallback"], "", 0, self.n, self.params_file) if "fallback" in names else None,
+                build_policy(new["policy"], new["checkpoint"], new["k"], self.n, self.params_file)
+                if names & {"policy", "checkpoint", "k"} else None))
         except PolicySpecError as exc:
             self.counters["swaps_rejected"] += 1
             self.get_logger().warning(f"parameter change rejected: {exc}")
@@ -243,6 +268,52 @@ class PolicyNode(Node):
             self.pending_swap = (pol, self._label_for(new, pol))
             self.get_logger().info(f"policy {self.pending_swap[1]} loaded; takes over at the next decision")
         return SetParametersResult(successful=True)
+
+    @property
+    def loading(self) -> Optional[str]:
+        """What is being loaded now (a policy spec or checkpoint), or None."""
+        busy = self._loading
+        return None if busy is None else busy[0]
+
+    def _load(self, what: str, timeout: float, build):
+        """``build()`` on a thread of its own, waited for at most ``timeout``
+        seconds; PolicySpecError if it fails, takes too long, or another load
+        is in progress. Only the set-parameters caller waits: decisions and
+        GetParameters go on (ParameterServiceThread)."""
+        self._abandoned = [t for t in self._abandoned if t.is_alive()]
+        if len(self._abandoned) >= self.MAX_ABANDONED_LOADS:
+            raise PolicySpecError(f"{len(self._abandoned)} earlier loads that timed out are still running; "
+                                  "no new load until they end")
+        if not self._load_lock.acquire(blocking=False):
+            busy, started = self._loading or ("?", time.monotonic())
+            raise PolicySpecError(f"a load is in progress ({busy!r}, for {time.monotonic() - started:.1f} s); "
+                                  "try again when it is done")
+        try:
+            self._loading = (what, time.monotonic())
+            box: dict = {}
+
+            def run():
+                try:
+                    box["result"] = build()
+                except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                    box["error"] = exc
+
+            worker = threading.Thread(target=run, name=f"load {what}"[:60], daemon=True)
+            worker.start()
+            worker.join(timeout)
+            if worker.is_alive():
+                self._abandoned.append(worker)
+                self.counters["loads_timed_out"] += 1
+                raise PolicySpecError(f"loading {what!r} took longer than load_timeout = {timeout:g} s: "
+                                      "refused (the running policy goes on)")
+            if "error" in box:
+                if isinstance(box["error"], PolicySpecError):
+                    raise box["error"]
+                raise PolicySpecError(f"loading {what!r} failed: {box['error']}") from box["error"]
+            return box["result"]
+        finally:
+            self._loading = None
+            self._load_lock.release()
 
     @staticmethod
     def _label_for(spec: dict, pol) -> str:
@@ -260,6 +331,8 @@ class PolicyNode(Node):
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def destroy_node(self):
+        if getattr(self, "_parameter_service", None) is not None:
+            self._parameter_service.close()
         s = self.latency_summary()
         self.get_logger().info(
             f"policy {self.policy_label}: {s['decisions']} decisions, latency p50 {s['p50_us']} us, "
