@@ -45,8 +45,10 @@ def one_process(n: int, episodes: int) -> dict:
     return best
 
 
-def two_processes(n: int, episodes: int) -> dict:
-    """sim_node in a subprocess; policy_node and a listener here."""
+def two_processes(n: int, episodes: int, controller: str = "") -> dict:
+    """sim_node in a subprocess; policy_node and a listener here. ``controller``
+    '' (sim_node's default: it binds its controller, on a SingleThreadedExecutor)
+    or ``any`` (no binding: the EventsExecutor)."""
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -65,7 +67,7 @@ def two_processes(n: int, episodes: int) -> dict:
     executor.add_node(listener)
     sim = subprocess.Popen([sys.executable, "-m", "era_sim.sim_node", "--ros-args", "-p", f"n:={n}",
                             "-p", f"episodes:={episodes}", "-p", "seed:=0", "-p", "starts:=train",
-                            "--log-level", "warn"])
+                            "--log-level", "warn"] + (["-p", f"controller:={controller}"] if controller else []))
     try:
         deadline = time.monotonic() + 300
         while len(got) < episodes and time.monotonic() < deadline:
@@ -207,9 +209,10 @@ def main() -> int:
                   f"({r['steps']} steps in {r['wall_s']:.2f} s, {r['cpu_us_per_step']:.0f} us CPU a step; "
                   f"decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
         os.environ["ERA_FAST_CDR"] = "1"
-        r = two_processes(n, episodes)
-        print(f"  n={n:2d} two processes: {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
-              f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+        for controller, what in (("", "controller bound"), ("any", "controller:=any")):
+            r = two_processes(n, episodes, controller)
+            print(f"  n={n:2d} two processes ({what}): {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
+                  f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
     print("== realtime, greedy, one process")
     for n in (5,):
         for rate in (20.0, 500.0):

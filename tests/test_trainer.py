@@ -48,7 +48,8 @@ def test_online_trainer_refuses_bad_transitions_and_saves_loadable_checkpoints(t
 
 
 def test_trainer_learns_live_and_the_policy_node_swaps_to_its_checkpoint(ros, tmp_path):
-    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[P("n", 3)]))
+    # load_wait: the set is answered once the checkpoint has loaded, even on a busy machine
+    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[P("n", 3), P("load_wait", 10.0)]))
     trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
         P("n", 3), P("k", 2), P("checkpoint_dir", str(tmp_path / "ckpt")), P("target_node", "/policy_node"),
         *[P(k, v) for k, v in FAST.items()]]))

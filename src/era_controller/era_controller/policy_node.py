@@ -16,20 +16,24 @@ Parameters
                (and ``policy`` reads ``checkpoint``); '' with ``policy`` a name
 ``k``          Wolpertinger neighbours for learned policies (0: the checkpoint's)
 ``fallback``   used when the policy raises at decision time (``greedy``)
-``load_timeout`` seconds a policy load may take before the set is refused (30)
+``load_wait``  seconds the set-parameters answer waits for a load (0.25)
+``load_timeout`` seconds a background load may take before it is abandoned (30)
 ``n``, ``params_file``  the actuator (read-only)
 
 Every change is validated in the set-parameters callback by building the new
 policy there: one that fails to load, or was made for another n, is rejected
 with the reason and the running policy keeps running. The swap takes effect
-at the next decision. The parameter services run on a thread of their own
-(:class:`era_sim.rosutil.ParameterServiceThread`), and the load on another,
-so while a checkpoint loads the running policy keeps deciding and GetParameters
-is answered; the set is answered once the new policy is loaded and checked (a
-parameter never reads a policy that is not running or about to run). A load
-that takes longer than ``load_timeout`` is abandoned and the set refused, and
-a set that arrives while another load is in progress is refused, each with
-the reason.
+at the next decision. Loading never blocks the node for long: the load runs
+on a thread of its own (it touches no ROS entity: a second thread publishing
+beside the EventsExecutor deadlocks), and the set-parameters callback waits
+for it at most ``load_wait``. A policy that loads within that is accepted at
+once; one that takes longer is refused with "loading ... in the background",
+keeps loading while the running policy goes on deciding and GetParameters is
+answered, and when it has loaded and been checked the node sets the
+parameters itself (they then read the new policy; a parameter never reads a
+policy that is not running or about to run). A failed load is logged and
+counted; one past ``load_timeout`` is abandoned; a change while a load is in
+progress is refused as "in progress". Each with the reason.
 
 A state that is not finite, or of the wrong length for n, gets no decision
 from the policy: the node answers by holding the state's clutches (policy
@@ -52,14 +56,18 @@ from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
 from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
-from era_sim.rosutil import (COMMAND_QOS, STATE_LISTENER_QOS, ParameterServiceThread, diagnostic_array,
-                             spin_node_main)
+from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
 
 from .policies import POLICY_REGISTRY, known_specs, load_policy
 
 
 class PolicySpecError(ValueError):
     """A policy / checkpoint / k combination that cannot be used."""
+
+
+# the start of the reason a set gets when its policy goes on loading in the
+# background (trainer_node reads it as "pending", not "refused")
+BACKGROUND_LOAD = "loading in the background"
 
 
 def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Optional[str]):
@@ -111,8 +119,7 @@ class PolicyNode(Node):
     MAX_ABANDONED_LOADS = 2
 
     def __init__(self, node_name: str = "policy_node", **kwargs) -> None:
-        serve_parameters = kwargs.pop("start_parameter_services", True)
-        super().__init__(node_name, start_parameter_services=False, **kwargs)
+        super().__init__(node_name, **kwargs)
         self.declare_parameter("n", 5, ParameterDescriptor(description="number of springs", read_only=True))
         self.declare_parameter("params_file", "", ParameterDescriptor(
             description="actuator YAML; empty: the packaged one", read_only=True))
@@ -125,8 +132,12 @@ class PolicyNode(Node):
             integer_range=[IntegerRange(from_value=0, to_value=1 << 16, step=1)]))
         self.declare_parameter("fallback", "greedy", ParameterDescriptor(
             description="policy used when the main one fails at decision time"))
+        self.declare_parameter("load_wait", 0.25, ParameterDescriptor(
+            description="seconds a parameter change waits for its policy to load before the load goes on "
+                        "in the background",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)]))
         self.declare_parameter("load_timeout", 30.0, ParameterDescriptor(
-            description="seconds a policy load may take before the change is refused",
+            description="seconds a background policy load may take before it is abandoned",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)]))
         self.n = int(self.get_parameter("n").value)
         self._layout = observation_layout(self.n)
@@ -146,11 +157,11 @@ class PolicyNode(Node):
         self.latency = LatencyStats()
         self.counters = {"decisions": 0, "held_invalid_state": 0, "malformed_states": 0,
                          "fallback_decisions": 0, "swaps": 0, "swaps_rejected": 0, "loads_timed_out": 0}
-        self._load_lock = threading.Lock()  # one load at a time
-        self._loading: Optional[tuple] = None  # (what, started) of the load in progress
+        self._loading: Optional[dict] = None  # the load in progress (see _start_load)
+        self._completing: Optional[tuple] = None  # (fallback, policy) a finished load hands to the callback
         self._abandoned: list = []  # threads of loads given up on
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._parameter_service = ParameterServiceThread(self) if serve_parameters else None
+        self.create_timer(0.05, self._check_background_load)
         # actuator_state and clutch_command as bytes (era_sim.cdr), unless the
         # codec's check against rclpy fails
         problem = cdr.problem(self.n)
@@ -246,21 +257,32 @@ class PolicyNode(Node):
         # A checkpoint set on its own means "run this checkpoint".
         if "checkpoint" in names and "policy" not in names and new["checkpoint"]:
             new["policy"] = "checkpoint"
-        timeout = float(next((p.value for p in params if p.name == "load_timeout"),
-                             self.get_parameter("load_timeout").value))
+        if self._completing is not None:  # a background load finished: its own set
+            (fallback, pol), self._completing = self._completing, None
+            return self._accept(names, new, fallback, pol)
         try:
             if names & {"policy", "checkpoint", "k"}:
                 if new["policy"] == "checkpoint" and not new["checkpoint"] and "checkpoint" in names:
                     raise PolicySpecError("checkpoint cleared while policy is 'checkpoint': set policy too")
             what = new["checkpoint"] if new["policy"] == "checkpoint" else new["policy"]
-            fallback, pol = self._load(what, timeout, lambda: (
+            load = self._start_load(what, params, lambda: (
                 build_policy(new["fallback"], "", 0, self.n, self.params_file) if "fallback" in names else None,
                 build_policy(new["policy"], new["checkpoint"], new["k"], self.n, self.params_file)
                 if names & {"policy", "checkpoint", "k"} else None))
+            load["worker"].join(float(self.get_parameter("load_wait").value))
+            if load["worker"].is_alive():
+                return SetParametersResult(successful=False, reason=(
+                    f"{BACKGROUND_LOAD}: {what!r} is still loading; the node sets the parameters itself once it "
+                    "has loaded and been checked (or logs why not), and the running policy decides meanwhile"))
+            self._loading = None
+            fallback, pol = self._result(load)
         except PolicySpecError as exc:
             self.counters["swaps_rejected"] += 1
             self.get_logger().warning(f"parameter change rejected: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
+        return self._accept(names, new, fallback, pol)
+
+    def _accept(self, names, new, fallback, pol) -> SetParametersResult:
         if "fallback" in names:
             self.fallback = fallback
         self._spec = new
@@ -271,49 +293,72 @@ class PolicyNode(Node):
 
     @property
     def loading(self) -> Optional[str]:
-        """What is being loaded now (a policy spec or checkpoint), or None."""
+        """What is being loaded in the background now (a spec or checkpoint), or None."""
         busy = self._loading
-        return None if busy is None else busy[0]
+        return None if busy is None else busy["what"]
 
-    def _load(self, what: str, timeout: float, build):
-        """``build()`` on a thread of its own, waited for at most ``timeout``
-        seconds; PolicySpecError if it fails, takes too long, or another load
-        is in progress. Only the set-parameters caller waits: decisions and
-        GetParameters go on (ParameterServiceThread)."""
+    def _start_load(self, what: str, params, build) -> dict:
+        """``build()`` on a thread of its own (pure Python and torch: no ROS
+        call); PolicySpecError if another load is in progress."""
         self._abandoned = [t for t in self._abandoned if t.is_alive()]
         if len(self._abandoned) >= self.MAX_ABANDONED_LOADS:
             raise PolicySpecError(f"{len(self._abandoned)} earlier loads that timed out are still running; "
                                   "no new load until they end")
-        if not self._load_lock.acquire(blocking=False):
-            busy, started = self._loading or ("?", time.monotonic())
-            raise PolicySpecError(f"a load is in progress ({busy!r}, for {time.monotonic() - started:.1f} s); "
-                                  "try again when it is done")
+        if self._loading is not None:
+            busy = self._loading
+            raise PolicySpecError(f"a load is in progress ({busy['what']!r}, for "
+                                  f"{time.monotonic() - busy['started']:.1f} s); try again when it is done")
+        load = {"what": what, "params": list(params), "started": time.monotonic(), "box": {}}
+
+        def run():
+            try:
+                load["box"]["result"] = build()
+            except BaseException as exc:  # noqa: BLE001 - handed to the node
+                load["box"]["error"] = exc
+
+        load["worker"] = threading.Thread(target=run, name=f"load {what}"[:60], daemon=True)
+        self._loading = load
+        load["worker"].start()
+        return load
+
+    @staticmethod
+    def _result(load):
+        box = load["box"]
+        if "error" in box:
+            if isinstance(box["error"], PolicySpecError):
+                raise box["error"]
+            raise PolicySpecError(f"loading {load['what']!r} failed: {box['error']}") from box["error"]
+        return box["result"]
+
+    def _check_background_load(self) -> None:
+        """20 Hz: finish a background load (set the parameters), or give up on it."""
+        load = self._loading
+        if load is None or load["worker"].is_alive() and \
+                time.monotonic() - load["started"] <= float(self.get_parameter("load_timeout").value):
+            return
+        self._loading = None
+        if load["worker"].is_alive():
+            self._abandoned.append(load["worker"])
+            self.counters["loads_timed_out"] += 1
+            self.counters["swaps_rejected"] += 1
+            self.get_logger().error(f"loading {load['what']!r} took longer than load_timeout = "
+                                    f"{self.get_parameter('load_timeout').value:g} s: abandoned; the running "
+                                    f"policy {self.policy_label} goes on")
+            return
         try:
-            self._loading = (what, time.monotonic())
-            box: dict = {}
-
-            def run():
-                try:
-                    box["result"] = build()
-                except BaseException as exc:  # noqa: BLE001 - handed to the caller
-                    box["error"] = exc
-
-            worker = threading.Thread(target=run, name=f"load {what}"[:60], daemon=True)
-            worker.start()
-            worker.join(timeout)
-            if worker.is_alive():
-                self._abandoned.append(worker)
-                self.counters["loads_timed_out"] += 1
-                raise PolicySpecError(f"loading {what!r} took longer than load_timeout = {timeout:g} s: "
-                                      "refused (the running policy goes on)")
-            if "error" in box:
-                if isinstance(box["error"], PolicySpecError):
-                    raise box["error"]
-                raise PolicySpecError(f"loading {what!r} failed: {box['error']}") from box["error"]
-            return box["result"]
+            self._completing = self._result(load)
+        except PolicySpecError as exc:
+            self.counters["swaps_rejected"] += 1
+            self.get_logger().error(f"background load refused: {exc}; the running policy "
+                                    f"{self.policy_label} goes on")
+            return
+        try:
+            results = self.set_parameters(load["params"])
         finally:
-            self._loading = None
-            self._load_lock.release()
+            self._completing = None
+        if not all(r.successful for r in results):
+            self.get_logger().error(f"setting the loaded {load['what']!r} failed: "
+                                    + "; ".join(r.reason for r in results if not r.successful))
 
     @staticmethod
     def _label_for(spec: dict, pol) -> str:
@@ -331,8 +376,6 @@ class PolicyNode(Node):
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def destroy_node(self):
-        if getattr(self, "_parameter_service", None) is not None:
-            self._parameter_service.close()
         s = self.latency_summary()
         self.get_logger().info(
             f"policy {self.policy_label}: {s['decisions']} decisions, latency p50 {s['p50_us']} us, "

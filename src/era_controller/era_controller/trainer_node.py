@@ -41,6 +41,7 @@ from era_sim.rosutil import STREAM_QOS, diagnostic_array, spin_node_main
 
 from .learning.agent import WolpertingerConfig
 from .learning.online import ProcessTrainer, TransitionError, transitions_from_bags
+from .policy_node import BACKGROUND_LOAD
 
 
 def _ro(description: str) -> ParameterDescriptor:
@@ -152,6 +153,8 @@ class TrainerNode(Node):
             self.promoted.append((prefix, score, ok, reason))
             if ok:
                 self.get_logger().info(f"{self.target_node} now runs {prefix}")
+            elif reason.startswith(BACKGROUND_LOAD):
+                self.get_logger().info(f"{self.target_node} is loading {prefix}; it takes over once loaded")
             else:
                 self.get_logger().warning(f"{self.target_node} refused {prefix}: {reason}")
         future.add_done_callback(done)

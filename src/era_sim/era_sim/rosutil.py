@@ -61,10 +61,16 @@ def diagnostic_array(node, name: str, values: Mapping[str, object], message: str
     return arr
 
 
-def make_executor(context=None):
+def make_executor(context=None, kind: Optional[str] = None):
     """The EventsExecutor (about 7x the round trips of SingleThreadedExecutor
-    here); ``ERA_EXECUTOR=single`` picks rclpy's SingleThreadedExecutor."""
-    if os.environ.get("ERA_EXECUTOR", "events") == "single":
+    here), or rclpy's SingleThreadedExecutor for ``kind="single"`` or
+    ``ERA_EXECUTOR=single``. Only the SingleThreadedExecutor can call a
+    subscription callback with its MessageInfo (rclpy 9.1.2's EventsExecutor
+    raises ``SystemError: null argument to internal routine``), and neither
+    may be driven from a second Python thread beside the EventsExecutor (a
+    publish or ``create_task`` from one deadlocked here, a GIL lock inversion
+    like ros2/rclpy#1722): so the ERA nodes are single-threaded."""
+    if (kind or os.environ.get("ERA_EXECUTOR", "events")) == "single":
         from rclpy.executors import SingleThreadedExecutor
 
         return SingleThreadedExecutor(context=context)
@@ -136,7 +142,7 @@ def close_node(executor, *nodes) -> None:
 
 
 def spin_node_main(node_factory: Callable[[], object], args=None,
-                   until: Optional[Callable[[object], bool]] = None) -> int:
+                   until: Optional[Callable[[object], bool]] = None, executor_kind: Optional[str] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
 
     ``until(node)`` ends the spin when it returns true (e.g. a sim_node that
@@ -158,7 +164,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     try:
         with stop:
             node = node_factory()
-            executor = make_executor()
+            executor = make_executor(kind=executor_kind or getattr(node, "executor_kind", None))
             executor.add_node(node)
             while rclpy.ok() and stop.requested is None and not (until is not None and until(node)):
                 executor.spin_once(timeout_sec=0.1)
@@ -169,126 +175,3 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
         close_node(executor, node)
         if rclpy.ok():
             rclpy.shutdown()
-
-
-class ParameterServiceThread:
-    """A node's six parameter services, served on a thread of their own.
-
-    rclpy runs a node's set-parameters callbacks on the thread that spins the
-    node, so a callback that takes long (policy_node loading a checkpoint from
-    disk) would stop every other callback of the node: decisions, and the
-    answers to GetParameters. Create the node with
-    ``start_parameter_services=False`` and give it one of these: the services
-    keep their usual names (``<node>/get_parameters``, ...: ``ros2 param``
-    works as ever) but live on a hidden helper node (``_<name>_parameters``)
-    spun by a two-thread executor on a daemon thread. So a slow set blocks
-    only its own caller, and a second request is answered meanwhile (the
-    node's callback decides what to say to it). The handlers do what rclpy's
-    own ParameterService does. ``close()`` before the node is destroyed.
-    """
-
-    def __init__(self, node) -> None:
-        import threading
-
-        from rcl_interfaces.srv import (DescribeParameters, GetParameters, GetParameterTypes,
-                                        ListParameters, SetParameters, SetParametersAtomically)
-        from rclpy.callback_groups import ReentrantCallbackGroup
-        from rclpy.executors import MultiThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.qos import qos_profile_parameters
-
-        self._node = node
-        self._host = Node(f"_{node.get_name()}_parameters", namespace=node.get_namespace(),
-                          context=node.context, start_parameter_services=False)
-        group = ReentrantCallbackGroup()
-        base = node.get_fully_qualified_name()
-        for srv, suffix, handler in (
-                (DescribeParameters, "describe_parameters", self._describe),
-                (GetParameters, "get_parameters", self._get),
-                (GetParameterTypes, "get_parameter_types", self._get_types),
-                (ListParameters, "list_parameters", self._list),
-                (SetParameters, "set_parameters", self._set),
-                (SetParametersAtomically, "set_parameters_atomically", self._set_atomically)):
-            self._host.create_service(srv, f"{base}/{suffix}", handler, qos_profile=qos_profile_parameters,
-                                      callback_group=group)
-        self._executor = MultiThreadedExecutor(num_threads=2, context=node.context)
-        self._executor.add_node(self._host)
-        self._thread = threading.Thread(target=self._spin, name=f"{node.get_name()}-parameters", daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            while self._node.context.ok() and not self._closing:
-                self._executor.spin_once(timeout_sec=0.1)
-        except (ExternalShutdownException, RuntimeError):
-            pass  # the context went down under us: close() finishes the rest
-
-    _closing = False
-
-    def close(self) -> None:
-        """Stop serving and destroy the helper node (idempotent)."""
-        if self._closing:
-            return
-        self._closing = True
-        self._thread.join(timeout=5.0)
-        close_node(self._executor, self._host)
-
-    # the handlers of rclpy.parameter_service.ParameterService, on self._node
-    def _describe(self, request, response):
-        from rclpy.exceptions import ParameterNotDeclaredException
-
-        try:
-            response.descriptors = [self._node.describe_parameter(name) for name in request.names]
-        except ParameterNotDeclaredException:
-            response.descriptors = []
-        return response
-
-    def _get(self, request, response):
-        from rclpy.exceptions import ParameterNotDeclaredException, ParameterUninitializedException
-
-        try:
-            response.values = [self._node.get_parameter(name).get_parameter_value() for name in request.names]
-        except (ParameterNotDeclaredException, ParameterUninitializedException):
-            response.values = []
-        return response
-
-    def _get_types(self, request, response):
-        from rclpy.exceptions import ParameterNotDeclaredException
-
-        try:
-            response.types = [self._node.get_parameter_type(name) for name in request.names]
-        except ParameterNotDeclaredException:
-            response.types = []
-        return response
-
-    def _list(self, request, response):
-        from rcl_interfaces.msg import ListParametersResult
-
-        try:
-            response.result = self._node.list_parameters(request.prefixes, request.depth)
-        except (TypeError, ValueError):
-            response.result = ListParametersResult()
-        return response
-
-    def _set_one(self, params):
-        from rcl_interfaces.msg import SetParametersResult
-        from rclpy.exceptions import ParameterNotDeclaredException
-
-        try:
-            return self._node.set_parameters_atomically(params)
-        except ParameterNotDeclaredException as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-
-    def _set(self, request, response):
-        from rclpy.parameter import Parameter
-
-        response.results = [self._set_one([Parameter.from_parameter_msg(p)]) for p in request.parameters]
-        return response
-
-    def _set_atomically(self, request, response):
-        from rclpy.parameter import Parameter
-
-        response.result = self._set_one([Parameter.from_parameter_msg(p) for p in request.parameters])
-        return response

@@ -24,8 +24,27 @@ Parameters: ``n`` (5), ``params_file`` (''), ``mode`` (``lockstep`` |
 ``realtime``), ``control_rate`` (the YAML's, 20.0 Hz), ``seed`` (-1: none), ``episodes``
 (0: forever), ``max_episode_steps`` (the YAML's, 100), ``command_timeout`` (0.5 s),
 ``starts`` (``train`` | ``report``), ``republish_period`` (1.0 s),
-``exit_when_done`` (true). ``n``, ``params_file``, ``mode``, ``seed``,
-``starts`` and ``max_episode_steps`` are read-only once running.
+``exit_when_done`` (true), ``controller`` (''). ``n``, ``params_file``, ``mode``,
+``seed``, ``starts``, ``max_episode_steps`` and ``controller`` are read-only
+once running.
+
+Only the controller steers. Each command comes with its publisher's GID (the
+subscription's MessageInfo), and ``controller`` says whose are obeyed: ''
+(the default) the first publisher whose command is accepted, for as long
+as it keeps commanding (a binding silent for longer than
+``command_timeout`` is released, so a restarted controller takes over);
+a node name (``policy_node`` or ``/ns/policy_node``) only that node's
+publishers; ``any`` anyone (no identity check: the fastest path). Commands of
+any other publisher are counted (``commands_foreign``, ``refused_foreign`` on
+``/diagnostics``, with the bound node as ``controller``) and ignored. This
+tells well-behaved peers apart; it is not security against a hostile DDS
+participant, which could forge a GID: that needs DDS Security (SROS2),
+which the PyPI Fast DDS build does not have (docs/reliability.md).
+Only rclpy's SingleThreadedExecutor delivers the MessageInfo, so the
+``sim_node`` executable spins on it unless ``controller`` is ``any``; a SimNode
+made in-process (``closed_loop``, tests) binds only when created with
+``message_info=True`` and spun by that executor, and otherwise obeys anyone
+and says so (``controller`` reads ``any (no message info)`` on ``/diagnostics``).
 
 lockstep: exactly one control step per command that answers the current
 (episode, step); others are dropped and counted. The pending state is
@@ -63,6 +82,7 @@ from .rosutil import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, STREAM_QOS, diagnostic_
 from .session import STARTS, ArmSession, CommandRejected
 
 MODES = ("lockstep", "realtime")
+ANYONE = "any"  # controller: obey every publisher
 JOINT_NAME = "era_joint"
 
 
@@ -73,7 +93,7 @@ def _ro(description: str) -> ParameterDescriptor:
 class SimNode(Node):
     """The ERA arm simulator node (see the module docstring)."""
 
-    def __init__(self, node_name: str = "sim_node", **kwargs) -> None:
+    def __init__(self, node_name: str = "sim_node", message_info: bool = False, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         p = self.declare_parameter
         p("n", 5, _ro("number of springs (a preset of params_file)"))
@@ -101,6 +121,8 @@ class SimNode(Node):
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)]))
         p("exit_when_done", True, ParameterDescriptor(
             description="console script: exit once `episodes` have run"))
+        p("controller", "", _ro("whose clutch_command is obeyed: '' the first publisher to command, for as "
+                                "long as it keeps commanding; a node name; any: anyone"))
 
         gp = self.get_parameter
         self.mode = gp("mode").value
@@ -121,8 +143,12 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
-                         "commands_rejected": 0, "commands_malformed": 0, "commands_held": 0,
-                         "states_republished": 0}
+                         "commands_rejected": 0, "commands_malformed": 0, "commands_foreign": 0,
+                         "commands_held": 0, "states_republished": 0}
+        self.controller = str(gp("controller").value).strip()
+        self._bound: Optional[list] = None  # controller '': [gid, monotonic time of its last accepted command]
+        self._allowed: frozenset = frozenset()  # controller a name: the GIDs of its publishers
+        self._allowed_checked = -math.inf
         self.rejects: Counter = Counter()        # refused commands by reason (CommandRejected.REASONS, ...)
         self._rejects_logged: dict = {}
         self._last_reject = ("", "")
@@ -146,12 +172,17 @@ class SimNode(Node):
         self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        if self._fast:
-            self.create_subscription(ClutchCommand, "clutch_command", self._on_command_bytes, COMMAND_QOS,
+        # binding needs each command's MessageInfo: only a SingleThreadedExecutor gives it
+        self.binding = self.controller != ANYONE and message_info
+        self.executor_kind = "single" if self.binding else None  # what spin_node_main spins it with
+        if self.binding:
+            self.create_subscription(ClutchCommand, "clutch_command", self._on_identified_command, COMMAND_QOS,
                                      raw=True)
         else:
-            self.create_subscription(ClutchCommand, "clutch_command",
-                                     lambda m: self._on_command(cdr.view_of(m)), COMMAND_QOS)
+            if self.controller != ANYONE:
+                self.get_logger().info(f"controller {self.controller!r} not enforced: this SimNode gets no "
+                                       "MessageInfo (message_info=False); commands of any publisher steer")
+            self._subscribe_anyone()
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
         self._rt_timer = None
@@ -259,23 +290,81 @@ class SimNode(Node):
             self._publish_summary(rec.ended)
             self._start_episode(None, None)
 
-    def _on_command_bytes(self, data: bytes) -> None:
+    def _subscribe_anyone(self) -> None:
+        """controller '*': the plain subscription, on the node's executor."""
+        if self._fast:
+            self.create_subscription(ClutchCommand, "clutch_command", self._on_command_bytes, COMMAND_QOS,
+                                     raw=True)
+        else:
+            self.create_subscription(ClutchCommand, "clutch_command",
+                                     lambda m: self._on_command(cdr.view_of(m)), COMMAND_QOS)
+
+    def _command_publishers(self) -> list:
+        """(fully qualified node name, GID bytes) of every clutch_command publisher."""
+        topic = self.resolve_topic_name("clutch_command")
+        return [(e.node_namespace.rstrip("/") + "/" + e.node_name, bytes(e.endpoint_gid))
+                for e in self.get_publishers_info_by_topic(topic)]
+
+    def _obeys(self, gid: bytes) -> bool:
+        """Whether a command from the publisher ``gid`` may steer (``controller``)."""
+        if self.controller == "":
+            bound = self._bound
+            return bound is None or bound[0] == gid or time.monotonic() - bound[1] > self.command_timeout
+        if gid in self._allowed:
+            return True
+        now = time.monotonic()
+        if now - self._allowed_checked < 0.5:  # the graph is asked at most twice a second
+            return False
+        self._allowed_checked = now
+        name = self.controller
+        self._allowed = frozenset(g for fq, g in self._command_publishers()
+                                  if name == fq or name == fq.rsplit("/", 1)[-1])
+        return gid in self._allowed
+
+    def bound_controller(self) -> str:
+        """The node whose commands steer now ('' if none yet; ``any`` for anyone)."""
+        if not self.binding:
+            return ANYONE if self.controller == ANYONE else "any (no message info)"
+        if self.controller:
+            return self.controller
+        if self._bound is None:
+            return ""
+        return next((fq for fq, g in self._command_publishers() if g == self._bound[0]), "?")
+
+    def _on_identified_command(self, data: bytes, info) -> None:
+        gid = bytes(info["publisher_gid"]["data"])
+        if not self._obeys(gid):
+            self.counters["commands_foreign"] += 1
+            self.rejects["foreign"] += 1
+            self._last_reject = ("?", "from a publisher that is not the bound controller")
+            return
+        if self._fast:
+            accepted = self._on_command_bytes(data)
+        else:
+            from rclpy.serialization import deserialize_message
+
+            accepted = self._on_command(cdr.view_of(deserialize_message(data, ClutchCommand)))
+        if accepted and self.controller == "":
+            self._bound = [gid, time.monotonic()]
+
+    def _on_command_bytes(self, data: bytes) -> bool:
         # the size first: a huge message is refused before a byte of it is decoded
         if len(data) > cdr.MAX_COMMAND_BYTES:
             self.counters["commands_malformed"] += 1
             self.rejects["oversized"] += 1
             self._last_reject = ("?", f"oversized: {len(data)} bytes (at most {cdr.MAX_COMMAND_BYTES})")
-            return
+            return False
         try:
             msg = cdr.decode_command(data)
         except cdr.CdrError as exc:
             self.counters["commands_malformed"] += 1
             self.rejects["malformed"] += 1
             self._last_reject = ("?", f"malformed: {exc}")
-            return
-        self._on_command(msg)
+            return False
+        return self._on_command(msg)
 
-    def _on_command(self, msg: cdr.CommandView) -> None:
+    def _on_command(self, msg: cdr.CommandView) -> bool:
+        """Judge one command and apply it if valid; whether it was accepted."""
         s = self.session
         try:
             if self.mode == "lockstep":
@@ -295,13 +384,14 @@ class SimNode(Node):
                 self.counters["commands_rejected"] += 1
                 self._last_reject = (msg.policy, str(exc))
             self.rejects[exc.reason] += 1
-            return
+            return False
         self.counters["commands_accepted"] += 1
         self._policy = msg.policy
         if self.mode == "lockstep":
             self._apply(msg.action, msg.policy)
         else:
             self._latest = (time.monotonic(), int(msg.action), msg.policy)
+        return True
 
     def _realtime_tick(self) -> None:
         now = time.monotonic()
@@ -439,7 +529,8 @@ class SimNode(Node):
         values.update({f"refused_{k}": v for k, v in sorted(self.rejects.items())})
         if self.mode == "realtime":
             values.update(self.period_stats())
-        values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index)
+        values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index,
+                      controller=self.bound_controller())
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def destroy_node(self):
@@ -448,7 +539,8 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    return spin_node_main(SimNode, args,
+    # the executable binds its controller (a SingleThreadedExecutor: see the module docstring)
+    return spin_node_main(lambda: SimNode(message_info=True), args,
                           until=lambda node: node.done and node.get_parameter("exit_when_done").value)
 
 
