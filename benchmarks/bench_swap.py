@@ -1,15 +1,18 @@
 """A policy swap that loads a real checkpoint, against the loop that runs meanwhile.
 
-    source env.sh && python benchmarks/bench_swap.py [--n 12] [--repeats 5]
+    source env.sh && python benchmarks/bench_swap.py [--n 12] [--repeats 5] [--load-wait S]
 
 sim_node and policy_node (greedy) run lockstep in this process, with the
 parameter client in a second process (as ``ros2 param set`` would be). Each
 repeat sets ``policy`` to ``pretrained`` (the shipped network for n, read from
-disk and built) and back to ``greedy``; while the set is pending, the client
-asks GetParameters every 20 ms. Prints, for the loads: how long the set took
-to be answered, the GetParameters answer times during the loads (p50, max),
-and the loop's steps/s during the loads against its same-run rate with no
-load (the ratio is the figure: 1.0 means the load cost the loop nothing).
+disk and built) and back to ``greedy``, and asks GetParameters every 20 ms
+until ``policy`` reads the new value (a load longer than policy_node's
+``load_wait`` is answered "loading in the background" and the node sets the
+parameter itself once loaded). Prints, for the loads: how long the set took
+to be answered and until the parameter read the new policy, the GetParameters
+answer times meanwhile (p50, max), and the loop's steps/s during the loads
+against its same-run rate with no load (the ratio is the figure: 1.0 means the
+load cost the loop nothing).
 Figures, not assertions: the machine is shared and noisy.
 """
 
@@ -39,23 +42,26 @@ def wait(f, dt=0.02):
     while not f.done():
         rclpy.spin_once(node, timeout_sec=dt)
     return f.result()
-sets, gets = [], []
+answers, running, gets = [], [], []
 for _ in range(repeats):
     for spec in ("pretrained", "greedy"):
         print(json.dumps({"mark": "start", "spec": spec}), flush=True)
         t0 = time.perf_counter()
-        pending = client.set_parameters([Parameter("policy", value=spec)])
-        while not pending.done():
+        answer = wait(client.set_parameters([Parameter("policy", value=spec)]), 0.001).results[0]
+        t_answer = time.perf_counter() - t0
+        while True:
             g0 = time.perf_counter()
-            wait(client.get_parameters(["policy"]), 0.001)
+            value = wait(client.get_parameters(["policy"]), 0.001).values[0].string_value
             gets.append(time.perf_counter() - g0)
+            if value == spec or time.perf_counter() - t0 > 60:
+                break
             rclpy.spin_once(node, timeout_sec=0.02)
-        ok = pending.result().results[0].successful
         if spec == "pretrained":
-            sets.append(time.perf_counter() - t0)
-        print(json.dumps({"mark": "end", "spec": spec, "ok": ok}), flush=True)
+            answers.append(t_answer)
+            running.append(time.perf_counter() - t0)
+        print(json.dumps({"mark": "end", "spec": spec, "ok": value == spec, "reason": answer.reason}), flush=True)
         time.sleep(0.3)
-print(json.dumps({"sets": sets, "gets": gets}), flush=True)
+print(json.dumps({"answers": answers, "running": running, "gets": gets}), flush=True)
 """
 
 
@@ -74,12 +80,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=12)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--load-wait", type=float, default=None, help="policy_node's load_wait (default: its own)")
     a = ap.parse_args(argv)
     rclpy.init()
     executor = make_executor()
-    pol = PolicyNode(parameter_overrides=[Parameter("n", value=a.n)])
+    pol = PolicyNode(parameter_overrides=[Parameter("n", value=a.n)] + (
+        [] if a.load_wait is None else [Parameter("load_wait", value=a.load_wait)]))
     sim = SimNode(parameter_overrides=[Parameter("n", value=a.n), Parameter("episodes", value=0),
                                        Parameter("seed", value=0), Parameter("starts", value="train")])
+    pol_load_wait = pol.get_parameter("load_wait").value
     for node in (pol, sim):
         executor.add_node(node)
     windows = []  # (is_loading, seconds, steps)
@@ -104,7 +113,7 @@ def main(argv=None) -> int:
                 windows.append((loading, now - last_t, steps - last_steps))
                 last_t, last_steps = now, steps
                 loading = m.get("mark") == "start" and m.get("spec") == "pretrained"
-        result = next(m for _, m in marks if "sets" in m)
+        result = next(m for _, m in marks if "answers" in m)
     finally:
         proc.wait(timeout=30)
         close_node(executor, pol, sim)
@@ -113,11 +122,13 @@ def main(argv=None) -> int:
     idle = [w for w in windows[1:] if not w[0]]
     rate_busy = sum(s for _, _, s in busy) / max(1e-9, sum(t for _, t, _ in busy))
     rate_idle = sum(s for _, _, s in idle) / max(1e-9, sum(t for _, t, _ in idle))
-    sets, gets = np.array(result["sets"]) * 1e3, np.array(result["gets"]) * 1e3
-    print(f"n={a.n}: {len(sets)} loads of the shipped network, the set answered after "
-          f"p50 {np.median(sets):.0f} ms, max {sets.max():.0f} ms")
-    print(f"  GetParameters during the loads: {len(gets)} answers, p50 {np.median(gets):.1f} ms, "
-          f"max {gets.max():.1f} ms")
+    answers, running = np.array(result["answers"]) * 1e3, np.array(result["running"]) * 1e3
+    gets = np.array(result["gets"]) * 1e3
+    print(f"load_wait {pol_load_wait:g} s")
+    print(f"n={a.n}: {len(answers)} loads of the shipped network: the set answered after p50 "
+          f"{np.median(answers):.0f} ms (max {answers.max():.0f}), the parameter read it after p50 "
+          f"{np.median(running):.0f} ms (max {running.max():.0f})")
+    print(f"  GetParameters meanwhile: {len(gets)} answers, p50 {np.median(gets):.1f} ms, max {gets.max():.1f} ms")
     print(f"  loop during the loads {rate_busy:.0f} steps/s, between them {rate_idle:.0f} steps/s: "
           f"ratio {rate_busy / max(rate_idle, 1e-9):.2f}")
     return 0

@@ -81,7 +81,7 @@ def test_a_slow_load_neither_stops_decisions_nor_parameter_answers(ros, monkeypa
     ros.spin_for(0.5)
     assert pol.counters["decisions"] >= before + 20, "decisions stopped while the checkpoint loaded"
     assert pol.policy_label == "greedy" and pol.get_parameter("policy").value == "greedy"
-    assert answer_s < 0.25 + 2.0, answer_s   # load_wait, and room for a busy machine
+    assert answer_s < 0.05 + 2.0, answer_s   # load_wait, and room for a busy machine
     release.set()
     ros.spin_until(lambda: pol.policy_label == "pd", what="pd to take over")
     assert pol.get_parameter("policy").value == "pd" and pol.loading is None
@@ -147,6 +147,9 @@ def test_only_the_bound_controller_steers(ros, controller):
         sim.terminate()
         sim.wait(timeout=30)
     steered = [e for e in episodes[seen:] if e.policy == "flooder"]
+    print(f"controller={controller!r}: {len(steered)} of {len(episodes) - seen} episodes steered by the flooder; "
+          f"foreign commands refused {values.get('commands_foreign')}, accepted {values['commands_accepted']}, "
+          f"bound to {values['controller']}")  # the figures of docs/reliability.md (pytest -s)
     if controller == "any":
         assert steered, "the flooder never steered: the test would not see a binding fail"
         assert values["controller"] == "any"

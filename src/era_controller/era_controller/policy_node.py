@@ -16,7 +16,7 @@ Parameters
                (and ``policy`` reads ``checkpoint``); '' with ``policy`` a name
 ``k``          Wolpertinger neighbours for learned policies (0: the checkpoint's)
 ``fallback``   used when the policy raises at decision time (``greedy``)
-``load_wait``  seconds the set-parameters answer waits for a load (0.25)
+``load_wait``  seconds the set-parameters answer waits for a load (0.05)
 ``load_timeout`` seconds a background load may take before it is abandoned (30)
 ``n``, ``params_file``  the actuator (read-only)
 
@@ -132,7 +132,9 @@ class PolicyNode(Node):
             integer_range=[IntegerRange(from_value=0, to_value=1 << 16, step=1)]))
         self.declare_parameter("fallback", "greedy", ParameterDescriptor(
             description="policy used when the main one fails at decision time"))
-        self.declare_parameter("load_wait", 0.25, ParameterDescriptor(
+        # 0.05 s: the loop kept 0.79 of its rate through loads of the n = 12
+        # network, against 0.40 at 0.25 s (benchmarks/bench_swap.py)
+        self.declare_parameter("load_wait", 0.05, ParameterDescriptor(
             description="seconds a parameter change waits for its policy to load before the load goes on "
                         "in the background",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)]))
