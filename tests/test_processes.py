@@ -103,3 +103,21 @@ def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
     out = "".join(lines)
     assert "interrupted after" in out and "of 1000000 episodes" in out
     assert "summary:" in out and "control steps in" in out
+
+
+@pytest.mark.parametrize("exe, args, words", [
+    ("sim_node", ["-p", "n:=99"], "n: must be between 1 and 16, got 99"),
+    ("sim_node", ["-p", "mode:=foo"], "parameter mode must be one of"),
+    ("sim_node", ["-p", "control_rate:=-1.0"], "control_rate out of range"),
+    ("policy_node", ["-p", "n:=99"], "n: must be between 1 and 16, got 99"),
+    ("record_node", ["-p", "storage:=foo"], "parameter storage must be one of"),
+    ("trainer_node", ["-p", "n:=99"], "n: must be between 1 and 16, got 99"),
+])
+def test_a_bad_startup_parameter_gives_one_line_and_exit_2(exe, args, words, tmp_path):
+    """One line naming the reason, status 2, no second traceback from a
+    destroy_node that reads what __init__ never set."""
+    proc = subprocess.run([_exe(exe), "--ros-args", *args], capture_output=True, text=True, timeout=60,
+                          cwd=tmp_path)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"{exe}: ") and words in lines[0], lines

@@ -180,6 +180,7 @@ class PolicyNode(Node):
             self.create_subscription(ActuatorState, "actuator_state",
                                      lambda m: self._on_state(cdr.view_of(m)), STATE_LISTENER_QOS)
         self.create_timer(1.0, self._publish_diagnostics)
+        self._constructed = True  # destroy_node's summary needs all of the above
         self.get_logger().info(f"policy {self.policy_label} for n={self.n}")
 
     # ------------------------------------------------------------------ decisions
@@ -378,6 +379,8 @@ class PolicyNode(Node):
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def destroy_node(self):
+        if not getattr(self, "_constructed", False):  # __init__ refused its parameters
+            return super().destroy_node()
         s = self.latency_summary()
         self.get_logger().info(
             f"policy {self.policy_label}: {s['decisions']} decisions, latency p50 {s['p50_us']} us, "

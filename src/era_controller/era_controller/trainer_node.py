@@ -37,6 +37,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
 from era_msgs.msg import Transition
+from era_sim.params import check_spring_count
 from era_sim.rosutil import STREAM_QOS, diagnostic_array, spin_node_main
 
 from .learning.agent import WolpertingerConfig
@@ -69,7 +70,7 @@ class TrainerNode(Node):
         d("bags", [""], _ro("bags (or folders of bags) to learn from at start"))
         d("namespaces", [""], _ro("arm namespaces whose transitions are consumed"))
         g = lambda name: self.get_parameter(name).value  # noqa: E731
-        self.n = int(g("n"))
+        self.n = check_spring_count(g("n"))  # refused here, not by the learner process later
         config = WolpertingerConfig(n=self.n, k=int(g("k")), neighbours=g("neighbours"),
                                     batch_size=int(g("batch_size")), seed=int(g("seed")),
                                     eval_episodes=int(g("eval_episodes")),
@@ -177,6 +178,8 @@ class TrainerNode(Node):
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), self.stats()))
 
     def destroy_node(self):
+        if not hasattr(self, "trainer"):  # __init__ refused its parameters
+            return super().destroy_node()
         self.trainer.stop()
         self.get_logger().info("trainer_node: " + ", ".join(f"{k}={v}" for k, v in self.stats().items()))
         return super().destroy_node()

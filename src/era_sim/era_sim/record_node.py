@@ -252,10 +252,12 @@ class RecordNode(Node):
             f"({w.storage}); {self.counters_line()}")
 
     def destroy_node(self):
+        if not hasattr(self, "writer"):  # __init__ refused its parameters before any bag
+            return super().destroy_node()
         try:
             self.close_bag()
         except Exception as exc:  # noqa: BLE001 - report, still tear the node down
-            self.get_logger().error(f"closing bag {self.path}: {exc}")
+            self.get_logger().error(f"closing bag {getattr(self, 'path', '?')}: {exc}")
         return super().destroy_node()
 
 

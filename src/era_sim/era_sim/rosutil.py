@@ -146,8 +146,12 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     """``main()`` of a console-script node: init, spin, clean shutdown.
 
     ``until(node)`` ends the spin when it returns true (e.g. a sim_node that
-    has run its episodes). Ctrl-C exits cleanly with status 0.
+    has run its episodes). Ctrl-C exits cleanly with status 0. A node that
+    refuses its startup parameters (a ValueError or an rclpy parameter error
+    from its ``__init__``) gets one line on stderr naming the reason, and
+    status 2, as a bad command-line option would.
     """
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
@@ -163,7 +167,11 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     stop = StopSignals()
     try:
         with stop:
-            node = node_factory()
+            try:
+                node = node_factory()
+            except (ValueError, ParameterException) as exc:
+                print(f"{os.path.basename(sys.argv[0]) or 'node'}: {exc}", file=sys.stderr)
+                return 2
             executor = make_executor(kind=executor_kind or getattr(node, "executor_kind", None))
             executor.add_node(node)
             while rclpy.ok() and stop.requested is None and not (until is not None and until(node)):

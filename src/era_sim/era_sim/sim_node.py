@@ -192,6 +192,7 @@ class SimNode(Node):
             self._rt_timer = self.create_timer(1.0 / self.control_rate, self._realtime_tick)
 
         self._start_episode(None, None)
+        self._constructed = True  # destroy_node's summary needs all of the above
         self.get_logger().info(
             f"ERA arm n={self.n} mode={self.mode} starts={starts} seed={seed} "
             f"episodes={self.session.episodes or 'forever'}")
@@ -534,6 +535,8 @@ class SimNode(Node):
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def destroy_node(self):
+        if not getattr(self, "_constructed", False):  # __init__ refused its parameters
+            return super().destroy_node()
         self.get_logger().info("sim_node counters: " + ", ".join(f"{k}={v}" for k, v in self.counters.items()))
         return super().destroy_node()
 
