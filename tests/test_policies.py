@@ -171,3 +171,11 @@ def test_greedy_action_equals_the_full_argmax_including_spring_limits(n):
         assert m.greedy_action(x, th, om, g) == full
         assert m.greedy_action(x, th, om, g, max_probes=1) == full
     assert load_policy("greedy", n=n).act(obs[0]) == int(np.argmax(m.one_state_rewards(*xtog(obs[0], n))[0]))
+
+
+@pytest.mark.parametrize("spec", ["/no/such/checkpoint", "runs/missing/best", "./gone", "~/nothing/here"])
+def test_a_missing_artifact_path_is_reported_as_missing_not_as_an_unknown_spec(spec):
+    with pytest.raises(ValueError, match="no artifact at .* does not exist"):
+        load_policy(spec, n=3)
+    with pytest.raises(ValueError, match="unknown policy spec 'notaspec'"):
+        load_policy("notaspec", n=3)

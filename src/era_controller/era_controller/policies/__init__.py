@@ -30,6 +30,8 @@ first spec the registry does not know: the learned-policy artifacts
 """
 from __future__ import annotations
 
+import os
+
 from typing import Callable, Dict, List, Optional
 
 from .base import Policy
@@ -107,4 +109,8 @@ def load_policy(spec: str, n: int = 5, params_file=None, **kw) -> Policy:
         pol = fn(spec, n=n, params_file=params_file, **kw)
         if pol is not None:
             return pol
+    text = spec.strip()
+    if os.sep in text or "/" in text or text.startswith((".", "~")):
+        # it reads as a path: say that, not "unknown spec"
+        raise ValueError(f"no artifact at {text!r}: {os.path.expanduser(text)} does not exist")
     raise ValueError(f"unknown policy spec {spec!r}; known specs: {', '.join(known_specs())}")
