@@ -293,3 +293,21 @@ def test_sim_node_takes_its_rate_and_episode_length_from_the_actuator_yaml(ros, 
     ros.remove(sim)
     sim = ros.add(SimNode(context=ros.context, parameter_overrides=[P("n", value=3)]))
     assert sim.control_rate == 20.0 and sim.session.max_episode_steps == 100  # the packaged YAML's
+
+
+def test_after_a_checkpoint_swap_the_policy_parameter_reads_checkpoint(ros):
+    from era_controller.artifacts import pretrained_path
+
+    path = pretrained_path(3)
+    pol = make_policy(ros, n=3, policy="greedy", load_wait=10.0)
+    client_node = ros.node("param_client")
+    ok, reason = set_parameter(client_node, ros.executor, "/policy_node", "checkpoint", path)
+    assert ok, reason
+    ros.spin_until(lambda: pol.get_parameter("policy").value == "checkpoint", what="policy to read checkpoint")
+    assert get_parameter(client_node, ros.executor, "/policy_node", "policy") == "checkpoint"
+    assert pol.counters["swaps_rejected"] == 0
+    # and the policy parameter's own change back still swaps
+    ok, reason = set_parameter(client_node, ros.executor, "/policy_node", "policy", "greedy")
+    assert ok, reason
+    ros.spin_for(0.2)
+    assert pol.get_parameter("policy").value == "greedy"

@@ -51,6 +51,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
@@ -161,6 +162,8 @@ class PolicyNode(Node):
                          "fallback_decisions": 0, "swaps": 0, "swaps_rejected": 0, "loads_timed_out": 0}
         self._loading: Optional[dict] = None  # the load in progress (see _start_load)
         self._completing: Optional[tuple] = None  # (fallback, policy) a finished load hands to the callback
+        self._syncing = False  # the timer is setting `policy` to what already runs
+        self._policy_param_stale = False  # `policy` should read "checkpoint" (see _accept)
         self._abandoned: list = []  # threads of loads given up on
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(0.05, self._check_background_load)
@@ -263,6 +266,8 @@ class PolicyNode(Node):
         if self._completing is not None:  # a background load finished: its own set
             (fallback, pol), self._completing = self._completing, None
             return self._accept(names, new, fallback, pol)
+        if self._syncing:  # `policy` catching up with an accepted checkpoint: nothing to load
+            return SetParametersResult(successful=True)
         try:
             if names & {"policy", "checkpoint", "k"}:
                 if new["policy"] == "checkpoint" and not new["checkpoint"] and "checkpoint" in names:
@@ -288,6 +293,9 @@ class PolicyNode(Node):
     def _accept(self, names, new, fallback, pol) -> SetParametersResult:
         if "fallback" in names:
             self.fallback = fallback
+        # a checkpoint set on its own: `policy` is made to read "checkpoint" too
+        # (from the timer: a callback cannot set parameters)
+        self._policy_param_stale = new["policy"] == "checkpoint" and "policy" not in names
         self._spec = new
         if names & {"policy", "checkpoint", "k"}:
             self.pending_swap = (pol, self._label_for(new, pol))
@@ -334,7 +342,14 @@ class PolicyNode(Node):
         return box["result"]
 
     def _check_background_load(self) -> None:
-        """20 Hz: finish a background load (set the parameters), or give up on it."""
+        """20 Hz: finish a background load (set the parameters), or give up on
+        it; and make `policy` read "checkpoint" after a checkpoint set alone."""
+        if self._policy_param_stale:
+            self._policy_param_stale, self._syncing = False, True
+            try:
+                self.set_parameters([Parameter("policy", value="checkpoint")])
+            finally:
+                self._syncing = False
         load = self._loading
         if load is None or load["worker"].is_alive() and \
                 time.monotonic() - load["started"] <= float(self.get_parameter("load_timeout").value):
