@@ -121,3 +121,16 @@ def test_a_bad_startup_parameter_gives_one_line_and_exit_2(exe, args, words, tmp
     assert proc.returncode == 2, (proc.returncode, proc.stderr)
     lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"{exe}: ") and words in lines[0], lines
+
+
+def test_two_arms_of_closed_loop_get_different_starts():
+    """arm i draws its starts with seed + i: two arms are not one arm twice."""
+    from era_controller.loop import run_loop
+
+    res = run_loop(n=3, episodes=3, seed=0, starts="train", arms=2)
+    starts = {arm: [(e["start_angle"], e["goal"]) for e in sorted(res.episodes, key=lambda e: e["episode"])
+                    if e["arm"] == arm] for arm in (0, 1)}
+    assert len(starts[0]) == len(starts[1]) == 3
+    assert starts[0] != starts[1]
+    again = run_loop(n=3, episodes=3, seed=0, starts="train", arms=1)
+    assert [(e["start_angle"], e["goal"]) for e in sorted(again.episodes, key=lambda e: e["episode"])] == starts[0]

@@ -107,13 +107,14 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
         # extra nodes (a recorder) first, so they hear the very first messages
         if extra_nodes is not None:
             nodes += list(extra_nodes(context, namespaces))
-        for ns in namespaces:
+        for arm, ns in enumerate(namespaces):
             # the controller first, so the first state finds it listening
             pol = PolicyNode(namespace=ns, context=context, parameter_overrides=[
                 _param("n", n), _param("params_file", params_file), _param("policy", policy),
                 _param("checkpoint", checkpoint), _param("k", k)])
             overrides = [_param("n", n), _param("params_file", params_file), _param("mode", mode),
-                         _param("seed", seed), _param("episodes", episodes), _param("starts", starts)]
+                         # arm i draws its starts with seed + i: arms are not copies of each other
+                         _param("seed", seed + arm), _param("episodes", episodes), _param("starts", starts)]
             if control_rate is not None:
                 overrides.append(_param("control_rate", float(control_rate)))
             if max_episode_steps is not None:
@@ -201,7 +202,8 @@ def build_parser(parser: Optional[argparse.ArgumentParser] = None) -> argparse.A
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--control-rate", type=float, default=None,
                    help="Hz (realtime; default: the actuator YAML's control rate)")
-    p.add_argument("--arms", type=int, default=1, help="arms, each in its own namespace")
+    p.add_argument("--arms", type=int, default=1,
+                   help="arms, each in its own namespace; arm i draws its starts with seed + i")
     p.add_argument("--params-file", default="", help="actuator YAML (default: packaged)")
     p.add_argument("--quiet", action="store_true", help="summary only")
     p.add_argument("--record", nargs="?", const="", default=None, metavar="DIR",
