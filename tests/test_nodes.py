@@ -311,3 +311,22 @@ def test_after_a_checkpoint_swap_the_policy_parameter_reads_checkpoint(ros):
     assert ok, reason
     ros.spin_for(0.2)
     assert pol.get_parameter("policy").value == "greedy"
+
+
+def test_joint_states_is_volatile_and_reaches_a_default_and_a_sensor_data_subscriber(ros):
+    """joint_states as robot_state_publisher and RViz expect it: not latched
+    (a late subscriber gets no old state), and a reliable and a best-effort
+    (sensor-data QoS) subscriber both hear it."""
+    from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    make_policy(ros, n=3)
+    sim = make_sim(ros, n=3, episodes=0, seed=0)
+    info = sim.get_publishers_info_by_topic("/joint_states")
+    assert len(info) == 1 and info[0].qos_profile.durability == DurabilityPolicy.VOLATILE
+    node = ros.node("joint_listeners")
+    default, sensor = [], []
+    node.create_subscription(JointState, "/joint_states", default.append, 10)
+    node.create_subscription(JointState, "/joint_states", sensor.append, qos_profile_sensor_data)
+    ros.spin_until(lambda: len(default) >= 5 and len(sensor) >= 5, what="joint_states on both QoS")
+    assert default[-1].name == ["era_joint"]

@@ -23,8 +23,8 @@ Parameters
 
 Splits are files of the one bag folder (``NAME_0.mcap``, ``NAME_1.mcap``, ...,
 all listed in metadata.yaml), as rosbag2 does. QoS: every subscription is
-reliable with a 100000-deep queue (actuator_state / joint_states also transient
-local, as sim_node publishes them), so nothing is dropped at full lockstep speed;
+reliable with a 100000-deep queue (actuator_state also transient
+local, as sim_node publishes it), so nothing is dropped at full lockstep speed;
 lost messages reported by the middleware are counted. SIGINT / SIGTERM finish
 the bag; the counters (messages, bytes, lost, per topic) go to the log.
 """
@@ -51,7 +51,7 @@ KNOWN_TYPES = {
     "clock": "rosgraph_msgs/msg/Clock",
     "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
-LATCHED = {"actuator_state", "joint_states"}
+LATCHED = {"actuator_state"}
 QUEUE_DEPTH = 100_000  # as deep as the streams it records (rosutil.STREAM_DEPTH)
 
 

@@ -19,6 +19,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# joint_states as robot_state_publisher, RViz and Foxglove expect it: the
+# default QoS (reliable, volatile, depth 10), not latched; a best-effort
+# subscriber (sensor-data QoS) is compatible with it too.
+JOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
 # A controller only ever wants the newest state. Volatile, so that any
 # publisher (a bag being played, a test, `ros2 topic pub`) is compatible;
 # a late controller still gets the pending state, which sim_node republishes.

@@ -77,7 +77,7 @@ from sensor_msgs.msg import JointState
 from . import cdr
 from .model import Outcome
 from .params import LIMITS, load_params
-from .rosutil import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
                       spin_node_main)
 from .session import STARTS, ArmSession, CommandRejected
 
@@ -166,7 +166,7 @@ class SimNode(Node):
         self._last_tick: Optional[float] = None
         self._tick_intervals: deque = deque(maxlen=100_000)  # realtime timer periods (s)
 
-        self.pub_joint = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self.pub_joint = self.create_publisher(JointState, "joint_states", JOINT_QOS)
         self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
         self.pub_transition = self.create_publisher(Transition, "transitions", STREAM_QOS)
         self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
