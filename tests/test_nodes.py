@@ -330,3 +330,21 @@ def test_joint_states_is_volatile_and_reaches_a_default_and_a_sensor_data_subscr
     node.create_subscription(JointState, "/joint_states", sensor.append, qos_profile_sensor_data)
     ros.spin_until(lambda: len(default) >= 5 and len(sensor) >= 5, what="joint_states on both QoS")
     assert default[-1].name == ["era_joint"]
+
+
+def test_two_namespaced_lockstep_arms_publish_their_own_clocks(ros):
+    from rosgraph_msgs.msg import Clock
+
+    from era_sim.rosutil import CLOCK_QOS
+
+    for ns in ("arm_a", "arm_b"):
+        make_policy(ros, ns, n=3)
+    sims = [make_sim(ros, ns, n=3, episodes=0, seed=0) for ns in ("arm_a", "arm_b")]
+    node = ros.node("clock_listener")
+    got = {"/arm_a/clock": [], "/arm_b/clock": [], "/clock": []}
+    for topic, box in got.items():
+        node.create_subscription(Clock, topic, box.append, CLOCK_QOS)
+    ros.spin_until(lambda: len(got["/arm_a/clock"]) >= 3 and len(got["/arm_b/clock"]) >= 3,
+                   what="each arm's clock")
+    assert got["/clock"] == []
+    assert all(s.pub_clock.topic_name.endswith("/clock") for s in sims)

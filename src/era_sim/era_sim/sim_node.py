@@ -14,7 +14,8 @@ name               type                             when
 ``actuator_state`` era_msgs/ActuatorState           every state; latched (transient local)
 ``transitions``    era_msgs/Transition              after every step
 ``episodes``       era_msgs/EpisodeSummary          at every episode end
-``/clock``         rosgraph_msgs/Clock              lockstep: simulated time, every step
+``clock``          rosgraph_msgs/Clock              lockstep: simulated time, every step
+                                                    (/clock in the root namespace)
 ``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
 ``clutch_command`` era_msgs/ClutchCommand           subscribed
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
@@ -170,7 +171,10 @@ class SimNode(Node):
         self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
         self.pub_transition = self.create_publisher(Transition, "transitions", STREAM_QOS)
         self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
-        self.pub_clock = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.mode == "lockstep" else None
+        # relative like every other name: the root namespace's is /clock (what
+        # use_sim_time nodes read); two namespaced arms publish /arm0/clock and
+        # /arm1/clock, not two conflicting /clocks (remap `clock:=/clock` for one)
+        self.pub_clock = self.create_publisher(Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # binding needs each command's MessageInfo: only a SingleThreadedExecutor gives it
         self.binding = self.controller != ANYONE and message_info
