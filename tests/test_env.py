@@ -243,3 +243,39 @@ def test_a_refused_reset_moves_neither_the_generator_nor_the_state():
         if before is not None:                                 # the state did not move
             assert all(np.array_equal(np.asarray(v), before[k]) for k, v in a.state.items())
         assert np.array_equal(a.reset()[0], b.reset()[0])     # nor did the generator
+
+
+@pytest.mark.parametrize("limit", [None, 3, 200])
+def test_gymnasium_time_limit_decides_the_episode_length(limit):
+    """The registered limit is the YAML's 100; ``gymnasium.make(...,
+    max_episode_steps=N)`` gives N-step episodes (not the env's own 100).
+    From angle -0.5 under action 3 the n = 3 arm swings for more than 300
+    steps without ending."""
+    import gymnasium as gym
+
+    from era_sim import ENV_ID
+    from era_sim.model import Outcome
+
+    env = gym.make(ENV_ID, n=3) if limit is None else gym.make(ENV_ID, n=3, max_episode_steps=limit)
+    expected = 100 if limit is None else limit
+    assert env.spec.max_episode_steps == expected
+    env.reset(seed=0, options={"angle": -0.5, "velocity": 0.0, "goal": 0.7, "clutches": 3})
+    for step in range(1, 301):
+        _, _, term, trunc, info = env.step(3)
+        if term or trunc:
+            break
+    assert (step, term, trunc) == (expected, False, True)
+    assert info["outcome"] == Outcome.RUNNING  # the TimeLimit cut it, the arm was running
+    env.close()
+
+
+def test_the_env_made_directly_truncates_itself():
+    from era_sim.model import Outcome
+
+    env = ERAEnv(n=3, max_episode_steps=7)
+    env.reset(seed=0, options={"angle": -0.5, "velocity": 0.0, "goal": 0.7, "clutches": 3})
+    for step in range(1, 20):
+        _, _, term, trunc, info = env.step(3)
+        if term or trunc:
+            break
+    assert (step, trunc, info["outcome"]) == (7, True, Outcome.TIMEOUT)

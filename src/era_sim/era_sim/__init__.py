@@ -20,6 +20,9 @@ def _register() -> None:
         id=ENV_ID,
         entry_point="era_sim.env:ERAEnv",
         vector_entry_point="era_sim.env:ERAVectorEnv",
+        # the packaged YAML's episode length, as Gymnasium's TimeLimit (the env
+        # made by gymnasium.make leaves truncation to it: era_sim.env)
+        max_episode_steps=load_params(5).max_episode_steps,
         kwargs={"n": 5},
     )
 

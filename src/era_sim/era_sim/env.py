@@ -40,9 +40,15 @@ Episode End
 Terminated: ``Outcome.GOAL_REACHED`` / ``ANGLE_OUT_OF_RANGE`` /
 ``SPRING_OUT_OF_RANGE`` (checked in that order: angle, spring, goal).
 Truncated: after ``max_episode_steps`` control steps (default 100 = 5 s);
-``info["outcome"]`` is then ``Outcome.TIMEOUT``.  The env truncates itself;
-``gymnasium.make(..., max_episode_steps=N)`` only adds a ``TimeLimit`` on top
-(pass ``max_episode_steps`` to the constructor / ``make_vec`` instead).
+``info["outcome"]`` is then ``Outcome.TIMEOUT``. Made directly, the env
+truncates itself at its ``max_episode_steps`` (the constructor's, else the
+YAML's). Made by ``gymnasium.make`` (which registers the packaged YAML's
+100 as the spec's ``max_episode_steps``), Gymnasium's ``TimeLimit`` does it,
+so ``gymnasium.make(..., max_episode_steps=N)`` gives N-step episodes; the
+env cannot see that wrapper, so the step it cuts reports the arm's own
+outcome (``RUNNING``) beside ``truncated=True``. (Gymnasium applies a
+registered wrapper outside its ``TimeLimit`` only by refusing the batched
+``vector_entry_point``, which matters more.)
 
 Info
 ----
@@ -267,7 +273,7 @@ class ERAEnv(_StateMixin, gym.Env):
         self.params = params if params is not None else load_params(n, params_file)
         self.model = ERAModel(self.params)
         self.n = self.params.n
-        self.max_episode_steps = int(max_episode_steps or self.params.max_episode_steps)
+        self._max_steps_arg = int(max_episode_steps) if max_episode_steps else None
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -281,6 +287,17 @@ class ERAEnv(_StateMixin, gym.Env):
         self._steps = 0
         self._outcome = Outcome.RUNNING
         self._bits_list = self.model.action_bits.tolist()
+
+    @property
+    def max_episode_steps(self) -> int:
+        """The env's own episode length: the constructor's, else the YAML's."""
+        return self._max_steps_arg or int(self.params.max_episode_steps)
+
+    @property
+    def truncates_itself(self) -> bool:
+        """False when made by ``gymnasium.make`` without an explicit limit:
+        its ``TimeLimit`` truncates then (see the module docstring)."""
+        return self._max_steps_arg is not None or self.spec is None
 
     # --- state access (for ROS nodes, tests) -----------------------------
     @property
@@ -333,7 +350,7 @@ class ERAEnv(_StateMixin, gym.Env):
         self._clutches[0] = act
         self._steps += 1
         terminated = res.outcome != Outcome.RUNNING
-        truncated = (not terminated) and self._steps >= self.max_episode_steps
+        truncated = (not terminated) and self.truncates_itself and self._steps >= self.max_episode_steps
         outcome = int(Outcome.TIMEOUT) if truncated else res.outcome
         self._outcome = Outcome(outcome)
         info = {"outcome": outcome, "steps": self._steps, "torque": res.torque,
