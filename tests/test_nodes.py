@@ -348,3 +348,23 @@ def test_two_namespaced_lockstep_arms_publish_their_own_clocks(ros):
                    what="each arm's clock")
     assert got["/clock"] == []
     assert all(s.pub_clock.topic_name.endswith("/clock") for s in sims)
+
+
+def test_string_parameters_show_their_allowed_values_to_ros2_param_describe(ros, tmp_path):
+    from era_controller.policies import known_specs
+    from era_sim.bag.common import STORAGES
+    from era_sim.record_node import RecordNode
+    from era_sim.session import STARTS
+    from era_sim.sim_node import MODES
+
+    sim = make_sim(ros, n=3, episodes=1, seed=0)
+    pol = make_policy(ros, n=3)
+    rec = ros.add(RecordNode(context=ros.context, parameter_overrides=[P("output", str(tmp_path / "bag"))]))
+    try:
+        for node, name, choices in [(sim, "mode", MODES), (sim, "starts", STARTS),
+                                    (rec, "storage", STORAGES), (pol, "policy", known_specs()),
+                                    (pol, "fallback", known_specs())]:
+            constraints = node.describe_parameter(name).additional_constraints
+            assert constraints.startswith("one of: ") and all(c in constraints for c in choices), (name, constraints)
+    finally:
+        rec.close_bag()

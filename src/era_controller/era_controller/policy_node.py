@@ -57,7 +57,7 @@ from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
 from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
-from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, diagnostic_array, spin_node_main
+from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, choice_descriptor, diagnostic_array, spin_node_main
 
 from .policies import POLICY_REGISTRY, known_specs, load_policy
 
@@ -124,15 +124,15 @@ class PolicyNode(Node):
         self.declare_parameter("n", 5, ParameterDescriptor(description="number of springs", read_only=True))
         self.declare_parameter("params_file", "", ParameterDescriptor(
             description="actuator YAML; empty: the packaged one", read_only=True))
-        self.declare_parameter("policy", "greedy", ParameterDescriptor(
-            description="a policy spec: " + " | ".join(known_specs()) + " | checkpoint (the `checkpoint` parameter)"))
+        self.declare_parameter("policy", "greedy", choice_descriptor(
+            "the running policy", known_specs() + ["checkpoint (the `checkpoint` parameter)"], read_only=False))
         self.declare_parameter("checkpoint", "", ParameterDescriptor(
             description="an artifact path; setting it swaps to it"))
         self.declare_parameter("k", 0, ParameterDescriptor(
             description="Wolpertinger neighbours (0: the checkpoint's)",
             integer_range=[IntegerRange(from_value=0, to_value=1 << 16, step=1)]))
-        self.declare_parameter("fallback", "greedy", ParameterDescriptor(
-            description="policy used when the main one fails at decision time"))
+        self.declare_parameter("fallback", "greedy", choice_descriptor(
+            "policy used when the main one fails at decision time", known_specs(), read_only=False))
         # 0.05 s: the loop kept 0.79 of its rate through loads of the n = 12
         # network, against 0.40 at 0.25 s (benchmarks/bench_swap.py)
         self.declare_parameter("load_wait", 0.05, ParameterDescriptor(

@@ -39,7 +39,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .bag import STORAGES, BagError, BagWriter, make_qos, new_bag_path, normalize_type
-from .rosutil import spin_node_main
+from .rosutil import choice_descriptor, spin_node_main
 
 DEFAULT_TOPICS = ["actuator_state", "clutch_command", "transitions", "episodes", "joint_states"]
 KNOWN_TYPES = {
@@ -95,7 +95,7 @@ class RecordNode(Node):
         p = self.declare_parameter
         p("topics", list(DEFAULT_TOPICS), _ro("topics to record (relative: in this namespace)"))
         p("output", "", _ro("bag folder; '' = rosbag2_YYYY_MM_DD-HH_MM_SS in the current directory"))
-        p("storage", "mcap", _ro("mcap | sqlite3"))
+        p("storage", "mcap", choice_descriptor("bag storage", sorted(STORAGES)))
         p("max_bag_size", 0, _ro("split after this many bytes per file (0: never)"))
         p("max_episodes", 0, _ro("split after this many EpisodeSummary messages per file (0: never)"))
         p("flush_period", 0.5, _ro("seconds between flushes to disk"))

@@ -54,6 +54,15 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.VOLATILE)
 
 
+def choice_descriptor(description: str, choices, read_only: bool = True):
+    """A string parameter's descriptor whose allowed values ``ros2 param
+    describe`` shows (as its constraints)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    return ParameterDescriptor(description=description, read_only=read_only,
+                               additional_constraints="one of: " + ", ".join(choices))
+
+
 def diagnostic_array(node, name: str, values: Mapping[str, object], message: str = "ok",
                      level: int = 0):
     """A diagnostic_msgs/DiagnosticArray with one status of key/value pairs."""

@@ -78,8 +78,8 @@ from sensor_msgs.msg import JointState
 from . import cdr
 from .model import Outcome
 from .params import LIMITS, load_params
-from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, diagnostic_array,
-                      spin_node_main)
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, choice_descriptor,
+                      diagnostic_array, spin_node_main)
 from .session import STARTS, ArmSession, CommandRejected
 
 MODES = ("lockstep", "realtime")
@@ -101,7 +101,7 @@ class SimNode(Node):
         p("params_file", "", _ro("actuator YAML; empty: the packaged era_params.yaml"))
         # the actuator first: its YAML gives the defaults of the rate and the episode length
         params = load_params(self.get_parameter("n").value, self.get_parameter("params_file").value or None)
-        p("mode", "lockstep", _ro("lockstep | realtime"))
+        p("mode", "lockstep", choice_descriptor("lockstep: one step per command; realtime: a timer", MODES))
         p("control_rate", float(params.control_rate_hz), ParameterDescriptor(
             description="realtime control rate (Hz); lockstep: simulated time per step "
                         "(default: the actuator YAML's integration.control_rate_hz)",
@@ -116,14 +116,16 @@ class SimNode(Node):
         p("command_timeout", 0.5, ParameterDescriptor(
             description="realtime: hold the clutches when no command is newer than this (s)",
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=3600.0)]))
-        p("starts", "train", _ro("train (training distribution) | report (the report's test starts)"))
+        p("starts", "train", choice_descriptor("train: the training distribution; report: the report's test starts",
+                                               STARTS))
         p("republish_period", 1.0, ParameterDescriptor(
             description="lockstep: republish an unanswered state after this long (s)",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)]))
         p("exit_when_done", True, ParameterDescriptor(
             description="console script: exit once `episodes` have run"))
-        p("controller", "", _ro("whose clutch_command is obeyed: '' the first publisher to command, for as "
-                                "long as it keeps commanding; a node name; any: anyone"))
+        p("controller", "", choice_descriptor(
+            "whose clutch_command is obeyed: '' the first publisher to command, for as long as it keeps "
+            "commanding; a node name; any: anyone", ["''", "a node name", ANYONE]))
 
         gp = self.get_parameter
         self.mode = gp("mode").value
