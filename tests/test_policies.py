@@ -179,3 +179,19 @@ def test_a_missing_artifact_path_is_reported_as_missing_not_as_an_unknown_spec(s
         load_policy(spec, n=3)
     with pytest.raises(ValueError, match="unknown policy spec 'notaspec'"):
         load_policy("notaspec", n=3)
+
+
+def test_the_readme_lists_the_policy_specs_the_registry_accepts():
+    """One list of policy specs: the README's policy_node table names exactly
+    known_specs() (the parameter's constraints and the rejection message use it)."""
+    import os
+    import re
+
+    from era_controller.policies import known_specs
+
+    readme = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")).read()
+    row = next(line for line in readme.splitlines() if line.startswith("| `policy` |"))
+    listed = set(re.findall(r"`([^`]+)`", row.split("any policy spec:", 1)[1]))
+    if "an artifact path" in row:
+        listed.add("<artifact path>")
+    assert listed == set(known_specs())

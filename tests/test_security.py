@@ -204,3 +204,30 @@ def _check_killed_node_cleaned(proc, mine, tmp_path):
         assert clean_stale_fastdds_shm(str(tmp_path), min_age_s=0.0) == []
     finally:
         del os.environ["ERA_SHM_CLEAN"]
+
+
+def test_python_warnings_of_a_node_go_to_its_logger_not_stderr():
+    """numpy's overflow warnings and the like reach /rosout through the
+    node's logger (era_sim.rosutil.route_warnings_to, used by every node's main)."""
+    import warnings
+
+    import numpy as np
+
+    from era_sim.rosutil import route_warnings_to
+
+    class Logger:
+        def __init__(self):
+            self.lines = []
+
+        def warning(self, text):
+            self.lines.append(text)
+
+    log = Logger()
+    restore = route_warnings_to(log)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            np.float64(1e308) * np.float64(10.0)
+    finally:
+        restore()
+    assert len(log.lines) == 1 and log.lines[0].startswith("RuntimeWarning: overflow"), log.lines

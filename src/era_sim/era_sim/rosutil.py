@@ -156,6 +156,24 @@ def close_node(executor, *nodes) -> None:
         raise first
 
 
+def route_warnings_to(logger) -> Callable[[], None]:
+    """Python warnings (numpy's RuntimeWarnings among them) go to ``logger``'s
+    ``warning`` instead of straight to stderr, so they reach /rosout and the
+    node's log with the rest. Returns a function that undoes it."""
+    import warnings
+
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        logger.warning(f"{category.__name__}: {message} ({os.path.basename(filename)}:{lineno})")
+
+    warnings.showwarning = show
+
+    def restore() -> None:
+        warnings.showwarning = previous
+    return restore
+
+
 def spin_node_main(node_factory: Callable[[], object], args=None,
                    until: Optional[Callable[[object], bool]] = None, executor_kind: Optional[str] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
@@ -178,7 +196,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     # what it was writing.
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    node = executor = None
+    node = executor = restore_warnings = None
     stop = StopSignals()
     try:
         with stop:
@@ -187,6 +205,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
             except (ValueError, ParameterException) as exc:
                 print(f"{os.path.basename(sys.argv[0]) or 'node'}: {exc}", file=sys.stderr)
                 return 2
+            restore_warnings = route_warnings_to(node.get_logger())
             executor = make_executor(kind=executor_kind or getattr(node, "executor_kind", None))
             executor.add_node(node)
             while rclpy.ok() and stop.requested is None and not (until is not None and until(node)):
@@ -196,5 +215,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
         return 0
     finally:
         close_node(executor, node)
+        if restore_warnings is not None:
+            restore_warnings()
         if rclpy.ok():
             rclpy.shutdown()
