@@ -279,3 +279,28 @@ def test_the_env_made_directly_truncates_itself():
         if term or trunc:
             break
     assert (step, trunc, info["outcome"]) == (7, True, Outcome.TIMEOUT)
+
+
+def test_vector_env_disabled_autoreset_and_masked_reset_infos():
+    """DISABLED: an ended env is not reset by the next step; the caller's
+    masked reset resets only it, and the info masks say which were reset."""
+    import gymnasium as gym
+
+    from era_sim import ENV_ID
+
+    venv = gym.make_vec(ENV_ID, num_envs=3, n=3, autoreset_mode=AutoresetMode.DISABLED)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.DISABLED
+    venv.reset(seed=0, options={"angle": np.array([-0.5, -0.5, 0.0]), "velocity": 0.0, "goal": 0.7,
+                                "clutches": np.array([3, 3, 7])})
+    for _ in range(10):   # env 2 (all clutches from angle 0) leaves the range at step 7; 0 and 1 swing on
+        _, _, term, trunc, info = venv.step(np.array([3, 3, 7]))
+        if term[2]:
+            break
+    assert term.tolist() == [False, False, True]
+    _, _, term2, _, info2 = venv.step(np.array([3, 3, 7]))
+    assert info2["steps"][2] == info["steps"][2] + 1   # not reset behind the caller's back
+    mask = np.array([False, False, True])
+    _, rinfo = venv.reset(options={"reset_mask": mask})
+    assert rinfo["_outcome"].tolist() == mask.tolist() and rinfo["steps"][2] == 0
+    _, _, _, _, info3 = venv.step(np.array([3, 3, 7]))
+    assert info3["steps"].tolist() == [info2["steps"][0] + 1, info2["steps"][1] + 1, 1]

@@ -376,11 +376,15 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
     termination; SAME_STEP: in the same step, the terminal observation/info
     under ``infos["final_obs"]`` / ``infos["final_info"]`` with masks
     ``infos["_final_obs"]`` / ``infos["_final_info"]``, as in
-    :class:`gymnasium.vector.SyncVectorEnv`).
+    :class:`gymnasium.vector.SyncVectorEnv`; DISABLED: never, the caller
+    resets ended envs with ``reset(options={"reset_mask": ...})``).
+    ``autoreset_mode`` is a constructor kwarg, and so a ``gymnasium.make_vec``
+    kwarg: Gymnasium refuses ``vector_kwargs`` for a vector entry point.
 
     ``reset(options=...)`` takes the single env's options, each a scalar
     (all envs) or a per-env array (``clutches``: (B,) masks or (B, n) bits),
-    and ``reset_mask`` (B,) bool to reset only some envs.
+    and ``reset_mask`` (B,) bool to reset only some envs (the returned info's
+    ``_key`` masks are then that mask).
     Infos: every key of :data:`INFO_KEYS` as a (B,) array with its ``_key`` mask.
     """
 
@@ -398,8 +402,8 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.max_episode_steps = int(max_episode_steps or self.params.max_episode_steps)
         mode = AutoresetMode(autoreset_mode) if not isinstance(autoreset_mode, AutoresetMode) else autoreset_mode
-        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got {mode}")
         self.autoreset_mode = mode
         self.metadata = dict(self.metadata, autoreset_mode=mode)
         if render_mode is not None and render_mode != "rgb_array":
@@ -493,7 +497,7 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
             self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
         self._reset_envs(idx, options)
         info = self._state_info(self._clutches, self._x, self._theta, self._omega)
-        return self._obs(), self._with_masks(info)
+        return self._obs(), self._with_masks(info, mask)   # the info of the envs reset, masked
 
     def step(self, actions):
         B = self.num_envs
@@ -512,6 +516,9 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
         reward = res.reward.copy()
         info = self._step_info(res, outcome, self._steps)
 
+        if self.autoreset_mode == AutoresetMode.DISABLED:
+            # the caller resets ended envs: reset(options={"reset_mask": terminated | truncated})
+            return self._obs(), reward, terminated, truncated, self._with_masks(info)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             idx = np.flatnonzero(self._autoreset)
             if idx.size:
