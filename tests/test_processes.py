@@ -134,3 +134,22 @@ def test_two_arms_of_closed_loop_get_different_starts():
     assert starts[0] != starts[1]
     again = run_loop(n=3, episodes=3, seed=0, starts="train", arms=1)
     assert [(e["start_angle"], e["goal"]) for e in sorted(again.episodes, key=lambda e: e["episode"])] == starts[0]
+
+
+def test_the_demo_launch_file_ends_when_sim_node_exits():
+    """ros2launch is not on PyPI, so the launch file is read, not run: it
+    must register a Shutdown on sim_node's exit, else `ros2 launch ...
+    episodes:=20` never returns (policy_node keeps running)."""
+    import ast
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                        "src", "era_controller", "launch", "demo.launch.py")
+    tree = ast.parse(open(path).read())
+    calls = {n.func.id: n for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+    assert "RegisterEventHandler" in calls and "OnProcessExit" in calls and "Shutdown" in calls
+    handler = calls["OnProcessExit"]
+    target = next(k.value.id for k in handler.keywords if k.arg == "target_action")
+    assert target == "sim"
+    returned = next(n for n in ast.walk(tree) if isinstance(n, ast.Return))
+    assert "done" in ast.unparse(returned)  # the handler is in the LaunchDescription

@@ -3,12 +3,16 @@
     ros2 launch era_controller demo.launch.py n:=5 policy:=greedy episodes:=20
 
 sim_node (lockstep, the report's test starts) and policy_node as two
-processes. In the project's own environment without ros2launch, use
-`closed_loop` (one process) or the two executables by hand.
+processes. When sim_node has run its episodes and exits, the launch shuts
+down (policy_node with it), so the command ends. In the project's own
+environment without ros2launch, use `closed_loop` (one process) or the two
+executables by hand.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -37,4 +41,7 @@ def generate_launch_description():
     policy = Node(package="era_controller", executable="policy_node", name="policy_node", namespace=ns,
                   output="screen",
                   parameters=[{"n": value("n"), "policy": value("policy"), "checkpoint": value("checkpoint")}])
-    return LaunchDescription(declared + [policy, sim])
+    # sim_node exits once its episodes have run: end the launch, policy_node too
+    done = RegisterEventHandler(OnProcessExit(target_action=sim, on_exit=[
+        EmitEvent(event=Shutdown(reason="sim_node ran its episodes"))]))
+    return LaunchDescription(declared + [policy, sim, done])
