@@ -36,6 +36,7 @@ setup(
         "era_controller.artifact_formats": [
             "era-wolpertinger = era_controller.learning.checkpoint:WOLPERTINGER",
             "era-peer = era_controller.peers.common:PEER",
+            "era-sb3 = era_controller.sb3_artifact:SB3_FORMAT",
         ],
     },
 )

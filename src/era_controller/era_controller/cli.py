@@ -37,6 +37,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "bag": "era_controller.bag_cli",         # era bag info/episodes/reindex
     "peers": "era_controller.peers.cli",     # era peers train/table/bench (DQN, PPO, BDQ)
     "artifact": "era_controller.artifact_cli",  # era artifact info/upgrade
+    "import-sb3": "era_controller.sb3_cli",  # era import-sb3 (a Stable-Baselines3 zip to an artifact)
 }
 SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))
 

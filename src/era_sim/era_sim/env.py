@@ -157,6 +157,17 @@ def _float_option(name: str, value: Any, shape, lo=None, hi=None) -> np.ndarray:
     return np.broadcast_to(arr, shape).astype(np.float64)
 
 
+_FAILS = (int(Outcome.ANGLE_OUT_OF_RANGE), int(Outcome.SPRING_OUT_OF_RANGE))
+
+
+def _masks_of(model, x, theta, omega, goal) -> np.ndarray:
+    """(B, 2^n) bool: the actions that do not leave the angle or spring range
+    in the next control step; all True for a state where every one would."""
+    ok = ~np.isin(model.all_actions_core(x, theta, omega, goal)["outcome"], _FAILS)
+    ok[~ok.any(axis=1)] = True
+    return ok
+
+
 class _StateMixin:
     """Shared start/observation/info code of the single and the vector env."""
 
@@ -287,6 +298,12 @@ class ERAEnv(_StateMixin, gym.Env):
         self._steps = 0
         self._outcome = Outcome.RUNNING
         self._bits_list = self.model.action_bits.tolist()
+
+    def action_masks(self) -> np.ndarray:
+        """(2^n,) bool: the actions that do not end the episode by leaving the
+        angle or spring range in the next step (all, if every one would): what
+        sb3-contrib's MaskablePPO asks an env for."""
+        return _masks_of(self.model, self._x, self._theta, self._omega, self._goal)[0]
 
     @property
     def max_episode_steps(self) -> int:
@@ -426,6 +443,10 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
     def _obs(self) -> np.ndarray:
         return self.model.observation(self.model.action_bits[self._clutches], self._x,
                                       self._theta, self._omega, self._goal)
+
+    def action_masks(self) -> np.ndarray:
+        """(num_envs, 2^n) bool: per arm, :meth:`ERAEnv.action_masks`."""
+        return _masks_of(self.model, self._x, self._theta, self._omega, self._goal)
 
     def _with_masks(self, info: dict, mask: Optional[np.ndarray] = None) -> dict:
         mask = np.ones(self.num_envs, dtype=bool) if mask is None else mask
