@@ -169,7 +169,11 @@ unset _era_pkg
 # DDS stays on this machine unless the user chose otherwise: Fast DDS over
 # UDP on 127.0.0.1 and no shared memory (era_sim/dds.py owns these defaults;
 # the nodes apply the same ones themselves).
-_era_dds="$("$VIRTUAL_ENV/bin/python" -m era_sim.dds --exports 2>/dev/null)" && eval "$_era_dds"
+if _era_dds="$("$VIRTUAL_ENV/bin/python" -m era_sim.dds --exports 2>/dev/null)"; then
+  eval "$_era_dds"
+else   # not built yet: at least keep discovery on this machine
+  export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+fi
 unset _era_dds
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 EOF

@@ -297,7 +297,8 @@ def test_reset_service_refuses_every_extreme_by_name_and_keeps_the_episode(ros, 
 param_values = st.one_of(st.booleans(), st.integers(min_value=-2**63, max_value=2**63 - 1), floats,
                          st.text(max_size=12), st.lists(st.integers(-3, 3), max_size=3))
 SIM_PARAMS = ["n", "params_file", "mode", "control_rate", "seed", "episodes", "max_episode_steps",
-              "command_timeout", "starts", "republish_period", "exit_when_done", "controller"]
+              "command_timeout", "starts", "republish_period", "exit_when_done", "controller",
+              "controller_timeout"]
 POLICY_PARAMS = ["n", "params_file", "policy", "checkpoint", "k", "fallback", "load_wait", "load_timeout"]
 
 
@@ -329,7 +330,9 @@ def test_sim_node_parameters_fuzzed(ros, sim_alone, name, value):
 @ROS_SETTINGS
 @given(st.sampled_from(POLICY_PARAMS), param_values)
 def test_policy_node_parameters_fuzzed(ros, name, value):
-    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=N)]))
+    # load_wait: every change is judged in the call, even on a busy machine
+    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=N),
+                                                                       Parameter("load_wait", value=10.0)]))
     try:
         label = pol.policy_label
         ok = _set_and_check(pol, name, value)

@@ -127,12 +127,15 @@ def test_only_the_bound_controller_steers(ros, controller):
                               lambda m: diags.extend(s for s in m.status if s.name == "/sim_node"), 10)
     watch.create_subscription(ActuatorState, "/actuator_state", states.append, STATE_LISTENER_QOS)
     flooder = ros.node("flooder").create_publisher(ClutchCommand, "/clutch_command", COMMAND_QOS)
+    # controller_timeout 5 s: a stall of this test process must not release the binding
     sim = subprocess.Popen([shutil.which("sim_node"), "--ros-args", "-p", "n:=3", "-p", "mode:=realtime",
-                            "-p", "control_rate:=50.0", "-p", "seed:=0"]
+                            "-p", "control_rate:=50.0", "-p", "seed:=0", "-p", "controller_timeout:=5.0"]
                            + (["-p", f"controller:={controller}"] if controller else []),
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         ros.spin_until(lambda: pol.counters["decisions"] >= 10, timeout=30, what="the controller to command")
+        ros.spin_until(lambda: diags, timeout=10, what="sim_node's diagnostics")
+        accepted_before = int({kv.key: kv.value for kv in diags[-1].values}["commands_accepted"])
         seen = len(episodes)
         deadline = time.monotonic() + 4.0
         while time.monotonic() < deadline:   # 200 valid commands a second for the running step
@@ -156,4 +159,7 @@ def test_only_the_bound_controller_steers(ros, controller):
     else:
         assert not steered, [(e.episode, e.policy) for e in steered]
         assert int(values["commands_foreign"]) > 100 and int(values["refused_foreign"]) > 100, values
+        # and the controller still steered all along: its commands accepted, its label on the episodes
+        assert int(values["commands_accepted"]) >= accepted_before + 50, (accepted_before, values)
+        assert all(e.policy == "greedy" for e in episodes[seen:]), [e.policy for e in episodes[seen:]]
         assert values["controller"].lstrip("/") == "policy_node", values

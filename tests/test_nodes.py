@@ -346,8 +346,9 @@ def test_two_namespaced_lockstep_arms_publish_their_own_clocks(ros):
         node.create_subscription(Clock, topic, box.append, CLOCK_QOS)
     ros.spin_until(lambda: len(got["/arm_a/clock"]) >= 3 and len(got["/arm_b/clock"]) >= 3,
                    what="each arm's clock")
+    ros.spin_for(0.3)
     assert got["/clock"] == []
-    assert all(s.pub_clock.topic_name.endswith("/clock") for s in sims)
+    assert sorted(s.pub_clock.topic_name for s in sims) == ["/arm_a/clock", "/arm_b/clock"]
 
 
 def test_string_parameters_show_their_allowed_values_to_ros2_param_describe(ros, tmp_path):

@@ -153,3 +153,26 @@ def test_the_demo_launch_file_ends_when_sim_node_exits():
     assert target == "sim"
     returned = next(n for n in ast.walk(tree) if isinstance(n, ast.Return))
     assert "done" in ast.unparse(returned)  # the handler is in the LaunchDescription
+
+
+@pytest.mark.fault
+def test_era_param_set_waits_for_a_checkpoint_loaded_in_the_background():
+    """policy_node with load_wait 0: every checkpoint goes on loading in the
+    background; `era param set` says so, waits until the parameter reads
+    the new value and exits 0 (a swap that will happen is not a failure)."""
+    from era_controller.artifacts import pretrained_path
+
+    pol = subprocess.Popen([_exe("policy_node"), "--ros-args", "-p", "n:=3", "-p", "load_wait:=0.0"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        path = pretrained_path(3)
+        out = subprocess.run([_exe("era"), "param", "set", "/policy_node", "checkpoint", path, "--timeout", "30"],
+                             capture_output=True, text=True, timeout=90)
+        assert out.returncode == 0, (out.stdout, out.stderr)
+        assert "loaded in the background" in out.stdout
+        got = subprocess.run([_exe("era"), "param", "get", "/policy_node", "checkpoint"],
+                             capture_output=True, text=True, timeout=60)
+        assert got.stdout.strip() == path
+    finally:
+        pol.terminate()
+        pol.wait(timeout=30)

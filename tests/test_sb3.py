@@ -63,7 +63,7 @@ def test_ppo_and_maskable_ppo_train_on_the_batched_env():
         assert model.num_timesteps >= 1024
 
 
-@pytest.mark.parametrize("algo", ["dqn", "ppo"])
+@pytest.mark.parametrize("algo", ["dqn", "ppo", "maskable"])
 def test_an_imported_sb3_model_acts_as_sb3_does_and_loads_without_sb3(algo, tmp_path):
     from stable_baselines3 import DQN, PPO
 
@@ -72,8 +72,12 @@ def test_an_imported_sb3_model_acts_as_sb3_does_and_loads_without_sb3(algo, tmp_
     env = SB3VecEnv(num_envs=4, n=3, seed=0)
     if algo == "dqn":
         model = DQN("MlpPolicy", env, learning_starts=50, buffer_size=1000, seed=0, device="cpu")
-    else:
+    elif algo == "ppo":
         model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    else:
+        from sb3_contrib import MaskablePPO
+
+        model = MaskablePPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(total_timesteps=256)
     zip_path = str(tmp_path / f"{algo}.zip")
     model.save(zip_path)
@@ -82,7 +86,7 @@ def test_an_imported_sb3_model_acts_as_sb3_does_and_loads_without_sb3(algo, tmp_
     rng = np.random.default_rng(0)
     obs = np.stack([ERAVectorEnv(num_envs=64, n=3).reset(seed=int(rng.integers(1 << 30)))[0] for _ in range(2)])
     obs = obs.reshape(-1, obs.shape[-1])
-    expected, _ = model.predict(obs.astype(np.float32), deterministic=True)
+    expected, _ = model.predict(obs.astype(np.float32), deterministic=True)   # (MaskablePPO: no masks)
     np.testing.assert_array_equal(policy.act_batch(obs), expected)
     assert prefix.endswith("policy")
     # the command line: era import-sb3, then era eval on the artifact

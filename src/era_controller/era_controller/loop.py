@@ -114,7 +114,8 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
                 _param("checkpoint", checkpoint), _param("k", k)])
             overrides = [_param("n", n), _param("params_file", params_file), _param("mode", mode),
                          # arm i draws its starts with seed + i: arms are not copies of each other
-                         _param("seed", seed + arm), _param("episodes", episodes), _param("starts", starts)]
+                         _param("seed", seed + arm if seed >= 0 else seed), _param("episodes", episodes),
+                         _param("starts", starts)]
             if control_rate is not None:
                 overrides.append(_param("control_rate", float(control_rate)))
             if max_episode_steps is not None:

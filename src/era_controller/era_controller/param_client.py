@@ -43,6 +43,12 @@ def _wait(executor, future, timeout: float, what: str):
     return future.result()
 
 
+def _spin_for(executor, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+
+
 def set_parameter(node, executor, target: str, name: str, value: Any, timeout: float = 10.0):
     """Set ``name`` on node ``target``; return (successful, reason).
 
@@ -106,11 +112,22 @@ def run_param_command(args) -> int:
     executor.add_node(node)
     try:
         if args.param_cmd == "set":
-            ok, reason = set_parameter(node, executor, args.node, args.name, parse_value(args.value),
-                                       args.timeout)
+            from .policy_node import BACKGROUND_LOAD
+
+            value = parse_value(args.value)
+            ok, reason = set_parameter(node, executor, args.node, args.name, value, args.timeout)
             if ok:
                 print("Set parameter successful")
                 return 0
+            if reason.startswith(BACKGROUND_LOAD):
+                # policy_node sets it itself once the policy has loaded: wait for that
+                deadline = time.monotonic() + args.timeout
+                while time.monotonic() < deadline:
+                    if get_parameter(node, executor, args.node, args.name, args.timeout) == value:
+                        print("Set parameter successful (loaded in the background)")
+                        return 0
+                    _spin_for(executor, 0.1)
+                reason = f"still loading after {args.timeout:g} s ({reason})"
             print(f"Setting parameter failed: {reason}", file=sys.stderr)
             return 1
         print(get_parameter(node, executor, args.node, args.name, args.timeout))

@@ -20,8 +20,8 @@ Parameters
 ``load_timeout`` seconds a background load may take before it is abandoned (30)
 ``n``, ``params_file``  the actuator (read-only)
 
-Every change is validated in the set-parameters callback by building the new
-policy there: one that fails to load, or was made for another n, is rejected
+Every change is validated by building the new policy (on a thread of its
+own, below): one that fails to load, or was made for another n, is rejected
 with the reason and the running policy keeps running. The swap takes effect
 at the next decision. Loading never blocks the node for long: the load runs
 on a thread of its own (it touches no ROS entity: a second thread publishing
@@ -328,8 +328,11 @@ class PolicyNode(Node):
                 load["box"]["error"] = exc
 
         load["worker"] = threading.Thread(target=run, name=f"load {what}"[:60], daemon=True)
+        try:
+            load["worker"].start()
+        except RuntimeError as exc:   # no thread to be had: refused, nothing left marked as loading
+            raise PolicySpecError(f"cannot start loading {what!r}: {exc}") from exc
         self._loading = load
-        load["worker"].start()
         return load
 
     @staticmethod
@@ -370,13 +373,12 @@ class PolicyNode(Node):
             self.get_logger().error(f"background load refused: {exc}; the running policy "
                                     f"{self.policy_label} goes on")
             return
-        try:
-            results = self.set_parameters(load["params"])
+        try:   # atomically: one callback for the whole change, as it was asked
+            result = self.set_parameters_atomically(load["params"])
         finally:
             self._completing = None
-        if not all(r.successful for r in results):
-            self.get_logger().error(f"setting the loaded {load['what']!r} failed: "
-                                    + "; ".join(r.reason for r in results if not r.successful))
+        if not result.successful:
+            self.get_logger().error(f"setting the loaded {load['what']!r} failed: {result.reason}")
 
     @staticmethod
     def _label_for(spec: dict, pol) -> str:

@@ -17,7 +17,9 @@
   MaskablePPO asks for): per arm, the clutch actions that do not end the
   episode by leaving the angle or spring range in the next step (all
   actions when every one would).
-- :func:`import_sb3`: an SB3 DQN or PPO ``MlpPolicy`` zip to an ``era-sb3``
+- :func:`import_sb3`: an SB3 DQN, PPO or MaskablePPO ``MlpPolicy`` zip
+  (the imported policy takes the argmax of all actions' scores: masks are
+  not applied at act time) to an ``era-sb3``
   artifact (safetensors + JSON, :mod:`era_controller.sb3_artifact`). It
   unpickles the zip (SB3's format): run it only on models you trust. It is
   the one step that does; loading the artifact never unpickles.
@@ -43,9 +45,14 @@ class SB3VecEnv(VecEnv):
 
     def __init__(self, num_envs: int = 8, n: int = 5, params_file=None, max_episode_steps: Optional[int] = None,
                  seed: Optional[int] = None):
+        from gymnasium import spaces
+
         self.venv = ERAVectorEnv(num_envs=num_envs, n=n, params_file=params_file,
                                  max_episode_steps=max_episode_steps, autoreset_mode=AutoresetMode.SAME_STEP)
-        super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
+        box = self.venv.single_observation_space
+        # float32, as the observations SB3 gets (its policies compute in float32)
+        obs_space = spaces.Box(box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32)
+        super().__init__(num_envs, obs_space, self.venv.single_action_space)
         self.n = self.venv.n
         self._actions = None
         self._first_seed = seed
@@ -81,10 +88,15 @@ class SB3VecEnv(VecEnv):
             return list(range(self.num_envs))
         return [indices] if isinstance(indices, int) else list(indices)
 
+    # The arms share one batched env: attributes and methods are the batch's,
+    # answered once and handed to every index asked for (setting one for some
+    # arms only is refused rather than done for all).
     def get_attr(self, attr_name: str, indices=None) -> list:
         return [getattr(self.venv, attr_name) for _ in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value, indices=None) -> None:
+        if indices is not None and sorted(self._indices(indices)) != list(range(self.num_envs)):
+            raise ValueError("SB3VecEnv: the arms share one batched env; set attributes for all of them")
         setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
@@ -92,7 +104,8 @@ class SB3VecEnv(VecEnv):
         if method_name == "action_masks":
             masks = self.action_masks()
             return [masks[i] for i in idx]
-        return [getattr(self.venv, method_name)(*args, **kwargs) for _ in idx]
+        result = getattr(self.venv, method_name)(*args, **kwargs)   # once, for the batch
+        return [result for _ in idx]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> List[bool]:
         return [False for _ in self._indices(indices)]
@@ -121,17 +134,25 @@ def import_sb3(path: str, out: str, params_file=None) -> str:
 
     from .artifacts import CheckpointError
 
+    from stable_baselines3.common.save_util import load_from_zip_file
+
     if not os.path.isfile(path):
         raise CheckpointError(f"{path}: no such file")
-    model = None
-    for cls in (DQN, PPO):
-        try:
-            model = cls.load(path, device="cpu")
-            break
-        except (ValueError, KeyError, AttributeError, TypeError):
-            continue
-    if model is None:
-        raise CheckpointError(f"{path}: not a Stable-Baselines3 DQN or PPO model")
+    try:   # which algorithm saved it: its policy class, before building anything
+        data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    except Exception as exc:  # noqa: BLE001 - a bad zip raises anything from zipfile to pickle
+        raise CheckpointError(f"{path}: not a Stable-Baselines3 DQN or PPO model ({exc})") from exc
+    kind = getattr((data or {}).get("policy_class"), "__module__", "")
+    if kind.startswith("stable_baselines3.dqn"):
+        cls = DQN
+    elif kind.startswith(("stable_baselines3.common.policies", "stable_baselines3.ppo")):
+        cls = PPO
+    elif kind.startswith("sb3_contrib.common.maskable"):
+        from sb3_contrib import MaskablePPO as cls   # PPO's networks; masks are the env's at act time
+    else:
+        raise CheckpointError(f"{path}: not a Stable-Baselines3 DQN, PPO or MaskablePPO model "
+                              f"(policy class {kind or '?'})")
+    model = cls.load(path, device="cpu")
     policy = model.policy
     space = model.action_space
     if not hasattr(space, "n") or space.n & (space.n - 1) or space.n < 2:
@@ -139,6 +160,8 @@ def import_sb3(path: str, out: str, params_file=None) -> str:
     n = int(space.n).bit_length() - 1
     params = load_params(n, params_file)
     if isinstance(model, DQN):
+        if type(policy.q_net.features_extractor).__name__ != "FlattenExtractor":
+            raise CheckpointError(f"{path}: only DQN MlpPolicy with the default feature extractor is supported")
         algo, net = "dqn", policy.q_net.q_net
         layers = _linear_layers(net)
         acts = [m for m in net if not isinstance(m, torch.nn.Linear)]

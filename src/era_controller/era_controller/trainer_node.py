@@ -30,6 +30,7 @@ node learns from the rest.
 from __future__ import annotations
 
 import queue
+from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -78,6 +79,7 @@ class TrainerNode(Node):
         self.target_node = g("target_node")
         self._promotions: "queue.Queue[tuple]" = queue.Queue()
         self.promoted: list = []          # (checkpoint, score, accepted, reason)
+        self._retry: Optional[tuple] = None  # (checkpoint, score) refused as "in progress": the newest, retried
         self.trainer = ProcessTrainer(config, g("checkpoint_dir"), warmup=int(g("warmup")),
                                      save_every=int(g("save_every")),
                                      updates_per_transition=float(g("updates_per_transition")),
@@ -120,6 +122,9 @@ class TrainerNode(Node):
         self.trainer.poll()  # ship queued transitions to the learner, collect its news
         if self.trainer.error is not None:
             self.get_logger().error(f"training stopped: {self.trainer.error!r}", throttle_duration_sec=10.0)
+        if self._retry is not None:   # refused while the target was loading: offer it again
+            (prefix, score), self._retry = self._retry, None
+            self._set_target_checkpoint(prefix, score)
         while True:
             try:
                 prefix, ev = self._promotions.get_nowait()
@@ -156,6 +161,8 @@ class TrainerNode(Node):
                 self.get_logger().info(f"{self.target_node} now runs {prefix}")
             elif reason.startswith(BACKGROUND_LOAD):
                 self.get_logger().info(f"{self.target_node} is loading {prefix}; it takes over once loaded")
+            elif "in progress" in reason:   # it is loading an older one: offer this again next tick
+                self._retry = (prefix, score)
             else:
                 self.get_logger().warning(f"{self.target_node} refused {prefix}: {reason}")
         future.add_done_callback(done)

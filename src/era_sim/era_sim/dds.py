@@ -48,11 +48,15 @@ def configure_loopback(environ: MutableMapping[str, str] = os.environ) -> dict:
     """Set, where the user has not, the variables that keep DDS on loopback
     without shared memory (see the module docstring). Returns the two values
     in effect."""
-    environ.setdefault(PROFILE_VAR, LOOPBACK_PROFILE)
-    ours = os.path.realpath(environ[PROFILE_VAR]) == os.path.realpath(LOOPBACK_PROFILE) \
-        if environ[PROFILE_VAR] else False
+    if os.path.isfile(LOOPBACK_PROFILE):
+        environ.setdefault(PROFILE_VAR, LOOPBACK_PROFILE)
+    profile = environ.get(PROFILE_VAR, "")
+    # the packaged profile, and there: without the file Fast DDS would use
+    # every interface, so then the range falls back to LOCALHOST
+    ours = bool(profile) and os.path.isfile(profile) and \
+        os.path.realpath(profile) == os.path.realpath(LOOPBACK_PROFILE)
     environ.setdefault(RANGE_VAR, "SYSTEM_DEFAULT" if ours else "LOCALHOST")
-    return {PROFILE_VAR: environ[PROFILE_VAR], RANGE_VAR: environ[RANGE_VAR]}
+    return {PROFILE_VAR: environ.get(PROFILE_VAR, ""), RANGE_VAR: environ[RANGE_VAR]}
 
 
 def in_loopback_setup(environ: MutableMapping[str, str] = os.environ) -> bool:

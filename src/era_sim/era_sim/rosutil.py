@@ -157,14 +157,20 @@ def close_node(executor, *nodes) -> None:
 
 
 def route_warnings_to(logger) -> Callable[[], None]:
-    """Python warnings (numpy's RuntimeWarnings among them) go to ``logger``'s
-    ``warning`` instead of straight to stderr, so they reach /rosout and the
-    node's log with the rest. Returns a function that undoes it."""
+    """Python warnings (numpy's RuntimeWarnings among them) raised on this
+    thread go to ``logger``'s ``warning`` instead of straight to stderr, so
+    they reach /rosout and the node's log with the rest. Other threads (a
+    policy load) keep the previous handler: nothing but the node's own thread
+    touches ROS. Returns a function that undoes it."""
+    import threading
     import warnings
 
     previous = warnings.showwarning
+    owner = threading.get_ident()
 
     def show(message, category, filename, lineno, file=None, line=None):
+        if threading.get_ident() != owner:
+            return previous(message, category, filename, lineno, file, line)
         logger.warning(f"{category.__name__}: {message} ({os.path.basename(filename)}:{lineno})")
 
     warnings.showwarning = show

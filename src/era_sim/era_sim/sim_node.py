@@ -33,7 +33,8 @@ Only the controller steers. Each command comes with its publisher's GID (the
 subscription's MessageInfo), and ``controller`` says whose are obeyed: ''
 (the default) the first publisher whose command is accepted, for as long
 as it keeps commanding (a binding silent for longer than
-``command_timeout`` is released, so a restarted controller takes over);
+``controller_timeout``, 1 s, or whose publisher has left the graph, is
+released, so a restarted controller takes over);
 a node name (``policy_node`` or ``/ns/policy_node``) only that node's
 publishers; ``any`` anyone (no identity check: the fastest path). Commands of
 any other publisher are counted (``commands_foreign``, ``refused_foreign`` on
@@ -123,6 +124,9 @@ class SimNode(Node):
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)]))
         p("exit_when_done", True, ParameterDescriptor(
             description="console script: exit once `episodes` have run"))
+        p("controller_timeout", 1.0, ParameterDescriptor(
+            description="controller '': release the binding after this long without a command from it (s)",
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)]))
         p("controller", "", choice_descriptor(
             "whose clutch_command is obeyed: '' the first publisher to command, for as long as it keeps "
             "commanding; a node name; any: anyone", ["''", "a node name", ANYONE]))
@@ -143,6 +147,7 @@ class SimNode(Node):
         self.control_rate = float(gp("control_rate").value)
         self.command_timeout = float(gp("command_timeout").value)
         self.republish_period = float(gp("republish_period").value)
+        self.controller_timeout = float(gp("controller_timeout").value)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
@@ -312,17 +317,30 @@ class SimNode(Node):
         return [(e.node_namespace.rstrip("/") + "/" + e.node_name, bytes(e.endpoint_gid))
                 for e in self.get_publishers_info_by_topic(topic)]
 
-    def _obeys(self, gid: bytes) -> bool:
-        """Whether a command from the publisher ``gid`` may steer (``controller``)."""
-        if self.controller == "":
-            bound = self._bound
-            return bound is None or bound[0] == gid or time.monotonic() - bound[1] > self.command_timeout
-        if gid in self._allowed:
-            return True
+    def _graph_due(self) -> bool:
+        """True at most twice a second: when the graph may be asked again."""
         now = time.monotonic()
-        if now - self._allowed_checked < 0.5:  # the graph is asked at most twice a second
+        if now - self._allowed_checked < 0.5:
             return False
         self._allowed_checked = now
+        return True
+
+    def _obeys(self, gid: Optional[bytes]) -> bool:
+        """Whether a command from the publisher ``gid`` may steer (``controller``)."""
+        if gid is None:   # no identity: never the bound controller
+            return False
+        if self.controller == "":
+            bound = self._bound
+            if bound is None or bound[0] == gid or time.monotonic() - bound[1] > self.controller_timeout:
+                return True
+            if self._graph_due() and all(g != bound[0] for _, g in self._command_publishers()):
+                self._bound = None   # the bound publisher has left the graph: the next commander binds
+                return True
+            return False
+        if gid in self._allowed:
+            return True
+        if not self._graph_due():
+            return False
         name = self.controller
         self._allowed = frozenset(g for fq, g in self._command_publishers()
                                   if name == fq or name == fq.rsplit("/", 1)[-1])
@@ -339,7 +357,8 @@ class SimNode(Node):
         return next((fq for fq, g in self._command_publishers() if g == self._bound[0]), "?")
 
     def _on_identified_command(self, data: bytes, info) -> None:
-        gid = bytes(info["publisher_gid"]["data"])
+        pub = info.get("publisher_gid") if isinstance(info, dict) else None
+        gid = bytes(pub["data"]) if isinstance(pub, dict) and pub.get("data") is not None else None
         if not self._obeys(gid):
             self.counters["commands_foreign"] += 1
             self.rejects["foreign"] += 1
@@ -347,10 +366,21 @@ class SimNode(Node):
             return
         if self._fast:
             accepted = self._on_command_bytes(data)
-        else:
+        else:   # the typed path: the same size check, and junk is counted, not raised
             from rclpy.serialization import deserialize_message
 
-            accepted = self._on_command(cdr.view_of(deserialize_message(data, ClutchCommand)))
+            if len(data) > cdr.MAX_COMMAND_BYTES:
+                self.counters["commands_malformed"] += 1
+                self.rejects["oversized"] += 1
+                return
+            try:
+                msg = deserialize_message(data, ClutchCommand)
+            except Exception as exc:  # noqa: BLE001 - whatever rclpy raises for junk bytes
+                self.counters["commands_malformed"] += 1
+                self.rejects["malformed"] += 1
+                self._last_reject = ("?", f"malformed: {exc}")
+                return
+            accepted = self._on_command(cdr.view_of(msg))
         if accepted and self.controller == "":
             self._bound = [gid, time.monotonic()]
 
@@ -479,7 +509,7 @@ class SimNode(Node):
                 if not (isinstance(prm.value, float) and math.isfinite(prm.value) and prm.value > 0):
                     return SetParametersResult(successful=False,
                                                reason=f"control_rate must be a positive number, got {prm.value!r}")
-            elif prm.name in ("command_timeout", "republish_period"):
+            elif prm.name in ("command_timeout", "republish_period", "controller_timeout"):
                 if not (isinstance(prm.value, float) and math.isfinite(prm.value) and prm.value > 0):
                     return SetParametersResult(successful=False,
                                                reason=f"{prm.name} must be a positive number, got {prm.value!r}")
@@ -499,6 +529,8 @@ class SimNode(Node):
                 self.command_timeout = float(prm.value)
             elif prm.name == "republish_period":
                 self.republish_period = float(prm.value)
+            elif prm.name == "controller_timeout":
+                self.controller_timeout = float(prm.value)
             elif prm.name == "episodes":
                 self.session.episodes = int(prm.value)
                 if not self.session.running and not self.session.done:
