@@ -68,6 +68,30 @@ def check_bag(bag: Path, n: int) -> dict:
             "first_episode": int(ep[0]) if len(ep) else -1}
 
 
+def _steps_taken(work: Path):
+    """The steps sim_node took, from its shutdown summary (None before it exited)."""
+    for line in (work / "sim.log").read_text().splitlines():
+        if "sim_node counters: steps=" in line:
+            return int(line.split("steps=")[1].split(",")[0])
+    return None
+
+
+def _drain(bag: Path, n: int, taken, recorder, limit: float = 60.0):
+    """Seconds until the recorder's bag (complete at every flush) holds every
+    step the sim took, waited for at most ``limit``: on a busy machine the
+    recorder can be more than a second behind the sim when the sim stops,
+    and stopping it earlier would cut a tail it was still receiving."""
+    t0 = time.monotonic()
+    while taken is not None and recorder.poll() is None and time.monotonic() - t0 < limit:
+        try:
+            if check_bag(bag, n)["transitions"] >= taken:
+                break
+        except Exception:  # noqa: BLE001 - a bag between two flushes, or not written yet
+            pass
+        time.sleep(0.5)
+    return time.monotonic() - t0
+
+
 def soak(seconds: float = 600.0, min_steps: int = 100_000, n: int = 5, warmup: float = 60.0,
          sample_every: float = 2.0, workdir: str | None = None, quiet: bool = False) -> dict:
     import rclpy
@@ -121,11 +145,12 @@ def soak(seconds: float = 600.0, min_steps: int = 100_000, n: int = 5, warmup: f
                 break
     finally:
         wall = time.monotonic() - t0
+        drain_s = None
         for name in ("sim", "policy", "record"):  # the recorder last: it must hear the tail
             proc = procs[name]
             if proc.poll() is None:
                 if name == "record":
-                    time.sleep(1.0)
+                    drain_s = _drain(bag, n, _steps_taken(work), proc)
                 proc.send_signal(signal.SIGINT)
                 try:
                     proc.wait(timeout=60)
@@ -135,11 +160,7 @@ def soak(seconds: float = 600.0, min_steps: int = 100_000, n: int = 5, warmup: f
         rclpy.shutdown()
         for fh in logs.values():
             fh.close()
-    sim_log = (work / "sim.log").read_text()
-    taken = None
-    for line in sim_log.splitlines():
-        if "sim_node counters: steps=" in line:
-            taken = int(line.split("steps=")[1].split(",")[0])
+    taken = _steps_taken(work)
     bag_check = check_bag(bag, n)
     growth = {}
     for name, series in samples.items():
@@ -147,7 +168,7 @@ def soak(seconds: float = 600.0, min_steps: int = 100_000, n: int = 5, warmup: f
         base = after[0]
         growth[name] = {"rss_warm_mib": base / 1024, "rss_end_mib": after[-1] / 1024,
                         "rss_max_mib": max(after) / 1024, "growth_pct": 100.0 * (max(after) - base) / base}
-    return {"wall_s": wall, "sim_steps": taken, "bag": str(bag), "rss": growth,
+    return {"wall_s": wall, "sim_steps": taken, "bag": str(bag), "rss": growth, "drain_s": drain_s,
             "lost": None if taken is None else taken - bag_check["transitions"], **bag_check}
 
 
@@ -165,7 +186,8 @@ def main() -> int:
     if args.json:
         print(json.dumps(r, indent=2))
     print(f"soak: {r['wall_s']:.0f} s, sim steps {r['sim_steps']}, transitions in bag {r['transitions']} "
-          f"(lost {r['lost']}), episodes {r['episodes']}, numbering gaps {r['gaps']}")
+          f"(lost {r['lost']}), episodes {r['episodes']}, numbering gaps {r['gaps']}; the recorder drained "
+          f"the tail in {r['drain_s'] or 0.0:.1f} s")
     for name, g in r["rss"].items():
         print(f"  {name:7s} rss after warm-up {g['rss_warm_mib']:.1f} MiB, max {g['rss_max_mib']:.1f} MiB, "
               f"end {g['rss_end_mib']:.1f} MiB: growth {g['growth_pct']:+.2f}%")

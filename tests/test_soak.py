@@ -24,6 +24,7 @@ def test_short_soak_loses_nothing_and_memory_stays_flat(tmp_path):
     r = _soak_module().soak(seconds=25.0, min_steps=2000, n=5, warmup=10.0, sample_every=1.0,
                             workdir=str(tmp_path), quiet=True)
     assert r["sim_steps"] and r["sim_steps"] >= 2000
+    print(f"soak: {r['sim_steps']} steps, recorder drained its tail in {r['drain_s']:.1f} s")
     assert r["lost"] == 0, r                      # every step the sim took is in the bag
     assert r["gaps"] == 0, r                      # contiguous episode and step numbers
     assert r["episodes"] > 50
