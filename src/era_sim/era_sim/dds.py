@@ -50,21 +50,22 @@ def configure_loopback(environ: MutableMapping[str, str] = os.environ) -> dict:
     in effect."""
     if os.path.isfile(LOOPBACK_PROFILE):
         environ.setdefault(PROFILE_VAR, LOOPBACK_PROFILE)
-    profile = environ.get(PROFILE_VAR, "")
-    # the packaged profile, and there: without the file Fast DDS would use
-    # every interface, so then the range falls back to LOCALHOST
-    ours = bool(profile) and os.path.isfile(profile) and \
-        os.path.realpath(profile) == os.path.realpath(LOOPBACK_PROFILE)
-    environ.setdefault(RANGE_VAR, "SYSTEM_DEFAULT" if ours else "LOCALHOST")
+    # without the file Fast DDS would use every interface: then LOCALHOST
+    environ.setdefault(RANGE_VAR, "SYSTEM_DEFAULT" if _is_packaged_profile(environ) else "LOCALHOST")
     return {PROFILE_VAR: environ.get(PROFILE_VAR, ""), RANGE_VAR: environ[RANGE_VAR]}
+
+
+def _is_packaged_profile(environ: MutableMapping[str, str]) -> bool:
+    """``environ`` names the packaged profile, and the file is there."""
+    profile = environ.get(PROFILE_VAR, "")
+    return bool(profile) and os.path.isfile(profile) and \
+        os.path.realpath(profile) == os.path.realpath(LOOPBACK_PROFILE)
 
 
 def in_loopback_setup(environ: MutableMapping[str, str] = os.environ) -> bool:
     """Whether participants made under ``environ`` get the loopback setup
     exactly: the packaged profile, and a range that leaves it as it is."""
-    profile = environ.get(PROFILE_VAR, "")
-    return bool(profile) and os.path.realpath(profile) == os.path.realpath(LOOPBACK_PROFILE) \
-        and environ.get(RANGE_VAR) == "SYSTEM_DEFAULT"
+    return _is_packaged_profile(environ) and environ.get(RANGE_VAR) == "SYSTEM_DEFAULT"
 
 
 SHM_DIR = "/dev/shm"

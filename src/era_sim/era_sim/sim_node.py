@@ -366,13 +366,9 @@ class SimNode(Node):
             return
         if self._fast:
             accepted = self._on_command_bytes(data)
-        else:   # the typed path: the same size check, and junk is counted, not raised
+        elif not self._refuse_oversized(data):   # the typed path: junk is counted, not raised
             from rclpy.serialization import deserialize_message
 
-            if len(data) > cdr.MAX_COMMAND_BYTES:
-                self.counters["commands_malformed"] += 1
-                self.rejects["oversized"] += 1
-                return
             try:
                 msg = deserialize_message(data, ClutchCommand)
             except Exception as exc:  # noqa: BLE001 - whatever rclpy raises for junk bytes
@@ -381,15 +377,22 @@ class SimNode(Node):
                 self._last_reject = ("?", f"malformed: {exc}")
                 return
             accepted = self._on_command(cdr.view_of(msg))
+        else:
+            accepted = False
         if accepted and self.controller == "":
             self._bound = [gid, time.monotonic()]
 
+    def _refuse_oversized(self, data: bytes) -> bool:
+        """Count and refuse a message too big to be a command, before a byte of it is decoded."""
+        if len(data) <= cdr.MAX_COMMAND_BYTES:
+            return False
+        self.counters["commands_malformed"] += 1
+        self.rejects["oversized"] += 1
+        self._last_reject = ("?", f"oversized: {len(data)} bytes (at most {cdr.MAX_COMMAND_BYTES})")
+        return True
+
     def _on_command_bytes(self, data: bytes) -> bool:
-        # the size first: a huge message is refused before a byte of it is decoded
-        if len(data) > cdr.MAX_COMMAND_BYTES:
-            self.counters["commands_malformed"] += 1
-            self.rejects["oversized"] += 1
-            self._last_reject = ("?", f"oversized: {len(data)} bytes (at most {cdr.MAX_COMMAND_BYTES})")
+        if self._refuse_oversized(data):
             return False
         try:
             msg = cdr.decode_command(data)
