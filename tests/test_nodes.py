@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 
 import numpy as np
 import pytest
@@ -369,3 +371,52 @@ def test_string_parameters_show_their_allowed_values_to_ros2_param_describe(ros,
             assert constraints.startswith("one of: ") and all(c in constraints for c in choices), (name, constraints)
     finally:
         rec.close_bag()
+
+
+def test_markers_draw_the_arm_for_rviz_only_while_someone_listens(ros, monkeypatch):
+    """sim_node's MarkerArray: the arm, goal, limits, one bar per spring coloured
+    by its clutch and a label, in frame era_base; built only while subscribed."""
+    from visualization_msgs.msg import Marker, MarkerArray
+    from era_sim import markers
+    from era_sim.render import ENGAGED_RGB, LOCKED_RGB
+
+    # the core's type numbers are the message's
+    assert (markers.CUBE, markers.SPHERE, markers.LINE_STRIP, markers.LINE_LIST, markers.TEXT_VIEW_FACING) == (
+        Marker.CUBE, Marker.SPHERE, Marker.LINE_STRIP, Marker.LINE_LIST, Marker.TEXT_VIEW_FACING)
+    built = []
+    real = SimNode._marker_array
+    monkeypatch.setattr(SimNode, "_marker_array", lambda self, snap: built.append(1) or real(self, snap))
+    make_policy(ros, n=3)
+    sim = make_sim(ros, n=3, episodes=0, seed=0)
+    ros.spin_until(lambda: sim.session.state.step >= 5, what="steps without a marker listener")
+    assert built == []
+    got = []
+    ros.node("rviz").create_subscription(MarkerArray, "/markers", got.append, 10)
+    ros.spin_until(lambda: len(got) >= 3, what="markers")
+    msg = got[-1]
+    by = {(m.ns, m.id): m for m in msg.markers}
+    assert {m.header.frame_id for m in msg.markers} == {markers.FRAME}
+    assert sorted(k for k in by if k[0] == "springs") == [("springs", i) for i in range(3)]
+    assert {("arm", 0), ("arm", 1), ("goal", 0), ("limits", 0), ("label", 0)} <= set(by)
+    arm = by[("arm", 0)]
+    assert len(arm.points) == 2 and arm.points[0].x == 0.0
+    # the tip lies on the link's circle, and the label says which episode and step
+    tip = arm.points[1]
+    assert abs(math.hypot(tip.x, tip.z) - sim.session.params.length) < 1e-9
+    assert "episode" in by[("label", 0)].text and "step" in by[("label", 0)].text
+    for i in range(3):
+        rgb = tuple(round(c * 255) for c in (by[("springs", i)].color.r, by[("springs", i)].color.g,
+                                              by[("springs", i)].color.b))
+        assert rgb in (ENGAGED_RGB, LOCKED_RGB)
+
+
+def test_actuator_state_keeps_a_deep_latched_history(ros):
+    """Depth 1,000 (the issue: depth 10 lost 6% of the states to a slow Python
+    subscriber), still reliable and transient local."""
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    sim = make_sim(ros, n=3, episodes=0, seed=0)
+    (info,) = sim.get_publishers_info_by_topic("/actuator_state")
+    q = info.qos_profile
+    assert (q.reliability, q.durability) == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+    assert sim.pub_state.qos_profile.depth >= 1000

@@ -12,7 +12,7 @@ Parameters
 ``topics``        topics to record (relative names resolve in the node's namespace);
                   default actuator_state, clutch_command, transitions, episodes,
                   joint_states. The type of an ERA topic is known by its last name
-                  (also /clock, /diagnostics); ``name:pkg/msg/Type`` names any other,
+                  (also /clock, /diagnostics, markers); ``name:pkg/msg/Type`` names any other,
                   else the type is taken from the graph once a publisher appears.
 ``output``        bag folder; '' (default): ``rosbag2_YYYY_MM_DD-HH_MM_SS`` in the
                   current directory. An existing folder is never overwritten.
@@ -50,6 +50,7 @@ KNOWN_TYPES = {
     "joint_states": "sensor_msgs/msg/JointState",
     "clock": "rosgraph_msgs/msg/Clock",
     "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "markers": "visualization_msgs/msg/MarkerArray",   # not default: add it to replay the arm in Foxglove
 }
 LATCHED = {"actuator_state"}
 QUEUE_DEPTH = 100_000  # as deep as the streams it records (rosutil.STREAM_DEPTH)

@@ -15,16 +15,16 @@ from PIL import Image, ImageDraw
 from .layout import bit_list
 from .params import ActuatorParams
 
-__all__ = ["render_rgb", "WIDTH", "HEIGHT"]
+__all__ = ["render_rgb", "WIDTH", "HEIGHT", "ARM_RGB", "GOAL_RGB", "ENGAGED_RGB", "LOCKED_RGB", "LIMIT_RGB"]
 
 WIDTH, HEIGHT = 600, 400
 _BG = (255, 255, 255)
-_ARM = (204, 153, 102)
-_GOAL = (220, 30, 30)
-_ENGAGED = (40, 170, 70)
-_LOCKED = (110, 130, 160)
+ARM_RGB = (204, 153, 102)
+GOAL_RGB = (220, 30, 30)
+ENGAGED_RGB = (40, 170, 70)
+LOCKED_RGB = (110, 130, 160)
 _TRACK = (225, 225, 225)
-_LIMIT = (170, 170, 170)
+LIMIT_RGB = (170, 170, 170)
 
 
 def render_rgb(params: ActuatorParams, clutches: int, spring_displacement, angle: float,
@@ -41,12 +41,12 @@ def render_rgb(params: ActuatorParams, clutches: int, spring_displacement, angle
         return cx + rad * math.cos(a), cy - rad * math.sin(a)
 
     for lim in (p.angle_min, p.angle_max):
-        d.line([(cx, cy), tip(lim, L + 25)], fill=_LIMIT, width=2)
+        d.line([(cx, cy), tip(lim, L + 25)], fill=LIMIT_RGB, width=2)
     gx, gy = tip(goal)
-    d.ellipse([gx - 9, gy - 9, gx + 9, gy + 9], fill=_GOAL)
+    d.ellipse([gx - 9, gy - 9, gx + 9, gy + 9], fill=GOAL_RGB)
     if math.isfinite(angle):
         ex, ey = tip(angle)
-        d.line([(cx, cy), (ex, ey)], fill=_ARM, width=12)
+        d.line([(cx, cy), (ex, ey)], fill=ARM_RGB, width=12)
         d.ellipse([ex - 7, ey - 7, ex + 7, ey + 7], fill=(90, 90, 90))
     d.ellipse([cx - 6, cy - 6, cx + 6, cy + 6], fill=(60, 60, 60))
 
@@ -67,7 +67,7 @@ def render_rgb(params: ActuatorParams, clutches: int, spring_displacement, angle
         x0 = left + i * w + 0.15 * w
         x1 = left + (i + 1) * w - 0.15 * w
         d.rectangle([x0, top, x1, bottom], fill=_TRACK)
-        color = _ENGAGED if bits[i] else _LOCKED
+        color = ENGAGED_RGB if bits[i] else LOCKED_RGB
         yv = ypix(float(x[i])) if math.isfinite(float(x[i])) else y0
         d.rectangle([x0, min(y0, yv), x1, max(y0, yv) + 1], fill=color)
     d.line([(left, y0), (right, y0)], fill=(0, 0, 0), width=1)

@@ -15,8 +15,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 # The latest arm state: reliable, and latched (transient local) so a
 # controller or recorder that joins late still gets the state it must answer.
-# Depth 10 keeps an episode's terminal state and the next start together.
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+# Depth 1,000 (a second of full lockstep speed): a Python subscriber on a
+# busy machine lost 6% of the states at depth 10, which the writer had
+# already overwritten. A late recorder (transient local too) therefore gets up
+# to the last 1,000 states; a controller (volatile) none.
+STATE_DEPTH = 1000
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # joint_states as robot_state_publisher, RViz and Foxglove expect it: the

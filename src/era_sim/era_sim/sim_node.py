@@ -16,6 +16,9 @@ name               type                             when
 ``episodes``       era_msgs/EpisodeSummary          at every episode end
 ``clock``          rosgraph_msgs/Clock              lockstep: simulated time, every step
                                                     (/clock in the root namespace)
+``markers``        visualization_msgs/MarkerArray   every state, while subscribed: the arm,
+                                                    goal, springs (era_sim.markers; RViz
+                                                    fixed frame ``era_base``)
 ``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
 ``clutch_command`` era_msgs/ClutchCommand           subscribed
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
@@ -71,12 +74,15 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point
 from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transition
 from era_msgs.srv import ResetEpisode
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker, MarkerArray
 
-from . import cdr
+from . import cdr, markers
+from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, choice_descriptor,
@@ -182,6 +188,7 @@ class SimNode(Node):
         # use_sim_time nodes read); two namespaced arms publish /arm0/clock and
         # /arm1/clock, not two conflicting /clocks (remap `clock:=/clock` for one)
         self.pub_clock = self.create_publisher(Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
+        self.pub_markers = self.create_publisher(MarkerArray, "markers", JOINT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # binding needs each command's MessageInfo: only a SingleThreadedExecutor gives it
         self.binding = self.controller != ANYONE and message_info
@@ -245,7 +252,29 @@ class SimNode(Node):
             js.velocity = [snap.velocity]
             js.effort = [snap.torque]
             self.pub_joint.publish(js)
+        if self.pub_markers.get_subscription_count():
+            self.pub_markers.publish(self._marker_array(snap))
         self._last_state_time = time.monotonic()
+
+    def _marker_array(self, snap) -> MarkerArray:
+        sec, nanosec = self._sim_time()
+        out = MarkerArray()
+        specs = markers.arm_markers(self.session.params, action_of_bools(snap.clutches),
+                                    snap.spring_displacement, snap.angle, snap.goal, snap.episode, snap.step)
+        for spec in specs:
+            m = Marker()
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+            m.header.frame_id = markers.FRAME
+            m.ns, m.id, m.type, m.action = spec.ns, spec.id, spec.type, Marker.ADD
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = spec.position
+            m.pose.orientation.w = 1.0
+            m.scale.x, m.scale.y, m.scale.z = spec.scale
+            m.color.r, m.color.g, m.color.b, m.color.a = spec.rgba
+            m.points = [Point(x=x, y=y, z=z) for x, y, z in spec.points]
+            m.text = spec.text
+            m.frame_locked = True
+            out.markers.append(m)
+        return out
 
     def _publish_clock(self) -> None:
         if self.pub_clock is not None and self.pub_clock.get_subscription_count():
