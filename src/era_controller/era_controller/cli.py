@@ -38,6 +38,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "peers": "era_controller.peers.cli",     # era peers train/table/bench (DQN, PPO, BDQ)
     "artifact": "era_controller.artifact_cli",  # era artifact info/upgrade
     "import-sb3": "era_controller.sb3_cli",  # era import-sb3 (a Stable-Baselines3 zip to an artifact)
+    "video": "era_controller.video_cli",     # era video (an episode or a bag to MP4/GIF)
 }
 SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))
 

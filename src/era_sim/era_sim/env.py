@@ -74,15 +74,17 @@ except ImportError:  # pragma: no cover
     from gymnasium.vector.vector_env import AutoresetMode
 
 from .layout import bits_to_action, observation_layout
-from .model import ERAModel, Outcome, start_from_uniforms
+from .model import ERAModel, Outcome, report_test_starts, start_from_uniforms
 from .params import ActuatorParams, load_params
 
-__all__ = ["ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS"]
+__all__ = ["ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS", "STARTS"]
 
 ENV_ID = "era_sim/ERA-v0"
 INFO_KEYS = ("outcome", "steps", "torque", "elastic_energy", "gravitational_energy",
              "kinetic_energy", "spring_work")
 _OPTION_KEYS = ("goal", "angle", "velocity", "clutches", "spring_displacement")
+#: start distributions: the report's training draws, or its test protocol
+STARTS = ("train", "report")
 
 
 def _observation_space(p: ActuatorParams) -> spaces.Box:
@@ -225,6 +227,33 @@ class _StateMixin:
         if options is not None:
             self._apply_options(self._draw_starts([np.random.default_rng(0)]), options, None)
 
+    def _init_starts(self, starts: str, report_seed: int) -> None:
+        if starts not in STARTS:
+            raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
+        self.starts = starts
+        self._report_seed = int(report_seed)
+        self._report_next = 0
+        self._report_cache = None
+
+    def _restart_report(self, seed: Optional[int]) -> None:
+        """A reset with a seed restarts the report protocol at start 0 of that seed."""
+        if seed is not None:
+            self._report_seed, self._report_next, self._report_cache = int(seed), 0, None
+
+    def _take_report_starts(self, start: dict, count: int) -> dict:
+        """Replace ``count`` drawn starts by the next report test starts
+        (:func:`era_sim.model.report_test_starts`: clutches 0, ``x = -r theta``)."""
+        i0 = self._report_next
+        cache = self._report_cache
+        if cache is None or i0 + count > len(cache[0]):
+            size = max(100, 2 * (i0 + count))   # the protocol's rows do not depend on the count
+            cache = self._report_cache = report_test_starts(size, self._report_seed, self.params)
+        theta, omega, goal = (a[i0:i0 + count] for a in cache)
+        self._report_next = i0 + count
+        return dict(start, clutches=np.zeros(count, dtype=np.int64), angle=theta.copy(),
+                    velocity=omega.copy(), goal=goal.copy(),
+                    x=-np.asarray(self.params.r)[None, :] * theta[:, None])
+
     def _draw_starts(self, rngs: Sequence[np.random.Generator]) -> dict:
         u = np.stack([g.random(self.params.n + 3) for g in rngs])
         s = start_from_uniforms(self.params, u)
@@ -274,13 +303,21 @@ class ERAEnv(_StateMixin, gym.Env):
         max_episode_steps: control steps before truncation (default: YAML, 100).
         render_mode: ``None`` or ``"rgb_array"``.
         params: an :class:`ActuatorParams` instead of ``n``/``params_file``.
+        starts: ``"train"`` (the training draws) or ``"report"``: reset ``i``
+            (counted from construction or from the last ``reset(seed=s)``,
+            which makes ``s`` the protocol's seed) starts at report test
+            start ``i`` of seed ``report_seed``, as ``era eval --seed`` does,
+            so SB3's ``evaluate_policy`` and ``era eval`` score the same episodes.
+        report_seed: the test protocol's seed until a ``reset(seed=...)``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, n: int = 5, params_file=None, max_episode_steps: Optional[int] = None,
-                 render_mode: Optional[str] = None, params: Optional[ActuatorParams] = None):
+                 render_mode: Optional[str] = None, params: Optional[ActuatorParams] = None,
+                 starts: str = "train", report_seed: int = 0):
         super().__init__()
+        self._init_starts(starts, report_seed)
         self.params = params if params is not None else load_params(n, params_file)
         self.model = ERAModel(self.params)
         self.n = self.params.n
@@ -346,6 +383,9 @@ class ERAEnv(_StateMixin, gym.Env):
         self.check_options(options)   # refused before the generator or the state moves
         super().reset(seed=seed)
         start = self._draw_starts([self.np_random])
+        if self.starts == "report":
+            self._restart_report(seed)
+            start = self._take_report_starts(start, 1)
         start = self._apply_options(start, options, None)
         self._clutches = np.asarray(start["clutches"], dtype=np.int64).reshape(1)
         self._x = np.asarray(start["x"], dtype=np.float64).reshape(1, self.n).copy()
@@ -403,6 +443,9 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
     and ``reset_mask`` (B,) bool to reset only some envs (the returned info's
     ``_key`` masks are then that mask).
     Infos: every key of :data:`INFO_KEYS` as a (B,) array with its ``_key`` mask.
+    ``starts="report"``: the report test starts in turn (a reset's envs in
+    index order, then each autoreset in index order), from start 0 of
+    ``report_seed`` (or of ``seed`` / ``seed[0]`` after a seeded reset).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20,
@@ -410,7 +453,9 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
 
     def __init__(self, num_envs: int = 1, n: int = 5, params_file=None,
                  max_episode_steps: Optional[int] = None, render_mode: Optional[str] = None,
-                 autoreset_mode=AutoresetMode.NEXT_STEP, params: Optional[ActuatorParams] = None):
+                 autoreset_mode=AutoresetMode.NEXT_STEP, params: Optional[ActuatorParams] = None,
+                 starts: str = "train", report_seed: int = 0):
+        self._init_starts(starts, report_seed)
         self.params = params if params is not None else load_params(n, params_file)
         self.model = ERAModel(self.params)
         self.n = self.params.n
@@ -461,6 +506,8 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
         """Draw starts for env indices ``idx`` (one rng draw each, from ``rngs``
         or the envs' own) and set them (``dry_run``: only check the options)."""
         start = self._draw_starts(rngs if rngs is not None else [self._rngs[i] for i in idx])
+        if self.starts == "report" and not dry_run:
+            start = self._take_report_starts(start, len(idx))   # in env order, then autoresets in order
         if options:
             opts = {}
             for k, v in options.items():
@@ -516,6 +563,7 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
             self._reset_envs(idx, options, rngs=[np.random.default_rng(0) for _ in idx], dry_run=True)
         if seeds is not None:
             self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
+            self._restart_report(seeds[0])
         self._reset_envs(idx, options)
         info = self._state_info(self._clutches, self._x, self._theta, self._omega)
         return self._obs(), self._with_masks(info, mask)   # the info of the envs reset, masked

@@ -24,12 +24,11 @@ from typing import Optional
 
 import numpy as np
 
-from .env import ERAEnv
+from .env import STARTS, ERAEnv
 from .layout import bit_list, observation_layout
 from .model import Outcome, report_test_starts
 from .params import ActuatorParams, load_params
 
-STARTS = ("train", "report")
 
 
 class CommandRejected(ValueError):

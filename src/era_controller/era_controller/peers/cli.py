@@ -12,7 +12,9 @@ training env-steps and wall time are the ones the train command measured
 (summary.json).  ``test_avg`` is the best checkpoint, chosen by the same
 protocol during training (so it is selected on these starts: optimistic);
 ``last_avg`` is the final weights on the same starts.  ``--baselines`` adds rows for other policy specs, evaluated
-and timed the same way.
+and timed the same way.  A DIR that is an artifact rather than a run (e.g. what
+``era import-sb3`` wrote) is a row of its own, named by its format and algorithm
+(``era-sb3:ppo``), with the training steps its metadata records.
 """
 from __future__ import annotations
 
@@ -70,14 +72,26 @@ def _row_for_policy(pol, label, n, steps=None, wall=None, ckpt=""):
 def _table(args) -> int:
     from .common import evaluate_numpy_policy, load_peer_policy
     from ..policies import load_policy
-    runs = []
+    from ..artifacts import load_artifact_policy, looks_like_artifact, read_artifact
+    runs, artifacts = [], []
     for d in args.runs:
         if os.path.isfile(os.path.join(d, "summary.json")):
             runs.append(d)
-        else:
-            runs.extend(sorted(os.path.dirname(p) for p in glob.glob(os.path.join(d, "**", "summary.json"),
-                                                                      recursive=True)))
+            continue
+        found = sorted(os.path.dirname(p) for p in glob.glob(os.path.join(d, "**", "summary.json"),
+                                                             recursive=True))
+        if not found and looks_like_artifact(d):
+            artifacts.append(d)       # an imported model (era import-sb3) or any other artifact
+        elif not found:
+            raise ValueError(f"{d}: neither a peers run (no summary.json under it) nor an artifact")
+        runs.extend(found)
     rows = []
+    for d in artifacts:
+        meta, _ = read_artifact(d)
+        pol = load_artifact_policy(d)
+        label = meta["format"] + (f":{meta['algo']}" if meta.get("algo") else "")
+        steps = (meta.get("training_config") or {}).get("num_timesteps")
+        rows.append(_row_for_policy(pol, label, pol.n, steps if isinstance(steps, int) else None, None, d))
     for d in runs:
         with open(os.path.join(d, "summary.json"), encoding="utf-8") as fh:
             s = json.load(fh)
