@@ -2,33 +2,43 @@
 
 ``import era_sim`` registers ``era_sim/ERA-v0`` (``gymnasium.make`` and
 ``gymnasium.make_vec``; kwargs ``n``, ``params_file``, ``max_episode_steps``,
-``render_mode``; vector: also ``autoreset_mode``).  No ROS imports here.
+``render_mode``, ``starts``; vector: also ``autoreset_mode``) and
+``era_sim/ERA-track-v0`` (the tracking task with losses and a motor:
+:mod:`era_sim.track_env`; also ``reference``, ``load``).  No ROS imports here.
 """
 from .params import ActuatorParams, ParamsError, load_params, available_presets  # noqa: F401
 from .model import (ERAModel, Outcome, StepResult, reference_step, training_start,  # noqa: F401
                     report_test_starts)
 
 ENV_ID = "era_sim/ERA-v0"
+TRACK_ENV_ID = "era_sim/ERA-track-v0"
 
 
 def _register() -> None:
     import gymnasium as gym
 
-    if ENV_ID in gym.registry:
-        return
-    gym.register(
-        id=ENV_ID,
-        entry_point="era_sim.env:ERAEnv",
-        vector_entry_point="era_sim.env:ERAVectorEnv",
-        # the packaged YAML's episode length, as Gymnasium's TimeLimit (the env
-        # made by gymnasium.make leaves truncation to it: era_sim.env)
-        max_episode_steps=load_params(5).max_episode_steps,
-        kwargs={"n": 5},
-    )
+    if ENV_ID not in gym.registry:
+        gym.register(
+            id=ENV_ID,
+            entry_point="era_sim.env:ERAEnv",
+            vector_entry_point="era_sim.env:ERAVectorEnv",
+            # the packaged YAML's episode length, as Gymnasium's TimeLimit (the env
+            # made by gymnasium.make leaves truncation to it: era_sim.env)
+            max_episode_steps=load_params(5).max_episode_steps,
+            kwargs={"n": 5},
+        )
+    if TRACK_ENV_ID not in gym.registry:
+        gym.register(
+            id=TRACK_ENV_ID,
+            entry_point="era_sim.track_env:ERATrackEnv",
+            vector_entry_point="era_sim.track_env:ERATrackVectorEnv",
+            max_episode_steps=load_params(5).plant.tracking.episode_steps,
+            kwargs={"n": 5},
+        )
 
 
 _register()
 
 __all__ = ["ActuatorParams", "ParamsError", "load_params", "available_presets", "ERAModel",
            "Outcome", "StepResult", "reference_step", "training_start", "report_test_starts",
-           "ENV_ID"]
+           "ENV_ID", "TRACK_ENV_ID"]

@@ -18,6 +18,12 @@ field                    width  meaning
 ``goal``                 1      goal angle, rad
 =======================  =====  =========================================
 
+Tracking observation (:class:`TrackingLayout`, ``era_sim/ERA-track-v0``)
+------------------------------------------------------------------------
+``clutches`` (n), ``spring_displacement`` (n), ``angle``, ``velocity`` as above,
+then ``reference`` (H + 1): the reference angle now and at the next H
+control steps (rad; H = the YAML's ``tracking.lookahead``).
+
 Action
 ------
 An integer ``a`` in ``[0, 2^n)``; bit ``i`` (least significant first) engages
@@ -33,6 +39,7 @@ from typing import Dict, NamedTuple, Sequence, Tuple
 import numpy as np
 
 __all__ = ["ObservationLayout", "Observation", "observation_layout", "observation_width",
+           "TrackingLayout", "TrackingObservation", "tracking_layout",
            "action_bits", "action_to_bits", "bits_to_action", "bit_list", "action_of_bools", "num_actions"]
 
 
@@ -133,6 +140,71 @@ class ObservationLayout:
         s, i = self.slices, self.index
         return Observation(obs[:, s["clutches"]], obs[:, s["spring_displacement"]],
                            obs[:, i["angle"]], obs[:, i["velocity"]], obs[:, i["goal"]])
+
+
+class TrackingObservation(NamedTuple):
+    """A tracking observation split into its fields (views)."""
+
+    clutches: np.ndarray             # (B, n)
+    spring_displacement: np.ndarray  # (B, n)
+    angle: np.ndarray                # (B,)
+    velocity: np.ndarray             # (B,)
+    reference: np.ndarray            # (B, H + 1): now, then the next H control steps
+
+
+class TrackingLayout:
+    """Columns of the tracking observation for ``n`` springs and look-ahead
+    ``H`` (see the module doc); the arm's fields are :class:`ObservationLayout`'s."""
+
+    __slots__ = ("n", "lookahead", "width", "slices", "index", "column_names")
+
+    def __init__(self, n: int, lookahead: int) -> None:
+        if isinstance(lookahead, bool) or not isinstance(lookahead, (int, np.integer)) or lookahead < 0:
+            raise ValueError(f"lookahead must be a non-negative integer, got {lookahead!r}")
+        arm = observation_layout(n)
+        self.n, self.lookahead = arm.n, int(lookahead)
+        self.slices = {k: arm.slices[k] for k in ("clutches", "spring_displacement", "angle", "velocity")}
+        self.index = {"angle": arm.index["angle"], "velocity": arm.index["velocity"]}
+        start = arm.index["goal"]
+        self.slices["reference"] = slice(start, start + self.lookahead + 1)
+        self.width = start + self.lookahead + 1
+        self.column_names = arm.column_names[:start] + ("reference",) + tuple(
+            f"reference[+{i}]" for i in range(1, self.lookahead + 1))
+
+    def __repr__(self) -> str:
+        return f"TrackingLayout(n={self.n}, lookahead={self.lookahead}, width={self.width})"
+
+    def bounds(self, params) -> Tuple[np.ndarray, np.ndarray]:
+        """(low, high): clutches in [0, 1], references within the angle limits, the rest unbounded."""
+        low = np.full(self.width, -np.inf)
+        high = np.full(self.width, np.inf)
+        low[self.slices["clutches"]], high[self.slices["clutches"]] = 0.0, 1.0
+        low[self.slices["reference"]], high[self.slices["reference"]] = params.angle_min, params.angle_max
+        return low, high
+
+    def build(self, clutches, spring_displacement, angle, velocity, reference) -> np.ndarray:
+        """The (B, width) observation; ``reference`` (B, H + 1)."""
+        clutches = np.atleast_2d(np.asarray(clutches, dtype=np.float64))
+        x = np.atleast_2d(np.asarray(spring_displacement, dtype=np.float64))
+        cols = [np.atleast_1d(np.asarray(v, dtype=np.float64))[:, None] for v in (angle, velocity)]
+        ref = np.atleast_2d(np.asarray(reference, dtype=np.float64))
+        if ref.shape[1] != self.lookahead + 1:
+            raise ValueError(f"reference must have {self.lookahead + 1} columns, got {ref.shape}")
+        return np.concatenate([clutches, x] + cols + [ref], axis=1)
+
+    def split(self, obs) -> TrackingObservation:
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim != 2 or obs.shape[1] != self.width:
+            raise ValueError(f"observation must have shape (B, {self.width}), got {obs.shape}")
+        s, i = self.slices, self.index
+        return TrackingObservation(obs[:, s["clutches"]], obs[:, s["spring_displacement"]],
+                                   obs[:, i["angle"]], obs[:, i["velocity"]], obs[:, s["reference"]])
+
+
+@lru_cache(maxsize=None)
+def tracking_layout(n: int, lookahead: int) -> TrackingLayout:
+    """The (shared) tracking layout for ``n`` springs and look-ahead ``lookahead``."""
+    return TrackingLayout(n, lookahead)
 
 
 @lru_cache(maxsize=None)

@@ -70,6 +70,12 @@ __all__ = [
     "fields_fingerprint",
     "fingerprint_differences",
     "velocity_limit",
+    "Losses",
+    "Motor",
+    "Tracking",
+    "PlantParams",
+    "with_plant",
+    "plant_fields",
 ]
 
 #: largest supported number of springs (2^16 actions)
@@ -104,6 +110,72 @@ def load_yaml(path: Optional[Union[str, os.PathLike]] = None) -> dict:
     if not isinstance(doc, dict):
         raise ParamsError(f"parameter file {path!r}: top level must be a mapping")
     return doc
+
+
+@dataclass(frozen=True)
+class Losses:
+    """Where energy goes besides the report's lossless model (all zero: none).
+
+    ``spring_loss_factor`` (eta) and ``spring_loss_frequency_hz`` (f): each
+    engaged spring is damped by ``c_i = eta k_i / (2 pi f)`` (N s/m);
+    ``clutch_switch_energy`` J per clutch state change; ``joint_viscous``
+    (N m s/rad) and ``joint_coulomb`` (N m, smoothed by
+    ``tanh(omega / coulomb_velocity)``) at the joint.
+    """
+
+    spring_loss_factor: float = 0.0
+    spring_loss_frequency_hz: float = 1.0
+    clutch_switch_energy: float = 0.0
+    joint_viscous: float = 0.0
+    joint_coulomb: float = 0.0
+    coulomb_velocity: float = 0.01
+
+
+@dataclass(frozen=True)
+class Motor:
+    """The motor at the joint: ``torque_limit`` (N m at the joint; 0: no
+    motor), ``gear_ratio``, ``torque_constant`` (N m/A at the motor),
+    ``winding_resistance`` (ohm), ``regenerative`` (braking energy returned
+    to the supply, else burnt in the driver)."""
+
+    torque_limit: float = 0.0
+    gear_ratio: float = 1.0
+    torque_constant: float = 1.0
+    winding_resistance: float = 0.0
+    regenerative: bool = False
+
+    def current(self, joint_torque):
+        """Winding current (A) for a joint torque (N m): ``tau / (G k_t)``."""
+        return joint_torque / (self.gear_ratio * self.torque_constant)
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """The tracking task's rules (YAML ``tracking``): episode length, reference
+    look-ahead, the energy weight of the reward, and the reference and load
+    generators' settings (plain validated mappings, read by :mod:`era_sim.tasks`)."""
+
+    episode_steps: int
+    lookahead: int
+    energy_weight: float
+    references: Mapping[str, Mapping[str, Any]]
+    loads: Mapping[str, Mapping[str, Any]]
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The physics beyond the report's model: losses, motor, tracking task."""
+
+    losses: Losses = field(default_factory=Losses)
+    motor: Motor = field(default_factory=Motor)
+    tracking: Optional[Tracking] = None
+
+    @property
+    def lossless(self) -> bool:
+        """True when nothing dissipates energy and there is no motor."""
+        L = self.losses
+        return (L.spring_loss_factor == 0.0 and L.clutch_switch_energy == 0.0 and L.joint_viscous == 0.0
+                and L.joint_coulomb == 0.0 and self.motor.torque_limit == 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,6 +213,10 @@ class ActuatorParams:
     preset: Optional[int] = None
     source: str = "<dict>"
     published: Mapping[str, Any] = field(default_factory=dict)
+    #: losses, motor and tracking task (YAML ``losses``, ``motor``,
+    #: ``tracking``): read by era_sim.plant and the tracking task only, so not
+    #: in the actuator fingerprint of the goal task (see :func:`plant_fields`)
+    plant: PlantParams = field(default_factory=PlantParams)
 
     @property
     def inertia(self) -> float:
@@ -194,6 +270,21 @@ LIMITS: Mapping[str, Tuple[float, float, bool]] = {
     "lock_velocity": (0.0, 1e3, True),      # rad/s
     "reward": (-1e9, 1e9, False),
     "fraction": (0.0, 1.0, False),          # discount, reset fractions
+    # losses, motor, tracking (issue: the report's whole problem)
+    "loss_factor": (0.0, 10.0, False),      # eta = tan(delta) of the elastomer
+    "frequency_hz": (1e-3, 1e3, False),     # Hz
+    "switch_energy": (0.0, 1e3, False),     # J per clutch switch
+    "joint_viscous": (0.0, 1e4, False),     # N m s/rad
+    "joint_coulomb": (0.0, 1e4, False),     # N m
+    "coulomb_velocity": (1e-6, 1e3, False),  # rad/s
+    "torque_limit": (0.0, 1e6, False),      # N m at the joint
+    "gear_ratio": (1e-3, 1e5, False),
+    "torque_constant": (1e-6, 1e3, False),  # N m/A
+    "winding_resistance": (0.0, 1e4, False),  # ohm
+    "energy_weight": (0.0, 1e6, False),     # reward per J
+    "lookahead": (0.0, 1000.0, False),      # reference points
+    "seconds": (1e-3, 1e4, False),          # durations, periods
+    "load_torque": (-1e6, 1e6, False),      # N m
 }
 
 
@@ -211,7 +302,7 @@ def velocity_limit(angle_min: float, angle_max: float, dt: float) -> float:
 # --------------------------------------------------------------------------
 #: ActuatorParams fields that do not change the dynamics, the rewards or the
 #: episode rules (where the numbers came from, and the published table)
-_NOT_FINGERPRINTED = ("preset", "source", "published")
+_NOT_FINGERPRINTED = ("preset", "source", "published", "plant")
 
 
 def actuator_fields(params: "ActuatorParams") -> dict:
@@ -243,6 +334,45 @@ def fields_fingerprint(fields: Mapping[str, Any]) -> str:
 
     text = json.dumps({"era-actuator": 2, **fields}, sort_keys=True, allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def plant_fields(params: "ActuatorParams") -> dict:
+    """The losses, motor and tracking settings as plain JSON values: what a
+    tracking-task artifact records beside :func:`actuator_fields`."""
+    from dataclasses import asdict
+
+    return json_plain(asdict(params.plant))
+
+
+def json_plain(v: Any) -> Any:
+    """Mappings, tuples and numpy values as plain JSON (dicts, lists, floats)."""
+    if isinstance(v, Mapping):
+        return {str(k): json_plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [json_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def with_plant(params: "ActuatorParams", **changes: Any) -> "ActuatorParams":
+    """``params`` with some plant settings replaced: ``losses=Losses(...)``,
+    ``motor=Motor(...)``, ``tracking=...``, or single fields by name
+    (``joint_viscous=0.0``, ``torque_limit=0.0``, ...)."""
+    from dataclasses import fields as dc_fields, replace
+
+    plant = params.plant
+    top = {k: changes.pop(k) for k in ("losses", "motor", "tracking") if k in changes}
+    plant = replace(plant, **top)
+    for part in ("losses", "motor"):
+        obj = getattr(plant, part)
+        names = {f.name for f in dc_fields(obj)}
+        mine = {k: changes.pop(k) for k in list(changes) if k in names}
+        if mine:
+            plant = replace(plant, **{part: replace(obj, **mine)})
+    if changes:
+        raise ParamsError(f"with_plant: unknown plant field(s) {sorted(changes)}")
+    return replace(params, plant=plant)
 
 
 def fingerprint_differences(recorded: Mapping[str, Any], params: "ActuatorParams") -> list:
@@ -456,6 +586,8 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
     if len(om) != 2 or not om[0] <= om[1]:
         raise ParamsError(f"reset.omega: expected [low, high] with low <= high, got {om.tolist()}")
 
+    plant = _plant_from_doc(doc, amin, amax)
+
     return ActuatorParams(
         n=n, k=_ro(k), b=_ro(b), r=_ro(r),
         gravity=g, mass=m, length=L,
@@ -467,7 +599,126 @@ def params_from_dict(doc: Mapping, n: Optional[int] = None, source: str = "<dict
         theta_fraction=tf, omega_low=float(om[0]), omega_high=float(om[1]), goal_fraction=gf,
         preset=preset_id, source=source,
         published=_published_table(doc.get("published_table1")),
+        plant=plant,
     )
+
+
+def _section_num(sec: Mapping, key: str, where: str, limit: str) -> float:
+    return _num(_get(sec, key, where), f"{where}.{key}", *LIMITS[limit])
+
+
+def _pair(sec: Mapping, key: str, where: str, limit: str) -> Tuple[float, float]:
+    v = _num_list(_get(sec, key, where), f"{where}.{key}", *LIMITS[limit])
+    if len(v) != 2 or not v[0] <= v[1]:
+        raise ParamsError(f"{where}.{key}: expected [low, high] with low <= high, got {v.tolist()}")
+    return float(v[0]), float(v[1])
+
+
+def _no_extra(sec: Mapping, keys: Sequence[str], where: str) -> None:
+    extra = sorted(str(k) for k in sec if k not in keys)
+    if extra:
+        raise ParamsError(f"{where}: unknown key(s) {extra}; known: {list(keys)}")
+
+
+#: the tracking task's generators and the keys each takes (era_sim.tasks reads them)
+REFERENCE_KEYS = {"steps": ("levels_fraction", "dwell_s", "transition_s"),
+                  "sine": ("amplitude_deg", "frequency_hz", "center_fraction"),
+                  "gait": ("low_deg", "high_deg", "period_s"),
+                  "stair": ("low_deg", "high_deg", "period_s", "stance_fraction")}
+LOAD_KEYS = {"constant": ("torque",), "gait": ("amplitude",), "stair": ("amplitude",)}
+
+
+def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantParams:
+    """The optional ``losses``, ``motor`` and ``tracking`` sections (absent:
+    none of it); a present section must hold every key, validated."""
+    losses, motor, tracking = Losses(), Motor(), None
+    if doc.get("losses") is not None:
+        w = "losses"
+        sec = doc["losses"]
+        _get(sec, "spring_loss_factor", w)   # a mapping, or the error says so
+        keys = ("spring_loss_factor", "spring_loss_frequency_hz", "clutch_switch_energy", "joint_viscous",
+                "joint_coulomb", "coulomb_velocity")
+        _no_extra(sec, keys, w)
+        losses = Losses(
+            spring_loss_factor=_section_num(sec, "spring_loss_factor", w, "loss_factor"),
+            spring_loss_frequency_hz=_section_num(sec, "spring_loss_frequency_hz", w, "frequency_hz"),
+            clutch_switch_energy=_section_num(sec, "clutch_switch_energy", w, "switch_energy"),
+            joint_viscous=_section_num(sec, "joint_viscous", w, "joint_viscous"),
+            joint_coulomb=_section_num(sec, "joint_coulomb", w, "joint_coulomb"),
+            coulomb_velocity=_section_num(sec, "coulomb_velocity", w, "coulomb_velocity"))
+    if doc.get("motor") is not None:
+        w = "motor"
+        sec = doc["motor"]
+        _get(sec, "torque_limit", w)
+        _no_extra(sec, ("torque_constant", "winding_resistance", "gear_ratio", "torque_limit", "regenerative"), w)
+        regen = _get(sec, "regenerative", w)
+        if not isinstance(regen, bool):
+            raise ParamsError(f"motor.regenerative: expected true or false, got {regen!r}")
+        motor = Motor(torque_limit=_section_num(sec, "torque_limit", w, "torque_limit"),
+                      gear_ratio=_section_num(sec, "gear_ratio", w, "gear_ratio"),
+                      torque_constant=_section_num(sec, "torque_constant", w, "torque_constant"),
+                      winding_resistance=_section_num(sec, "winding_resistance", w, "winding_resistance"),
+                      regenerative=regen)
+    if doc.get("tracking") is not None:
+        w = "tracking"
+        sec = doc["tracking"]
+        _get(sec, "episode_steps", w)
+        _no_extra(sec, ("episode_steps", "lookahead", "energy_weight", "references", "loads"), w)
+        steps = _section_num(sec, "episode_steps", w, "max_episode_steps")
+        look = _section_num(sec, "lookahead", w, "lookahead")
+        for name, v in (("episode_steps", steps), ("lookahead", look)):
+            if v != int(v):
+                raise ParamsError(f"tracking.{name}: must be a whole number, got {v}")
+        refs = _get(sec, "references", w)
+        loads = _get(sec, "loads", w)
+        for what, table, known in (("references", refs, REFERENCE_KEYS), ("loads", loads, LOAD_KEYS)):
+            if not isinstance(table, Mapping):
+                raise ParamsError(f"tracking.{what}: must be a mapping")
+            if sorted(table) != sorted(known):
+                raise ParamsError(f"tracking.{what}: expected exactly {sorted(known)}, got {sorted(map(str, table))}")
+        r_out: dict = {}
+        for kind, keys in REFERENCE_KEYS.items():
+            where = f"tracking.references.{kind}"
+            t = refs[kind]
+            _get(t, keys[0], where)
+            _no_extra(t, keys, where)
+            out: dict = {}
+            for key in keys:
+                if key.endswith("_deg") and kind == "sine":
+                    out[key] = _pair(t, key, where, "angle_deg")
+                elif key.endswith("_deg"):
+                    v = _section_num(t, key, where, "angle_deg")
+                    if not amin_deg <= v <= amax_deg:
+                        raise ParamsError(f"{where}.{key}: {v} lies outside the arm's range "
+                                          f"[{amin_deg}, {amax_deg}] deg")
+                    out[key] = v
+                elif key in ("dwell_s", "transition_s"):
+                    out[key] = _pair(t, key, where, "seconds")
+                elif key == "frequency_hz":
+                    out[key] = _pair(t, key, where, "frequency_hz")
+                elif key == "period_s":
+                    out[key] = _section_num(t, key, where, "seconds")
+                else:   # fractions
+                    out[key] = _section_num(t, key, where, "fraction")
+            if "low_deg" in out and not out["low_deg"] < out["high_deg"]:
+                raise ParamsError(f"{where}: low_deg ({out['low_deg']}) must be < high_deg ({out['high_deg']})")
+            if kind == "stair" and not 0.0 < out["stance_fraction"] < 1.0:
+                raise ParamsError(f"{where}.stance_fraction: must be within (0, 1), got {out['stance_fraction']}")
+            r_out[kind] = out
+        l_out: dict = {}
+        for kind, keys in LOAD_KEYS.items():
+            where = f"tracking.loads.{kind}"
+            t = loads[kind]
+            _get(t, keys[0], where)
+            _no_extra(t, keys, where)
+            if kind == "constant":
+                l_out[kind] = {"torque": _pair(t, "torque", where, "load_torque")}
+            else:
+                l_out[kind] = {"amplitude": _section_num(t, "amplitude", where, "load_torque")}
+        tracking = Tracking(episode_steps=int(steps), lookahead=int(look),
+                            energy_weight=_section_num(sec, "energy_weight", w, "energy_weight"),
+                            references=r_out, loads=l_out)
+    return PlantParams(losses=losses, motor=motor, tracking=tracking)
 
 
 def _published_table(table: Any) -> dict:

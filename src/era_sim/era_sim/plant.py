@@ -1,0 +1,215 @@
+"""The ERA with losses, a motor and an external load: the report's whole plant.
+
+The report's model (:mod:`era_sim.model`) is lossless and has no motor; its
+section 6 asks for "friction and elastic losses ... a motor for injecting
+energy", and equation 1 has an external load ``f_ext(y, t)``. :class:`Plant`
+steps that plant, with every term from ``params.plant``
+(:class:`era_sim.params.PlantParams`, YAML ``losses`` and ``motor``).
+
+One control step: ``substeps`` explicit-Euler substeps in the report's order,
+the clutch action and the motor command held::
+
+    tau_s  = T0 - K S                              the springs (as era_sim.model)
+    tau    = tau_s - g m L cos(theta)              the report's torque, then
+             + tau_m                               motor: command * torque_limit
+             - D omega                             elastomer hysteresis, D = sum_engaged r_i^2 c_i
+             - c_v omega - tau_c tanh(omega / w)   joint viscous and Coulomb friction
+             + tau_ext[s]                          external load at this substep
+    theta' = theta + dt omega ;  S' = S + dt omega ;  omega' = omega + dt tau / J
+
+With every loss zero, no motor torque and no load the added terms are exact
+zeros, so the step is bit-identical to :meth:`ERAModel.step` (tested).
+
+Energy, per arm and step (J), every flow integrated with the scheme's own
+increments (``dtheta = dt * omega_old``; power terms ``P * dt`` with the old
+omega):
+
+==================  ==========================================================
+``motor_electrical``  what the motor drew from the supply: ``(tau_m omega + i^2 R) dt``
+                    per substep; without regeneration a negative power is not
+                    returned (it is ``braking``, burnt in the driver)
+``clutch_electrical`` ``clutch_switch_energy`` per clutch whose state changed
+``motor_work``      mechanical work of the motor on the joint, ``tau_m dtheta``
+``load_work``       work of the external load on the joint, ``tau_ext dtheta``
+``hysteresis``      dissipated in the elastomer, ``D omega^2 dt``
+``viscous``         ``c_v omega^2 dt``;  ``coulomb``: ``tau_c tanh(omega/w) omega dt``
+``copper``          ``i^2 R dt`` in the winding, ``i = tau_m / (G k_t)``
+``braking``         negative electrical power not recovered (0 if regenerative)
+``clutch``          = ``clutch_electrical`` (all of it dissipated)
+``elastic``, ``kinetic``, ``gravitational``  stored, after the step
+``residual``        change of stored energy minus (motor_work + load_work -
+                    hysteresis - viscous - coulomb): the integrator's own
+                    error, reported, not hidden (first order in dt)
+==================  ==========================================================
+
+``motor_electrical = motor_work + copper + braking`` holds exactly (what the
+arm gives back while braking feeds the copper loss and, the rest, the brake).
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, Optional
+
+import numpy as np
+
+from .model import ERAModel, Outcome
+from .params import ActuatorParams, load_params
+
+__all__ = ["Plant", "PlantStep", "ENERGY_KEYS", "DISSIPATION_KEYS"]
+
+#: per-step energy fields (J), in the order ActuatorState / EpisodeSummary carry them
+ENERGY_KEYS = ("motor_electrical", "clutch_electrical", "motor_work", "load_work", "hysteresis", "viscous",
+               "coulomb", "copper", "braking", "clutch", "elastic", "kinetic", "gravitational", "residual")
+#: the dissipation mechanisms among them
+DISSIPATION_KEYS = ("hysteresis", "viscous", "coulomb", "copper", "braking", "clutch")
+
+
+class PlantStep:
+    """One control step of B arms: ``x`` (B, n), ``theta``, ``omega``,
+    ``outcome`` (ANGLE_/SPRING_OUT_OF_RANGE or RUNNING: the plant knows no
+    goal), ``torque`` (net joint torque at the start of the step, motor and
+    load included), ``motor_torque`` (N m), and ``energy``: a dict of (B,)
+    arrays over :data:`ENERGY_KEYS`."""
+
+    __slots__ = ("x", "theta", "omega", "outcome", "torque", "motor_torque", "energy")
+
+    def __init__(self, x, theta, omega, outcome, torque, motor_torque, energy) -> None:
+        self.x, self.theta, self.omega, self.outcome = x, theta, omega, outcome
+        self.torque, self.motor_torque, self.energy = torque, motor_torque, energy
+
+    @property
+    def electrical(self) -> np.ndarray:
+        """Electrical energy drawn in the step: motor plus clutches (J)."""
+        return self.energy["motor_electrical"] + self.energy["clutch_electrical"]
+
+
+class Plant:
+    """Vectorised ERA plant with losses, motor and load (see the module docstring)."""
+
+    def __init__(self, params: Optional[ActuatorParams] = None, n: int = 5, params_file=None) -> None:
+        self.params = params if params is not None else load_params(n, params_file)
+        self.model = ERAModel(self.params)
+        p = self.params
+        self.n = p.n
+        L, M = p.plant.losses, p.plant.motor
+        self.losses, self.motor = L, M
+        # elastomer damping per spring (N s/m) and its subset sums of r^2 c (N m s/rad)
+        c = L.spring_loss_factor * np.asarray(p.k) / (2.0 * math.pi * L.spring_loss_frequency_hz)
+        from .model import subset_sums
+        self.damping_table = subset_sums(np.asarray(p.r) ** 2 * c)
+        self.damping_table.setflags(write=False)
+        A = 1 << self.n
+        self._popcount = np.array([bin(a).count("1") for a in range(A)], dtype=np.float64)
+        self._dt, self._J, self._gml = p.dt, p.inertia, p.gravity * p.mass * p.length
+        self._amps_per_nm = 1.0 / (M.gear_ratio * M.torque_constant)
+
+    def state_energy(self, x, theta, omega) -> Dict[str, np.ndarray]:
+        """Stored energy of states: ``elastic``, ``kinetic``, ``gravitational`` (J)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        omega = np.asarray(omega, dtype=np.float64)
+        return {"elastic": self.model.elastic_energy(np.asarray(x, dtype=np.float64)),
+                "kinetic": 0.5 * self._J * omega * omega,
+                "gravitational": self._gml * np.sin(theta)}
+
+    def _check(self, x, theta, omega, prev_action, action, motor, load):
+        x = np.asarray(x, dtype=np.float64)
+        theta = np.asarray(theta, dtype=np.float64)
+        omega = np.asarray(omega, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n or theta.shape != (x.shape[0],) or omega.shape != theta.shape:
+            raise ValueError(f"plant: x must be (B, {self.n}) and theta, omega (B,), got {x.shape}, "
+                             f"{theta.shape}, {omega.shape}")
+        B = x.shape[0]
+        acts = []
+        for name, a in (("prev_action", prev_action), ("action", action)):
+            a = np.broadcast_to(np.asarray(a), (B,))
+            if a.dtype.kind not in "iu" or np.any(a < 0) or np.any(a >= (1 << self.n)):
+                raise ValueError(f"plant: {name} must be integers in [0, {1 << self.n}), got {a!r}")
+            acts.append(a.astype(np.int64))
+        m = np.broadcast_to(np.asarray(motor, dtype=np.float64), (B,))
+        if not np.all(np.isfinite(m)) or np.any(np.abs(m) > 1.0):
+            raise ValueError(f"plant: motor command must be finite and within [-1, 1], got {motor!r}")
+        S = self.params.substeps
+        if load is None:
+            ld = None
+        else:
+            ld = np.asarray(load, dtype=np.float64)
+            if ld.ndim == 1:
+                ld = ld[:, None]
+            ld = np.broadcast_to(ld, (B, S))
+            if not np.all(np.isfinite(ld)):
+                raise ValueError("plant: load torque must be finite")
+        return x, theta, omega, acts[0], acts[1], m, ld
+
+    def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None) -> PlantStep:
+        """Step B arms one control step.
+
+        ``x`` (B, n); ``theta``, ``omega`` (B,); ``prev_action`` (the clutches
+        before, for the switching loss) and ``action`` (B,) ints; ``motor``
+        (B,) commands in [-1, 1] (fraction of ``torque_limit``); ``load``
+        external torque (N m): ``None``, (B,) held, or (B, substeps) per substep.
+        """
+        x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
+        model, p = self.model, self.params
+        L, M = self.losses, self.motor
+        u = model.action_bits[act]
+        c0 = model.spring_forces_torque(x)
+        T0 = np.zeros(theta0.shape, dtype=np.float64)
+        for i in range(self.n):               # spring order, as ERAModel.step
+            T0 = T0 + u[:, i] * c0[:, i]
+        K = model.stiffness_table[act]
+        D = self.damping_table[act]
+        tau_m = cmd * M.torque_limit
+        cv, tc, wc = L.joint_viscous, L.joint_coulomb, L.coulomb_velocity
+        amps = tau_m * self._amps_per_nm
+        p_copper = amps * amps * M.winding_resistance
+        dt, J, gml = self._dt, self._J, self._gml
+        zeros = np.zeros(theta0.shape)
+        S = zeros.copy()
+        th, om = theta0, omega0
+        W = {k: zeros.copy() for k in ("spring", "motor_work", "load_work", "hysteresis", "viscous", "coulomb",
+                                       "copper", "motor_electrical", "braking")}
+        torque0 = None
+        for s in range(p.substeps):
+            tau_s = T0 - K * S
+            tau = tau_s - gml * np.cos(th)
+            friction = cv * om + tc * np.tanh(om / wc)
+            extra = tau_m - D * om - friction
+            if load is not None:
+                extra = extra + load[:, s]
+            tau = tau + extra                 # + exact zeros when nothing is on: the report's step
+            if torque0 is None:
+                torque0 = tau
+            dth = dt * om
+            W["spring"] = W["spring"] + tau_s * dth
+            W["motor_work"] = W["motor_work"] + tau_m * dth
+            if load is not None:
+                W["load_work"] = W["load_work"] + load[:, s] * dth
+            W["hysteresis"] = W["hysteresis"] + D * om * dth
+            W["viscous"] = W["viscous"] + cv * om * dth
+            W["coulomb"] = W["coulomb"] + tc * np.tanh(om / wc) * dth
+            W["copper"] = W["copper"] + p_copper * dt
+            p_el = tau_m * om + p_copper
+            if M.regenerative:
+                W["motor_electrical"] = W["motor_electrical"] + p_el * dt
+            else:
+                W["motor_electrical"] = W["motor_electrical"] + np.maximum(p_el, 0.0) * dt
+                W["braking"] = W["braking"] + np.maximum(-p_el, 0.0) * dt
+            th = th + dth
+            S = S + dth
+            om = om + dt * (tau / J)
+        x_new = x - model.engaged_radius[act] * S[:, None]
+        angle_bad = (th < p.angle_min) | (th > p.angle_max)
+        spring_bad = np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1)
+        outcome = np.where(angle_bad, np.int8(Outcome.ANGLE_OUT_OF_RANGE),
+                           np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
+                                    np.int8(Outcome.RUNNING))).astype(np.int8)
+        clutch = L.clutch_switch_energy * self._popcount[prev ^ act]
+        before = self.state_energy(x, theta0, omega0)
+        after = self.state_energy(x_new, th, om)
+        stored = sum(after[k] - before[k] for k in after)
+        flows = W["motor_work"] + W["load_work"] - W["hysteresis"] - W["viscous"] - W["coulomb"]
+        energy = {"motor_electrical": W["motor_electrical"], "clutch_electrical": clutch,
+                  "motor_work": W["motor_work"], "load_work": W["load_work"], "hysteresis": W["hysteresis"],
+                  "viscous": W["viscous"], "coulomb": W["coulomb"], "copper": W["copper"],
+                  "braking": W["braking"], "clutch": clutch.copy(), **after, "residual": stored - flows}
+        return PlantStep(x_new, th, om, outcome, torque0, tau_m, energy)

@@ -1,0 +1,202 @@
+"""Tracking tasks: reference trajectories and external loads, drawn per episode.
+
+A :class:`TaskBatch` holds, for B arms, the reference angle at every control
+step of the episode (and the look-ahead past its end) and the parameters of
+the external load torque, evaluated at any substep time. Every draw comes
+from the arm's own generator, so B arms drawn together equal B arms drawn
+one by one with the same generators. Settings: YAML ``tracking.references``
+and ``tracking.loads`` (:class:`era_sim.params.Tracking`).
+
+References (``reference``), in radians, ``t`` from the episode start:
+
+=========  ===================================================================
+``steps``  levels ~ U(f angle_min, f angle_max), each held ~U(dwell_s), joined
+           by minimum-jerk transitions of ~U(transition_s) (10 s^3 - 15 s^4 + 6 s^5)
+``sine``   center ~ U(f angle_min, f angle_max) + A sin(2 pi F t + phase), A ~
+           U(amplitude_deg) and F ~ U(frequency_hz), A cut to keep 90% of the range
+``gait``   a knee-like cycle of ``period_s``: a small flexion bump in stance,
+           a large one in swing, between ``low_deg`` and ``high_deg``; random phase
+``stair``  stair descent: the joint yields from high to low over the stance
+           (``stance_fraction`` of the cycle, minimum jerk), returns in swing
+=========  ===================================================================
+
+Loads (``load``), N m at the joint: ``none``; ``constant`` ~ U(torque);
+``gait``: ``+amplitude sin(2 pi phi / stance)`` over the stance, 0 in swing;
+``stair``: ``-amplitude sin(pi phi / stance)`` over the stance (pushing the
+arm down while it descends: the load does work on the arm, so the actuator's
+net work over a cycle is negative), 0 in swing. ``task`` pairs each periodic
+reference with its own load (gait, stair) and the others with none; a load
+follows the reference's cycle when there is one.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .params import ActuatorParams
+
+__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "min_jerk"]
+
+REFERENCE_KINDS = ("steps", "sine", "gait", "stair")
+LOAD_KINDS = ("none", "constant", "gait", "stair")
+#: what ``reference="mixed"`` and ``load="task"`` mean
+MIXED, PAIRED = "mixed", "task"
+GAIT_STANCE = 0.6          # stance fraction of the gait cycle (load shape)
+
+
+def min_jerk(s):
+    """Minimum-jerk blend 10 s^3 - 15 s^4 + 6 s^5 of s in [0, 1] (clipped)."""
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def _bump(phi, a: float, b: float):
+    """0.5 (1 - cos(2 pi (phi - a) / (b - a))) on [a, b), else 0."""
+    inside = (phi >= a) & (phi < b)
+    return np.where(inside, 0.5 * (1.0 - np.cos(2.0 * math.pi * (phi - a) / (b - a))), 0.0)
+
+
+def gait_shape(phi):
+    """The gait reference in [0, 1] over a cycle phase phi in [0, 1)."""
+    return 0.3 * _bump(phi, 0.0, 0.35) + _bump(phi, 0.45, 1.0)
+
+
+def stair_shape(phi, stance):
+    """The stair reference in [0, 1]: 1 -> 0 over the stance, back to 1 in swing."""
+    down = 1.0 - min_jerk(phi / stance)
+    up = min_jerk((phi - stance) / (1.0 - stance))
+    return np.where(phi < stance, down, up)
+
+
+@dataclass
+class TaskBatch:
+    """B arms' tasks: ``reference`` (B, steps + 1) rad at the control steps
+    (index k is time k / rate; past the end the last value holds),
+    ``kind`` / ``load_kind`` (B,) indices into REFERENCE_KINDS / LOAD_KINDS,
+    and the load's parameters (B,) each: ``load_constant``, ``load_gait``,
+    ``load_stair`` (N m), ``period`` (s), ``phase`` (cycles), ``stance``."""
+
+    reference: np.ndarray
+    kind: np.ndarray
+    load_kind: np.ndarray
+    load_constant: np.ndarray
+    load_gait: np.ndarray
+    load_stair: np.ndarray
+    period: np.ndarray
+    phase: np.ndarray
+    stance: np.ndarray
+
+    def references_at(self, k) -> np.ndarray:
+        """Reference at control step(s) ``k`` ((B,) or (B, K) ints), the last held past the end."""
+        k = np.minimum(np.asarray(k), self.reference.shape[1] - 1)
+        if k.ndim == 1:
+            return self.reference[np.arange(len(k)), k]
+        return np.take_along_axis(self.reference, k, axis=1)
+
+    def load_at(self, t) -> np.ndarray:
+        """External torque (N m) at times ``t`` (s): (B,) or (B, S)."""
+        t = np.asarray(t, dtype=np.float64)
+        col = (lambda a: a) if t.ndim == 1 else (lambda a: a[:, None])
+        phi = np.mod(t / col(self.period) + col(self.phase), 1.0)
+        st = col(self.stance)
+        gait = np.where(phi < GAIT_STANCE, np.sin(2.0 * math.pi * phi / GAIT_STANCE), 0.0)
+        stair = np.where(phi < st, -np.sin(math.pi * phi / st), 0.0)
+        return col(self.load_constant) + col(self.load_gait) * gait + col(self.load_stair) * stair
+
+    def select(self, idx) -> "TaskBatch":
+        return TaskBatch(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
+
+    def assign(self, idx, other: "TaskBatch") -> None:
+        """Replace arms ``idx`` by ``other``'s (same reference length)."""
+        for k in self.__dataclass_fields__:
+            getattr(self, k)[idx] = getattr(other, k)
+
+
+def _kind_index(name: str, kinds: Sequence[str], extra: str, what: str) -> Optional[int]:
+    if name == extra:
+        return None
+    if name not in kinds:
+        raise ValueError(f"{what} must be one of {list(kinds) + [extra]}, got {name!r}")
+    return kinds.index(name)
+
+
+def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], steps: int,
+               reference: str = MIXED, load: str = PAIRED) -> TaskBatch:
+    """One task per generator: ``reference`` a kind or ``mixed`` (uniform over
+    the kinds), ``load`` a kind or ``task`` (see the module docstring);
+    ``steps``: control steps to cover (the reference array has ``steps + 1``)."""
+    tr = params.plant.tracking
+    if tr is None:
+        raise ValueError("draw_tasks: the actuator file has no tracking section")
+    ref_fixed = _kind_index(reference, REFERENCE_KINDS, MIXED, "reference")
+    load_fixed = _kind_index(load, LOAD_KINDS, PAIRED, "load")
+    p = params
+    B = len(rngs)
+    t = np.arange(int(steps) + 1) / p.control_rate_hz
+    out = {k: np.zeros(B) for k in ("load_constant", "load_gait", "load_stair", "period", "phase", "stance")}
+    refs = np.zeros((B, len(t)))
+    kinds = np.zeros(B, dtype=np.int64)
+    load_kinds = np.zeros(B, dtype=np.int64)
+    R, Ld = tr.references, tr.loads
+    lo, hi = p.angle_min, p.angle_max
+    for j, g in enumerate(rngs):
+        u = g.random(8)              # every draw of an arm, kind or not, from its own generator
+        kind = ref_fixed if ref_fixed is not None else int(u[0] * len(REFERENCE_KINDS))
+        kinds[j] = kind
+        name = REFERENCE_KINDS[kind]
+        period, stance, phase = R["gait"]["period_s"], GAIT_STANCE, float(u[1])
+        if name == "steps":
+            c = R["steps"]
+            f = c["levels_fraction"]
+            level = f * lo + (f * hi - f * lo) * u[2]
+            y = np.full(len(t), level)
+            at = 0.0
+            draws = np.random.default_rng(g.integers(1 << 62)).random((len(t), 3))   # enough for the episode
+            for d in draws:
+                dwell = c["dwell_s"][0] + (c["dwell_s"][1] - c["dwell_s"][0]) * d[0]
+                trans = c["transition_s"][0] + (c["transition_s"][1] - c["transition_s"][0]) * d[1]
+                nxt = f * lo + (f * hi - f * lo) * d[2]
+                start = at + dwell
+                if start >= t[-1]:
+                    break
+                y = np.where(t >= start, level + (nxt - level) * min_jerk((t - start) / trans), y)
+                level, at = nxt, start + trans
+            refs[j] = y
+        elif name == "sine":
+            c = R["sine"]
+            f = c["center_fraction"]
+            center = f * lo + (f * hi - f * lo) * u[2]
+            amp = math.radians(c["amplitude_deg"][0] + (c["amplitude_deg"][1] - c["amplitude_deg"][0]) * u[3])
+            room = min(0.9 * hi - center, center - 0.9 * lo)
+            amp = max(0.0, min(amp, room))
+            freq = c["frequency_hz"][0] + (c["frequency_hz"][1] - c["frequency_hz"][0]) * u[4]
+            refs[j] = center + amp * np.sin(2.0 * math.pi * freq * t + 2.0 * math.pi * u[5])
+        elif name == "gait":
+            c = R["gait"]
+            low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
+            refs[j] = low + (high - low) * gait_shape(np.mod(t / period + phase, 1.0))
+        else:
+            c = R["stair"]
+            period, stance = c["period_s"], c["stance_fraction"]
+            low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
+            refs[j] = low + (high - low) * stair_shape(np.mod(t / period + phase, 1.0), stance)
+        if load_fixed is not None:
+            lk = load_fixed
+        else:
+            lk = LOAD_KINDS.index(name) if name in ("gait", "stair") else 0
+        load_kinds[j] = lk
+        lname = LOAD_KINDS[lk]
+        if lname == "constant":
+            a, b = Ld["constant"]["torque"]
+            out["load_constant"][j] = a + (b - a) * u[6]
+        elif lname == "gait":
+            out["load_gait"][j] = Ld["gait"]["amplitude"]
+        elif lname == "stair":
+            out["load_stair"][j] = Ld["stair"]["amplitude"]
+            if name != "stair":      # a stair load on another reference: the stair's own cycle
+                period, stance = R["stair"]["period_s"], R["stair"]["stance_fraction"]
+        out["period"][j], out["phase"][j], out["stance"][j] = period, phase, stance
+    return TaskBatch(reference=refs, kind=kinds, load_kind=load_kinds, **out)

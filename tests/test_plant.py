@@ -1,0 +1,181 @@
+"""era_sim.plant: the report's model with losses, a motor and a load; its energy bookkeeping."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from era_sim.model import ERAModel, Outcome
+from era_sim.params import Losses, Motor, ParamsError, load_params, load_yaml, params_from_dict, with_plant
+from era_sim.plant import DISSIPATION_KEYS, ENERGY_KEYS, Plant
+
+OFF = dict(spring_loss_factor=0.0, clutch_switch_energy=0.0, joint_viscous=0.0, joint_coulomb=0.0,
+           torque_limit=0.0)
+
+
+def _start(p, B, seed):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0.4 * p.angle_min, 0.4 * p.angle_max, B)
+    om = rng.uniform(-0.1, 0.1, B)
+    return rng, -np.asarray(p.r)[None, :] * th[:, None], th, om
+
+
+@pytest.mark.parametrize("n,seed", [(1, 0), (3, 1), (5, 2), (8, 3), (12, 4)])
+def test_with_everything_off_the_plant_is_the_report_model_bit_for_bit(n, seed):
+    """Losses zero, motor at zero torque (also with a motor present), no load:
+    x, theta, omega equal ERAModel.step exactly on random action sequences."""
+    p = load_params(n)
+    cases = [with_plant(p, **OFF), with_plant(p, **{k: v for k, v in OFF.items() if k != "torque_limit"}
+                                              | {"spring_loss_factor": 0.0})]
+    for q in cases:
+        plant, model = Plant(q), ERAModel(p)
+        rng, x, th, om = _start(p, 64, seed)
+        prev = np.zeros(64, dtype=np.int64)
+        for _ in range(40):
+            a = rng.integers(0, 1 << n, 64)
+            r = model.step(x, th, om, np.zeros(64), a)
+            s = plant.step(x, th, om, prev, a, 0.0, np.zeros(64) if q is cases[0] else None)
+            assert np.array_equal(r.x, s.x) and np.array_equal(r.theta, s.theta)
+            assert np.array_equal(r.omega, s.omega) and np.array_equal(r.torque, s.torque)
+            assert np.array_equal(np.isin(r.outcome, [2, 3]), s.outcome != Outcome.RUNNING)
+            x, th, om, prev = s.x, s.theta, s.omega, a
+
+
+def _run(q, steps=40, seed=1, motor=True, load=True, B=32):
+    plant = Plant(q)
+    rng, x, th, om = _start(q, B, seed)
+    prev = np.zeros(B, dtype=np.int64)
+    total = {k: np.zeros(B) for k in ENERGY_KEYS}
+    for t in range(steps):
+        a = np.full(B, [3, 5, 6, 9][t * 4 // steps])
+        mot = np.full(B, 0.5 * math.sin(t / 5)) if motor else 0.0
+        ld = np.full(B, 1.5 * math.cos(t / 7)) if load else None
+        s = plant.step(x, th, om, prev, a, mot, ld)
+        for k in ENERGY_KEYS:
+            total[k] += s.energy[k]
+        e = s.energy
+        # the electrical identity is exact, every dissipation is >= 0
+        np.testing.assert_allclose(e["motor_electrical"], e["motor_work"] + e["copper"] + e["braking"],
+                                   rtol=0, atol=1e-12)
+        for k in DISSIPATION_KEYS:
+            assert np.all(e[k] >= 0.0), k
+        x, th, om, prev = s.x, s.theta, s.omega, a
+    return total
+
+
+MECHANISMS = ["none", "spring_loss_factor", "clutch_switch_energy", "joint_viscous", "joint_coulomb",
+              "torque_limit", "load", "all"]
+
+
+@pytest.mark.parametrize("mechanism", MECHANISMS)
+def test_the_energy_balance_residual_is_the_integrators_and_shrinks_with_dt(mechanism):
+    """Each mechanism on alone: the residual (stored change minus the flows) is
+    first order in dt (x4 substeps -> about /4), which it is only if every flow
+    is booked; at the shipped dt it is below 5 J over 40 steps of a hard
+    swing (every arm ends out of range)."""
+    p = load_params(5)
+    res = []
+    for sub in (5, 20, 80):
+        q = dataclasses.replace(p, dt=1.0 / (p.control_rate_hz * sub), substeps=sub)
+        off = {} if mechanism == "all" else {k: v for k, v in OFF.items() if k != mechanism}
+        q = with_plant(q, **off)
+        tot = _run(q, motor=mechanism in ("torque_limit", "all"), load=mechanism in ("load", "all"))
+        res.append(float(np.abs(tot["residual"]).mean()))
+        if mechanism in OFF and mechanism != "torque_limit":
+            key = {"spring_loss_factor": "hysteresis", "clutch_switch_energy": "clutch", "joint_viscous": "viscous",
+                   "joint_coulomb": "coulomb"}[mechanism]
+            assert tot[key].mean() > 0.005, key         # the mechanism under test does dissipate
+    assert res[0] < 5.0
+    assert res[1] < res[0] / 3.0 and res[2] < res[1] / 3.0, res
+
+
+def test_a_motor_without_regeneration_burns_what_it_brakes_and_with_it_returns_it():
+    p = with_plant(load_params(5), spring_loss_factor=0.0, joint_viscous=0.0, joint_coulomb=0.0)
+    plant = Plant(p)
+    x = -np.asarray(p.r)[None, :] * np.zeros((1, 1))
+    # the arm swings down (omega < 0) while the motor pushes up: negative mechanical power
+    s = plant.step(x, np.array([0.0]), np.array([-2.0]), np.array([0]), np.array([0]), 1.0)
+    assert s.energy["motor_work"][0] < 0 and s.energy["braking"][0] > 0
+    assert s.energy["motor_electrical"][0] >= 0
+    regen = Plant(with_plant(p, regenerative=True)).step(x, np.array([0.0]), np.array([-2.0]), np.array([0]),
+                                                         np.array([0]), 1.0)
+    assert regen.energy["braking"][0] == 0.0
+    assert regen.energy["motor_electrical"][0] < s.energy["motor_electrical"][0]
+    # copper loss: i = tau / (G k_t), i^2 R over the step
+    M = p.plant.motor
+    i = M.torque_limit / (M.gear_ratio * M.torque_constant)
+    assert s.energy["copper"][0] == pytest.approx(i * i * M.winding_resistance / p.control_rate_hz, rel=1e-12)
+
+
+def test_a_clutch_switch_costs_its_energy_per_spring_that_changes():
+    p = load_params(5)
+    plant = Plant(p)
+    x = np.zeros((3, 5))
+    s = plant.step(x, np.zeros(3), np.zeros(3), np.array([0, 0b00111, 0b10101]), np.array([0, 0b00100, 0b01010]))
+    E = p.plant.losses.clutch_switch_energy
+    np.testing.assert_allclose(s.energy["clutch_electrical"], [0.0, 2 * E, 5 * E])
+
+
+@pytest.mark.parametrize("bad", [dict(motor=1.5), dict(motor=math.nan), dict(action=32), dict(prev_action=-1),
+                                 dict(load=math.inf), dict(motor="x")])
+def test_bad_plant_input_is_one_clear_error(bad):
+    plant = Plant(load_params(5))
+    args = dict(x=np.zeros((2, 5)), theta=np.zeros(2), omega=np.zeros(2), prev_action=0, action=1, motor=0.0,
+                load=None)
+    args.update(bad)
+    with pytest.raises((ValueError, TypeError)):
+        plant.step(**args)
+
+
+# ----------------------------------------------------------------- the YAML
+def _doc_with(section, key, value):
+    doc = load_yaml(None)
+    doc[section] = dict(doc[section])
+    doc[section][key] = value
+    return doc
+
+
+LOSS_KEYS = ["spring_loss_factor", "spring_loss_frequency_hz", "clutch_switch_energy", "joint_viscous",
+             "joint_coulomb", "coulomb_velocity"]
+MOTOR_KEYS = ["torque_constant", "winding_resistance", "gear_ratio", "torque_limit"]
+EXTREMES = [math.nan, math.inf, -math.inf, -1.0, 1e308, 5e-324, 10 ** 400, "1.0", None, [1.0], True]
+
+
+@pytest.mark.parametrize("section,key", [("losses", k) for k in LOSS_KEYS] + [("motor", k) for k in MOTOR_KEYS]
+                         + [("tracking", k) for k in ("episode_steps", "lookahead", "energy_weight")])
+@pytest.mark.parametrize("value", EXTREMES)
+def test_every_new_field_refuses_the_extremes_naming_itself(section, key, value):
+    with pytest.raises(ParamsError, match=f"{section}.{key}"):
+        params_from_dict(_doc_with(section, key, value), n=5)
+
+
+@pytest.mark.parametrize("doc_change,match", [
+    (lambda d: d["motor"].__setitem__("regenerative", "yes"), "motor.regenerative"),
+    (lambda d: d["losses"].__setitem__("typo", 1.0), "losses: unknown key"),
+    (lambda d: d["losses"].pop("joint_viscous"), "missing key losses.joint_viscous"),
+    (lambda d: d["tracking"]["references"]["gait"].__setitem__("low_deg", 80.0), "outside the arm's range"),
+    (lambda d: d["tracking"]["references"]["stair"].__setitem__("stance_fraction", 1.0), "stance_fraction"),
+    (lambda d: d["tracking"]["references"]["sine"].__setitem__("frequency_hz", [1.0, 0.5]), "low <= high"),
+    (lambda d: d["tracking"]["loads"].pop("gait"), "tracking.loads: expected exactly"),
+    (lambda d: d["tracking"].__setitem__("episode_steps", 10.5), "whole number"),
+])
+def test_bad_plant_sections_are_refused_with_the_field_named(doc_change, match):
+    import copy
+    doc = copy.deepcopy(load_yaml(None))
+    doc_change(doc)
+    with pytest.raises(ParamsError, match=match):
+        params_from_dict(doc, n=5)
+
+
+def test_a_file_without_the_new_sections_has_no_losses_and_the_same_fingerprint():
+    from era_sim.params import actuator_fingerprint
+    doc = load_yaml(None)
+    for k in ("losses", "motor", "tracking"):
+        doc.pop(k)
+    q = params_from_dict(doc, n=5, source="old-file")
+    assert q.plant.losses == Losses() and q.plant.motor == Motor() and q.plant.tracking is None
+    assert q.plant.lossless and not load_params(5).plant.lossless
+    # the goal task's fingerprint does not see the plant: shipped artifacts still load
+    assert actuator_fingerprint(q) == actuator_fingerprint(load_params(5))
