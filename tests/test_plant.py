@@ -30,7 +30,7 @@ def test_with_everything_off_the_plant_is_the_report_model_bit_for_bit(n, seed):
     cases = [with_plant(p, **OFF), with_plant(p, **{k: v for k, v in OFF.items() if k != "torque_limit"}
                                               | {"spring_loss_factor": 0.0})]
     for q in cases:
-        plant, model = Plant(q), ERAModel(p)
+        plant, model = Plant(q, scheme="report"), ERAModel(p)
         rng, x, th, om = _start(p, 64, seed)
         prev = np.zeros(64, dtype=np.int64)
         for _ in range(40):
@@ -43,8 +43,8 @@ def test_with_everything_off_the_plant_is_the_report_model_bit_for_bit(n, seed):
             x, th, om, prev = s.x, s.theta, s.omega, a
 
 
-def _run(q, steps=40, seed=1, motor=True, load=True, B=32):
-    plant = Plant(q)
+def _run(q, steps=40, seed=1, motor=True, load=True, B=32, scheme="report"):
+    plant = Plant(q, scheme=scheme)
     rng, x, th, om = _start(q, B, seed)
     prev = np.zeros(B, dtype=np.int64)
     total = {k: np.zeros(B) for k in ENERGY_KEYS}
@@ -91,12 +91,27 @@ def test_the_energy_balance_residual_is_the_integrators_and_shrinks_with_dt(mech
     assert res[1] < res[0] / 3.0 and res[2] < res[1] / 3.0, res
 
 
+@pytest.mark.parametrize("mechanism", MECHANISMS)
+def test_with_runge_kutta_the_balance_closes_to_a_micro_joule(mechanism):
+    """The plant's default integrator: every flow integrated beside the state,
+    so the residual is the method's fourth-order error, not a first-order
+    energy injection (the same hard swing: about 1e-6 J against the report
+    scheme's 4 J)."""
+    off = {} if mechanism == "all" else {k: v for k, v in OFF.items() if k != mechanism}
+    q = with_plant(load_params(5), **off)
+    tot = _run(q, motor=mechanism in ("torque_limit", "all"), load=mechanism in ("load", "all"), scheme="rk4")
+    assert float(np.abs(tot["residual"]).max()) < 1e-4
+    assert Plant(q).scheme == "rk4"
+
+
 def test_a_motor_without_regeneration_burns_what_it_brakes_and_with_it_returns_it():
     p = with_plant(load_params(5), spring_loss_factor=0.0, joint_viscous=0.0, joint_coulomb=0.0)
     plant = Plant(p)
     x = -np.asarray(p.r)[None, :] * np.zeros((1, 1))
     # the arm swings down (omega < 0) while the motor pushes up: negative mechanical power
     s = plant.step(x, np.array([0.0]), np.array([-2.0]), np.array([0]), np.array([0]), 1.0)
+    assert Plant(p, scheme="report").step(x, np.array([0.0]), np.array([-2.0]), np.array([0]), np.array([0]),
+                                          1.0).energy["braking"][0] > 0
     assert s.energy["motor_work"][0] < 0 and s.energy["braking"][0] > 0
     assert s.energy["motor_electrical"][0] >= 0
     regen = Plant(with_plant(p, regenerative=True)).step(x, np.array([0.0]), np.array([-2.0]), np.array([0]),
@@ -160,6 +175,7 @@ def test_every_new_field_refuses_the_extremes_naming_itself(section, key, value)
     (lambda d: d["tracking"]["references"]["sine"].__setitem__("frequency_hz", [1.0, 0.5]), "low <= high"),
     (lambda d: d["tracking"]["loads"].pop("gait"), "tracking.loads: expected exactly"),
     (lambda d: d["tracking"].__setitem__("episode_steps", 10.5), "whole number"),
+    (lambda d: d["tracking"].__setitem__("integrator", "euler"), "tracking.integrator"),
 ])
 def test_bad_plant_sections_are_refused_with_the_field_named(doc_change, match):
     import copy

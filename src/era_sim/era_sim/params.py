@@ -160,6 +160,7 @@ class Tracking:
     energy_weight: float
     references: Mapping[str, Mapping[str, Any]]
     loads: Mapping[str, Mapping[str, Any]]
+    integrator: str = "rk4"       # era_sim.plant.SCHEMES: "rk4" or the report's "report" (explicit Euler)
 
 
 @dataclass(frozen=True)
@@ -663,7 +664,10 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
         w = "tracking"
         sec = doc["tracking"]
         _get(sec, "episode_steps", w)
-        _no_extra(sec, ("episode_steps", "lookahead", "energy_weight", "references", "loads"), w)
+        _no_extra(sec, ("episode_steps", "lookahead", "energy_weight", "integrator", "references", "loads"), w)
+        integrator = _get(sec, "integrator", w)
+        if integrator not in ("rk4", "report"):
+            raise ParamsError(f"tracking.integrator: must be 'rk4' or 'report', got {integrator!r}")
         steps = _section_num(sec, "episode_steps", w, "max_episode_steps")
         look = _section_num(sec, "lookahead", w, "lookahead")
         for name, v in (("episode_steps", steps), ("lookahead", look)):
@@ -717,7 +721,7 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
                 l_out[kind] = {"amplitude": _section_num(t, "amplitude", where, "load_torque")}
         tracking = Tracking(episode_steps=int(steps), lookahead=int(look),
                             energy_weight=_section_num(sec, "energy_weight", w, "energy_weight"),
-                            references=r_out, loads=l_out)
+                            references=r_out, loads=l_out, integrator=integrator)
     return PlantParams(losses=losses, motor=motor, tracking=tracking)
 
 

@@ -55,7 +55,11 @@ import numpy as np
 from .model import ERAModel, Outcome
 from .params import ActuatorParams, load_params
 
-__all__ = ["Plant", "PlantStep", "ENERGY_KEYS", "DISSIPATION_KEYS"]
+__all__ = ["Plant", "PlantStep", "ENERGY_KEYS", "DISSIPATION_KEYS", "SCHEMES"]
+
+#: integrators: the report's explicit Euler (bit-identical to era_sim.model when
+#: everything is off) and classical Runge-Kutta (the energy figures' default)
+SCHEMES = ("report", "rk4")
 
 #: per-step energy fields (J), in the order ActuatorState / EpisodeSummary carry them
 ENERGY_KEYS = ("motor_electrical", "clutch_electrical", "motor_work", "load_work", "hysteresis", "viscous",
@@ -86,8 +90,13 @@ class PlantStep:
 class Plant:
     """Vectorised ERA plant with losses, motor and load (see the module docstring)."""
 
-    def __init__(self, params: Optional[ActuatorParams] = None, n: int = 5, params_file=None) -> None:
+    def __init__(self, params: Optional[ActuatorParams] = None, n: int = 5, params_file=None,
+                 scheme: Optional[str] = None) -> None:
         self.params = params if params is not None else load_params(n, params_file)
+        tr = self.params.plant.tracking
+        self.scheme = scheme if scheme is not None else (tr.integrator if tr is not None else "rk4")
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, got {self.scheme!r}")
         self.model = ERAModel(self.params)
         p = self.params
         self.n = p.n
@@ -140,36 +149,16 @@ class Plant:
                 raise ValueError("plant: load torque must be finite")
         return x, theta, omega, acts[0], acts[1], m, ld
 
-    def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None) -> PlantStep:
-        """Step B arms one control step.
-
-        ``x`` (B, n); ``theta``, ``omega`` (B,); ``prev_action`` (the clutches
-        before, for the switching loss) and ``action`` (B,) ints; ``motor``
-        (B,) commands in [-1, 1] (fraction of ``torque_limit``); ``load``
-        external torque (N m): ``None``, (B,) held, or (B, substeps) per substep.
-        """
-        x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
-        model, p = self.model, self.params
+    def _euler(self, T0, K, D, tau_m, p_copper, theta0, omega0, load, W):
+        """The report's explicit Euler (theta and the springs move with the OLD
+        omega), every flow booked with its increments."""
         L, M = self.losses, self.motor
-        u = model.action_bits[act]
-        c0 = model.spring_forces_torque(x)
-        T0 = np.zeros(theta0.shape, dtype=np.float64)
-        for i in range(self.n):               # spring order, as ERAModel.step
-            T0 = T0 + u[:, i] * c0[:, i]
-        K = model.stiffness_table[act]
-        D = self.damping_table[act]
-        tau_m = cmd * M.torque_limit
         cv, tc, wc = L.joint_viscous, L.joint_coulomb, L.coulomb_velocity
-        amps = tau_m * self._amps_per_nm
-        p_copper = amps * amps * M.winding_resistance
         dt, J, gml = self._dt, self._J, self._gml
-        zeros = np.zeros(theta0.shape)
-        S = zeros.copy()
+        S = np.zeros(theta0.shape)
         th, om = theta0, omega0
-        W = {k: zeros.copy() for k in ("spring", "motor_work", "load_work", "hysteresis", "viscous", "coulomb",
-                                       "copper", "motor_electrical", "braking")}
         torque0 = None
-        for s in range(p.substeps):
+        for s in range(self.params.substeps):
             tau_s = T0 - K * S
             tau = tau_s - gml * np.cos(th)
             friction = cv * om + tc * np.tanh(om / wc)
@@ -197,6 +186,80 @@ class Plant:
             th = th + dth
             S = S + dth
             om = om + dt * (tau / J)
+        return th, om, S, torque0
+
+    def _rk4(self, T0, K, D, tau_m, p_copper, theta0, omega0, load, W):
+        """Classical Runge-Kutta on (theta, omega, S) and, beside them, every
+        energy flow as an integral of its power: the balance then holds to the
+        method's order (the report's Euler injects energy at first order)."""
+        L, M = self.losses, self.motor
+        cv, tc, wc = L.joint_viscous, L.joint_coulomb, L.coulomb_velocity
+        dt, J, gml = self._dt, self._J, self._gml
+        regen = M.regenerative
+
+        def f(th, om, S, ext):
+            tau_s = T0 - K * S
+            fric_c = tc * np.tanh(om / wc)
+            tau = tau_s - gml * np.cos(th) + (tau_m - D * om - cv * om - fric_c)
+            if ext is not None:
+                tau = tau + ext
+            p_el = tau_m * om + p_copper
+            powers = {"spring": tau_s * om, "motor_work": tau_m * om, "hysteresis": D * om * om,
+                      "viscous": cv * om * om, "coulomb": fric_c * om,
+                      "motor_electrical": p_el if regen else np.maximum(p_el, 0.0),
+                      "braking": np.zeros_like(p_el) if regen else np.maximum(-p_el, 0.0)}
+            if ext is not None:
+                powers["load_work"] = ext * om
+            return om, tau / J, om, powers, tau
+
+        S = np.zeros(theta0.shape)
+        th, om = theta0, omega0
+        torque0 = None
+        for s in range(self.params.substeps):
+            ext = None if load is None else load[:, s]      # held over the substep
+            k1 = f(th, om, S, ext)
+            if torque0 is None:
+                torque0 = k1[4]
+            k2 = f(th + 0.5 * dt * k1[0], om + 0.5 * dt * k1[1], S + 0.5 * dt * k1[2], ext)
+            k3 = f(th + 0.5 * dt * k2[0], om + 0.5 * dt * k2[1], S + 0.5 * dt * k2[2], ext)
+            k4 = f(th + dt * k3[0], om + dt * k3[1], S + dt * k3[2], ext)
+            w = dt / 6.0
+            th = th + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            om = om + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            S = S + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            for key in k1[3]:
+                W[key] = W[key] + w * (k1[3][key] + 2.0 * k2[3][key] + 2.0 * k3[3][key] + k4[3][key])
+            W["copper"] = W["copper"] + p_copper * dt
+        return th, om, S, torque0
+
+    def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None) -> PlantStep:
+        """Step B arms one control step.
+
+        ``x`` (B, n); ``theta``, ``omega`` (B,); ``prev_action`` (the clutches
+        before, for the switching loss) and ``action`` (B,) ints; ``motor``
+        (B,) commands in [-1, 1] (fraction of ``torque_limit``); ``load``
+        external torque (N m): ``None``, (B,) held, or (B, substeps) per substep.
+        """
+        x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
+        model, p = self.model, self.params
+        L, M = self.losses, self.motor
+        u = model.action_bits[act]
+        c0 = model.spring_forces_torque(x)
+        T0 = np.zeros(theta0.shape, dtype=np.float64)
+        for i in range(self.n):               # spring order, as ERAModel.step
+            T0 = T0 + u[:, i] * c0[:, i]
+        K = model.stiffness_table[act]
+        D = self.damping_table[act]
+        tau_m = cmd * M.torque_limit
+        amps = tau_m * self._amps_per_nm
+        p_copper = amps * amps * M.winding_resistance
+        zeros = np.zeros(theta0.shape)
+        W = {k: zeros.copy() for k in ("spring", "motor_work", "load_work", "hysteresis", "viscous", "coulomb",
+                                       "copper", "motor_electrical", "braking")}
+        if self.scheme == "report":
+            th, om, S, torque0 = self._euler(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
+        else:
+            th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
         x_new = x - model.engaged_radius[act] * S[:, None]
         angle_bad = (th < p.angle_min) | (th > p.angle_max)
         spring_bad = np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1)

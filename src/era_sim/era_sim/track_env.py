@@ -338,9 +338,12 @@ class ERATrackVectorEnv(VectorEnv):
         idx = np.flatnonzero(mask)
         self._core.reset_arms(idx, [self._rngs[i] for i in idx], options)
         self._autoreset[idx] = False
+        c = self._core
         info = {k: np.zeros(B) for k in TRACK_INFO_KEYS}
-        info["reference"] = self._core.tasks.references_at(self._core.steps)
-        return self._core.observe(), _masked(info, mask)
+        info.update(c.plant.state_energy(c.x, c.theta, c.omega))      # what is stored at the start
+        info["reference"] = c.tasks.references_at(c.steps)
+        info["tracking_error"] = info["reference"] - c.theta
+        return c.observe(), _masked(info, mask)
 
     def step(self, actions):
         B = self.num_envs

@@ -1,0 +1,154 @@
+"""``era energy``: tracking error and energy of tracking controllers, task by task.
+
+    era energy --n 5 --controller greedy greedy-clutch --episodes 8 --seed 1000 [--json]
+
+For every task (``steps``, ``sine``: no load; ``gait``, ``stair``: with their
+loads, :mod:`era_sim.tasks`) and controller
+(:mod:`era_controller.tracking`), ``--episodes`` episodes of
+``era_sim/ERA-track-v0`` (the batched env; episode i starts from generator
+seed ``seed + i``, the same for every controller) are run to their end. An
+episode that leaves the range ends there; ``completed`` says how many ran
+their full length, and every figure covers the steps that were run.
+
+==================  ==========================================================
+``rms_error_deg``   root mean square of reference - angle over every step
+``electrical_j``    motor + clutch electrical energy per episode (mean)
+``motor_j``         of it, the motor's; ``clutch_j`` the clutches'
+``dissipated_j``    per mechanism (hysteresis, viscous, coulomb, copper,
+                    braking, clutch), per episode
+``load_work_j``     work of the external load on the arm, per episode
+``stored_change_j`` stored energy at the end minus at the start (elastic +
+                    kinetic + gravitational), per episode: energy drawn from
+                    the springs counts against a controller here
+``residual_j``      the largest |balance residual| of an episode (the integrator's error)
+``decision_ms``     p50 / p99 of one controller call for one state
+==================  ==========================================================
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Dict, List, Sequence
+
+import numpy as np
+
+from era_sim.params import load_params
+from era_sim.plant import DISSIPATION_KEYS
+from era_sim.track_env import ERATrackVectorEnv
+
+from .tracking import TRACKING_CONTROLLERS, load_tracking_controller
+
+__all__ = ["EnergyRow", "TASKS", "run_energy", "add_parser"]
+
+#: task name -> (reference kind, load kind)
+TASKS = {"steps": ("steps", "none"), "sine": ("sine", "none"), "gait": ("gait", "gait"),
+         "stair": ("stair", "stair")}
+
+
+@dataclass
+class EnergyRow:
+    task: str
+    controller: str
+    n: int
+    episodes: int
+    completed: int
+    steps: float
+    rms_error_deg: float
+    electrical_j: float
+    motor_j: float
+    clutch_j: float
+    load_work_j: float
+    stored_change_j: float
+    residual_j: float
+    decision_ms_p50: float
+    decision_ms_p99: float
+    dissipated_j: Dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
+               params_file=None, timing_calls: int = 50) -> EnergyRow:
+    """One row: ``episodes`` episodes of ``task`` under ``controller``."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
+    params = load_params(n, params_file)
+    ctl = load_tracking_controller(controller, params=params)
+    ref, load = TASKS[task]
+    env = ERATrackVectorEnv(episodes, params=params, reference=ref, load=load, autoreset_mode="Disabled")
+    obs, info0 = env.reset(seed=seed)     # its info: the stored energy at the start
+    stored_start = info0["elastic"] + info0["kinetic"] + info0["gravitational"]
+    alive = np.ones(episodes, dtype=bool)
+    acc = {k: np.zeros(episodes) for k in ("se", "steps", "motor_electrical", "clutch_electrical", "load_work",
+                                           *DISSIPATION_KEYS)}
+    res_max = np.zeros(episodes)
+    stored = stored_start.copy()
+    times: List[float] = []
+    while alive.any():
+        if len(times) < timing_calls:
+            one = obs[int(np.flatnonzero(alive)[0])]
+            t0 = time.perf_counter()
+            ctl.act(one)
+            times.append(time.perf_counter() - t0)
+        a, m = ctl.act_batch(obs)
+        obs, _, term, trunc, info = env.step((a, m))
+        e = lambda k: np.where(alive, info[k], 0.0)   # noqa: E731 - only the steps of running episodes
+        acc["se"] += e("tracking_error") ** 2
+        acc["steps"] += alive
+        for k in ("motor_electrical", "clutch_electrical", "load_work", *DISSIPATION_KEYS):
+            acc[k] += e(k)
+        res_max = np.maximum(res_max, np.abs(e("residual")))
+        now = info["elastic"] + info["kinetic"] + info["gravitational"]
+        stored = np.where(alive, now, stored)
+        alive &= ~(term | trunc)
+    stored_change = stored - stored_start
+    ms = np.asarray(times) * 1e3
+    return EnergyRow(
+        task=task, controller=controller, n=n, episodes=episodes,
+        completed=int(np.sum(acc["steps"] >= env.max_episode_steps)), steps=float(acc["steps"].mean()),
+        rms_error_deg=float(np.degrees(np.sqrt(acc["se"].sum() / acc["steps"].sum()))),
+        electrical_j=float((acc["motor_electrical"] + acc["clutch_electrical"]).mean()),
+        motor_j=float(acc["motor_electrical"].mean()), clutch_j=float(acc["clutch_electrical"].mean()),
+        load_work_j=float(acc["load_work"].mean()), stored_change_j=float(stored_change.mean()),
+        residual_j=float(res_max.max()), decision_ms_p50=float(np.percentile(ms, 50)),
+        decision_ms_p99=float(np.percentile(ms, 99)),
+        dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS})
+
+
+def _table(rows: Sequence[EnergyRow]) -> str:
+    head = (f"{'task':<6} {'controller':<14} {'n':>2} {'done':>5} {'rms_deg':>8} {'elec_J':>8} {'motor_J':>8} "
+            f"{'clutch_J':>8} {'load_J':>8} {'dStored':>8} {'resid_J':>8} {'ms_p50':>7} {'ms_p99':>7}  dissipated J")
+    out = [head]
+    for r in rows:
+        d = " ".join(f"{k}={v:.3g}" for k, v in r.dissipated_j.items())
+        out.append(f"{r.task:<6} {r.controller:<14} {r.n:>2} {r.completed:>2}/{r.episodes:<2} "
+                   f"{r.rms_error_deg:>8.2f} {r.electrical_j:>8.3f} {r.motor_j:>8.3f} {r.clutch_j:>8.3f} "
+                   f"{r.load_work_j:>8.2f} {r.stored_change_j:>8.2f} {r.residual_j:>8.1e} "
+                   f"{r.decision_ms_p50:>7.2f} {r.decision_ms_p99:>7.2f}  {d}")
+    return "\n".join(out)
+
+
+def _run(args: argparse.Namespace) -> int:
+    rows = [run_energy(c, t, args.n, args.episodes, args.seed, args.params_file)
+            for t in args.tasks for c in args.controller]
+    print(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else _table(rows))
+    return 0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from .argtypes import checked_int
+    ap = subparsers.add_parser("energy", help="tracking error and energy of tracking controllers, per task")
+    ap.add_argument("--n", type=checked_int(1, 16), default=5)
+    ap.add_argument("--controller", nargs="+", default=["greedy", "greedy-clutch"],
+                    choices=sorted(TRACKING_CONTROLLERS))
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)
+    ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000,
+                    help="episode i uses generator seed SEED + i (held out from any training seeds)")
+    ap.add_argument("--params-file", default=None)
+    ap.add_argument("--json", action="store_true")
+    ap.set_defaults(func=_run)
+    return ap

@@ -1,0 +1,74 @@
+"""Tracking controllers and era energy: short episodes whose energy books balance."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from era_sim.params import load_params
+from era_sim.plant import DISSIPATION_KEYS
+from era_sim.track_env import ERATrackEnv
+from era_controller.tracking import TRACKING_CONTROLLERS, load_tracking_controller
+
+
+@pytest.mark.parametrize("spec", sorted(TRACKING_CONTROLLERS))
+def test_each_controller_runs_a_tracking_episode_whose_energy_balances(spec):
+    """Stored change = motor work + load work - mechanical losses, to the
+    integrator's error, and the electrical identity, step by step."""
+    env = ERATrackEnv(n=5, reference="stair", load="task", max_episode_steps=40)
+    ctl = load_tracking_controller(spec, n=5)
+    obs, info = env.reset(seed=7)
+    start = info["elastic"] + info["kinetic"] + info["gravitational"]
+    flows = 0.0
+    while True:
+        a, m = ctl.act(obs)
+        obs, _, term, trunc, info = env.step((a, np.array([m], np.float32)))
+        flows += info["motor_work"] + info["load_work"] - info["hysteresis"] - info["viscous"] - info["coulomb"]
+        assert info["motor_electrical"] == pytest.approx(info["motor_work"] + info["copper"] + info["braking"],
+                                                         abs=1e-12)
+        assert all(info[k] >= 0 for k in DISSIPATION_KEYS)
+        if term or trunc:
+            break
+    end = info["elastic"] + info["kinetic"] + info["gravitational"]
+    assert abs((end - start) - flows) < 1e-4
+    if spec == "hold":
+        assert info["electrical"] == 0.0
+    assert 0 <= a < 32 and -1.0 <= m <= 1.0
+
+
+def test_greedy_with_its_motor_tracks_better_than_clutches_alone_and_both_beat_holding():
+    """On held-out sines (seeds 1000-1003, deterministic): the motor levels
+    lower the tracking error (measured: 0.20 against 0.22 deg on 8 episodes),
+    and any tracking beats locking the clutches, which falls out of range."""
+    from era_controller.energy import run_energy
+    rows = {c: run_energy(c, "sine", n=5, episodes=4, seed=1000, timing_calls=3) for c in ("greedy", "greedy-clutch",
+                                                                                            "hold")}
+    assert rows["greedy"].rms_error_deg <= rows["greedy-clutch"].rms_error_deg < rows["hold"].rms_error_deg
+    assert rows["greedy-clutch"].motor_j == 0.0 and rows["hold"].electrical_j == 0.0
+    assert rows["greedy"].completed == 4 and rows["hold"].completed == 0
+    for r in rows.values():
+        assert r.residual_j < 1e-4
+
+
+def test_era_energy_prints_one_row_per_task_and_controller(capsys):
+    from era_controller.cli import main
+    assert main(["energy", "--n", "3", "--controller", "greedy", "hold", "--tasks", "steps", "gait",
+                 "--episodes", "2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["task"], r["controller"]) for r in rows] == [("steps", "greedy"), ("steps", "hold"),
+                                                           ("gait", "greedy"), ("gait", "hold")]
+    assert set(rows[0]["dissipated_j"]) == set(DISSIPATION_KEYS)
+    with pytest.raises(SystemExit):
+        main(["energy", "--controller", "nope"])
+
+
+def test_a_tracking_controller_refuses_an_actuator_without_a_tracking_section():
+    from era_sim.params import load_yaml, params_from_dict
+    doc = load_yaml(None)
+    doc.pop("tracking")
+    with pytest.raises(ValueError, match="no tracking section"):
+        load_tracking_controller("greedy", params=params_from_dict(doc, n=5))
+    with pytest.raises(ValueError, match="unknown tracking controller"):
+        load_tracking_controller("best", n=5)
+    assert load_params(5).plant.tracking is not None
