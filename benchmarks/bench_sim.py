@@ -72,6 +72,24 @@ def main():
             k[0] += 1
         t = timeit(vstep)
         print(f"  n={n:2d} ERAVectorEnv B=4096 (autoreset, random actions): {4096 / t / 1e6:6.2f} M env-steps/s")
+        # the tracking task on the plant with losses, motor and load, in the same run:
+        # its per-step cost against the goal task's vector env (the same-run baseline)
+        from era_sim.track_env import ERATrackVectorEnv
+        for scheme in ("rk4", "report"):
+            from dataclasses import replace
+            pt = load_params(n)
+            pt = replace(pt, plant=replace(pt.plant, tracking=replace(pt.plant.tracking, integrator=scheme)))
+            tenv = ERATrackVectorEnv(4096, params=pt)
+            tenv.reset(seed=0)
+            mot = rng.uniform(-1, 1, (8, 4096))
+            kt = [0]
+
+            def tstep():
+                tenv.step((acts[kt[0] % 8], mot[kt[0] % 8]))
+                kt[0] += 1
+            tt = timeit(tstep)
+            print(f"  n={n:2d} ERATrackVectorEnv B=4096 ({scheme}, losses, motor, load): "
+                  f"{4096 / tt / 1e6:6.2f} M env-steps/s = x{t / tt:.2f} the goal task's vector env")
 
     print("== greedy decision (one state, all 2^n actions)")
     for n in (10, 16):

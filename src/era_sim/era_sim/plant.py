@@ -197,39 +197,47 @@ class Plant:
         dt, J, gml = self._dt, self._J, self._gml
         regen = M.regenerative
 
-        def f(th, om, S, ext):
-            tau_s = T0 - K * S
-            fric_c = tc * np.tanh(om / wc)
-            tau = tau_s - gml * np.cos(th) + (tau_m - D * om - cv * om - fric_c)
+        # S (the springs' travel) moves with omega as theta does: S = theta - theta0
+        Dv = D + cv                                   # elastomer + viscous damping, N m s/rad
+
+        def f(th, om, ext):
+            om2 = om * om
+            p_m = tau_m * om
+            tau = (T0 - K * (th - theta0)) - gml * np.cos(th) + (tau_m - Dv * om)
+            powers = {"motor_work": p_m, "hysteresis": D * om2, "viscous": cv * om2}
+            if tc != 0.0:
+                fric_c = tc * np.tanh(om / wc)
+                tau = tau - fric_c
+                powers["coulomb"] = fric_c * om
             if ext is not None:
                 tau = tau + ext
-            p_el = tau_m * om + p_copper
-            powers = {"spring": tau_s * om, "motor_work": tau_m * om, "hysteresis": D * om * om,
-                      "viscous": cv * om * om, "coulomb": fric_c * om,
-                      "motor_electrical": p_el if regen else np.maximum(p_el, 0.0),
-                      "braking": np.zeros_like(p_el) if regen else np.maximum(-p_el, 0.0)}
-            if ext is not None:
                 powers["load_work"] = ext * om
-            return om, tau / J, om, powers, tau
+            p_el = p_m + p_copper
+            if regen:
+                powers["motor_electrical"] = p_el
+            else:
+                drawn = np.maximum(p_el, 0.0)
+                powers["motor_electrical"] = drawn
+                powers["braking"] = drawn - p_el          # max(-p, 0)
+            return om, tau / J, powers, tau
 
-        S = np.zeros(theta0.shape)
         th, om = theta0, omega0
         torque0 = None
         for s in range(self.params.substeps):
             ext = None if load is None else load[:, s]      # held over the substep
-            k1 = f(th, om, S, ext)
+            k1 = f(th, om, ext)
             if torque0 is None:
-                torque0 = k1[4]
-            k2 = f(th + 0.5 * dt * k1[0], om + 0.5 * dt * k1[1], S + 0.5 * dt * k1[2], ext)
-            k3 = f(th + 0.5 * dt * k2[0], om + 0.5 * dt * k2[1], S + 0.5 * dt * k2[2], ext)
-            k4 = f(th + dt * k3[0], om + dt * k3[1], S + dt * k3[2], ext)
+                torque0 = k1[3]
+            k2 = f(th + 0.5 * dt * k1[0], om + 0.5 * dt * k1[1], ext)
+            k3 = f(th + 0.5 * dt * k2[0], om + 0.5 * dt * k2[1], ext)
+            k4 = f(th + dt * k3[0], om + dt * k3[1], ext)
             w = dt / 6.0
-            th = th + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            om = om + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            S = S + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-            for key in k1[3]:
-                W[key] = W[key] + w * (k1[3][key] + 2.0 * k2[3][key] + 2.0 * k3[3][key] + k4[3][key])
+            th = th + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+            om = om + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+            for key in k1[2]:
+                W[key] = W[key] + w * (k1[2][key] + 2.0 * (k2[2][key] + k3[2][key]) + k4[2][key])
             W["copper"] = W["copper"] + p_copper * dt
+        S = th - theta0
         return th, om, S, torque0
 
     def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None) -> PlantStep:

@@ -127,7 +127,12 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
                reference: str = MIXED, load: str = PAIRED) -> TaskBatch:
     """One task per generator: ``reference`` a kind or ``mixed`` (uniform over
     the kinds), ``load`` a kind or ``task`` (see the module docstring);
-    ``steps``: control steps to cover (the reference array has ``steps + 1``)."""
+    ``steps``: control steps to cover (the reference array has ``steps + 1``).
+
+    The draws are made arm by arm from each arm's generator (8 uniforms, and
+    for a ``steps`` reference one row of 3 per level change); the shapes are
+    then evaluated for all arms of a kind at once.
+    """
     tr = params.plant.tracking
     if tr is None:
         raise ValueError("draw_tasks: the actuator file has no tracking section")
@@ -136,67 +141,81 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     p = params
     B = len(rngs)
     t = np.arange(int(steps) + 1) / p.control_rate_hz
-    out = {k: np.zeros(B) for k in ("load_constant", "load_gait", "load_stair", "period", "phase", "stance")}
-    refs = np.zeros((B, len(t)))
-    kinds = np.zeros(B, dtype=np.int64)
-    load_kinds = np.zeros(B, dtype=np.int64)
     R, Ld = tr.references, tr.loads
     lo, hi = p.angle_min, p.angle_max
+    cs = R["steps"]
+    # how many level changes to draw: for at least 4 episodes (or ``steps``),
+    # whatever ``steps`` is, so that envs that cover different horizons draw alike
+    cover = max(int(steps), 4 * tr.episode_steps + tr.lookahead) / p.control_rate_hz
+    n_changes = int(math.ceil(cover / (cs["dwell_s"][0] + cs["transition_s"][0]))) + 1
+    U = np.empty((B, 8))
+    seqs = {}
     for j, g in enumerate(rngs):
-        u = g.random(8)              # every draw of an arm, kind or not, from its own generator
-        kind = ref_fixed if ref_fixed is not None else int(u[0] * len(REFERENCE_KINDS))
-        kinds[j] = kind
-        name = REFERENCE_KINDS[kind]
-        period, stance, phase = R["gait"]["period_s"], GAIT_STANCE, float(u[1])
-        if name == "steps":
-            c = R["steps"]
-            f = c["levels_fraction"]
-            level = f * lo + (f * hi - f * lo) * u[2]
-            y = np.full(len(t), level)
-            at = 0.0
-            draws = np.random.default_rng(g.integers(1 << 62)).random((len(t), 3))   # enough for the episode
-            for d in draws:
-                dwell = c["dwell_s"][0] + (c["dwell_s"][1] - c["dwell_s"][0]) * d[0]
-                trans = c["transition_s"][0] + (c["transition_s"][1] - c["transition_s"][0]) * d[1]
-                nxt = f * lo + (f * hi - f * lo) * d[2]
-                start = at + dwell
-                if start >= t[-1]:
-                    break
-                y = np.where(t >= start, level + (nxt - level) * min_jerk((t - start) / trans), y)
-                level, at = nxt, start + trans
-            refs[j] = y
-        elif name == "sine":
-            c = R["sine"]
-            f = c["center_fraction"]
-            center = f * lo + (f * hi - f * lo) * u[2]
-            amp = math.radians(c["amplitude_deg"][0] + (c["amplitude_deg"][1] - c["amplitude_deg"][0]) * u[3])
-            room = min(0.9 * hi - center, center - 0.9 * lo)
-            amp = max(0.0, min(amp, room))
-            freq = c["frequency_hz"][0] + (c["frequency_hz"][1] - c["frequency_hz"][0]) * u[4]
-            refs[j] = center + amp * np.sin(2.0 * math.pi * freq * t + 2.0 * math.pi * u[5])
-        elif name == "gait":
-            c = R["gait"]
-            low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
-            refs[j] = low + (high - low) * gait_shape(np.mod(t / period + phase, 1.0))
-        else:
-            c = R["stair"]
-            period, stance = c["period_s"], c["stance_fraction"]
-            low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
-            refs[j] = low + (high - low) * stair_shape(np.mod(t / period + phase, 1.0), stance)
-        if load_fixed is not None:
-            lk = load_fixed
-        else:
-            lk = LOAD_KINDS.index(name) if name in ("gait", "stair") else 0
-        load_kinds[j] = lk
-        lname = LOAD_KINDS[lk]
-        if lname == "constant":
-            a, b = Ld["constant"]["torque"]
-            out["load_constant"][j] = a + (b - a) * u[6]
-        elif lname == "gait":
-            out["load_gait"][j] = Ld["gait"]["amplitude"]
-        elif lname == "stair":
-            out["load_stair"][j] = Ld["stair"]["amplitude"]
-            if name != "stair":      # a stair load on another reference: the stair's own cycle
-                period, stance = R["stair"]["period_s"], R["stair"]["stance_fraction"]
-        out["period"][j], out["phase"][j], out["stance"][j] = period, phase, stance
-    return TaskBatch(reference=refs, kind=kinds, load_kind=load_kinds, **out)
+        U[j] = g.random(8)           # every draw of an arm, kind or not, from its own generator
+        kind = ref_fixed if ref_fixed is not None else int(U[j, 0] * len(REFERENCE_KINDS))
+        if REFERENCE_KINDS[kind] == "steps":
+            seqs[j] = g.random((n_changes, 3))
+    kinds = (np.full(B, ref_fixed, dtype=np.int64) if ref_fixed is not None
+             else np.minimum((U[:, 0] * len(REFERENCE_KINDS)).astype(np.int64), len(REFERENCE_KINDS) - 1))
+    refs = np.zeros((B, len(t)))
+    period = np.full(B, float(R["gait"]["period_s"]))
+    stance = np.full(B, GAIT_STANCE)
+    phase = U[:, 1].copy()
+    name = np.array(REFERENCE_KINDS)[kinds]
+
+    idx = np.flatnonzero(name == "steps")
+    if idx.size:
+        f = cs["levels_fraction"]
+        D = np.stack([seqs[j] for j in idx])                                      # (b, J, 3)
+        span = lambda v, r: r[0] + (r[1] - r[0]) * v                              # noqa: E731
+        dwell, trans = span(D[:, :, 0], cs["dwell_s"]), span(D[:, :, 1], cs["transition_s"])
+        levels = f * lo + (f * hi - f * lo) * np.concatenate([U[idx, 2:3], D[:, :, 2]], axis=1)   # (b, J+1)
+        starts = np.cumsum(dwell, axis=1) + np.concatenate([np.zeros((len(idx), 1)),
+                                                            np.cumsum(trans, axis=1)[:, :-1]], axis=1)
+        # the last change started by t (transitions never overlap), per arm, in one flat search
+        big = t[-1] + 10.0 * (cs["dwell_s"][1] + cs["transition_s"][1]) * (n_changes + 1)
+        off = np.arange(len(idx))[:, None] * big
+        last = np.searchsorted((starts + off).ravel(), (t[None, :] + off).ravel(), side="right").reshape(
+            len(idx), len(t)) - 1 - np.arange(len(idx))[:, None] * starts.shape[1]
+        jj = np.maximum(last, 0)
+        rows = np.arange(len(idx))[:, None]
+        s0 = starts[rows, jj]
+        y = levels[rows, jj] + (levels[rows, jj + 1] - levels[rows, jj]) * min_jerk((t[None, :] - s0) / trans[rows, jj])
+        refs[idx] = np.where(last < 0, levels[:, :1], y)
+    idx = np.flatnonzero(name == "sine")
+    if idx.size:
+        c = R["sine"]
+        f = c["center_fraction"]
+        center = f * lo + (f * hi - f * lo) * U[idx, 2]
+        amp = np.radians(c["amplitude_deg"][0] + (c["amplitude_deg"][1] - c["amplitude_deg"][0]) * U[idx, 3])
+        amp = np.clip(amp, 0.0, np.maximum(np.minimum(0.9 * hi - center, center - 0.9 * lo), 0.0))
+        freq = c["frequency_hz"][0] + (c["frequency_hz"][1] - c["frequency_hz"][0]) * U[idx, 4]
+        refs[idx] = center[:, None] + amp[:, None] * np.sin(2.0 * math.pi * (freq[:, None] * t[None, :]
+                                                                             + U[idx, 5:6]))
+    idx = np.flatnonzero(name == "gait")
+    if idx.size:
+        c = R["gait"]
+        low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
+        refs[idx] = low + (high - low) * gait_shape(np.mod(t[None, :] / period[idx, None] + phase[idx, None], 1.0))
+    idx = np.flatnonzero(name == "stair")
+    if idx.size:
+        c = R["stair"]
+        period[idx], stance[idx] = c["period_s"], c["stance_fraction"]
+        low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
+        phi = np.mod(t[None, :] / period[idx, None] + phase[idx, None], 1.0)
+        refs[idx] = low + (high - low) * stair_shape(phi, stance[idx, None])
+
+    if load_fixed is not None:
+        load_kinds = np.full(B, load_fixed, dtype=np.int64)
+    else:
+        load_kinds = np.where(name == "gait", LOAD_KINDS.index("gait"),
+                              np.where(name == "stair", LOAD_KINDS.index("stair"), 0)).astype(np.int64)
+    lname = np.array(LOAD_KINDS)[load_kinds]
+    a, b = Ld["constant"]["torque"]
+    load_constant = np.where(lname == "constant", a + (b - a) * U[:, 6], 0.0)
+    load_gait = np.where(lname == "gait", Ld["gait"]["amplitude"], 0.0)
+    load_stair = np.where(lname == "stair", Ld["stair"]["amplitude"], 0.0)
+    other = (lname == "stair") & (name != "stair")   # a stair load on another reference: the stair's cycle
+    period[other], stance[other] = R["stair"]["period_s"], R["stair"]["stance_fraction"]
+    return TaskBatch(reference=refs, kind=kinds, load_kind=load_kinds, load_constant=load_constant,
+                     load_gait=load_gait, load_stair=load_stair, period=period, phase=phase, stance=stance)

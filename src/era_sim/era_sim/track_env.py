@@ -86,7 +86,7 @@ class _TrackCore:
     """B tracking arms, vectorised: what both envs step."""
 
     def __init__(self, params: ActuatorParams, B: int, reference: str, load: str,
-                 max_episode_steps: Optional[int]) -> None:
+                 max_episode_steps: Optional[int], episodes_covered: int = 1) -> None:
         self.params = params
         self.plant = Plant(params)
         tr = params.plant.tracking
@@ -95,8 +95,9 @@ class _TrackCore:
         self.lookahead = tr.lookahead
         self.layout = tracking_layout(params.n, tr.lookahead)
         self.max_steps = int(max_episode_steps or tr.episode_steps)
-        # references cover 4 episodes (or the limit asked for): past that the last value holds
-        self.horizon = max(4 * tr.episode_steps, self.max_steps) + tr.lookahead
+        # references cover `episodes_covered` episodes (a single env made by gymnasium.make
+        # cannot see its TimeLimit, so it covers 4); past that the last value holds
+        self.horizon = max(episodes_covered * tr.episode_steps, self.max_steps) + tr.lookahead
         self.B = B
         n = params.n
         self.x = np.zeros((B, n))
@@ -203,7 +204,7 @@ class ERATrackEnv(gym.Env):
         self.params = _tracking_params(n, params_file, params)
         self.n = self.params.n
         self._max_steps_arg = int(max_episode_steps) if max_episode_steps else None
-        self._core = _TrackCore(self.params, 1, reference, load, max_episode_steps)
+        self._core = _TrackCore(self.params, 1, reference, load, max_episode_steps, episodes_covered=4)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
