@@ -72,3 +72,17 @@ def test_a_tracking_controller_refuses_an_actuator_without_a_tracking_section():
     with pytest.raises(ValueError, match="unknown tracking controller"):
         load_tracking_controller("best", n=5)
     assert load_params(5).plant.tracking is not None
+
+
+def test_fig_energy_draws_an_episode_whose_trace_adds_up(tmp_path, capsys):
+    from era_controller.cli import main
+    from era_controller.fig_energy import episode_trace
+
+    tr = episode_trace("greedy", "stair", n=3, seed=1000)
+    T = len(tr["time"])
+    assert T >= 2 and tr["clutches"].shape == (T, 3) and set(np.unique(tr["clutches"])) <= {0, 1}
+    assert np.all(np.abs(tr["motor_torque"]) <= load_params(3).plant.motor.torque_limit + 1e-12)
+    assert np.any(tr["load_torque"] < 0)                 # the stair load pushes the arm down
+    out = tmp_path / "e.png"
+    assert main(["fig-energy", "--task", "sine", "--n", "3", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(out) in capsys.readouterr().out

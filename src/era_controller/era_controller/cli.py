@@ -39,6 +39,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "artifact": "era_controller.artifact_cli",  # era artifact info/upgrade
     "import-sb3": "era_controller.sb3_cli",  # era import-sb3 (a Stable-Baselines3 zip to an artifact)
     "video": "era_controller.video_cli",     # era video (an episode or a bag to MP4/GIF)
+    "fig-energy": "era_controller.fig_energy",  # era fig-energy (one tracking episode's energy, a figure)
     "energy": "era_controller.energy",       # era energy (tracking error and energy per task and controller)
 }
 SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))
