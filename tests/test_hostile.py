@@ -50,10 +50,10 @@ def test_a_slow_load_neither_stops_decisions_nor_parameter_answers(ros, monkeypa
     real_build = policy_node_module.build_policy
     release = threading.Event()
 
-    def slow_build(policy, checkpoint, k, n, params_file):
+    def slow_build(policy, checkpoint, k, n, params_file, task="goal"):
         if policy == "pd":  # stands for a checkpoint on a slow disk
             release.wait(30.0)
-        return real_build(policy, checkpoint, k, n, params_file)
+        return real_build(policy, checkpoint, k, n, params_file, task)
 
     monkeypatch.setattr(policy_node_module, "build_policy", slow_build)
     pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=3)]))

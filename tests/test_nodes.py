@@ -420,3 +420,102 @@ def test_actuator_state_keeps_a_deep_latched_history(ros):
     q = info.qos_profile
     assert (q.reliability, q.durability) == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
     assert sim.pub_state.qos_profile.depth >= 1000
+
+
+def test_the_tracking_task_runs_over_ros_with_motor_torque_and_energy_on_the_messages(ros):
+    """sim_node task:=track and policy_node task:=track (greedy): the episode
+    over ROS equals the same session without ROS (return, energy), and the
+    messages carry the reference, its look-ahead, the motor torque and the energy."""
+    from era_sim.params import load_params
+    from era_sim.session import ArmSession
+    from era_controller.tracking import load_tracking_controller
+
+    n = 3
+    rec = Recorder(ros)
+    make_policy(ros, n=n, policy="greedy", task="track")
+    sim = make_sim(ros, n=n, episodes=1, seed=5, task="track", max_episode_steps=40)
+    ros.spin_until(lambda: sim.done and rec.episode(0) is not None, timeout=60, what="a tracking episode")
+    ep = rec.episode(0)
+    # the same episode without ROS
+    s = ArmSession(n=n, seed=5, task="track", max_episode_steps=40, episodes=1)
+    ctl = load_tracking_controller("greedy", n=n)
+    st, total = s.start(), 0.0
+    while True:
+        a, m = ctl.act(st.observation)
+        r = s.apply(a, "greedy", m * s.params.plant.motor.torque_limit)
+        total += r.transition.reward
+        st = r.state
+        if r.ended is not None:
+            break
+    assert ep.episode_return == pytest.approx(total, abs=1e-9) and ep.steps == r.ended.steps
+    e = r.ended.energy
+    assert ep.electrical_energy == pytest.approx(e["motor_electrical"] + e["clutch_electrical"])
+    assert ep.rms_tracking_error == pytest.approx(r.ended.rms_tracking_error) and ep.rms_tracking_error > 0
+    assert abs(ep.energy_residual) < 1e-4 and ep.dissipated_viscous > 0
+    states = [x for x in rec.states if x.episode == 0]
+    assert all(len(x.reference_ahead) == load_params(n).plant.tracking.lookahead for x in states)
+    assert any(x.motor_torque != 0.0 for x in states) and states[-1].electrical_energy > 0
+    assert any(c.motor_torque != 0.0 for c in rec.commands)
+    assert sim.counters["commands_rejected"] == 0
+
+
+def test_a_reference_trajectory_topic_replaces_the_reference_and_bad_ones_are_refused(ros):
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    n = 3
+    rec = Recorder(ros)
+    make_policy(ros, n=n, policy="greedy", task="track")
+    sim = make_sim(ros, n=n, episodes=0, seed=1, task="track")
+    pub = rec.node.create_publisher(JointTrajectory, "/reference", 10)
+    ros.spin_until(lambda: pub.get_subscription_count() > 0 and sim.session.step_index > 3, what="tracking")
+
+    def traj(points, names=("era_joint",)):
+        msg = JointTrajectory()
+        msg.joint_names = list(names)
+        for t, q in points:
+            pt = JointTrajectoryPoint()
+            pt.positions = [q] * len(names)
+            pt.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+            msg.points.append(pt)
+        return msg
+    pub.publish(traj([(0.0, -0.3), (2.0, -0.3)]))
+    ros.spin_until(lambda: sim.counters["references_accepted"] == 1, what="the reference accepted")
+    ros.spin_until(lambda: any(abs(x.reference + 0.3) < 1e-12 for x in rec.states[-3:]), what="it tracked")
+    for bad in (traj([(0.0, 5.0)]), traj([(1.0, 0.0), (0.5, 0.0)]), traj([(0.0, math.nan)]), traj([]),
+                traj([(0.0, 0.0)], names=("a", "b"))):
+        pub.publish(bad)
+    ros.spin_until(lambda: sim.counters["references_rejected"] == 5, what="five refusals")
+    step = sim.session.step_index
+    ros.spin_until(lambda: sim.session.step_index > step + 3, what="the episode going on")
+    assert sim.counters["references_accepted"] == 1
+
+
+def test_the_goal_task_refuses_a_motor_torque_and_the_tracking_task_one_past_its_limit(ros):
+    from era_sim.session import ArmSession, CommandRejected
+
+    for task, torque in (("goal", 0.5), ("track", 2.81)):
+        s = ArmSession(n=3, seed=0, task=task)
+        st = s.start()
+        with pytest.raises(CommandRejected, match="motor"):
+            s.check_command(st.episode, st.step, 0, [False] * 3, torque)
+        for bad in (math.nan, math.inf, 1e308):
+            with pytest.raises(CommandRejected):
+                s.check_command(st.episode, st.step, 0, [False] * 3, bad)
+    s.check_command(st.episode, st.step, 0, [False] * 3, -2.8)      # at the limit: fine
+    goal = ArmSession(n=3, seed=0)
+    goal.start()
+    with pytest.raises(ValueError, match="tracking task"):
+        goal.replace_reference([0.0])
+    with pytest.raises(ValueError, match="starts=report"):
+        ArmSession(n=3, task="track", starts="report")
+    # over ROS: the refusal is counted and the state does not move
+    sim = make_sim(ros, n=3, episodes=0, seed=0)
+    rec = Recorder(ros)
+    pub = rec.node.create_publisher(ClutchCommand, "/clutch_command", 10)
+    ros.spin_until(lambda: pub.get_subscription_count() > 0, what="sim subscribed")
+    st = sim.session.state
+    pub.publish(ClutchCommand(episode=st.episode, step=st.step, action=0, clutches=[False] * 3, policy="test",
+                              motor_torque=1.0))
+    ros.spin_until(lambda: sim.counters["commands_rejected"] >= 1, what="the refusal")
+    assert sim.session.state.step == st.step

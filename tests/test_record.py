@@ -440,3 +440,43 @@ def test_closed_loop_record_flag_and_era_bag_commands(tmp_path, capfd):
     assert f"{yaml.safe_load(meta)['rosbag2_bagfile_information']['message_count']} messages" in \
         capfd.readouterr().out
     assert bag.read_transitions(path)["step"].tolist() == tr["step"].tolist()
+
+
+def test_a_bag_recorded_before_the_energy_fields_still_reads(tmp_path):
+    """era_msgs grew energy fields (ActuatorState, EpisodeSummary, ClutchCommand);
+    a bag written with the old definitions reads with them (the new fields absent)."""
+    from era_controller.video_cli import bag_states
+
+    store = bag.typestore()
+    H, Tm = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    hdr = H(stamp=Tm(sec=1, nanosec=0), frame_id="era_joint")
+    E1 = store.types["era_msgs_v1/msg/EpisodeSummary"]
+    S1 = store.types["era_msgs_v1/msg/ActuatorState"]
+    w = BagWriter(tmp_path / "old")
+    w.add_topic("/episodes", "era_msgs/msg/EpisodeSummary")
+    w.add_topic("/actuator_state", "era_msgs/msg/ActuatorState")
+    w.write("/episodes", bytes(store.serialize_cdr(
+        E1(header=hdr, episode=3, steps=7, episode_return=95.5, outcome=1, policy="greedy", goal=0.2,
+           start_angle=-0.1, start_velocity=0.0), "era_msgs_v1/msg/EpisodeSummary")))
+    for step in range(3):
+        w.write("/actuator_state", bytes(store.serialize_cdr(
+            S1(header=hdr, episode=3, step=step, angle=0.1 * step, velocity=0.0, goal=0.2, torque=0.0,
+               spring_displacement=np.zeros(3), spring_force=np.zeros(3), clutches=np.zeros(3, dtype=bool),
+               reward=-0.1, outcome=0), "era_msgs_v1/msg/ActuatorState")))
+    w.close()
+    (row,) = bag.episode_table(tmp_path / "old")
+    assert (row["episode"], row["steps"], row["return"], row["outcome"], row["policy"]) == (
+        3, 7, 95.5, "GOAL_REACHED", "greedy")
+    assert [s.step for s in bag_states(tmp_path / "old")] == [0, 1, 2]
+    # and the current definition: the same reader, the new fields there
+    E = store.types["era_msgs/msg/EpisodeSummary"]
+    fields = {f: 0.0 for f in ("rms_tracking_error", "electrical_energy", "motor_energy", "clutch_energy",
+                               "load_work", "stored_change", "energy_residual", "dissipated_hysteresis",
+                               "dissipated_viscous", "dissipated_coulomb", "dissipated_copper",
+                               "dissipated_braking", "dissipated_clutch")}
+    fields["electrical_energy"] = 1.25
+    write_bag(tmp_path / "new", [("/episodes", "era_msgs/msg/EpisodeSummary",
+                                  E(header=hdr, episode=4, steps=2, episode_return=1.0, outcome=4, policy="p",
+                                    goal=0.0, start_angle=0.0, start_velocity=0.0, **fields))])
+    (m,) = list(bag.iter_messages(tmp_path / "new", topics=["episodes"]))
+    assert m.msg.electrical_energy == 1.25

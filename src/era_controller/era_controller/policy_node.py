@@ -71,9 +71,19 @@ class PolicySpecError(ValueError):
 BACKGROUND_LOAD = "loading in the background"
 
 
-def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Optional[str]):
-    """Resolve the node's parameters to a policy object; raise PolicySpecError."""
+def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Optional[str],
+                 task: str = "goal"):
+    """Resolve the node's parameters to a policy object; raise PolicySpecError.
+    ``task="track"``: a tracking controller (:mod:`era_controller.tracking`)."""
     spec = policy.strip()
+    if task == "track":
+        from .tracking import TRACKING_CONTROLLERS, load_tracking_controller
+        if spec not in TRACKING_CONTROLLERS:
+            raise PolicySpecError(f"task track: policy must be one of {sorted(TRACKING_CONTROLLERS)}, got {spec!r}")
+        try:
+            return load_tracking_controller(spec, n=n, params_file=params_file)
+        except Exception as exc:  # noqa: BLE001 - a refusal with its reason
+            raise PolicySpecError(f"cannot load tracking controller {spec!r}: {exc}") from exc
     if spec == "checkpoint":
         if not checkpoint:
             raise PolicySpecError("policy is 'checkpoint' but the checkpoint parameter is empty")
@@ -142,15 +152,30 @@ class PolicyNode(Node):
         self.declare_parameter("load_timeout", 30.0, ParameterDescriptor(
             description="seconds a background policy load may take before it is abandoned",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)]))
+        self.declare_parameter("task", "goal", choice_descriptor(
+            "goal: the report's goal task; track: the tracking task (policies: greedy, greedy-clutch, hold; "
+            "the command carries a motor torque)", ["goal", "track"]))
         self.n = int(self.get_parameter("n").value)
+        self.task = self.get_parameter("task").value
+        if self.task not in ("goal", "track"):
+            raise ValueError(f"parameter task must be one of ['goal', 'track'], got {self.task!r}")
         self._layout = observation_layout(self.n)
         self.params_file = self.get_parameter("params_file").value or None
+        self._torque_limit = 0.0
+        if self.task == "track":
+            from era_sim.layout import tracking_layout
+            from era_sim.params import load_params
+            tp = load_params(self.n, self.params_file)
+            if tp.plant.tracking is None:
+                raise ValueError(f"task track: {tp.source} has no tracking section")
+            self._track_layout = tracking_layout(self.n, tp.plant.tracking.lookahead)
+            self._torque_limit = tp.plant.motor.torque_limit
         self._spec = {name: self.get_parameter(name).value for name in ("policy", "checkpoint", "k", "fallback")}
 
-        self.fallback = build_policy(self._spec["fallback"], "", 0, self.n, self.params_file)
+        self.fallback = build_policy(self._spec["fallback"], "", 0, self.n, self.params_file, self.task)
         try:
             self.policy = build_policy(self._spec["policy"], self._spec["checkpoint"], self._spec["k"],
-                                       self.n, self.params_file)
+                                       self.n, self.params_file, self.task)
             self.policy_label = self._label_for(self._spec, self.policy)
         except PolicySpecError as exc:
             self.get_logger().error(f"{exc}; running the fallback {self._spec['fallback']!r} instead")
@@ -216,6 +241,10 @@ class PolicyNode(Node):
                 f"n={n}: ignored", throttle_duration_sec=1.0)
             self.counters["held_invalid_state"] += 1
             return
+        motor = 0.0
+        if self.task == "track":
+            self._decide_tracking(msg, clutches, t0)
+            return
         obs = self._layout.row(clutches, msg.spring_displacement, msg.angle, msg.velocity, msg.goal)
         label = self.policy_label
         if not np.all(np.isfinite(obs)):
@@ -234,12 +263,46 @@ class PolicyNode(Node):
                 self.counters["fallback_decisions"] += 1
                 self.get_logger().error(f"policy {self.policy_label} failed ({exc}); used fallback",
                                         throttle_duration_sec=1.0)
+        self._send(msg, action, label, motor, t0)
+
+    def _decide_tracking(self, msg: cdr.StateView, clutches, t0: float) -> None:
+        """task track: the tracking observation from the state (its reference and
+        look-ahead), the controller's clutches and motor torque."""
+        lay = self._track_layout
+        ahead = list(msg.reference_ahead)
+        label = self.policy_label
+        motor = 0.0
+        action = action_of_bools(clutches)
+        if len(ahead) != lay.lookahead:
+            self.counters["held_invalid_state"] += 1
+            self.get_logger().error(f"actuator_state carries {len(ahead)} reference points ahead, this tracking "
+                                    f"controller needs {lay.lookahead}: holding", throttle_duration_sec=1.0)
+            label = "hold"
+        else:
+            obs = lay.build([float(c) for c in clutches], list(msg.spring_displacement), msg.angle, msg.velocity,
+                            [[msg.reference] + ahead])[0]
+            if not np.all(np.isfinite(obs)):
+                self.counters["held_invalid_state"] += 1
+                label = "hold"
+            else:
+                try:
+                    action, frac = self.policy.act(obs)
+                except Exception as exc:  # noqa: BLE001 - the loop goes on with the fallback
+                    action, frac = self.fallback.act(obs)
+                    label = f"{self._spec['fallback']} (fallback)"
+                    self.counters["fallback_decisions"] += 1
+                    self.get_logger().error(f"policy {self.policy_label} failed ({exc}); used fallback",
+                                            throttle_duration_sec=1.0)
+                motor = float(np.clip(frac, -1.0, 1.0)) * self._torque_limit
+        self._send(msg, int(action), label, motor, t0)
+
+    def _send(self, msg, action: int, label: str, motor: float, t0: float) -> None:
         bits = self._bit_lists.get(action)
         if bits is None:
-            bits = self._bit_lists[action] = bit_list(action, n)
+            bits = self._bit_lists[action] = bit_list(action, self.n)
         if self._fast:
             self.pub_command.publish(cdr.encode_command(msg.sec, msg.nanosec, msg.frame_id, msg.episode,
-                                                        msg.step, action, bits, label))
+                                                        msg.step, action, bits, label, motor))
         else:
             cmd = ClutchCommand()
             cmd.header.stamp.sec, cmd.header.stamp.nanosec = msg.sec, msg.nanosec
@@ -247,6 +310,7 @@ class PolicyNode(Node):
             cmd.episode, cmd.step, cmd.action = msg.episode, msg.step, action
             cmd.clutches = bits
             cmd.policy = label
+            cmd.motor_torque = motor
             self.pub_command.publish(cmd)
         self.counters["decisions"] += 1
         self.latency.add(time.perf_counter() - t0)
@@ -274,8 +338,9 @@ class PolicyNode(Node):
                     raise PolicySpecError("checkpoint cleared while policy is 'checkpoint': set policy too")
             what = new["checkpoint"] if new["policy"] == "checkpoint" else new["policy"]
             load = self._start_load(what, params, lambda: (
-                build_policy(new["fallback"], "", 0, self.n, self.params_file) if "fallback" in names else None,
-                build_policy(new["policy"], new["checkpoint"], new["k"], self.n, self.params_file)
+                build_policy(new["fallback"], "", 0, self.n, self.params_file, self.task)
+                if "fallback" in names else None,
+                build_policy(new["policy"], new["checkpoint"], new["k"], self.n, self.params_file, self.task)
                 if names & {"policy", "checkpoint", "k"} else None))
             load["worker"].join(float(self.get_parameter("load_wait").value))
             if load["worker"].is_alive():

@@ -25,3 +25,17 @@ bool[] clutches
 float64 reward
 # One of the constants above; RUNNING until the episode ends.
 uint8 outcome
+
+# The tracking task (sim_node task:=track): the reference angle now (rad;
+# the goal task repeats its goal) and the motor torque of the last step (N m).
+float64 reference
+float64 motor_torque
+# Energy of the episode so far (J; era_sim.plant): drawn from the supply
+# (motor and clutches), dissipated (every mechanism), and the balance's
+# residual (the integrator's error). The goal task's lossless model: 0.
+float64 electrical_energy
+float64 dissipated_energy
+float64 energy_residual
+# The tracking task: the reference at the next H control steps (rad; H =
+# tracking.lookahead), what a tracking controller observes. Empty for the goal task.
+float64[] reference_ahead

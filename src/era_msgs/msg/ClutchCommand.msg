@@ -9,3 +9,8 @@ uint32 action
 bool[] clutches
 # Who decided: the policy name (greedy, pd, random, a checkpoint name, ...).
 string policy
+
+# Motor torque at the joint (N m), held over the step: the tracking task
+# (sim_node task:=track); within +-motor.torque_limit of the actuator YAML.
+# 0 (the default) is the motor off, and what the goal task requires.
+float64 motor_torque

@@ -57,7 +57,9 @@ class StateView:
     """The fields of an ActuatorState that controllers read (decoded bytes)."""
 
     __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "angle", "velocity", "goal",
-                 "torque", "spring_displacement", "spring_force", "clutches", "reward", "outcome")
+                 "torque", "spring_displacement", "spring_force", "clutches", "reward", "outcome",
+                 "reference", "motor_torque", "electrical_energy", "dissipated_energy", "energy_residual",
+                 "reference_ahead")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -67,7 +69,8 @@ class StateView:
 class CommandView:
     """The fields of a ClutchCommand (decoded bytes)."""
 
-    __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "action", "clutches", "policy")
+    __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "action", "clutches", "policy",
+                 "motor_torque")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -96,7 +99,9 @@ def _skip_header(data, size: int) -> int:
 # ---------------------------------------------------------------- ActuatorState
 # After the header (offset 8-aligned): Q episode, I step, pad4, 4d (angle,
 # velocity, goal, torque), I count, pad4, n d, I count, pad4, n d, I count,
-# n bool, pad to 8, d reward, B outcome.
+# n bool, pad to 8, d reward, B outcome, pad to 8, 5d (reference, motor_torque,
+# electrical_energy, dissipated_energy, energy_residual), I count, pad4, H d
+# (reference_ahead).
 _state_formats: dict = {}
 
 
@@ -105,7 +110,7 @@ def _state_struct(n: int) -> struct.Struct:
     if s is None:
         tail = 68 + 16 * n + n                          # offset after the bools
         pad = -tail % 8
-        s = struct.Struct(f"<QI4x4dI4x{n}dI4x{n}dI{n}?{pad}xdB")
+        s = struct.Struct(f"<QI4x4dI4x{n}dI4x{n}dI{n}?{pad}xdB7x5d")
         _state_formats[n] = s
     return s
 
@@ -113,13 +118,21 @@ def _state_struct(n: int) -> struct.Struct:
 def encode_state(sec: int, nanosec: int, frame_id: str, episode: int, step: int, angle: float,
                  velocity: float, goal: float, torque: float, spring_displacement: Sequence[float],
                  spring_force: Sequence[float], clutches: Sequence[bool], reward: float,
-                 outcome: int) -> bytes:
-    """Serialised ``era_msgs/ActuatorState`` (the three sequences of one length n)."""
+                 outcome: int, reference: Optional[float] = None, motor_torque: float = 0.0,
+                 electrical_energy: float = 0.0, dissipated_energy: float = 0.0,
+                 energy_residual: float = 0.0, reference_ahead: Sequence[float] = ()) -> bytes:
+    """Serialised ``era_msgs/ActuatorState`` (the three sequences of one length n;
+    ``reference`` defaults to the goal, as the goal task sends it)."""
     n = len(spring_displacement)
     if n < 1 or len(spring_force) != n or len(clutches) != n:
         raise ValueError("spring_displacement, spring_force and clutches must have one length >= 1")
     body = _state_struct(n).pack(episode, step, angle, velocity, goal, torque, n,
-                                 *spring_displacement, n, *spring_force, n, *clutches, reward, outcome)
+                                 *spring_displacement, n, *spring_force, n, *clutches, reward, outcome,
+                                 goal if reference is None else reference, motor_torque, electrical_energy,
+                                 dissipated_energy, energy_residual)
+    h = len(reference_ahead)
+    # an empty sequence is its count alone (no padding before elements it has not got)
+    body += struct.pack(f"<I4x{h}d", h, *reference_ahead) if h else _U32.pack(0)
     return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
 
 
@@ -134,9 +147,12 @@ def decode_state(data, n: Optional[int] = None):
     if n is not None and n >= 1 and size >= 16 and data[:4] == _ENCAPSULATION:
         off = 4 + _skip_header(data, size)
         st = _state_struct(n)
-        if off + st.size <= size:
+        end = off + st.size
+        if end + 4 <= size:
             v = st.unpack_from(data, off)
-            if v[6] == n and v[7 + n] == n and v[8 + 2 * n] == n:
+            (h,) = _U32.unpack_from(data, end)
+            if v[6] == n and v[7 + n] == n and v[8 + 2 * n] == n and end + 4 + (4 + 8 * h if h else 0) <= size:
+                ahead = struct.unpack_from(f"<{h}d", data, end + 8) if h else ()
                 sec, nanosec, flen = _HEAD.unpack_from(data, 4)
                 try:
                     frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
@@ -146,20 +162,26 @@ def decode_state(data, n: Optional[int] = None):
                                  angle=v[2], velocity=v[3], goal=v[4], torque=v[5],
                                  spring_displacement=v[7:7 + n], spring_force=v[8 + n:8 + 2 * n],
                                  clutches=v[9 + 2 * n:9 + 3 * n], reward=v[9 + 3 * n],
-                                 outcome=v[10 + 3 * n])
+                                 outcome=v[10 + 3 * n], reference=v[11 + 3 * n], motor_torque=v[12 + 3 * n],
+                                 electrical_energy=v[13 + 3 * n], dissipated_energy=v[14 + 3 * n],
+                                 energy_residual=v[15 + 3 * n], reference_ahead=ahead)
     return _slow("ActuatorState", data)
 
 
 # ---------------------------------------------------------------- ClutchCommand
 # After the header: Q episode, I step, I action, I count, n bool, pad to 4,
-# I len(policy) + NUL, bytes.
+# I len(policy) + NUL, bytes, pad to 8, d motor_torque.
+_F64 = struct.Struct("<d")
+
+
 def encode_command(sec: int, nanosec: int, frame_id: str, episode: int, step: int, action: int,
-                   clutches: Sequence[bool], policy: str) -> bytes:
+                   clutches: Sequence[bool], policy: str, motor_torque: float = 0.0) -> bytes:
     """Serialised ``era_msgs/ClutchCommand``."""
     n = len(clutches)
     pb = policy.encode("utf-8") + b"\x00"
     body = struct.pack(f"<QIII{n}?", episode, step, action, n, *clutches)
     body += _PAD[-(20 + n) % 4] + _U32.pack(len(pb)) + pb
+    body += _PAD[-len(body) % 8] + _F64.pack(motor_torque)      # the header is 8-aligned
     return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
 
 
@@ -180,7 +202,9 @@ def decode_command(data):
             p += -(p - 4) % 4
             if n <= size and p + 4 <= size:
                 (plen,) = _U32.unpack_from(data, p)
-                if 1 <= plen and p + 4 + plen <= size and data[p + 4 + plen - 1] == 0:
+                q = p + 4 + plen
+                q += -(q - 4) % 8
+                if 1 <= plen and q + 8 <= size and data[p + 4 + plen - 1] == 0:
                     clutches = [b != 0 for b in data[off + 20:off + 20 + n]]
                     sec, nanosec, flen = _HEAD.unpack_from(data, 4)
                     try:
@@ -188,8 +212,10 @@ def decode_command(data):
                         frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
                     except UnicodeDecodeError as exc:
                         raise CdrError(f"string is not UTF-8: {exc}") from None
+                    (motor,) = _F64.unpack_from(data, q)
                     return CommandView(sec=sec, nanosec=nanosec, frame_id=frame_id, episode=episode,
-                                       step=step, action=action, clutches=clutches, policy=policy)
+                                       step=step, action=action, clutches=clutches, policy=policy,
+                                       motor_torque=motor)
     return _slow("ClutchCommand", data)
 
 
@@ -213,11 +239,13 @@ def view_of(msg):
     common = dict(sec=h.stamp.sec, nanosec=h.stamp.nanosec, frame_id=h.frame_id, episode=msg.episode,
                   step=msg.step, clutches=list(msg.clutches))
     if hasattr(msg, "action"):
-        return CommandView(action=msg.action, policy=msg.policy, **common)
+        return CommandView(action=msg.action, policy=msg.policy, motor_torque=msg.motor_torque, **common)
     return StateView(angle=msg.angle, velocity=msg.velocity, goal=msg.goal, torque=msg.torque,
                      spring_displacement=tuple(msg.spring_displacement),
                      spring_force=tuple(msg.spring_force), reward=msg.reward, outcome=msg.outcome,
-                     **common)
+                     reference=msg.reference, motor_torque=msg.motor_torque,
+                     electrical_energy=msg.electrical_energy, dissipated_energy=msg.dissipated_energy,
+                     energy_residual=msg.energy_residual, reference_ahead=tuple(msg.reference_ahead), **common)
 
 
 def problem(n: int) -> Optional[str]:
@@ -252,32 +280,38 @@ def self_check(n: int) -> Optional[str]:
         xs = [0.001 * (i + 1) for i in range(n)]
         fs = [-1.5 * (i + 1) for i in range(n)]
         raw = encode_state(7, 123, "era_joint", 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25, xs, fs, bits,
-                           -0.0625, 4)
+                           -0.0625, 4, 0.5, -1.25, 2.5, 0.125, -1e-6, [0.5, 0.25, -0.125])
         m = deserialize_message(raw, ActuatorState)
         if (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id, m.episode, m.step, m.angle,
                 m.velocity, m.goal, m.torque, list(m.spring_displacement), list(m.spring_force),
-                list(m.clutches), m.reward, m.outcome) != (
-                7, 123, "era_joint", 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25, xs, fs, bits, -0.0625, 4):
+                list(m.clutches), m.reward, m.outcome, m.reference, m.motor_torque, m.electrical_energy,
+                m.dissipated_energy, m.energy_residual, list(m.reference_ahead)) != (
+                7, 123, "era_joint", 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25, xs, fs, bits, -0.0625, 4,
+                0.5, -1.25, 2.5, 0.125, -1e-6, [0.5, 0.25, -0.125]):
             return "ActuatorState: encode_state differs from rclpy's deserialisation"
         ref = ActuatorState()
         ref.header.stamp.sec, ref.header.stamp.nanosec, ref.header.frame_id = 7, 123, "era_joint"
         ref.episode, ref.step, ref.angle, ref.velocity, ref.goal, ref.torque = 2**40 + 3, 17, 0.25, -1.5, 0.75, 3.25
         ref.spring_displacement, ref.spring_force, ref.clutches = xs, fs, bits
         ref.reward, ref.outcome = -0.0625, 4
+        ref.reference, ref.motor_torque, ref.energy_residual = 0.5, -1.25, -1e-6
+        ref.reference_ahead = [0.5, 0.25]
         v = decode_state(serialize_message(ref), n)
         if not isinstance(v, StateView) or (v.episode, v.step, list(v.spring_displacement),
-                                            list(v.clutches), v.reward, v.outcome) != (
-                2**40 + 3, 17, xs, bits, -0.0625, 4):
+                                            list(v.clutches), v.reward, v.outcome, v.reference,
+                                            v.motor_torque, v.energy_residual, list(v.reference_ahead)) != (
+                2**40 + 3, 17, xs, bits, -0.0625, 4, 0.5, -1.25, -1e-6, [0.5, 0.25]):
             return "ActuatorState: decode_state differs from rclpy's serialisation"
         raw = encode_command(7, 123, "era_joint", 5, 9, action_of_bools(bits), bits,
-                             "greedy")
+                             "greedy", -0.75)
         c = deserialize_message(raw, ClutchCommand)
-        if (c.episode, c.step, c.action, list(c.clutches), c.policy, c.header.frame_id) != (
-                5, 9, action_of_bools(bits), bits, "greedy", "era_joint"):
+        if (c.episode, c.step, c.action, list(c.clutches), c.policy, c.header.frame_id, c.motor_torque) != (
+                5, 9, action_of_bools(bits), bits, "greedy", "era_joint", -0.75):
             return "ClutchCommand: encode_command differs from rclpy's deserialisation"
         v = decode_command(serialize_message(c))
-        if not isinstance(v, CommandView) or (v.episode, v.step, v.action, v.clutches, v.policy) != (
-                c.episode, c.step, c.action, bits, "greedy"):
+        if not isinstance(v, CommandView) or (v.episode, v.step, v.action, v.clutches, v.policy,
+                                              v.motor_torque) != (c.episode, c.step, c.action, bits, "greedy",
+                                                                  -0.75):
             return "ClutchCommand: decode_command differs from rclpy's serialisation"
     except Exception as exc:  # noqa: BLE001 - any failure means: do not use the codec
         return f"{type(exc).__name__}: {exc}"

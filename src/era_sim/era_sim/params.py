@@ -693,8 +693,8 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
                 elif key.endswith("_deg"):
                     v = _section_num(t, key, where, "angle_deg")
                     if not amin_deg <= v <= amax_deg:
-                        raise ParamsError(f"{where}.{key}: {v} lies outside the arm's range "
-                                          f"[{amin_deg}, {amax_deg}] deg")
+                        raise ParamsError(f"{where}.{key}: {v} lies outside the arm's range [arm.angle_min_deg, "
+                                          f"arm.angle_max_deg] = [{amin_deg}, {amax_deg}] deg")
                     out[key] = v
                 elif key in ("dwell_s", "transition_s"):
                     out[key] = _pair(t, key, where, "seconds")

@@ -19,16 +19,21 @@ Start distributions (``starts``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
 from .env import STARTS, ERAEnv
-from .layout import bit_list, observation_layout
+from .layout import bit_list, observation_layout, tracking_layout
+from .plant import DISSIPATION_KEYS, ENERGY_KEYS
 from .model import Outcome, report_test_starts
 from .params import ActuatorParams, load_params
 
+
+
+#: what an arm session runs: the report's goal task (ERAEnv) or the tracking task (ERATrackEnv)
+TASKS = ("goal", "track")
 
 
 class CommandRejected(ValueError):
@@ -59,6 +64,13 @@ class StateSnapshot:
     reward: float
     outcome: int
     observation: np.ndarray
+    # the tracking task (the goal task: reference = goal, the rest 0 / empty)
+    reference: float = 0.0
+    motor_torque: float = 0.0
+    electrical_energy: float = 0.0      # of the episode so far, J
+    dissipated_energy: float = 0.0
+    energy_residual: float = 0.0
+    reference_ahead: tuple = ()
 
 
 @dataclass
@@ -83,6 +95,10 @@ class EpisodeRecord:
     goal: float
     start_angle: float
     start_velocity: float
+    rms_tracking_error: float = 0.0
+    #: the episode's totals of era_sim.plant.ENERGY_KEYS (the tracking task; empty for the goal task)
+    energy: dict = field(default_factory=dict)
+    stored_change: float = 0.0
 
 
 @dataclass
@@ -102,6 +118,10 @@ class _Episode:
     last_policy: str = ""
     last_reward: float = 0.0
     outcome: int = int(Outcome.RUNNING)
+    squared_error: float = 0.0
+    energy: dict = field(default_factory=dict)
+    stored_start: float = 0.0
+    stored_now: float = 0.0
 
 
 class ArmSession:
@@ -119,14 +139,24 @@ class ArmSession:
     def __init__(self, n: int = 5, params_file: Optional[str] = None, *,
                  params: Optional[ActuatorParams] = None, seed: Optional[int] = None,
                  max_episode_steps: Optional[int] = None, starts: str = "train",
-                 episodes: int = 0) -> None:
+                 episodes: int = 0, task: str = "goal") -> None:
         if starts not in STARTS:
             raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        if task == "track" and starts != "train":
+            raise ValueError("starts=report is the goal task's test protocol; the tracking task draws its "
+                             "references from the seed (starts=train)")
+        self.task = task
         if episodes < 0:
             raise ValueError(f"episodes must be >= 0 (0: forever), got {episodes}")
         self.params = params if params is not None else load_params(n, params_file)
         self.n = self.params.n
-        self.env = ERAEnv(params=self.params, max_episode_steps=max_episode_steps)
+        if task == "track":
+            from .track_env import ERATrackEnv
+            self.env = ERATrackEnv(params=self.params, max_episode_steps=max_episode_steps)
+        else:
+            self.env = ERAEnv(params=self.params, max_episode_steps=max_episode_steps)
         self.max_episode_steps = self.env.max_episode_steps
         self.starts = starts
         self.episodes = int(episodes)
@@ -137,7 +167,8 @@ class ArmSession:
             self._report_starts = report_test_starts(count, 0 if seed is None else seed, self.params)
         self._first_reset_seed = seed
         self._gml = self.params.gravity * self.params.mass * self.params.length
-        self._layout = observation_layout(self.params.n)
+        self._layout = (tracking_layout(self.params.n, self.params.plant.tracking.lookahead)
+                        if task == "track" else observation_layout(self.params.n))
         self.completed = 0  # episodes ended (any outcome)
         self._episode: Optional[_Episode] = None
         self._next_number = 0
@@ -166,13 +197,13 @@ class ArmSession:
 
     @property
     def step_index(self) -> int:
-        return self.env.steps
+        return self.env.steps if self.task == "goal" else self.env.state["steps"]
 
     @property
     def clutch_mask(self) -> int:
-        return self.env.clutch_mask
+        return self.env.clutch_mask if self.task == "goal" else self.env.state["clutches"]
 
-    def _snapshot(self, reward: float, outcome: int) -> StateSnapshot:
+    def _snapshot(self, reward: float, outcome: int, motor_torque: float = 0.0) -> StateSnapshot:
         # Everything from the observation [bits, x, theta, omega, goal]: it
         # is the env's state, and reading it costs no dict or copy per field.
         obs = self._obs
@@ -183,13 +214,40 @@ class ArmSession:
         angle = float(obs[ix["angle"]])
         force = bits * (p.k * x + p.b)
         torque = float(np.dot(p.r, force) - self._gml * math.cos(angle))
+        if self.task == "goal":
+            goal = float(obs[ix["goal"]])
+            return StateSnapshot(
+                episode=self._episode.number, step=self.step_index, angle=angle,
+                velocity=float(obs[ix["velocity"]]), goal=goal, torque=torque,
+                spring_displacement=x, spring_force=force, clutches=bits, reward=reward,
+                outcome=int(outcome), observation=obs.copy(), reference=goal)
+        ref = obs[sl["reference"]]
+        e = self._episode.energy
         return StateSnapshot(
-            episode=self._episode.number, step=self.env.steps, angle=angle,
-            velocity=float(obs[ix["velocity"]]), goal=float(obs[ix["goal"]]), torque=torque,
+            episode=self._episode.number, step=self.step_index, angle=angle,
+            velocity=float(obs[ix["velocity"]]), goal=float(ref[0]), torque=torque + motor_torque,
             spring_displacement=x, spring_force=force, clutches=bits, reward=reward,
-            outcome=int(outcome), observation=obs.copy())
+            outcome=int(outcome), observation=obs.copy(), reference=float(ref[0]), motor_torque=motor_torque,
+            electrical_energy=e.get("motor_electrical", 0.0) + e.get("clutch_electrical", 0.0),
+            dissipated_energy=sum(e.get(k, 0.0) for k in DISSIPATION_KEYS),
+            energy_residual=e.get("residual", 0.0), reference_ahead=tuple(ref[1:].tolist()))
 
     # ------------------------------------------------------------------ episodes
+    def replace_reference(self, angles, from_step: Optional[int] = None) -> int:
+        """The tracking task: track ``angles`` (rad per control step) from
+        ``from_step`` (default now) on (:meth:`ERATrackEnv.replace_reference`);
+        the returned step is the first replaced. ValueError for the goal task
+        or bad angles (nothing changes)."""
+        if self.task != "track":
+            raise ValueError("a reference trajectory needs the tracking task (task=track)")
+        if not self.running:
+            raise ValueError("no episode is running")
+        start = self.env.replace_reference(angles, from_step)
+        self._obs = self.env.observation()           # the look-ahead it now sees
+        st = self._state
+        self._state = self._snapshot(st.reward, st.outcome, st.motor_torque)
+        return start
+
     def check_options(self, options: Optional[dict]) -> None:
         """Raise ``ValueError`` if ``options`` would be refused by :meth:`start`.
 
@@ -207,7 +265,7 @@ class ArmSession:
         if self.running:
             raise RuntimeError("episode still running: abort() it first")
         number = self._next_number
-        if options is None and self._report_starts is not None:
+        if options is None and self._report_starts is not None and self.task == "goal":
             theta, omega, goal = self._report_starts
             i = number % len(theta)
             options = {"angle": float(theta[i]), "velocity": float(omega[i]),
@@ -216,12 +274,13 @@ class ArmSession:
             seed, self._first_reset_seed = self._first_reset_seed, None
         # ERAEnv.reset validates options before touching its state, so a bad
         # request leaves the previous (ended) episode as it was.
-        obs, _ = self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
         self._obs = obs
         s = self.env.state
         self._next_number = number + 1
-        self._episode = _Episode(number=number, goal=s["goal"], start_angle=s["angle"],
-                                 start_velocity=s["velocity"])
+        stored = sum(float(info.get(k, 0.0)) for k in ("elastic", "kinetic", "gravitational"))
+        self._episode = _Episode(number=number, goal=s.get("goal", s.get("reference", 0.0)), start_angle=s["angle"],
+                                 start_velocity=s["velocity"], stored_start=stored, stored_now=stored)
         self._state = self._snapshot(0.0, Outcome.RUNNING)
         return self._state
 
@@ -236,19 +295,30 @@ class ArmSession:
     def _finish(self, policy: str) -> EpisodeRecord:
         ep = self._episode
         self.completed += 1
-        return EpisodeRecord(episode=ep.number, steps=self.env.state["steps"],
+        steps = self.env.state["steps"]
+        return EpisodeRecord(episode=ep.number, steps=steps,
                              episode_return=ep.episode_return, outcome=ep.outcome, policy=policy,
                              goal=ep.goal, start_angle=ep.start_angle,
-                             start_velocity=ep.start_velocity)
+                             start_velocity=ep.start_velocity,
+                             rms_tracking_error=math.sqrt(ep.squared_error / steps) if steps else 0.0,
+                             energy=dict(ep.energy), stored_change=ep.stored_now - ep.stored_start)
 
     # ------------------------------------------------------------------ commands
-    def check_command(self, episode: int, step: int, action: int, clutches) -> None:
+    def check_command(self, episode: int, step: int, action: int, clutches, motor_torque: float = 0.0) -> None:
         """Raise :class:`CommandRejected` unless the command answers the current step.
 
-        ``clutches`` must have length n and agree with ``action`` bit for bit.
+        ``clutches`` must have length n and agree with ``action`` bit for bit;
+        ``motor_torque`` (N m) must be 0 for the goal task (it has no motor)
+        and within the motor's limit for the tracking task.
         """
         if not self.running:
             raise CommandRejected("not_running", "no episode is running")
+        limit = self.params.plant.motor.torque_limit if self.task == "track" else 0.0
+        if not (isinstance(motor_torque, (int, float)) and math.isfinite(motor_torque)
+                and abs(motor_torque) <= limit):
+            what = "the goal task has no motor: motor_torque must be 0" if self.task == "goal" else (
+                f"motor_torque must be finite and within +-{limit} N m")
+            raise CommandRejected("out_of_range", f"{what}, got {motor_torque!r}")
         if not 0 <= action < (1 << self.n):
             raise CommandRejected("out_of_range", f"action {action} out of range [0, {1 << self.n}) for n={self.n}")
         if len(clutches) != self.n:
@@ -261,22 +331,35 @@ class ArmSession:
             raise CommandRejected("stale", f"stale command for episode {episode} step {step}; current is "
                                            f"episode {self._episode.number} step {self.step_index}")
 
-    def apply(self, action: int, policy: str = "") -> StepRecord:
-        """Step the running episode under ``action`` (already validated)."""
+    def apply(self, action: int, policy: str = "", motor_torque: float = 0.0) -> StepRecord:
+        """Step the running episode under ``action`` (and, for the tracking task,
+        ``motor_torque`` N m), both already validated."""
         if not self.running:
             raise RuntimeError("no episode is running")
         obs = self._obs
         step = self.step_index
-        next_obs, reward, terminated, truncated, info = self.env.step(int(action))
+        if self.task == "goal":
+            next_obs, reward, terminated, truncated, info = self.env.step(int(action))
+        else:
+            limit = self.params.plant.motor.torque_limit
+            frac = motor_torque / limit if limit else 0.0
+            next_obs, reward, terminated, truncated, info = self.env.step(
+                (int(action), np.array([frac], dtype=np.float64)))
         self._obs = next_obs
         ep = self._episode
+        if self.task == "track":
+            for k in ENERGY_KEYS:
+                if k not in ("elastic", "kinetic", "gravitational"):
+                    ep.energy[k] = ep.energy.get(k, 0.0) + float(info[k])
+            ep.squared_error += float(info["tracking_error"]) ** 2
+            ep.stored_now = float(info["elastic"] + info["kinetic"] + info["gravitational"])
         ep.episode_return += reward
         ep.last_policy = policy
         outcome = int(info["outcome"])
         ended = None
         if terminated or truncated:
             ep.outcome = outcome
-        self._state = self._snapshot(reward, outcome)
+        self._state = self._snapshot(reward, outcome, motor_torque if self.task == "track" else 0.0)
         if terminated or truncated:
             ended = self._finish(policy)
         transition = TransitionRecord(episode=ep.number, step=step, observation=obs, action=int(action),

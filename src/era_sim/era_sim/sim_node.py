@@ -20,7 +20,12 @@ name               type                             when
                                                     goal, springs (era_sim.markers; RViz
                                                     fixed frame ``era_base``)
 ``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
-``clutch_command`` era_msgs/ClutchCommand           subscribed
+``clutch_command`` era_msgs/ClutchCommand           subscribed (``motor_torque``: the tracking task)
+``reference``      trajectory_msgs/JointTrajectory  subscribed, task:=track: positions of joint
+                                                    ``era_joint`` (or the only joint) replace the
+                                                    running reference from the trajectory's start
+                                                    (header stamp, sim time; 0: now), sampled at
+                                                    the control rate (linear between points)
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
 =================  ===============================  =====================================
 
@@ -79,6 +84,7 @@ from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transitio
 from era_msgs.srv import ResetEpisode
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from . import cdr, markers
@@ -87,7 +93,7 @@ from .model import Outcome
 from .params import LIMITS, load_params
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, choice_descriptor,
                       diagnostic_array, spin_node_main)
-from .session import STARTS, ArmSession, CommandRejected
+from .session import STARTS, TASKS, ArmSession, CommandRejected
 
 MODES = ("lockstep", "realtime")
 ANYONE = "any"  # controller: obey every publisher
@@ -123,6 +129,9 @@ class SimNode(Node):
         p("command_timeout", 0.5, ParameterDescriptor(
             description="realtime: hold the clutches when no command is newer than this (s)",
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=3600.0)]))
+        p("task", "goal", choice_descriptor(
+            "goal: the report's goal task (lossless model); track: follow a reference with the plant's "
+            "losses, motor and load (era_sim.track_env); read-only", TASKS))
         p("starts", "train", choice_descriptor("train: the training distribution; report: the report's test starts",
                                                STARTS))
         p("republish_period", 1.0, ParameterDescriptor(
@@ -145,10 +154,16 @@ class SimNode(Node):
         if starts not in STARTS:
             raise ValueError(f"parameter starts must be one of {STARTS}, got {starts!r}")
         seed = gp("seed").value
+        self.task = gp("task").value
+        if self.task not in TASKS:
+            raise ValueError(f"parameter task must be one of {TASKS}, got {self.task!r}")
+        mes = gp("max_episode_steps").value
+        if self.task == "track" and mes == int(params.max_episode_steps) and params.plant.tracking is not None:
+            mes = params.plant.tracking.episode_steps   # the default follows the task
         self.session = ArmSession(
             params=params,   # the one read above: the YAML is parsed once
-            seed=None if seed < 0 else seed, max_episode_steps=gp("max_episode_steps").value,
-            starts=starts, episodes=gp("episodes").value)
+            seed=None if seed < 0 else seed, max_episode_steps=mes,
+            starts=starts, episodes=gp("episodes").value, task=self.task)
         self.n = self.session.n
         self.control_rate = float(gp("control_rate").value)
         self.command_timeout = float(gp("command_timeout").value)
@@ -158,6 +173,7 @@ class SimNode(Node):
 
         self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
                          "commands_rejected": 0, "commands_malformed": 0, "commands_foreign": 0,
+                         "references_accepted": 0, "references_rejected": 0,
                          "commands_held": 0, "states_republished": 0}
         self.controller = str(gp("controller").value).strip()
         self._bound: Optional[list] = None  # controller '': [gid, monotonic time of its last accepted command]
@@ -174,7 +190,7 @@ class SimNode(Node):
             self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
         self._policy = ""
         self._last_state_time = time.monotonic()
-        self._latest: Optional[tuple] = None  # realtime: (received monotonic, action, policy)
+        self._latest: Optional[tuple] = None  # realtime: (received monotonic, action, policy, motor torque)
         self._warned_hold_episode = -1
         self._sim_steps_total = 0
         self._last_tick: Optional[float] = None
@@ -202,6 +218,8 @@ class SimNode(Node):
                                        "MessageInfo (message_info=False); commands of any publisher steer")
             self._subscribe_anyone()
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
+        if self.task == "track":
+            self.create_subscription(JointTrajectory, "reference", self._on_reference, 10)
         self.create_timer(1.0, self._publish_diagnostics)
         self._rt_timer = None
         if self.mode == "lockstep":
@@ -240,7 +258,8 @@ class SimNode(Node):
             self.pub_state.publish(cdr.encode_state(
                 sec, nanosec, JOINT_NAME, snap.episode, snap.step, snap.angle, snap.velocity, snap.goal,
                 snap.torque, snap.spring_displacement.tolist(), snap.spring_force.tolist(),
-                snap.clutches.tolist(), snap.reward, snap.outcome))
+                snap.clutches.tolist(), snap.reward, snap.outcome, snap.reference, snap.motor_torque,
+                snap.electrical_energy, snap.dissipated_energy, snap.energy_residual, snap.reference_ahead))
         else:
             self.pub_state.publish(self._state_msg(snap))
         # The other streams are built only when someone listens.
@@ -294,6 +313,16 @@ class SimNode(Node):
         msg.goal = rec.goal
         msg.start_angle = rec.start_angle
         msg.start_velocity = rec.start_velocity
+        e = rec.energy
+        msg.rms_tracking_error = rec.rms_tracking_error
+        msg.motor_energy = e.get("motor_electrical", 0.0)
+        msg.clutch_energy = e.get("clutch_electrical", 0.0)
+        msg.electrical_energy = msg.motor_energy + msg.clutch_energy
+        msg.load_work = e.get("load_work", 0.0)
+        msg.stored_change = rec.stored_change
+        msg.energy_residual = e.get("residual", 0.0)
+        for k in ("hysteresis", "viscous", "coulomb", "copper", "braking", "clutch"):
+            setattr(msg, f"dissipated_{k}", e.get(k, 0.0))
         self.pub_episode.publish(msg)
         self.get_logger().debug(f"episode {rec.episode}: {Outcome(rec.outcome).name} "
                                 f"after {rec.steps} steps, return {rec.episode_return:.3f}")
@@ -308,8 +337,8 @@ class SimNode(Node):
         return snap
 
     # ------------------------------------------------------------------ stepping
-    def _apply(self, action: int, policy: str) -> None:
-        rec = self.session.apply(action, policy)
+    def _apply(self, action: int, policy: str, motor_torque: float = 0.0) -> None:
+        rec = self.session.apply(action, policy, motor_torque)
         self._sim_steps_total += 1
         self.counters["steps"] += 1
         self._publish_clock()
@@ -437,10 +466,10 @@ class SimNode(Node):
         s = self.session
         try:
             if self.mode == "lockstep":
-                s.check_command(msg.episode, msg.step, msg.action, msg.clutches)
+                s.check_command(msg.episode, msg.step, msg.action, msg.clutches, msg.motor_torque)
             else:
                 # realtime: any command of the running episode that is not from the future
-                s.check_command(s.episode, s.step_index, msg.action, msg.clutches)
+                s.check_command(s.episode, s.step_index, msg.action, msg.clutches, msg.motor_torque)
                 if msg.episode != s.episode or msg.step > s.step_index:
                     raise CommandRejected("stale", f"stale command for episode {msg.episode} step {msg.step}; "
                                                    f"current is episode {s.episode} step {s.step_index}")
@@ -457,9 +486,9 @@ class SimNode(Node):
         self.counters["commands_accepted"] += 1
         self._policy = msg.policy
         if self.mode == "lockstep":
-            self._apply(msg.action, msg.policy)
+            self._apply(msg.action, msg.policy, msg.motor_torque)
         else:
-            self._latest = (time.monotonic(), int(msg.action), msg.policy)
+            self._latest = (time.monotonic(), int(msg.action), msg.policy, float(msg.motor_torque))
         return True
 
     def _realtime_tick(self) -> None:
@@ -471,16 +500,16 @@ class SimNode(Node):
         if not s.running:
             return
         if self._latest is not None and now - self._latest[0] <= self.command_timeout:
-            _, action, policy = self._latest
+            _, action, policy, motor = self._latest
         else:
-            action, policy = s.clutch_mask, "hold"
+            action, policy, motor = s.clutch_mask, "hold", 0.0
             self.counters["commands_held"] += 1
             if self._warned_hold_episode != s.episode:
                 self._warned_hold_episode = s.episode
                 self.get_logger().warning(
                     f"no clutch_command newer than {self.command_timeout:.3f} s: holding clutches "
-                    f"{action:#x} (episode {s.episode}, step {s.step_index})")
-        self._apply(action, policy)
+                    f"{action:#x}, motor off (episode {s.episode}, step {s.step_index})")
+        self._apply(action, policy, motor)
 
     def _republish_if_waiting(self) -> None:
         if self.session.running and time.monotonic() - self._last_state_time >= self.republish_period:
@@ -526,7 +555,65 @@ class SimNode(Node):
         msg.spring_force = snap.spring_force.tolist()
         msg.clutches = snap.clutches.tolist()
         msg.reward, msg.outcome = snap.reward, snap.outcome
+        msg.reference, msg.motor_torque = snap.reference, snap.motor_torque
+        msg.electrical_energy, msg.dissipated_energy = snap.electrical_energy, snap.dissipated_energy
+        msg.energy_residual = snap.energy_residual
+        msg.reference_ahead = list(snap.reference_ahead)
         return msg
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        """A new reference trajectory (task:=track): sampled at the control rate from
+        its start (header stamp in sim time, 0: now), it replaces the running one
+        there. Refused with the reason logged and counted; the episode goes on."""
+        try:
+            angles, start = self._sample_trajectory(msg)
+            first = self.session.replace_reference(angles, start)
+        except ValueError as exc:
+            self.counters["references_rejected"] += 1
+            self._last_reject = ("reference", str(exc))
+            self.get_logger().warning(f"reference refused: {exc}")
+            return
+        self.counters["references_accepted"] += 1
+        self.get_logger().info(f"reference of {len(angles)} steps from step {first} (episode {self.session.episode})")
+        if self.mode == "lockstep":
+            self._publish_state(self.session.state)      # its look-ahead changed
+
+    def _sample_trajectory(self, msg: JointTrajectory):
+        names = list(msg.joint_names)
+        if len(names) == 1:
+            j = 0
+        elif JOINT_NAME in names:
+            j = names.index(JOINT_NAME)
+        else:
+            raise ValueError(f"joint_names {names[:8]} name neither one joint nor {JOINT_NAME!r}")
+        if not msg.points or len(msg.points) > 100_000:
+            raise ValueError(f"expected 1 to 100000 points, got {len(msg.points)}")
+        t, q = [], []
+        for i, pt in enumerate(msg.points):
+            if len(pt.positions) != len(names):
+                raise ValueError(f"point {i}: {len(pt.positions)} positions for {len(names)} joints")
+            t.append(pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9)
+            q.append(pt.positions[j])
+        t, q = np.asarray(t), np.asarray(q, dtype=np.float64)
+        if np.any(np.diff(t) <= 0) or t[0] < 0:
+            raise ValueError("time_from_start must start at >= 0 and increase from point to point")
+        if t[-1] > 3600.0:
+            raise ValueError(f"the trajectory lasts {t[-1]:.0f} s; at most 3600 s")
+        rate = self.control_rate
+        grid = np.arange(0.0, t[-1] + 0.5 / rate, 1.0 / rate)
+        angles = np.interp(grid, t, q)
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        now_step = self.session.step_index
+        if stamp == 0:
+            return angles, now_step
+        sec, nanosec = self._sim_time()             # lockstep: simulated time; realtime: the clock
+        start = now_step + int(math.ceil((stamp - (sec + nanosec * 1e-9)) * rate - 1e-6))
+        if start < now_step:                        # begun in the past: its part from now on
+            angles = angles[now_step - start:]
+            if angles.size == 0:
+                raise ValueError("the trajectory ended before now")
+            start = now_step
+        return angles, start
 
     def reset_tick_stats(self) -> None:
         """Forget the realtime timer periods measured so far (a new rate, a

@@ -231,12 +231,46 @@ class ERATrackEnv(gym.Env):
                 "reference_kind": REFERENCE_KINDS[int(c.tasks.kind[0])],
                 "load_kind": LOAD_KINDS[int(c.tasks.load_kind[0])]}
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def check_options(self, options: Optional[dict]) -> None:
+        """Raise ``ValueError`` (naming the option) if ``reset(options=...)`` would
+        refuse ``options``; checked on a throwaway arm, so nothing here moves."""
         if options is not None and not isinstance(options, dict):
             raise ValueError(f"options must be a dict, got {type(options).__name__}")
-        if options:   # refused before the generator or the state moves
+        if options:
             _TrackCore(self.params, 1, self._core.reference_kind, self._core.load_kind, 1).reset_arms(
                 np.arange(1), [np.random.default_rng(0)], options)
+
+    def observation(self) -> np.ndarray:
+        """The current observation (what the last reset or step returned, with
+        the look-ahead of a reference replaced since)."""
+        return self._core.observe()[0]
+
+    def replace_reference(self, angles, from_step: Optional[int] = None) -> int:
+        """Track ``angles`` (rad, one per control step) from control step
+        ``from_step`` (default: the current one) on, the last value held past
+        their end: a new trajectory replacing the running one at its start.
+        Returns the first step replaced. ValueError (nothing changed) for bad angles."""
+        c = self._core
+        here = int(c.steps[0])
+        start = here if from_step is None else int(from_step)
+        if start < here:
+            start = here            # the past is not rewritten: what is left of it starts now
+        arr = np.asarray(angles, dtype=np.float64) if not isinstance(angles, (str, bytes)) else np.array([])
+        p = self.params
+        if arr.ndim != 1 or arr.size == 0 or arr.size > 10_000_000:
+            raise ValueError("reference: expected a non-empty 1-D sequence of angles (rad)")
+        if not np.all(np.isfinite(arr)) or np.any(arr < p.angle_min) or np.any(arr > p.angle_max):
+            raise ValueError(f"reference: every angle must be finite and within [{p.angle_min:.4f}, "
+                             f"{p.angle_max:.4f}] rad")
+        ref = c.tasks.reference
+        if start < ref.shape[1]:
+            m = min(arr.size, ref.shape[1] - start)
+            ref[0, start:start + m] = arr[:m]
+            ref[0, start + m:] = arr[m - 1] if m == arr.size else ref[0, start + m:]
+        return start
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        self.check_options(options)   # refused before the generator or the state moves
         super().reset(seed=seed)
         self._core.reset_arms(np.arange(1), [self.np_random], options)
         return self._core.observe()[0], self._info_at_rest()

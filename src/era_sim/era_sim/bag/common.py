@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass
 from io import StringIO
 from pathlib import Path
-from typing import Iterable, NamedTuple, Sequence, Union
+from typing import Optional, Iterable, NamedTuple, Sequence, Union
 
 STORAGES = {"mcap": ".mcap", "sqlite3": ".db3"}
 ERA_TYPES = ("ActuatorState", "ClutchCommand", "EpisodeSummary", "Transition")
@@ -49,8 +49,52 @@ def era_msgs_dir() -> Path:
     return Path(__file__).resolve().parents[3] / "era_msgs" / "msg"
 
 
+#: era_msgs as they were before the energy fields (bags recorded until
+#: December 2026): a message the current definition cannot read is read with
+#: these, registered as ``era_msgs_v1/msg/<Name>`` (:func:`legacy_type`)
+LEGACY_V1 = {
+    "ActuatorState": """std_msgs/Header header
+uint64 episode
+uint32 step
+float64 angle
+float64 velocity
+float64 goal
+float64 torque
+float64[] spring_displacement
+float64[] spring_force
+bool[] clutches
+float64 reward
+uint8 outcome
+""",
+    "ClutchCommand": """std_msgs/Header header
+uint64 episode
+uint32 step
+uint32 action
+bool[] clutches
+string policy
+""",
+    "EpisodeSummary": """std_msgs/Header header
+uint64 episode
+uint32 steps
+float64 episode_return
+uint8 outcome
+string policy
+float64 goal
+float64 start_angle
+float64 start_velocity
+""",
+}
+
+
+def legacy_type(msgtype: str) -> Optional[str]:
+    """The registered v1 name of an era_msgs type that changed, else None."""
+    pkg, _, name = msgtype.partition("/msg/")
+    return f"era_msgs_v1/msg/{name}" if pkg == "era_msgs" and name in LEGACY_V1 else None
+
+
 def typestore():
-    """A rosbags typestore: ROS 2 Kilted's types plus era_msgs (cached)."""
+    """A rosbags typestore: ROS 2 Kilted's types plus era_msgs (cached), and
+    era_msgs' v1 definitions (:data:`LEGACY_V1`) for bags recorded before."""
     global _TYPESTORE
     if _TYPESTORE is None:
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -61,6 +105,8 @@ def typestore():
             types.update(get_types_from_msg(f.read_text(), f"era_msgs/msg/{f.stem}"))
         if not types:
             raise BagError(f"no era_msgs .msg files found in {era_msgs_dir()}")
+        for name, text in LEGACY_V1.items():
+            types.update(get_types_from_msg(text, f"era_msgs_v1/msg/{name}"))
         store.register(types)
         _TYPESTORE = store
     return _TYPESTORE

@@ -17,7 +17,8 @@ from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Union
 import numpy as np
 
 from ..layout import observation_width
-from .common import EPISODE_TYPE, OUTCOME_NAMES, TRANSITION_TYPE, BagError, PathLike, normalize_type, typestore
+from .common import (EPISODE_TYPE, OUTCOME_NAMES, TRANSITION_TYPE, BagError, PathLike, legacy_type,
+                     normalize_type, typestore)
 
 
 def find_bags(paths: Union[PathLike, Iterable[PathLike]]) -> List[Path]:
@@ -118,8 +119,10 @@ def iter_messages(paths, topics: Optional[Sequence[str]] = None,
                     try:
                         msg = store.deserialize_cdr(data, conn.msgtype)
                     except Exception as exc:  # noqa: BLE001
-                        raise BagError(f"{bag.path}: a {conn.msgtype} message on {conn.topic} "
-                                       f"does not deserialize: {exc}") from exc
+                        msg = _legacy(store, data, conn.msgtype)
+                        if msg is None:
+                            raise BagError(f"{bag.path}: a {conn.msgtype} message on {conn.topic} "
+                                           f"does not deserialize: {exc}") from exc
                     yield BagMessage(conn.topic, conn.msgtype, ts, msg, bytes(data) if raw else b"")
             except BagError:
                 raise
@@ -127,6 +130,18 @@ def iter_messages(paths, topics: Optional[Sequence[str]] = None,
                 raise BagError(f"{bag.path}: corrupt bag: {exc}") from exc
         finally:
             bag.close()
+
+
+def _legacy(store, data, msgtype: str):
+    """A message of a bag recorded before the energy fields, read with its v1
+    definition (the fields added since are absent), or None."""
+    old = legacy_type(msgtype)
+    if old is None:
+        return None
+    try:
+        return store.deserialize_cdr(data, old)
+    except Exception:  # noqa: BLE001 - not that either: the caller reports the current error
+        return None
 
 
 def _require_topic(paths, msgtype: str, basename: str) -> None:
