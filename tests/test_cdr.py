@@ -118,7 +118,14 @@ def test_command_codec_both_ways(f):
 def test_truncated_or_corrupted_state_bytes_raise_cdr_error_or_decode(f, data):
     raw = bytearray(serialize_message(typed_state(f)))
     n = len(f["clutches"])
-    cut = data.draw(st.integers(0, len(raw) - 1))
+    # the message's own bytes: rclpy's buffer may run a few bytes past them (seen: 4
+    # bytes after an empty trailing sequence, not declared as padding), and cutting
+    # those off leaves the whole message
+    exact = len(cdr.encode_state(**{k: f[k] for k in ("sec", "nanosec", "frame_id", "episode", "step", "angle",
+                                                      "velocity", "goal", "torque", "spring_displacement",
+                                                      "spring_force", "clutches", "reward", "outcome")}))
+    assert exact <= len(raw)
+    cut = data.draw(st.integers(0, exact - 1))
     with pytest.raises(cdr.CdrError):
         cdr.decode_state(bytes(raw[:cut]), n)
     # a flipped byte either still reads as some ActuatorState or is refused; nothing else

@@ -67,3 +67,28 @@ def test_a_recorder_knows_the_markers_type_and_the_bag_typestore_can_read_it():
     store = typestore()
     Marker = store.types["visualization_msgs/msg/Marker"]
     assert Marker.TEXT_VIEW_FACING == 9 and "visualization_msgs/msg/MarkerArray" in store.types
+    # a round trip through CDR, as a bag holds it
+    from era_sim.markers import arm_markers
+    from era_sim.params import load_params
+    H, Tm = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    P, Q, V, C = (store.types[f"geometry_msgs/msg/{t}"] for t in ("Point", "Quaternion", "Vector3", "Pose"))
+    Col, Dur = store.types["std_msgs/msg/ColorRGBA"], store.types["builtin_interfaces/msg/Duration"]
+    MeshFile = store.types["visualization_msgs/msg/MeshFile"]
+    ms = []
+    for m in arm_markers(load_params(3), 0b101, [0.0] * 3, 0.3, 0.1):
+        ms.append(Marker(header=H(stamp=Tm(sec=1, nanosec=2), frame_id="era_base"), ns=m.ns, id=m.id, type=m.type,
+                         action=0, pose=C(position=P(x=m.position[0], y=m.position[1], z=m.position[2]),
+                                          orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0)),
+                         scale=V(x=m.scale[0], y=m.scale[1], z=m.scale[2]),
+                         color=Col(r=m.rgba[0], g=m.rgba[1], b=m.rgba[2], a=m.rgba[3]), lifetime=Dur(sec=0, nanosec=0),
+                         frame_locked=True, points=[P(x=p[0], y=p[1], z=p[2]) for p in m.points], colors=[],
+                         texture_resource="", texture=store.types["sensor_msgs/msg/CompressedImage"](
+                             header=H(stamp=Tm(sec=0, nanosec=0), frame_id=""), format="", data=np.zeros(0, np.uint8)),
+                         uv_coordinates=[], text=m.text, mesh_resource="",
+                         mesh_file=MeshFile(filename="", data=np.zeros(0, np.uint8)),
+                         mesh_use_embedded_materials=False))
+    arr = store.types["visualization_msgs/msg/MarkerArray"](markers=ms)
+    back = store.deserialize_cdr(store.serialize_cdr(arr, "visualization_msgs/msg/MarkerArray"),
+                                 "visualization_msgs/msg/MarkerArray")
+    assert [(m.ns, m.id) for m in back.markers] == [(m.ns, m.id) for m in ms]
+    assert back.markers[-1].text == ms[-1].text and back.markers[0].points[1].z == ms[0].points[1].z

@@ -519,3 +519,40 @@ def test_the_goal_task_refuses_a_motor_torque_and_the_tracking_task_one_past_its
                               motor_torque=1.0))
     ros.spin_until(lambda: sim.counters["commands_rejected"] >= 1, what="the refusal")
     assert sim.session.state.step == st.step
+    # the same command with the motor off steps: the refusal was the torque's
+    pub.publish(ClutchCommand(episode=st.episode, step=st.step, action=0, clutches=[False] * 3, policy="test",
+                              motor_torque=0.0))
+    ros.spin_until(lambda: sim.session.step_index == st.step + 1 or sim.session.episode != st.episode,
+                   what="the motor-off command applied")
+    assert sim.counters["commands_rejected"] == 1
+
+
+def test_a_stamped_trajectory_starts_at_its_stamp_sampled_at_its_own_time(ros):
+    """A trajectory stamped 1.23 s of sim time ahead starts at the first control
+    step at or after it, sampled at its own time there (not rounded to a step)."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    sim = make_sim(ros, n=3, episodes=0, seed=2, task="track")
+    rec = Recorder(ros)
+    ros.spin_until(lambda: sim.session.running, what="an episode")
+    msg = JointTrajectory()
+    msg.joint_names = ["era_joint"]
+    for t, q in ((0.0, -0.4), (2.0, 0.0)):        # a ramp: its value tells the time it was sampled at
+        pt = JointTrajectoryPoint()
+        pt.positions = [q]
+        pt.time_from_start = Duration(sec=int(t), nanosec=0)
+        msg.points.append(pt)
+    sec, nanosec = sim._sim_time()
+    stamp = sec + nanosec * 1e-9 + 1.23
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp), int(round((stamp - int(stamp)) * 1e9))
+    angles, start = sim._sample_trajectory(msg)
+    now = sim.session.step_index
+    rate = sim.control_rate
+    assert start == now + 25                     # 1.23 s at 20 Hz: step 24.6 -> the 25th
+    offset = 25 / rate - 1.23                    # 0.02 s into the trajectory at that step
+    assert angles[0] == pytest.approx(-0.4 + 0.2 * offset, abs=1e-9)
+    assert angles[1] == pytest.approx(-0.4 + 0.2 * (offset + 1 / rate), abs=1e-9)
+    # the reset service of the tracking task says what it takes instead of misreporting the options
+    client = rec.node.create_client(ResetEpisode, "/reset_episode")
+    resp = reset_to(ros, client, 0.0, 0.0, 0.0)
+    assert not resp.success and "randomize" in resp.message

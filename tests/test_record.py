@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import math
+
 import numpy as np
 import pytest
 import yaml
@@ -464,6 +466,15 @@ def test_a_bag_recorded_before_the_energy_fields_still_reads(tmp_path):
                spring_displacement=np.zeros(3), spring_force=np.zeros(3), clutches=np.zeros(3, dtype=bool),
                reward=-0.1, outcome=0), "era_msgs_v1/msg/ActuatorState")))
     w.close()
+    C1 = store.types["era_msgs_v1/msg/ClutchCommand"]
+    w2 = BagWriter(tmp_path / "oldcmd")
+    w2.add_topic("/clutch_command", "era_msgs/msg/ClutchCommand")
+    w2.write("/clutch_command", bytes(store.serialize_cdr(
+        C1(header=hdr, episode=1, step=2, action=5, clutches=np.array([True, False, True]), policy="greedy"),
+        "era_msgs_v1/msg/ClutchCommand")))
+    w2.close()
+    (c,) = list(bag.iter_messages(tmp_path / "oldcmd", topics=["clutch_command"]))
+    assert (c.msg.action, c.msg.policy) == (5, "greedy") and not hasattr(c.msg, "motor_torque")
     (row,) = bag.episode_table(tmp_path / "old")
     assert (row["episode"], row["steps"], row["return"], row["outcome"], row["policy"]) == (
         3, 7, 95.5, "GOAL_REACHED", "greedy")
@@ -480,3 +491,25 @@ def test_a_bag_recorded_before_the_energy_fields_still_reads(tmp_path):
                                     goal=0.0, start_angle=0.0, start_velocity=0.0, **fields))])
     (m,) = list(bag.iter_messages(tmp_path / "new", topics=["episodes"]))
     assert m.msg.electrical_energy == 1.25
+
+
+def test_a_transition_with_an_impossible_action_or_a_nan_is_a_corrupt_bag(tmp_path):
+    """Found by the corrupted-bag fuzz test: a flipped byte in an MCAP made a
+    transition's action 256 for n = 3, which read_transitions passed on."""
+    store = bag.typestore()
+    T, H, Tm = (store.types[k] for k in ("era_msgs/msg/Transition", "std_msgs/msg/Header",
+                                          "builtin_interfaces/msg/Time"))
+
+    def t(action=0, reward=0.0):
+        return T(header=H(stamp=Tm(sec=0, nanosec=0), frame_id=""), episode=0, step=0, observation=np.zeros(9),
+                 action=action, reward=reward, next_observation=np.zeros(9), terminated=False, truncated=False)
+    write_bag(tmp_path / "ok", [("/transitions", "era_msgs/msg/Transition", t(7))])
+    assert bag.read_transitions(tmp_path / "ok")["action"].tolist() == [7]
+    write_bag(tmp_path / "big", [("/transitions", "era_msgs/msg/Transition", t(256))])
+    with pytest.raises(BagError, match="out of range"):
+        bag.read_transitions(tmp_path / "big", n=3)
+    with pytest.raises(BagError, match="out of range"):
+        bag.read_transitions(tmp_path / "big")        # n from the width: 9 columns, n = 3
+    write_bag(tmp_path / "nan", [("/transitions", "era_msgs/msg/Transition", t(1, math.nan))])
+    with pytest.raises(BagError, match="non-finite"):
+        bag.read_transitions(tmp_path / "nan", n=3)

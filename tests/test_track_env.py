@@ -92,17 +92,35 @@ def test_the_vector_env_equals_single_envs_step_for_step():
     assert set(TRACK_INFO_KEYS) <= set(vi)
 
 
-def test_gymnasium_make_truncates_at_the_registered_length_and_motor_off_tracks_nothing():
+def test_gymnasium_make_truncates_at_the_registered_length():
+    """Under gymnasium.make its TimeLimit ends the episode at 200 steps, as truncation
+    (greedy keeps a sine in range: the time limit, not a failure, ends it)."""
+    from era_controller.tracking import load_tracking_controller
+
     env = gym.make("era_sim/ERA-track-v0", n=5, reference="sine", load="none")
-    assert env.spec.max_episode_steps == load_params(5).plant.tracking.episode_steps
-    env.reset(seed=0)
+    assert env.spec.max_episode_steps == load_params(5).plant.tracking.episode_steps == 200
+    ctl = load_tracking_controller("greedy", n=5)
+    obs, _ = env.reset(seed=0)
     steps = 0
     while True:
-        _, r, term, trunc, info = env.step((0b11111, np.array([0.0], np.float32)))
+        a, m = ctl.act(obs)
+        obs, r, term, trunc, info = env.step((a, np.array([m], np.float32)))
         steps += 1
         if term or trunc:
             break
-    assert term or steps == 200
+    assert (steps, term, trunc) == (200, False, True)
+
+
+def test_a_refused_option_leaves_the_vector_env_and_its_generators_as_they_were():
+    a, b = ERATrackVectorEnv(3, n=3), ERATrackVectorEnv(3, n=3)
+    a.reset(seed=4)
+    b.reset(seed=4)
+    for bad in ({"typo": 1}, {"reference_trajectory": [9.0]}, {"load_torque": 1.0}, "x"):
+        with pytest.raises(ValueError):
+            a.reset(seed=99, options=bad)
+    oa, _ = a.reset()
+    ob, _ = b.reset()
+    assert np.array_equal(oa, ob)
 
 
 def test_a_given_reference_trajectory_is_followed_and_bad_options_leave_the_env_as_it_was():

@@ -40,6 +40,7 @@ def episode_trace(controller: str, task: str, n: int = 5, seed: int = 1000, para
                                             "motor_electrical", "clutch_electrical", "load_work", "stored",
                                             *DISSIPATION_KEYS)}
     stored_start = float((info["elastic"] + info["kinetic"] + info["gravitational"])[0])
+    angle0 = float(info["reference"][0] - info["tracking_error"][0])     # the start angle
     while True:
         a, m = ctl.act_batch(obs)
         obs, _, term, trunc, info = env.step((a, m))
@@ -55,7 +56,7 @@ def episode_trace(controller: str, task: str, n: int = 5, seed: int = 1000, para
             break
     res = {k: np.asarray(v, dtype=np.float64) for k, v in out.items()}
     res["time"] = np.arange(1, len(res["angle"]) + 1) / params.control_rate_hz
-    travel = np.diff(np.concatenate([[res["reference"][0]], res["angle"]]))
+    travel = np.diff(np.concatenate([[angle0], res["angle"]]))
     with np.errstate(divide="ignore", invalid="ignore"):
         res["load_torque"] = np.where(np.abs(travel) > 1e-9, res["load_work"] / travel, 0.0)
     res["stored_start"] = np.float64(stored_start)

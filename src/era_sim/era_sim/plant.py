@@ -6,8 +6,11 @@ energy", and equation 1 has an external load ``f_ext(y, t)``. :class:`Plant`
 steps that plant, with every term from ``params.plant``
 (:class:`era_sim.params.PlantParams`, YAML ``losses`` and ``motor``).
 
-One control step: ``substeps`` explicit-Euler substeps in the report's order,
-the clutch action and the motor command held::
+One control step: ``substeps`` substeps of the plant's integrator
+(``tracking.integrator``: ``rk4``, the default, classical Runge-Kutta with
+every energy flow integrated beside the state; or ``report``, the report's
+explicit Euler in its order), the clutch action and the motor command held.
+The right-hand side (shown in the Euler form)::
 
     tau_s  = T0 - K S                              the springs (as era_sim.model)
     tau    = tau_s - g m L cos(theta)              the report's torque, then
@@ -21,8 +24,8 @@ With every loss zero, no motor torque and no load the added terms are exact
 zeros, so the step is bit-identical to :meth:`ERAModel.step` (tested).
 
 Energy, per arm and step (J), every flow integrated with the scheme's own
-increments (``dtheta = dt * omega_old``; power terms ``P * dt`` with the old
-omega):
+increments (Euler: ``dtheta = dt * omega_old``, power terms ``P * dt`` with
+the old omega; RK4: each power through the same four stages as the state):
 
 ==================  ==========================================================
 ``motor_electrical``  what the motor drew from the supply: ``(tau_m omega + i^2 R) dt``
@@ -39,7 +42,8 @@ omega):
 ``elastic``, ``kinetic``, ``gravitational``  stored, after the step
 ``residual``        change of stored energy minus (motor_work + load_work -
                     hysteresis - viscous - coulomb): the integrator's own
-                    error, reported, not hidden (first order in dt)
+                    error, reported, not hidden (Euler: first order in dt,
+                    ~4 J on a hard 2 s swing; RK4: ~1e-6 J an episode)
 ==================  ==========================================================
 
 ``motor_electrical = motor_work + copper + braking`` holds exactly (what the
@@ -169,7 +173,6 @@ class Plant:
             if torque0 is None:
                 torque0 = tau
             dth = dt * om
-            W["spring"] = W["spring"] + tau_s * dth
             W["motor_work"] = W["motor_work"] + tau_m * dth
             if load is not None:
                 W["load_work"] = W["load_work"] + load[:, s] * dth
@@ -262,7 +265,7 @@ class Plant:
         amps = tau_m * self._amps_per_nm
         p_copper = amps * amps * M.winding_resistance
         zeros = np.zeros(theta0.shape)
-        W = {k: zeros.copy() for k in ("spring", "motor_work", "load_work", "hysteresis", "viscous", "coulomb",
+        W = {k: zeros.copy() for k in ("motor_work", "load_work", "hysteresis", "viscous", "coulomb",
                                        "copper", "motor_electrical", "braking")}
         if self.scheme == "report":
             th, om, S, torque0 = self._euler(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)

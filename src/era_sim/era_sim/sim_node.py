@@ -124,14 +124,16 @@ class SimNode(Node):
         p("episodes", 0, ParameterDescriptor(
             description="episodes to run; 0: forever",
             integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)]))
-        p("max_episode_steps", int(params.max_episode_steps),
-          _ro("control steps before an episode times out (default: the actuator YAML's)"))
-        p("command_timeout", 0.5, ParameterDescriptor(
-            description="realtime: hold the clutches when no command is newer than this (s)",
-            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=3600.0)]))
         p("task", "goal", choice_descriptor(
             "goal: the report's goal task (lossless model); track: follow a reference with the plant's "
             "losses, motor and load (era_sim.track_env); read-only", TASKS))
+        task = self.get_parameter("task").value
+        track_steps = params.plant.tracking.episode_steps if params.plant.tracking is not None else 0
+        p("max_episode_steps", int(track_steps if task == "track" and track_steps else params.max_episode_steps),
+          _ro("control steps before an episode times out (default: the actuator YAML's, for the task)"))
+        p("command_timeout", 0.5, ParameterDescriptor(
+            description="realtime: hold the clutches when no command is newer than this (s)",
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=3600.0)]))
         p("starts", "train", choice_descriptor("train: the training distribution; report: the report's test starts",
                                                STARTS))
         p("republish_period", 1.0, ParameterDescriptor(
@@ -158,8 +160,6 @@ class SimNode(Node):
         if self.task not in TASKS:
             raise ValueError(f"parameter task must be one of {TASKS}, got {self.task!r}")
         mes = gp("max_episode_steps").value
-        if self.task == "track" and mes == int(params.max_episode_steps) and params.plant.tracking is not None:
-            mes = params.plant.tracking.episode_steps   # the default follows the task
         self.session = ArmSession(
             params=params,   # the one read above: the YAML is parsed once
             seed=None if seed < 0 else seed, max_episode_steps=mes,
@@ -279,7 +279,8 @@ class SimNode(Node):
         sec, nanosec = self._sim_time()
         out = MarkerArray()
         specs = markers.arm_markers(self.session.params, action_of_bools(snap.clutches),
-                                    snap.spring_displacement, snap.angle, snap.goal, snap.episode, snap.step)
+                                    snap.spring_displacement, snap.angle, snap.goal, snap.episode, snap.step,
+                                    reference=snap.reference if self.task == "track" else None)
         for spec in specs:
             m = Marker()
             m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
@@ -520,6 +521,13 @@ class SimNode(Node):
     def _on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response):
         s = self.session
         options = None
+        if not request.randomize and self.task == "track":
+            response.success = False
+            response.message = ("rejected: task track draws its reference (randomize: true, seed); "
+                                "send a trajectory on `reference` to set one")
+            if s.running:
+                response.state = self._state_msg(s.state)
+            return response
         if not request.randomize:
             options = {"goal": request.goal, "angle": request.angle, "velocity": request.velocity,
                        "clutches": int(request.clutches)}
@@ -600,20 +608,21 @@ class SimNode(Node):
         if t[-1] > 3600.0:
             raise ValueError(f"the trajectory lasts {t[-1]:.0f} s; at most 3600 s")
         rate = self.control_rate
-        grid = np.arange(0.0, t[-1] + 0.5 / rate, 1.0 / rate)
-        angles = np.interp(grid, t, q)
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         now_step = self.session.step_index
         if stamp == 0:
-            return angles, now_step
-        sec, nanosec = self._sim_time()             # lockstep: simulated time; realtime: the clock
-        start = now_step + int(math.ceil((stamp - (sec + nanosec * 1e-9)) * rate - 1e-6))
-        if start < now_step:                        # begun in the past: its part from now on
-            angles = angles[now_step - start:]
-            if angles.size == 0:
-                raise ValueError("the trajectory ended before now")
-            start = now_step
-        return angles, start
+            offset, start = 0.0, now_step
+        else:
+            sec, nanosec = self._sim_time()         # lockstep: simulated time; realtime: the clock
+            now = sec + nanosec * 1e-9
+            # the first control step at or after the stamp (never before now), and the
+            # trajectory's own time there: step start + j samples it at offset + j / rate
+            start = now_step + max(0, int(math.ceil((stamp - now) * rate - 1e-6)))
+            offset = (now + (start - now_step) / rate) - stamp
+        grid = np.arange(offset, t[-1] + 0.5 / rate, 1.0 / rate)
+        if grid.size == 0:
+            raise ValueError("the trajectory ended before now")
+        return np.interp(grid, t, q), start
 
     def reset_tick_stats(self) -> None:
         """Forget the realtime timer periods measured so far (a new rate, a

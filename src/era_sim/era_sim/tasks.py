@@ -44,6 +44,9 @@ REFERENCE_KINDS = ("steps", "sine", "gait", "stair")
 LOAD_KINDS = ("none", "constant", "gait", "stair")
 #: what ``reference="mixed"`` and ``load="task"`` mean
 MIXED, PAIRED = "mixed", "task"
+# assumption: our gait-like shapes, not fitted to gait data: stance is 60% of the
+# cycle (the textbook split of walking), a small stance flexion bump over
+# [0, 0.35) of 0.3 of the range and the swing bump over [0.45, 1)
 GAIT_STANCE = 0.6          # stance fraction of the gait cycle (load shape)
 
 

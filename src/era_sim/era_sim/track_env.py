@@ -263,10 +263,12 @@ class ERATrackEnv(gym.Env):
             raise ValueError(f"reference: every angle must be finite and within [{p.angle_min:.4f}, "
                              f"{p.angle_max:.4f}] rad")
         ref = c.tasks.reference
-        if start < ref.shape[1]:
-            m = min(arr.size, ref.shape[1] - start)
-            ref[0, start:start + m] = arr[:m]
-            ref[0, start + m:] = arr[m - 1] if m == arr.size else ref[0, start + m:]
+        if start >= ref.shape[1]:
+            raise ValueError(f"reference: step {start} lies past the episode's reference ({ref.shape[1]} steps)")
+        m = min(arr.size, ref.shape[1] - start)
+        ref[0, start:start + m] = arr[:m]
+        if m == arr.size:
+            ref[0, start + m:] = arr[-1]
         return start
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
@@ -360,6 +362,11 @@ class ERATrackVectorEnv(VectorEnv):
 
     def reset(self, *, seed=None, options: Optional[dict] = None):
         B = self.num_envs
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        if options and set(options) - {"reset_mask"}:   # refused before a generator or the state moves
+            _TrackCore(self.params, 1, self._core.reference_kind, self._core.load_kind, 1).reset_arms(
+                np.arange(1), [np.random.default_rng(0)], {k: v for k, v in options.items() if k != "reset_mask"})
         mask = np.ones(B, dtype=bool)
         if options and options.get("reset_mask") is not None:
             mask = np.asarray(options["reset_mask"], dtype=bool)
@@ -409,6 +416,9 @@ class ERATrackVectorEnv(VectorEnv):
                     info[k] = np.array(info[k], dtype=np.float64 if k not in ("outcome", "steps") else np.int64)
                     info[k][idx] = 0
                 info["reference"][idx] = core.tasks.reference[idx, 0]
+                rest = core.plant.state_energy(core.x[idx], core.theta[idx], core.omega[idx])
+                for k, v in rest.items():        # what is stored at the new start, as reset() reports
+                    info[k][idx] = v
             self._autoreset = terminated | truncated
         return core.observe(), reward, terminated, truncated, _masked(info)
 

@@ -167,13 +167,15 @@ def read_transitions(paths, n: Optional[int] = None, topic: Optional[str] = None
     (and ``topic``, the topic index into ``topics`` for multi-arm bags).
 
     ``n``: the arm's springs, checked against the observation width (:mod:`era_sim.layout`).
-    Bags without transitions, or with observations of another width, are refused.
+    Bags without transitions, with observations of another width, with an
+    action out of range or a non-finite number (a corrupt bag) are refused.
     """
     _require_topic(paths, TRANSITION_TYPE, "transitions")
     cols = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated",
                             "episode", "step", "topic")}
     topics: List[str] = []
     width = None if n is None else observation_width(int(n))
+    actions = None      # 2^n, once n is known (given, or from the first observation's width)
     for m in iter_messages(paths, topics=[topic] if topic else None, msgtypes=[TRANSITION_TYPE]):
         t = m.msg
         w = len(t.observation)
@@ -184,6 +186,14 @@ def read_transitions(paths, n: Optional[int] = None, topic: Optional[str] = None
             raise BagError(f"transition episode {t.episode} step {t.step} on {m.topic} has observation "
                            f"width {w}/{len(t.next_observation)}, expected {expect}: "
                            f"transitions of another arm size")
+        if actions is None:
+            springs = n if n is not None else next((k for k in range(1, 17) if observation_width(k) == width), None)
+            actions = 1 << springs if springs else None
+        if (actions is not None and not 0 <= int(t.action) < actions) or not (
+                np.all(np.isfinite(t.observation)) and np.all(np.isfinite(t.next_observation))
+                and np.isfinite(t.reward)):
+            raise BagError(f"transition episode {t.episode} step {t.step} on {m.topic}: action {t.action} "
+                           f"out of range [0, {actions}) or a non-finite value: a corrupt or foreign bag")
         if m.topic not in topics:
             topics.append(m.topic)
         cols["obs"].append(t.observation)
