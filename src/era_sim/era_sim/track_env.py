@@ -47,6 +47,7 @@ per-step energy of :data:`era_sim.plant.ENERGY_KEYS`.
 """
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numpy as np
@@ -135,16 +136,14 @@ class _TrackCore:
         self.steps[idx] = 0
 
     def _given_reference(self, tasks: TaskBatch, traj, torque) -> TaskBatch:
-        p = self.params
-        arr = np.asarray(traj, dtype=np.float64) if not isinstance(traj, (str, bytes)) else np.array([])
-        if arr.ndim != 1 or arr.size == 0 or arr.size > 10_000_000:
-            raise ValueError("reference_trajectory: expected a non-empty 1-D sequence of angles (rad)")
-        if not np.all(np.isfinite(arr)) or np.any(arr < p.angle_min) or np.any(arr > p.angle_max):
-            raise ValueError(f"reference_trajectory: every angle must be finite and within "
-                             f"[{p.angle_min:.4f}, {p.angle_max:.4f}] rad")
-        if isinstance(torque, bool) or not isinstance(torque, (int, float, np.floating, np.integer)) \
-                or not np.isfinite(torque) or abs(float(torque)) > 1e6:
-            raise ValueError(f"load_torque: expected a finite number of N m within [-1e6, 1e6], got {torque!r}")
+        arr = reference_angles(self.params, traj, "reference_trajectory")
+        ok = not isinstance(torque, bool) and isinstance(torque, (int, float, np.floating, np.integer))
+        try:
+            ok = ok and math.isfinite(float(torque)) and abs(float(torque)) <= 1e6
+        except (OverflowError, ValueError, TypeError):
+            ok = False
+        if not ok:
+            raise ValueError(f"load_torque: expected a finite number of N m within [-1e6, 1e6], got {torque!r:.60}")
         ref = np.full(tasks.reference.shape, arr[-1])
         m = min(arr.size, ref.shape[1])
         ref[:, :m] = arr[:m]
@@ -173,6 +172,24 @@ class _TrackCore:
         info = {"outcome": res.outcome.astype(np.int64), "steps": self.steps.copy(), "reference": ref,
                 "tracking_error": err, "motor_torque": res.motor_torque, "electrical": elec, **res.energy}
         return reward, terminated, info
+
+
+def reference_angles(params: ActuatorParams, values, what: str) -> np.ndarray:
+    """``values`` as a non-empty 1-D float64 array of finite angles within the
+    arm's range, or ValueError naming ``what`` (anything else: strings, nested
+    or ragged lists, huge integers, NaN)."""
+    bad = ValueError(f"{what}: expected a non-empty 1-D sequence of finite angles (rad) within "
+                     f"[{params.angle_min:.4f}, {params.angle_max:.4f}]")
+    if isinstance(values, (str, bytes, dict)) or values is None or isinstance(values, bool):
+        raise bad
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise bad from None
+    if arr.ndim != 1 or arr.size == 0 or arr.size > 10_000_000 or not np.all(np.isfinite(arr)) \
+            or np.any(arr < params.angle_min) or np.any(arr > params.angle_max):
+        raise bad
+    return arr
 
 
 def _check_kind(value, kinds, extra, what):
@@ -255,13 +272,7 @@ class ERATrackEnv(gym.Env):
         start = here if from_step is None else int(from_step)
         if start < here:
             start = here            # the past is not rewritten: what is left of it starts now
-        arr = np.asarray(angles, dtype=np.float64) if not isinstance(angles, (str, bytes)) else np.array([])
-        p = self.params
-        if arr.ndim != 1 or arr.size == 0 or arr.size > 10_000_000:
-            raise ValueError("reference: expected a non-empty 1-D sequence of angles (rad)")
-        if not np.all(np.isfinite(arr)) or np.any(arr < p.angle_min) or np.any(arr > p.angle_max):
-            raise ValueError(f"reference: every angle must be finite and within [{p.angle_min:.4f}, "
-                             f"{p.angle_max:.4f}] rad")
+        arr = reference_angles(self.params, angles, "reference")
         ref = c.tasks.reference
         if start >= ref.shape[1]:
             raise ValueError(f"reference: step {start} lies past the episode's reference ({ref.shape[1]} steps)")
