@@ -159,6 +159,7 @@ EXTREMES = [math.nan, math.inf, -math.inf, -1.0, 1e308, 5e-324, 10 ** 400, "1.0"
 
 
 @pytest.mark.parametrize("section,key", [("losses", k) for k in LOSS_KEYS] + [("motor", k) for k in MOTOR_KEYS]
+                         + [("motor_only", k) for k in MOTOR_KEYS]
                          + [("tracking", k) for k in ("episode_steps", "lookahead", "energy_weight")])
 @pytest.mark.parametrize("value", EXTREMES)
 def test_every_new_field_refuses_the_extremes_naming_itself(section, key, value):

@@ -16,8 +16,8 @@ from era_controller.tracking import TRACKING_CONTROLLERS, load_tracking_controll
 def test_each_controller_runs_a_tracking_episode_whose_energy_balances(spec):
     """Stored change = motor work + load work - mechanical losses, to the
     integrator's error, and the electrical identity, step by step."""
-    env = ERATrackEnv(n=5, reference="stair", load="task", max_episode_steps=40)
     ctl = load_tracking_controller(spec, n=5)
+    env = ERATrackEnv(params=ctl.plant_params, reference="stair", load="task", max_episode_steps=40)
     obs, info = env.reset(seed=7)
     start = info["elastic"] + info["kinetic"] + info["gravitational"]
     flows = 0.0
@@ -86,3 +86,34 @@ def test_fig_energy_draws_an_episode_whose_trace_adds_up(tmp_path, capsys):
     out = tmp_path / "e.png"
     assert main(["fig-energy", "--task", "sine", "--n", "3", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(out) in capsys.readouterr().out
+
+
+def test_the_motor_only_baseline_runs_on_its_own_motor_and_pays_for_holding_the_arm():
+    """Springs locked, the YAML's motor_only motor: on the same sines it draws
+    at least 50x the ERA greedy's electrical energy (measured: 349 against
+    0.29 J in 10 s; the copper loss of holding m g L = 17 N m), at a larger
+    error (2.5 against 0.2 deg): the ERA is better on both axes here."""
+    from era_controller.energy import run_energy
+    base = load_tracking_controller("motor-only", n=5)
+    assert base.plant_params.plant.motor == load_params(5).plant.motor_only
+    mo = run_energy("motor-only", "sine", n=5, episodes=4, seed=1000, timing_calls=3)
+    era = run_energy("greedy", "sine", n=5, episodes=4, seed=1000, timing_calls=3)
+    assert mo.completed == 4 and mo.clutch_j == 0.0 and mo.dissipated_j["hysteresis"] == 0.0
+    assert mo.electrical_j > 50 * era.electrical_j and era.rms_error_deg < mo.rms_error_deg < 5.0
+    assert mo.residual_j < 1e-4
+    M = load_params(5).plant.motor_only
+    i_hold = 17.0 / (M.gear_ratio * M.torque_constant)   # about the torque of holding the arm level
+    assert mo.dissipated_j["copper"] > 0.3 * i_hold ** 2 * M.winding_resistance * 10.0
+    with pytest.raises(ValueError, match="bandwidth"):
+        load_tracking_controller("motor-only:0", n=5)
+    assert load_tracking_controller("motor-only:8", n=5).wn == 8.0
+
+
+def test_policy_node_refuses_the_motor_only_baseline_for_an_era_arm():
+    pytest.importorskip("rclpy", reason="policy_node imports rclpy")
+    from era_controller.policy_node import PolicySpecError, build_policy
+    with pytest.raises(PolicySpecError, match="another plant"):
+        build_policy("motor-only", "", 0, 3, None, task="track")
+    assert build_policy("greedy", "", 0, 3, None, task="track").name == "greedy"
+    with pytest.raises(PolicySpecError, match="task track"):
+        build_policy("lock:pretrained", "", 0, 3, None, task="track")

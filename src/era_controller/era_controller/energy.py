@@ -38,7 +38,7 @@ from era_sim.params import load_params
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
-from .tracking import TRACKING_CONTROLLERS, load_tracking_controller
+from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
 __all__ = ["EnergyRow", "TASKS", "run_energy", "add_parser"]
 
@@ -78,7 +78,7 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
     params = load_params(n, params_file)
     ctl = load_tracking_controller(controller, params=params)
     ref, load = TASKS[task]
-    env = ERATrackVectorEnv(episodes, params=params, reference=ref, load=load, autoreset_mode="Disabled")
+    env = ERATrackVectorEnv(episodes, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
     obs, info0 = env.reset(seed=seed)     # its info: the stored energy at the start
     stored_start = info0["elastic"] + info0["kinetic"] + info0["gravitational"]
     alive = np.ones(episodes, dtype=bool)
@@ -143,7 +143,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap = subparsers.add_parser("energy", help="tracking error and energy of tracking controllers, per task")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--controller", nargs="+", default=["greedy", "greedy-clutch"],
-                    choices=sorted(TRACKING_CONTROLLERS))
+                    type=tracking_spec,
+                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, or motor-only:WN (bandwidth, rad/s)")
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000,

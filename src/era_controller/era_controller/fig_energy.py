@@ -20,7 +20,7 @@ from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
 from .energy import TASKS
-from .tracking import TRACKING_CONTROLLERS, load_tracking_controller
+from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
 __all__ = ["episode_trace", "write_fig_energy", "add_parser"]
 
@@ -34,7 +34,7 @@ def episode_trace(controller: str, task: str, n: int = 5, seed: int = 1000, para
     params = load_params(n, params_file)
     ctl = load_tracking_controller(controller, params=params)
     ref, load = TASKS[task]
-    env = ERATrackVectorEnv(1, params=params, reference=ref, load=load, autoreset_mode="Disabled")
+    env = ERATrackVectorEnv(1, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
     obs, info = env.reset(seed=seed)
     out: Dict[str, list] = {k: [] for k in ("reference", "angle", "clutches", "motor_torque", "load_torque",
                                             "motor_electrical", "clutch_electrical", "load_work", "stored",
@@ -113,7 +113,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from .argtypes import checked_int
     ap = subparsers.add_parser("fig-energy", help="one tracking episode: angle, clutches, torques, energy")
     ap.add_argument("--task", default="gait", choices=list(TASKS))
-    ap.add_argument("--controller", default="greedy", choices=sorted(TRACKING_CONTROLLERS))
+    ap.add_argument("--controller", default="greedy", type=tracking_spec,
+                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, or motor-only:WN (bandwidth, rad/s)")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000)
     ap.add_argument("--params-file", default=None)

@@ -81,9 +81,13 @@ def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Opti
         if spec not in TRACKING_CONTROLLERS:
             raise PolicySpecError(f"task track: policy must be one of {sorted(TRACKING_CONTROLLERS)}, got {spec!r}")
         try:
-            return load_tracking_controller(spec, n=n, params_file=params_file)
+            ctl = load_tracking_controller(spec, n=n, params_file=params_file)
         except Exception as exc:  # noqa: BLE001 - a refusal with its reason
             raise PolicySpecError(f"cannot load tracking controller {spec!r}: {exc}") from exc
+        if ctl.plant_params is not ctl.params:
+            raise PolicySpecError(f"{spec!r} drives another plant (the motor_only baseline's motor), not this "
+                                  "arm's: run it with era energy")
+        return ctl
     if spec == "checkpoint":
         if not checkpoint:
             raise PolicySpecError("policy is 'checkpoint' but the checkpoint parameter is empty")

@@ -14,7 +14,17 @@ the clutch action and the motor command in [-1, 1].
                    every pair leaves the range gets the cheapest anyway
 ``greedy-clutch``  the same search with the motor off (clutches alone)
 ``hold``           clutches locked, motor off (what the arm does untended)
+``motor-only``     the baseline: the springs locked and the YAML's
+                   ``motor_only`` motor (sized for the whole task) under
+                   computed torque: ``J (a_ref + wn^2 e + 2 wn de) + m g L
+                   cos(theta) + friction``, the reference's velocity and
+                   acceleration from its look-ahead; ``motor-only:WN`` sets the
+                   bandwidth wn (rad/s, default 15). Its plant is
+                   :attr:`TrackingController.plant_params` (the big motor)
 =================  ==========================================================
+
+Every controller runs on :attr:`TrackingController.plant_params`: the
+actuator itself, except for ``motor-only``, whose motor is ``motor_only``.
 """
 from __future__ import annotations
 
@@ -26,7 +36,8 @@ from era_sim.layout import tracking_layout
 from era_sim.params import ActuatorParams, load_params
 from era_sim.plant import Plant
 
-__all__ = ["TrackingController", "TrackGreedy", "TrackHold", "load_tracking_controller", "TRACKING_CONTROLLERS"]
+__all__ = ["TrackingController", "TrackGreedy", "TrackHold", "TrackMotorOnly", "tracking_spec",
+           "load_tracking_controller", "TRACKING_CONTROLLERS"]
 
 
 class TrackingController:
@@ -38,6 +49,7 @@ class TrackingController:
         if params.plant.tracking is None:
             raise ValueError(f"{params.source}: no tracking section")
         self.params = params
+        self.plant_params = params          # the plant this controller is meant for
         self.n = params.n
         self.layout = tracking_layout(params.n, params.plant.tracking.lookahead)
 
@@ -98,16 +110,75 @@ class TrackGreedy(TrackingController):
         return self._cand_a[best], self._cand_m[best]
 
 
+class TrackMotorOnly(TrackingController):
+    """The motor-only baseline (see the module table)."""
+
+    name = "motor-only"
+
+    def __init__(self, params: ActuatorParams, bandwidth: float = 15.0) -> None:
+        super().__init__(params)
+        from era_sim.params import with_plant
+        big = params.plant.motor_only
+        if big is None:
+            raise ValueError(f"{params.source}: no motor_only section (the baseline's motor)")
+        if not (np.isfinite(bandwidth) and 0.1 <= bandwidth <= 200.0):
+            raise ValueError(f"motor-only bandwidth must be within [0.1, 200] rad/s, got {bandwidth}")
+        self.plant_params = with_plant(params, motor=big)
+        self.wn = float(bandwidth)
+        self.name = "motor-only" if bandwidth == 15.0 else f"motor-only:{bandwidth:g}"
+        if self.layout.lookahead < 2:
+            raise ValueError("motor-only needs a reference look-ahead of at least 2 steps")
+
+    def act_batch(self, obs):
+        f = self._split(obs)
+        p = self.params
+        L = p.plant.losses
+        h = 1.0 / p.control_rate_hz
+        r0, r1, r2 = f.reference[:, 0], f.reference[:, 1], f.reference[:, 2]
+        v_ref = (r2 - r0) / (2.0 * h)
+        a_ref = (r2 - 2.0 * r1 + r0) / (h * h)
+        e = r1 - f.angle
+        a = a_ref + self.wn * self.wn * e + 2.0 * self.wn * (v_ref - f.velocity)
+        tau = (p.inertia * a + p.gravity * p.mass * p.length * np.cos(f.angle) + L.joint_viscous * f.velocity
+               + L.joint_coulomb * np.tanh(f.velocity / L.coulomb_velocity))
+        limit = self.plant_params.plant.motor.torque_limit
+        return np.zeros(len(e), dtype=np.int64), np.clip(tau / limit, -1.0, 1.0)
+
+
 TRACKING_CONTROLLERS: Dict[str, Callable[[ActuatorParams], TrackingController]] = {
     "greedy": lambda p: TrackGreedy(p),
     "greedy-clutch": lambda p: TrackGreedy(p, motor=False),
     "hold": TrackHold,
+    "motor-only": TrackMotorOnly,
 }
+
+
+def tracking_spec(text: str) -> str:
+    """argparse type: a tracking controller name, or ``motor-only:WN`` with WN a number."""
+    import argparse
+    import math
+    if text in TRACKING_CONTROLLERS:
+        return text
+    if text.startswith("motor-only:"):
+        try:
+            if math.isfinite(float(text.split(":", 1)[1])):
+                return text
+        except ValueError:
+            pass
+    raise argparse.ArgumentTypeError(f"{text!r}: one of {sorted(TRACKING_CONTROLLERS)} or motor-only:WN (rad/s)")
 
 
 def load_tracking_controller(spec: str, n: int = 5, params_file=None,
                              params: ActuatorParams = None) -> TrackingController:
-    """A tracking controller by name (:data:`TRACKING_CONTROLLERS`)."""
+    """A tracking controller by name (:data:`TRACKING_CONTROLLERS`; ``motor-only:WN``
+    gives the baseline's bandwidth)."""
+    p = params if params is not None else load_params(n, params_file)
+    if isinstance(spec, str) and spec.startswith("motor-only:"):
+        try:
+            wn = float(spec.split(":", 1)[1])
+        except ValueError:
+            raise ValueError(f"motor-only:WN: WN must be a number (rad/s), got {spec!r}") from None
+        return TrackMotorOnly(p, wn)
     if spec not in TRACKING_CONTROLLERS:
         raise ValueError(f"unknown tracking controller {spec!r}; known: {sorted(TRACKING_CONTROLLERS)}")
-    return TRACKING_CONTROLLERS[spec](params if params is not None else load_params(n, params_file))
+    return TRACKING_CONTROLLERS[spec](p)

@@ -170,6 +170,9 @@ class PlantParams:
     losses: Losses = field(default_factory=Losses)
     motor: Motor = field(default_factory=Motor)
     tracking: Optional[Tracking] = None
+    #: the baseline: the same joint with a motor sized to do the whole task alone
+    #: (YAML ``motor_only``; the springs stay locked), or None
+    motor_only: Optional[Motor] = None
 
     @property
     def lossless(self) -> bool:
@@ -363,7 +366,7 @@ def with_plant(params: "ActuatorParams", **changes: Any) -> "ActuatorParams":
     from dataclasses import fields as dc_fields, replace
 
     plant = params.plant
-    top = {k: changes.pop(k) for k in ("losses", "motor", "tracking") if k in changes}
+    top = {k: changes.pop(k) for k in ("losses", "motor", "tracking", "motor_only") if k in changes}
     plant = replace(plant, **top)
     for part in ("losses", "motor"):
         obj = getattr(plant, part)
@@ -629,6 +632,19 @@ REFERENCE_KEYS = {"steps": ("levels_fraction", "dwell_s", "transition_s"),
 LOAD_KEYS = {"constant": ("torque",), "gait": ("amplitude",), "stair": ("amplitude",)}
 
 
+def _motor_section(sec: Any, w: str) -> Motor:
+    _get(sec, "torque_limit", w)
+    _no_extra(sec, ("torque_constant", "winding_resistance", "gear_ratio", "torque_limit", "regenerative"), w)
+    regen = _get(sec, "regenerative", w)
+    if not isinstance(regen, bool):
+        raise ParamsError(f"{w}.regenerative: expected true or false, got {regen!r}")
+    return Motor(torque_limit=_section_num(sec, "torque_limit", w, "torque_limit"),
+                 gear_ratio=_section_num(sec, "gear_ratio", w, "gear_ratio"),
+                 torque_constant=_section_num(sec, "torque_constant", w, "torque_constant"),
+                 winding_resistance=_section_num(sec, "winding_resistance", w, "winding_resistance"),
+                 regenerative=regen)
+
+
 def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantParams:
     """The optional ``losses``, ``motor`` and ``tracking`` sections (absent:
     none of it); a present section must hold every key, validated."""
@@ -648,18 +664,8 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
             joint_coulomb=_section_num(sec, "joint_coulomb", w, "joint_coulomb"),
             coulomb_velocity=_section_num(sec, "coulomb_velocity", w, "coulomb_velocity"))
     if doc.get("motor") is not None:
-        w = "motor"
-        sec = doc["motor"]
-        _get(sec, "torque_limit", w)
-        _no_extra(sec, ("torque_constant", "winding_resistance", "gear_ratio", "torque_limit", "regenerative"), w)
-        regen = _get(sec, "regenerative", w)
-        if not isinstance(regen, bool):
-            raise ParamsError(f"motor.regenerative: expected true or false, got {regen!r}")
-        motor = Motor(torque_limit=_section_num(sec, "torque_limit", w, "torque_limit"),
-                      gear_ratio=_section_num(sec, "gear_ratio", w, "gear_ratio"),
-                      torque_constant=_section_num(sec, "torque_constant", w, "torque_constant"),
-                      winding_resistance=_section_num(sec, "winding_resistance", w, "winding_resistance"),
-                      regenerative=regen)
+        motor = _motor_section(doc["motor"], "motor")
+    motor_only = _motor_section(doc["motor_only"], "motor_only") if doc.get("motor_only") is not None else None
     if doc.get("tracking") is not None:
         w = "tracking"
         sec = doc["tracking"]
@@ -722,7 +728,7 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
         tracking = Tracking(episode_steps=int(steps), lookahead=int(look),
                             energy_weight=_section_num(sec, "energy_weight", w, "energy_weight"),
                             references=r_out, loads=l_out, integrator=integrator)
-    return PlantParams(losses=losses, motor=motor, tracking=tracking)
+    return PlantParams(losses=losses, motor=motor, tracking=tracking, motor_only=motor_only)
 
 
 def _published_table(table: Any) -> dict:
