@@ -36,7 +36,21 @@ def test_sim_node_executable_runs_its_episodes_against_an_in_process_controller(
                              "-p", "seed:=0", "-p", "starts:=report"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        ros.spin_until(lambda: len(got) == 3, timeout=60, what="3 episodes from the sim_node process")
+        try:
+            ros.spin_until(lambda: len(got) == 3, timeout=60, what="3 episodes from the sim_node process")
+        except TimeoutError:
+            # say where it stood: the sim's own log, the controller's counters, the graph
+            proc.send_signal(signal.SIGINT)
+            try:
+                out, _ = proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, _ = proc.communicate()
+            pol = [n for n in ros.nodes if isinstance(n, PolicyNode)]
+            raise AssertionError(f"episodes seen {[e.episode for e in got]}; policy counters "
+                                 f"{pol[0].counters if pol else None}; publishers of /actuator_state "
+                                 f"{[i.node_name for i in node.get_publishers_info_by_topic('/actuator_state')]}; "
+                                 f"sim_node output:\n{out[-4000:]}") from None
         assert proc.wait(timeout=30) == 0  # exits by itself once its episodes have run
     finally:
         if proc.poll() is None:
