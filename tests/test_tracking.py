@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -117,3 +118,31 @@ def test_policy_node_refuses_the_motor_only_baseline_for_an_era_arm():
     assert build_policy("greedy", "", 0, 3, None, task="track").name == "greedy"
     with pytest.raises(PolicySpecError, match="task track"):
         build_policy("lock:pretrained", "", 0, 3, None, task="track")
+
+
+def test_the_ideal_motor_only_baseline_of_a_held_angle_is_its_copper_loss_exactly():
+    """A reference that holds still (sines of amplitude 0): the torque is
+    m g L cos(theta) alone, so the energy is R (m g L cos(theta) / (G k_t))^2 x 10 s."""
+    import copy
+    from era_controller.energy import ideal_motor_only
+    from era_sim.params import load_yaml, params_from_dict
+
+    doc = copy.deepcopy(load_yaml(None))
+    doc["tracking"]["references"]["sine"]["amplitude_deg"] = [0.0, 0.0]
+    p = params_from_dict(doc, n=5)
+    row = ideal_motor_only("sine", params=p, n=5, episodes=3, seed=1000)
+    M = p.plant.motor_only
+    env = ERATrackEnv(params=p, reference="sine", load="none")
+    want = []
+    for i in range(3):
+        env.reset(seed=1000 + i)
+        th = env.state["angle"]
+        i_hold = p.gravity * p.mass * p.length * math.cos(th) / (M.gear_ratio * M.torque_constant)
+        want.append(M.winding_resistance * i_hold ** 2 * 200 / p.control_rate_hz)
+    assert row.electrical_j == pytest.approx(np.mean(want), rel=1e-9)
+    assert row.dissipated_j["copper"] == pytest.approx(row.electrical_j, rel=1e-12) and row.rms_error_deg == 0.0
+    # and on the real sines the computed baseline is what the simulated motor-only controller draws, within 5%
+    from era_controller.energy import run_energy
+    ideal = ideal_motor_only("sine", n=5, episodes=4, seed=1000)
+    sim = run_energy("motor-only", "sine", n=5, episodes=4, seed=1000, timing_calls=3)
+    assert abs(sim.electrical_j - ideal.electrical_j) < 0.05 * ideal.electrical_j

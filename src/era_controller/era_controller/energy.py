@@ -21,6 +21,8 @@ their full length, and every figure covers the steps that were run.
                     kinetic + gravitational), per episode: energy drawn from
                     the springs counts against a controller here
 ``residual_j``      the largest |balance residual| of an episode (the integrator's error)
+``motor-ideal``     (a controller name) the motor-only baseline at zero error,
+                    computed by inverse dynamics (:func:`ideal_motor_only`)
 ``decision_ms``     p50 / p99 of one controller call for one state
 ==================  ==========================================================
 """
@@ -118,6 +120,59 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
         dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS})
 
 
+#: the pseudo-controller of the exact motor-only baseline (see :func:`ideal_motor_only`)
+IDEAL = "motor-ideal"
+
+
+def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000, params_file=None,
+                     params=None) -> EnergyRow:
+    """The motor-only baseline at zero tracking error, computed, not simulated.
+
+    With the springs locked the joint torque along a trajectory is fixed:
+    ``tau = J theta'' + m g L cos(theta) + c_v theta' + tau_c tanh(theta'/w) - tau_load``
+    on the same references and loads (episode i: seed ``seed + i``), the
+    derivatives by central differences over the control steps. The motor
+    (YAML ``motor_only``) then draws ``max(tau omega + R i^2, 0)`` (all of it
+    with regeneration), ``i = tau / (G k_t)``: no controller can track
+    perfectly for less. ``completed`` counts the episodes whose torque stays
+    within the motor's limit.
+    """
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
+    params = params if params is not None else load_params(n, params_file)
+    M, L = params.plant.motor_only, params.plant.losses
+    if M is None:
+        raise ValueError(f"{params.source}: no motor_only section (the baseline's motor)")
+    ref, load = TASKS[task]
+    env = ERATrackVectorEnv(episodes, params=params, reference=ref, load=load, autoreset_mode="Disabled")
+    env.reset(seed=seed)
+    steps = env.max_episode_steps
+    h = 1.0 / params.control_rate_hz
+    theta = env.reference_trajectories()[:, :steps + 1]
+    omega = np.gradient(theta, h, axis=1)
+    alpha = np.gradient(omega, h, axis=1)
+    t = np.broadcast_to(np.arange(steps + 1) * h, theta.shape)
+    tau = (params.inertia * alpha + params.gravity * params.mass * params.length * np.cos(theta)
+           + L.joint_viscous * omega + L.joint_coulomb * np.tanh(omega / L.coulomb_velocity)
+           - env.load_torque_at(t))
+    amps = tau / (M.gear_ratio * M.torque_constant)
+    copper = M.winding_resistance * amps * amps
+    p_el = tau * omega + copper
+    drawn = p_el if M.regenerative else np.maximum(p_el, 0.0)
+    braking = drawn - p_el
+    k = slice(0, steps)                       # one power sample per control step, held over it
+    e = lambda x: float((x[:, k] * h).sum(axis=1).mean())   # noqa: E731
+    visc = L.joint_viscous * omega * omega
+    coul = L.joint_coulomb * np.tanh(omega / L.coulomb_velocity) * omega
+    return EnergyRow(task=task, controller=IDEAL, n=n, episodes=episodes,
+                     completed=int(np.sum(np.abs(tau).max(axis=1) <= M.torque_limit)), steps=float(steps),
+                     rms_error_deg=0.0, electrical_j=e(drawn), motor_j=e(drawn), clutch_j=0.0,
+                     load_work_j=e(-(-env.load_torque_at(t)) * omega), stored_change_j=0.0, residual_j=0.0,
+                     decision_ms_p50=0.0, decision_ms_p99=0.0,
+                     dissipated_j={"hysteresis": 0.0, "viscous": e(visc), "coulomb": e(coul), "copper": e(copper),
+                                   "braking": e(braking), "clutch": 0.0})
+
+
 def _table(rows: Sequence[EnergyRow]) -> str:
     head = (f"{'task':<6} {'controller':<14} {'n':>2} {'done':>5} {'rms_deg':>8} {'elec_J':>8} {'motor_J':>8} "
             f"{'clutch_J':>8} {'load_J':>8} {'dStored':>8} {'resid_J':>8} {'ms_p50':>7} {'ms_p99':>7}  dissipated J")
@@ -132,7 +187,8 @@ def _table(rows: Sequence[EnergyRow]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    rows = [run_energy(c, t, args.n, args.episodes, args.seed, args.params_file)
+    rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, args.params_file) if c == IDEAL
+            else run_energy(c, t, args.n, args.episodes, args.seed, args.params_file)
             for t in args.tasks for c in args.controller]
     print(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else _table(rows))
     return 0

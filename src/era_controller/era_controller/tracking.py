@@ -157,7 +157,7 @@ def tracking_spec(text: str) -> str:
     """argparse type: a tracking controller name, or ``motor-only:WN`` with WN a number."""
     import argparse
     import math
-    if text in TRACKING_CONTROLLERS:
+    if text in TRACKING_CONTROLLERS or text == "motor-ideal":   # era energy's computed baseline
         return text
     if text.startswith("motor-only:"):
         try:

@@ -371,6 +371,16 @@ class ERATrackVectorEnv(VectorEnv):
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
+    def reference_trajectories(self) -> np.ndarray:
+        """(num_envs, horizon + 1) copy: every arm's reference (rad) at each control
+        step of its episode, as drawn at its last reset (the last value holds past the end)."""
+        return self._core.tasks.reference.copy()
+
+    def load_torque_at(self, t) -> np.ndarray:
+        """External torque (N m) on each arm at times ``t`` (s) from its episode's start:
+        ``t`` (num_envs,) or (num_envs, K)."""
+        return self._core.tasks.load_at(t)
+
     def reset(self, *, seed=None, options: Optional[dict] = None):
         B = self.num_envs
         if options is not None and not isinstance(options, dict):
