@@ -176,10 +176,13 @@ def test_era_param_set_waits_for_a_checkpoint_loaded_in_the_background():
     the new value and exits 0 (a swap that will happen is not a failure)."""
     from era_controller.artifacts import pretrained_path
 
-    pol = subprocess.Popen([_exe("policy_node"), "--ros-args", "-p", "n:=3", "-p", "load_wait:=0.0"],
+    # n = 12: its network takes about 1.2 s to load here, so the set's zero wait always
+    # ends first (with n = 3, 63 ms, the load beat it once in 10 stress runs and the set
+    # answered at once)
+    pol = subprocess.Popen([_exe("policy_node"), "--ros-args", "-p", "n:=12", "-p", "load_wait:=0.0"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        path = pretrained_path(3)
+        path = pretrained_path(12)
         out = subprocess.run([_exe("era"), "param", "set", "/policy_node", "checkpoint", path, "--timeout", "30"],
                              capture_output=True, text=True, timeout=90)
         assert out.returncode == 0, (out.stdout, out.stderr)
