@@ -152,9 +152,9 @@ def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
     omega = np.gradient(theta, h, axis=1)
     alpha = np.gradient(omega, h, axis=1)
     t = np.broadcast_to(np.arange(steps + 1) * h, theta.shape)
+    load_torque = env.load_torque_at(t)
     tau = (params.inertia * alpha + params.gravity * params.mass * params.length * np.cos(theta)
-           + L.joint_viscous * omega + L.joint_coulomb * np.tanh(omega / L.coulomb_velocity)
-           - env.load_torque_at(t))
+           + L.joint_viscous * omega + L.joint_coulomb * np.tanh(omega / L.coulomb_velocity) - load_torque)
     amps = tau / (M.gear_ratio * M.torque_constant)
     copper = M.winding_resistance * amps * amps
     p_el = tau * omega + copper
@@ -167,7 +167,7 @@ def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
     return EnergyRow(task=task, controller=IDEAL, n=n, episodes=episodes,
                      completed=int(np.sum(np.abs(tau).max(axis=1) <= M.torque_limit)), steps=float(steps),
                      rms_error_deg=0.0, electrical_j=e(drawn), motor_j=e(drawn), clutch_j=0.0,
-                     load_work_j=e(-(-env.load_torque_at(t)) * omega), stored_change_j=0.0, residual_j=0.0,
+                     load_work_j=e(load_torque * omega), stored_change_j=0.0, residual_j=0.0,
                      decision_ms_p50=0.0, decision_ms_p99=0.0,
                      dissipated_j={"hysteresis": 0.0, "viscous": e(visc), "coulomb": e(coul), "copper": e(copper),
                                    "braking": e(braking), "clutch": 0.0})

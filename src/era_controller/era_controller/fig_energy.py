@@ -15,6 +15,7 @@ from typing import Dict
 
 import numpy as np
 
+from era_sim.layout import bit_list
 from era_sim.params import load_params
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
@@ -36,7 +37,7 @@ def episode_trace(controller: str, task: str, n: int = 5, seed: int = 1000, para
     ref, load = TASKS[task]
     env = ERATrackVectorEnv(1, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
     obs, info = env.reset(seed=seed)
-    out: Dict[str, list] = {k: [] for k in ("reference", "angle", "clutches", "motor_torque", "load_torque",
+    out: Dict[str, list] = {k: [] for k in ("reference", "angle", "clutches", "motor_torque",
                                             "motor_electrical", "clutch_electrical", "load_work", "stored",
                                             *DISSIPATION_KEYS)}
     stored_start = float((info["elastic"] + info["kinetic"] + info["gravitational"])[0])
@@ -46,9 +47,8 @@ def episode_trace(controller: str, task: str, n: int = 5, seed: int = 1000, para
         obs, _, term, trunc, info = env.step((a, m))
         out["reference"].append(info["reference"][0])
         out["angle"].append(info["reference"][0] - info["tracking_error"][0])
-        out["clutches"].append([(int(a[0]) >> i) & 1 for i in range(n)])
+        out["clutches"].append(bit_list(int(a[0]), n))
         out["motor_torque"].append(info["motor_torque"][0])
-        out["load_torque"].append(0.0)          # filled below from the load's work and the step's travel
         for k in ("motor_electrical", "clutch_electrical", "load_work", *DISSIPATION_KEYS):
             out[k].append(info[k][0])
         out["stored"].append(info["elastic"][0] + info["kinetic"][0] + info["gravitational"][0])

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 from typing import Iterator, List, Optional
 
+from era_sim.layout import action_of_bools
 from era_sim.params import ActuatorParams, load_params
 from era_sim.video import FrameState
 
@@ -67,8 +68,7 @@ def bag_states(paths, episode: Optional[int] = None) -> List[FrameState]:
             continue
         seen.add(int(s.step))
         ret += float(s.reward) if int(s.step) > 0 else 0.0
-        clutches = int(sum(1 << i for i, c in enumerate(s.clutches) if c))
-        out.append(FrameState(clutches, list(s.spring_displacement), float(s.angle), float(s.goal),
+        out.append(FrameState(action_of_bools(s.clutches), list(s.spring_displacement), float(s.angle), float(s.goal),
                               int(s.step), ret, episode=chosen))
     if not out:
         raise BagError(f"no actuator_state of episode {episode if episode is not None else '(any)'} "

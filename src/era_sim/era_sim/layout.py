@@ -63,6 +63,16 @@ _FIELDS: Tuple[Tuple[str, bool, bool], ...] = (
 )
 
 
+def _bounds(width: int, clutches: slice, angles: slice, params) -> Tuple[np.ndarray, np.ndarray]:
+    """Box bounds: clutches in [0, 1], the ``angles`` columns within the arm's
+    angle limits, the rest unbounded."""
+    low = np.full(width, -np.inf)
+    high = np.full(width, np.inf)
+    low[clutches], high[clutches] = 0.0, 1.0
+    low[angles], high[angles] = params.angle_min, params.angle_max
+    return low, high
+
+
 class ObservationLayout:
     """Column layout of the observation for ``n`` springs (see the module doc).
 
@@ -103,11 +113,7 @@ class ObservationLayout:
         """(low, high) of a Box over this layout for an actuator ``params``:
         clutches in [0, 1], the goal within the angle limits, the rest
         unbounded (a terminal observation may lie just past a limit)."""
-        low = np.full(self.width, -np.inf)
-        high = np.full(self.width, np.inf)
-        low[self.slices["clutches"]], high[self.slices["clutches"]] = 0.0, 1.0
-        low[self.index["goal"]], high[self.index["goal"]] = params.angle_min, params.angle_max
-        return low, high
+        return _bounds(self.width, self.slices["clutches"], self.slices["goal"], params)
 
     def build(self, clutches, spring_displacement, angle, velocity, goal) -> np.ndarray:
         """The (B, width) observation of B arms (each argument broadcast to B rows)."""
@@ -176,11 +182,7 @@ class TrackingLayout:
 
     def bounds(self, params) -> Tuple[np.ndarray, np.ndarray]:
         """(low, high): clutches in [0, 1], references within the angle limits, the rest unbounded."""
-        low = np.full(self.width, -np.inf)
-        high = np.full(self.width, np.inf)
-        low[self.slices["clutches"]], high[self.slices["clutches"]] = 0.0, 1.0
-        low[self.slices["reference"]], high[self.slices["reference"]] = params.angle_min, params.angle_max
-        return low, high
+        return _bounds(self.width, self.slices["clutches"], self.slices["reference"], params)
 
     def build(self, clutches, spring_displacement, angle, velocity, reference) -> np.ndarray:
         """The (B, width) observation; ``reference`` (B, H + 1)."""

@@ -686,12 +686,16 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
                 raise ParamsError(f"tracking.{what}: must be a mapping")
             if sorted(table) != sorted(known):
                 raise ParamsError(f"tracking.{what}: expected exactly {sorted(known)}, got {sorted(map(str, table))}")
+        def sub(table: Mapping, kind: str, keys: Sequence[str], where: str) -> Mapping:
+            t = table[kind]
+            _get(t, keys[0], where)      # a mapping, or the error says so
+            _no_extra(t, keys, where)
+            return t
+
         r_out: dict = {}
         for kind, keys in REFERENCE_KEYS.items():
             where = f"tracking.references.{kind}"
-            t = refs[kind]
-            _get(t, keys[0], where)
-            _no_extra(t, keys, where)
+            t = sub(refs, kind, keys, where)
             out: dict = {}
             for key in keys:
                 if key.endswith("_deg") and kind == "sine":
@@ -718,9 +722,7 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
         l_out: dict = {}
         for kind, keys in LOAD_KEYS.items():
             where = f"tracking.loads.{kind}"
-            t = loads[kind]
-            _get(t, keys[0], where)
-            _no_extra(t, keys, where)
+            t = sub(loads, kind, keys, where)
             if kind == "constant":
                 l_out[kind] = {"torque": _pair(t, "torque", where, "load_torque")}
             else:

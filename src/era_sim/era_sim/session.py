@@ -197,11 +197,11 @@ class ArmSession:
 
     @property
     def step_index(self) -> int:
-        return self.env.steps if self.task == "goal" else self.env.state["steps"]
+        return self.env.steps
 
     @property
     def clutch_mask(self) -> int:
-        return self.env.clutch_mask if self.task == "goal" else self.env.state["clutches"]
+        return self.env.clutch_mask
 
     def _snapshot(self, reward: float, outcome: int, motor_torque: float = 0.0) -> StateSnapshot:
         # Everything from the observation [bits, x, theta, omega, goal]: it

@@ -38,7 +38,7 @@ import numpy as np
 
 from .params import ActuatorParams
 
-__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "min_jerk"]
+__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "check_kinds", "min_jerk"]
 
 REFERENCE_KINDS = ("steps", "sine", "gait", "stair")
 LOAD_KINDS = ("none", "constant", "gait", "stair")
@@ -124,6 +124,12 @@ def _kind_index(name: str, kinds: Sequence[str], extra: str, what: str) -> Optio
     if name not in kinds:
         raise ValueError(f"{what} must be one of {list(kinds) + [extra]}, got {name!r}")
     return kinds.index(name)
+
+
+def check_kinds(reference: str, load: str) -> None:
+    """ValueError unless ``reference`` and ``load`` name what :func:`draw_tasks` takes."""
+    _kind_index(reference, REFERENCE_KINDS, MIXED, "reference")
+    _kind_index(load, LOAD_KINDS, PAIRED, "load")
 
 
 def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], steps: int,

@@ -66,7 +66,7 @@ from .layout import tracking_layout
 from .model import Outcome
 from .params import ActuatorParams, ParamsError, load_params
 from .plant import ENERGY_KEYS, Plant
-from .tasks import LOAD_KINDS, MIXED, PAIRED, REFERENCE_KINDS, TaskBatch, draw_tasks
+from .tasks import LOAD_KINDS, MIXED, PAIRED, REFERENCE_KINDS, TaskBatch, check_kinds, draw_tasks
 
 __all__ = ["TRACK_ENV_ID", "ERATrackEnv", "ERATrackVectorEnv", "DiscreteMotor", "TRACK_INFO_KEYS"]
 
@@ -92,7 +92,7 @@ class _TrackCore:
         self.plant = Plant(params)
         tr = params.plant.tracking
         self.reference_kind, self.load_kind = reference, load
-        draw_tasks(params, [np.random.default_rng(0)], 1, reference, load)   # refuse bad kinds now
+        check_kinds(reference, load)
         self.lookahead = tr.lookahead
         self.layout = tracking_layout(params.n, tr.lookahead)
         self.max_steps = int(max_episode_steps or tr.episode_steps)
@@ -192,11 +192,6 @@ def reference_angles(params: ActuatorParams, values, what: str) -> np.ndarray:
     return arr
 
 
-def _check_kind(value, kinds, extra, what):
-    if value not in tuple(kinds) + (extra,):
-        raise ValueError(f"{what} must be one of {list(kinds) + [extra]}, got {value!r}")
-
-
 class ERATrackEnv(gym.Env):
     """One arm tracking a reference (see the module docstring for the tables).
 
@@ -216,8 +211,7 @@ class ERATrackEnv(gym.Env):
                  max_episode_steps: Optional[int] = None, render_mode: Optional[str] = None,
                  params: Optional[ActuatorParams] = None) -> None:
         super().__init__()
-        _check_kind(reference, REFERENCE_KINDS, MIXED, "reference")
-        _check_kind(load, LOAD_KINDS, PAIRED, "load")
+        check_kinds(reference, load)
         self.params = _tracking_params(n, params_file, params)
         self.n = self.params.n
         self._max_steps_arg = int(max_episode_steps) if max_episode_steps else None
@@ -238,6 +232,16 @@ class ERATrackEnv(gym.Env):
     def truncates_itself(self) -> bool:
         """False under ``gymnasium.make`` without an explicit limit: its TimeLimit truncates."""
         return self._max_steps_arg is not None or self.spec is None
+
+    @property
+    def steps(self) -> int:
+        """Control steps taken in the running episode."""
+        return int(self._core.steps[0])
+
+    @property
+    def clutch_mask(self) -> int:
+        """The clutches as an action number (bit i = spring i engaged)."""
+        return int(self._core.clutches[0])
 
     @property
     def state(self) -> dict:
@@ -348,8 +352,7 @@ class ERATrackVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, n: int = 5, params_file=None, reference: str = MIXED,
                  load: str = PAIRED, max_episode_steps: Optional[int] = None,
                  autoreset_mode=AutoresetMode.NEXT_STEP, params: Optional[ActuatorParams] = None) -> None:
-        _check_kind(reference, REFERENCE_KINDS, MIXED, "reference")
-        _check_kind(load, LOAD_KINDS, PAIRED, "load")
+        check_kinds(reference, load)
         self.params = _tracking_params(n, params_file, params)
         self.n = self.params.n
         self.num_envs = int(num_envs)
