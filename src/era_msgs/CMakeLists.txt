@@ -4,6 +4,7 @@ project(era_msgs)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(trajectory_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ClutchCommand.msg"
@@ -11,7 +12,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Transition.msg"
   "msg/EpisodeSummary.msg"
   "srv/ResetEpisode.srv"
-  DEPENDENCIES std_msgs
+  "action/FollowTrajectory.action"
+  DEPENDENCIES std_msgs trajectory_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

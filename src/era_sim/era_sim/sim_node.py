@@ -29,6 +29,16 @@ name               type                             when
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
 =================  ===============================  =====================================
 
+Action ``follow_trajectory`` (era_msgs/action/FollowTrajectory), task:=track:
+the goal's trajectory replaces the reference as one on ``reference`` does;
+feedback after every step (the error, the RMS error and energy so far), the
+result once its last step is reached (RMS error, energy, steps). One goal at a
+time: a newer goal, a ``reference`` message or a reset ends the running one
+(aborted: ``replaced``, ``episode_ended``); a goal the topic would refuse, or
+one ending past the episode, is aborted at once with the reason (``refused:
+...``), the episode untouched; a canceled goal holds the reference where it
+stood (era_sim.follow keeps the books; docs/energy.md).
+
 Parameters: ``n`` (5), ``params_file`` (''), ``mode`` (``lockstep`` |
 ``realtime``), ``control_rate`` (the YAML's, 20.0 Hz), ``seed`` (-1: none), ``episodes``
 (0: forever), ``max_episode_steps`` (the YAML's, 100), ``command_timeout`` (0.5 s),
@@ -76,11 +86,14 @@ from typing import Optional
 import numpy as np
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse
 from rclpy.node import Node
+from rclpy.task import Future
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
 from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary, Transition
+from era_msgs.action import FollowTrajectory
 from era_msgs.srv import ResetEpisode
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -88,6 +101,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from . import cdr, markers
+from .follow import FollowProgress
 from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
@@ -174,6 +188,7 @@ class SimNode(Node):
         self.counters = {"steps": 0, "episodes": 0, "commands_accepted": 0, "commands_stale": 0,
                          "commands_rejected": 0, "commands_malformed": 0, "commands_foreign": 0,
                          "references_accepted": 0, "references_rejected": 0,
+                         "goals_succeeded": 0, "goals_aborted": 0, "goals_canceled": 0, "goals_refused": 0,
                          "commands_held": 0, "states_republished": 0}
         self.controller = str(gp("controller").value).strip()
         self._bound: Optional[list] = None  # controller '': [gid, monotonic time of its last accepted command]
@@ -218,8 +233,13 @@ class SimNode(Node):
                                        "MessageInfo (message_info=False); commands of any publisher steer")
             self._subscribe_anyone()
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
+        # follow_trajectory's running goal: [goal handle, FollowProgress, Future of (ending, detail)]
+        self._goal: Optional[list] = None
         if self.task == "track":
             self.create_subscription(JointTrajectory, "reference", self._on_reference, 10)
+            self._action = ActionServer(self, FollowTrajectory, "follow_trajectory",
+                                        execute_callback=self._execute_follow,
+                                        cancel_callback=self._on_cancel_follow)
         self.create_timer(1.0, self._publish_diagnostics)
         self._rt_timer = None
         if self.mode == "lockstep":
@@ -357,6 +377,8 @@ class SimNode(Node):
             msg.truncated = t.truncated
             self.pub_transition.publish(msg)
         self._publish_state(rec.state)
+        if self._goal is not None:
+            self._follow_step(rec.state, rec.ended)
         if rec.ended is not None:
             self._publish_summary(rec.ended)
             self._start_episode(None, None)
@@ -543,6 +565,7 @@ class SimNode(Node):
             return response
         aborted = s.abort(self._policy)
         if aborted is not None:
+            self._end_goal("episode_ended", f"episode {aborted.episode} reset by reset_episode")
             self._publish_summary(aborted)
         if s.done:
             # The episode budget counts aborted episodes too; a reset asks for one more.
@@ -582,6 +605,7 @@ class SimNode(Node):
             self.get_logger().warning(f"reference refused: {exc}")
             return
         self.counters["references_accepted"] += 1
+        self._end_goal("replaced", "a trajectory on the reference topic replaced it")
         self.get_logger().info(f"reference of {len(angles)} steps from step {first} (episode {self.session.episode})")
         if self.mode == "lockstep":
             self._publish_state(self.session.state)      # its look-ahead changed
@@ -623,6 +647,93 @@ class SimNode(Node):
         if grid.size == 0:
             raise ValueError("the trajectory ended before now")
         return np.interp(grid, t, q), start
+
+    # ------------------------------------------------------------------ action
+    async def _execute_follow(self, goal_handle):
+        """follow_trajectory: the goal's trajectory replaces the reference (as on
+        the ``reference`` topic); answered once its last step's state is out,
+        or when something ends it sooner (:meth:`_end_goal`)."""
+        s = self.session
+        try:
+            angles, start = self._sample_trajectory(goal_handle.request.trajectory)
+            last = start + len(angles) - 1
+            if last > s.max_episode_steps:
+                raise ValueError(f"the trajectory ends at step {last}, past the episode's last step "
+                                 f"{s.max_episode_steps} (max_episode_steps): send a shorter one")
+            first = s.replace_reference(angles, start)
+        except ValueError as exc:
+            self.counters["goals_refused"] += 1
+            self._last_reject = ("follow_trajectory", str(exc))
+            self.get_logger().warning(f"follow_trajectory refused: {exc}")
+            goal_handle.abort()
+            return self._follow_result(None, f"refused: {exc}", s.state.outcome if s.running else 0)
+        self._end_goal("replaced", "a newer follow_trajectory goal replaced it")
+        prog = FollowProgress(episode=s.episode, first_step=first, last_step=first + len(angles) - 1)
+        done = Future()
+        self._goal = [goal_handle, prog, done]
+        self.get_logger().info(f"follow_trajectory: steps {prog.first_step}..{prog.last_step} "
+                               f"of episode {prog.episode}")
+        self._follow_step(s.state, None)       # a trajectory starting now counts the state it starts at
+        if self.mode == "lockstep" and self._goal is not None:
+            self._publish_state(s.state)       # its look-ahead changed
+        ending, detail, outcome = await done
+        if ending == "succeeded":
+            goal_handle.succeed()
+            self.counters["goals_succeeded"] += 1
+        elif ending == "canceled":
+            goal_handle.canceled()
+            self.counters["goals_canceled"] += 1
+        else:
+            goal_handle.abort()
+            self.counters["goals_aborted"] += 1
+        return self._follow_result(prog, f"{ending}: {detail}", outcome)
+
+    @staticmethod
+    def _follow_result(prog: Optional[FollowProgress], message: str, outcome: int):
+        r = FollowTrajectory.Result(message=message, outcome=int(outcome))
+        if prog is not None:
+            r.rms_error, r.electrical_energy, r.dissipated_energy = prog.rms_error, prog.electrical, prog.dissipated
+            r.steps = prog.steps
+        return r
+
+    def _follow_step(self, snap, ended) -> None:
+        """A new state: the running goal's feedback, and its end once its last
+        step is counted or its episode ended first."""
+        goal_handle, prog, _ = self._goal
+        if prog.count(snap):
+            goal_handle.publish_feedback(FollowTrajectory.Feedback(
+                step=snap.step, tracking_error=prog.last_error, rms_error=prog.rms_error,
+                electrical_energy=prog.electrical, dissipated_energy=prog.dissipated))
+            if prog.complete:
+                self._end_goal("succeeded", f"{prog.steps} steps followed", snap.outcome)
+                return
+        if ended is not None:
+            self._end_goal("episode_ended", f"episode {ended.episode} ended ({Outcome(ended.outcome).name}) "
+                           f"at step {ended.steps}, before the trajectory's last step {prog.last_step}",
+                           ended.outcome)
+
+    def _end_goal(self, ending: str, detail: str, outcome: Optional[int] = None) -> None:
+        """End the running follow_trajectory goal (if any): its execute
+        callback resumes and answers (``ending``: era_sim.follow.ENDINGS)."""
+        if self._goal is None:
+            return
+        _, _, done = self._goal
+        self._goal = None
+        if outcome is None:
+            outcome = self.session.state.outcome if self.session.running else int(Outcome.ABORTED)
+        done.set_result((ending, detail, int(outcome)))
+
+    def _on_cancel_follow(self, goal_handle) -> CancelResponse:
+        """Cancel the running goal: the reference holds where it stands now."""
+        if self._goal is None or self._goal[0] is not goal_handle:
+            return CancelResponse.REJECT
+        s = self.session
+        if s.running:
+            s.replace_reference([s.state.reference])
+            if self.mode == "lockstep":
+                self._publish_state(s.state)
+        self._end_goal("canceled", f"canceled at step {s.step_index}; the reference holds there")
+        return CancelResponse.ACCEPT
 
     def reset_tick_stats(self) -> None:
         """Forget the realtime timer periods measured so far (a new rate, a

@@ -1,0 +1,167 @@
+"""Send a trajectory to sim_node's ``follow_trajectory`` action, as
+``ros2 action send_goal`` does.
+
+    era follow 0:0.0 2:0.4 4:0.0               # (seconds:radians) points, from now
+    era follow 0:0 1:20 2:0 --degrees --feedback
+    era follow 0:0 3:0.3 --action /arm0/follow_trajectory --json
+
+For machines without ros2cli; in a full ROS 2 install the same goal is
+``ros2 action send_goal /follow_trajectory era_msgs/action/FollowTrajectory
+"{trajectory: {joint_names: [era_joint], points: [...]}}" --feedback``.
+Prints the result (RMS error, energy, steps, why it ended); exit status 0
+when the goal succeeded, 1 when it did not (aborted, canceled, timed out),
+2 for bad arguments. Ctrl-C cancels the goal and prints what it got.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from typing import Callable, Optional, Sequence, Tuple
+
+
+def parse_point(text: str, degrees: bool = False) -> Tuple[float, float]:
+    """``"T:Q"`` (seconds from the start, angle) as floats; ValueError otherwise."""
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise ValueError(f"point {text!r}: expected SECONDS:ANGLE, e.g. 1.5:0.3")
+    try:
+        t, q = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"point {text!r}: SECONDS and ANGLE must be numbers") from None
+    if not (math.isfinite(t) and math.isfinite(q)) or t < 0:
+        raise ValueError(f"point {text!r}: needs a finite time >= 0 and a finite angle")
+    return t, math.radians(q) if degrees else q
+
+
+def trajectory_msg(points: Sequence[Tuple[float, float]], stamp: float = 0.0, joint: Optional[str] = None):
+    """A one-joint ``trajectory_msgs/JointTrajectory`` of ``(seconds, rad)``
+    points, stamped ``stamp`` seconds (0: start now); the joint is sim_node's."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from era_sim.sim_node import JOINT_NAME
+
+    msg = JointTrajectory()
+    msg.joint_names = [joint or JOINT_NAME]
+    msg.header.stamp.sec = int(stamp)
+    msg.header.stamp.nanosec = int(round((stamp - int(stamp)) * 1e9))
+    for t, q in points:
+        pt = JointTrajectoryPoint()
+        pt.positions = [float(q)]
+        sec = int(t)
+        pt.time_from_start = Duration(sec=sec, nanosec=min(999_999_999, int(round((t - sec) * 1e9))))
+        msg.points.append(pt)
+    return msg
+
+
+def follow(node, executor, trajectory, action: str = "/follow_trajectory", timeout: float = 60.0,
+           on_feedback: Optional[Callable] = None):
+    """Send ``trajectory`` as a FollowTrajectory goal through ``node`` (spun by
+    ``executor``); return ``(status name, result)``. TimeoutError if the
+    server or the result does not come within ``timeout`` s (the goal is
+    canceled first); KeyboardInterrupt cancels it and returns what it got."""
+    from action_msgs.msg import GoalStatus
+    from rclpy.action import ActionClient
+
+    from era_msgs.action import FollowTrajectory
+
+    names = {getattr(GoalStatus, k): k[len("STATUS_"):].lower() for k in dir(GoalStatus) if k.startswith("STATUS_")}
+    client = ActionClient(node, FollowTrajectory, action)
+    try:
+        deadline = time.monotonic() + timeout
+        while not client.server_is_ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no {action} action server after {timeout:.1f} s (sim_node task:=track?)")
+            executor.spin_once(timeout_sec=0.05)
+        sent = client.send_goal_async(FollowTrajectory.Goal(trajectory=trajectory),
+                                      feedback_callback=(lambda m: on_feedback(m.feedback)) if on_feedback else None)
+        _wait(executor, sent, deadline, "the goal's acceptance")
+        handle = sent.result()
+        if not handle.accepted:
+            return "rejected", FollowTrajectory.Result(message="rejected by the server")
+        result = handle.get_result_async()
+        try:
+            _wait(executor, result, deadline, "the result")
+        except (KeyboardInterrupt, TimeoutError) as exc:
+            handle.cancel_goal_async()
+            _wait(executor, result, time.monotonic() + 5.0, "the canceled goal's result")
+            if isinstance(exc, TimeoutError):
+                raise
+        res = result.result()
+        return names.get(res.status, str(res.status)), res.result
+    finally:
+        client.destroy()
+
+
+def _wait(executor, future, deadline: float, what: str) -> None:
+    while not future.done():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out waiting for {what}")
+        executor.spin_once(timeout_sec=0.02)
+
+
+def result_dict(status: str, result) -> dict:
+    return {"status": status, "rms_error_rad": result.rms_error, "rms_error_deg": math.degrees(result.rms_error),
+            "electrical_energy_j": result.electrical_energy, "dissipated_energy_j": result.dissipated_energy,
+            "steps": result.steps, "outcome": result.outcome, "message": result.message}
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("follow", help="send a trajectory to sim_node's follow_trajectory action "
+                                             "(like ros2 action send_goal)")
+    p.add_argument("points", nargs="+", metavar="SECONDS:ANGLE",
+                   help="trajectory points, time from the start (s) and angle (rad, or degrees with --degrees)")
+    p.add_argument("--degrees", action="store_true", help="angles in degrees")
+    p.add_argument("--at", type=float, default=0.0, metavar="SECONDS",
+                   help="start at this sim time (the header stamp); 0: now")
+    p.add_argument("--action", default="/follow_trajectory", help="the action's name (a namespaced arm's)")
+    p.add_argument("--timeout", type=float, default=60.0, help="give up (and cancel) after this long (s)")
+    p.add_argument("--feedback", action="store_true", help="print every step's feedback")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run_follow)
+
+
+def run_follow(args) -> int:
+    try:
+        points = [parse_point(text, args.degrees) for text in args.points]
+        if not (math.isfinite(args.at) and args.at >= 0 and math.isfinite(args.timeout) and args.timeout > 0):
+            raise ValueError("--at must be finite and >= 0, --timeout finite and > 0")
+    except ValueError as exc:
+        print(f"era follow: {exc}", file=sys.stderr)
+        return 2
+    from era_sim.dds import prepare_process
+
+    prepare_process()  # DDS on loopback, before our participant exists
+    import rclpy
+    from rclpy.node import Node
+
+    from era_sim.rosutil import close_node, make_executor
+
+    rclpy.init()
+    node = Node(f"era_follow_{os.getpid()}")
+    executor = make_executor()
+    executor.add_node(node)
+
+    def show(fb) -> None:
+        print(f"step {fb.step}: error {math.degrees(fb.tracking_error):+.3f} deg, rms {math.degrees(fb.rms_error):.3f}"
+              f" deg, electrical {fb.electrical_energy:.4f} J", flush=True)
+    try:
+        status, result = follow(node, executor, trajectory_msg(points, args.at), args.action, args.timeout,
+                                show if args.feedback else None)
+    except TimeoutError as exc:
+        print(f"era follow: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        close_node(executor, node)
+        rclpy.shutdown()
+    d = result_dict(status, result)
+    if args.json:
+        print(json.dumps(d))
+    else:
+        print(f"{status}: rms error {d['rms_error_deg']:.3f} deg over {d['steps']} steps, electrical "
+              f"{d['electrical_energy_j']:.4f} J, dissipated {d['dissipated_energy_j']:.4f} J ({result.message})")
+    return 0 if status == "succeeded" else 1
