@@ -75,10 +75,13 @@ def main():
         # the tracking task on the plant with losses, motor and load, in the same run:
         # its per-step cost against the goal task's vector env (the same-run baseline)
         from era_sim.track_env import ERATrackVectorEnv
-        for scheme in ("rk4", "report"):
-            from dataclasses import replace
+        from dataclasses import replace
+        # rk4 with integration.substeps (5) RK4 steps (the default), with 2 and 1 (tracking.rk4_substeps:
+        # docs/energy.md gives their accuracy), and the report's Euler
+        for scheme, sub in (("rk4", 0), ("rk4", 2), ("rk4", 1), ("report", 0)):
             pt = load_params(n)
-            pt = replace(pt, plant=replace(pt.plant, tracking=replace(pt.plant.tracking, integrator=scheme)))
+            pt = replace(pt, plant=replace(pt.plant, tracking=replace(pt.plant.tracking, integrator=scheme,
+                                                                     rk4_substeps=sub)))
             tenv = ERATrackVectorEnv(4096, params=pt)
             tenv.reset(seed=0)
             mot = rng.uniform(-1, 1, (8, 4096))
@@ -88,7 +91,8 @@ def main():
                 tenv.step((acts[kt[0] % 8], mot[kt[0] % 8]))
                 kt[0] += 1
             tt = timeit(tstep)
-            print(f"  n={n:2d} ERATrackVectorEnv B=4096 ({scheme}, losses, motor, load): "
+            label = scheme if scheme == "report" else f"rk4 x{sub or pt.substeps}"
+            print(f"  n={n:2d} ERATrackVectorEnv B=4096 ({label}, losses, motor, load): "
                   f"{4096 / tt / 1e6:6.2f} M env-steps/s = x{t / tt:.2f} the goal task's vector env")
 
     print("== greedy decision (one state, all 2^n actions)")

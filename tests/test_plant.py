@@ -104,6 +104,44 @@ def test_with_runge_kutta_the_balance_closes_to_a_micro_joule(mechanism):
     assert Plant(q).scheme == "rk4"
 
 
+def _with_rk4_steps(p, sub):
+    return dataclasses.replace(p, plant=dataclasses.replace(
+        p.plant, tracking=dataclasses.replace(p.plant.tracking, rk4_substeps=sub)))
+
+
+def test_fewer_runge_kutta_steps_trade_the_balance_at_fourth_order():
+    """tracking.rk4_substeps: the same hard swing, every mechanism on, with 1,
+    2 and 5 RK4 steps a control step: the residual shrinks by more than 4x
+    per halving of h (fourth order, blunted by the tanh Coulomb term), and
+    stays below 0.1 J even with one step."""
+    p = load_params(5)
+    assert Plant(p)._rk_steps == p.plant.tracking.rk4_substeps == 5
+    res = []
+    for sub in (1, 2, 5):
+        q = _with_rk4_steps(p, sub)
+        tot = _run(q, scheme="rk4")
+        res.append(float(np.abs(tot["residual"]).max()))
+    assert res[0] < 0.1 and res[1] < res[0] / 4.0 and res[2] < res[1] / 4.0, res
+
+
+def test_rk4_samples_the_load_at_its_stage_times():
+    p = _with_rk4_steps(load_params(5), 2)
+    plant = Plant(p)
+    h = 1.0 / (p.control_rate_hz * 2)
+    np.testing.assert_allclose(plant.load_offsets, np.arange(5) * h / 2)
+    assert len(Plant(p, scheme="report").load_offsets) == p.substeps
+    x, th, om = np.zeros((2, 5)), np.array([0.1, -0.2]), np.array([0.5, -0.3])
+    held = plant.step(x, th, om, 0, 3, 0.2, np.array([1.0, -2.0]))
+    wide = plant.step(x, th, om, 0, 3, 0.2, np.array([[1.0] * 5, [-2.0] * 5]))
+    assert np.array_equal(held.theta, wide.theta) and np.array_equal(held.energy["load_work"],
+                                                                     wide.energy["load_work"])
+    varying = plant.step(x, th, om, 0, 3, 0.2, np.array([[1.0, 1.0, 1.0, 1.0, 3.0]] * 2))
+    assert not np.array_equal(varying.theta, held.theta)        # the last stage's sample is used
+    for bad in (np.ones((2, 3)), np.ones((2, 5, 1)), np.ones((3, 5))):
+        with pytest.raises(ValueError, match="load"):
+            plant.step(x, th, om, 0, 3, 0.2, bad)
+
+
 def test_a_motor_without_regeneration_burns_what_it_brakes_and_with_it_returns_it():
     p = with_plant(load_params(5), spring_loss_factor=0.0, joint_viscous=0.0, joint_coulomb=0.0)
     plant = Plant(p)
@@ -160,7 +198,7 @@ EXTREMES = [math.nan, math.inf, -math.inf, -1.0, 1e308, 5e-324, 10 ** 400, "1.0"
 
 @pytest.mark.parametrize("section,key", [("losses", k) for k in LOSS_KEYS] + [("motor", k) for k in MOTOR_KEYS]
                          + [("motor_only", k) for k in MOTOR_KEYS]
-                         + [("tracking", k) for k in ("episode_steps", "lookahead", "energy_weight")])
+                         + [("tracking", k) for k in ("episode_steps", "lookahead", "energy_weight", "rk4_substeps")])
 @pytest.mark.parametrize("value", EXTREMES)
 def test_every_new_field_refuses_the_extremes_naming_itself(section, key, value):
     with pytest.raises(ParamsError, match=f"{section}.{key}"):

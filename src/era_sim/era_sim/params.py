@@ -161,6 +161,7 @@ class Tracking:
     references: Mapping[str, Mapping[str, Any]]
     loads: Mapping[str, Mapping[str, Any]]
     integrator: str = "rk4"       # era_sim.plant.SCHEMES: "rk4" or the report's "report" (explicit Euler)
+    rk4_substeps: int = 0         # RK4 steps per control step; 0: integration.substeps (the Euler's)
 
 
 @dataclass(frozen=True)
@@ -670,13 +671,15 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
         w = "tracking"
         sec = doc["tracking"]
         _get(sec, "episode_steps", w)
-        _no_extra(sec, ("episode_steps", "lookahead", "energy_weight", "integrator", "references", "loads"), w)
+        _no_extra(sec, ("episode_steps", "lookahead", "energy_weight", "integrator", "rk4_substeps", "references",
+                        "loads"), w)
         integrator = _get(sec, "integrator", w)
         if integrator not in ("rk4", "report"):
             raise ParamsError(f"tracking.integrator: must be 'rk4' or 'report', got {integrator!r}")
         steps = _section_num(sec, "episode_steps", w, "max_episode_steps")
         look = _section_num(sec, "lookahead", w, "lookahead")
-        for name, v in (("episode_steps", steps), ("lookahead", look)):
+        rk4_sub = _section_num(sec, "rk4_substeps", w, "substeps") if "rk4_substeps" in sec else 0
+        for name, v in (("episode_steps", steps), ("lookahead", look), ("rk4_substeps", rk4_sub)):
             if v != int(v):
                 raise ParamsError(f"tracking.{name}: must be a whole number, got {v}")
         refs = _get(sec, "references", w)
@@ -729,7 +732,7 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
                 l_out[kind] = {"amplitude": _section_num(t, "amplitude", where, "load_torque")}
         tracking = Tracking(episode_steps=int(steps), lookahead=int(look),
                             energy_weight=_section_num(sec, "energy_weight", w, "energy_weight"),
-                            references=r_out, loads=l_out, integrator=integrator)
+                            references=r_out, loads=l_out, integrator=integrator, rk4_substeps=int(rk4_sub))
     return PlantParams(losses=losses, motor=motor, tracking=tracking, motor_only=motor_only)
 
 

@@ -115,6 +115,14 @@ class Plant:
         self._popcount = np.array([bin(a).count("1") for a in range(A)], dtype=np.float64)
         self._dt, self._J, self._gml = p.dt, p.inertia, p.gravity * p.mass * p.length
         self._amps_per_nm = 1.0 / (M.gear_ratio * M.torque_constant)
+        if self.scheme == "rk4":
+            self._rk_steps = (tr.rk4_substeps if tr is not None and tr.rk4_substeps else p.substeps)
+            self._h = 1.0 / (p.control_rate_hz * self._rk_steps)
+            #: times (s after the control step's start) of the ``load`` columns step() takes: the stage times
+            self.load_offsets = np.arange(2 * self._rk_steps + 1) * (0.5 * self._h)
+        else:
+            self.load_offsets = np.arange(p.substeps) * p.dt     # Euler: one per substep, held over it
+        self.load_offsets.setflags(write=False)
 
     def state_energy(self, x, theta, omega) -> Dict[str, np.ndarray]:
         """Stored energy of states: ``elastic``, ``kinetic``, ``gravitational`` (J)."""
@@ -141,13 +149,15 @@ class Plant:
         m = np.broadcast_to(np.asarray(motor, dtype=np.float64), (B,))
         if not np.all(np.isfinite(m)) or np.any(np.abs(m) > 1.0):
             raise ValueError(f"plant: motor command must be finite and within [-1, 1], got {motor!r}")
-        S = self.params.substeps
+        S = len(self.load_offsets)
         if load is None:
             ld = None
         else:
             ld = np.asarray(load, dtype=np.float64)
             if ld.ndim == 1:
                 ld = ld[:, None]
+            if ld.ndim != 2 or ld.shape[0] not in (1, B) or ld.shape[1] not in (1, S):
+                raise ValueError(f"plant: load must be ({B},) or ({B}, {S}) (one per load_offsets), got {ld.shape}")
             ld = np.broadcast_to(ld, (B, S))
             if not np.all(np.isfinite(ld)):
                 raise ValueError("plant: load torque must be finite")
@@ -192,55 +202,77 @@ class Plant:
         return th, om, S, torque0
 
     def _rk4(self, T0, K, D, tau_m, p_copper, theta0, omega0, load, W):
-        """Classical Runge-Kutta on (theta, omega, S) and, beside them, every
-        energy flow as an integral of its power: the balance then holds to the
-        method's order (the report's Euler injects energy at first order)."""
+        """Classical Runge-Kutta on (theta, omega) with ``rk4_substeps`` steps of
+        h, the load sampled at the stage times (``load_offsets``), and every
+        energy flow the same method's quadrature of its power over the stages:
+        the balance then holds to the method's order (the report's Euler
+        injects energy at first order). The power integrals share the stage
+        velocities: ``motor_work`` = tau_m (theta - theta0) exactly (the RK4
+        theta increment is the quadrature of omega), ``hysteresis`` and
+        ``viscous`` one quadrature of omega^2 times D and c_v."""
         L, M = self.losses, self.motor
         cv, tc, wc = L.joint_viscous, L.joint_coulomb, L.coulomb_velocity
-        dt, J, gml = self._dt, self._J, self._gml
-        regen = M.regenerative
-
-        # S (the springs' travel) moves with omega as theta does: S = theta - theta0
+        h, gml, inv_j = self._h, self._gml, 1.0 / self._J
+        coulomb, motor_on = tc != 0.0, bool(np.any(tau_m != 0.0))
+        inv_wc = 1.0 / wc
         Dv = D + cv                                   # elastomer + viscous damping, N m s/rad
+        # tau = T0 - K (theta - theta0) - g m L cos(theta) + tau_m - Dv omega [- tau_c tanh(omega / w)] [+ ext]
+        base = T0 + K * theta0 + tau_m
 
-        def f(th, om, ext):
-            om2 = om * om
-            p_m = tau_m * om
-            tau = (T0 - K * (th - theta0)) - gml * np.cos(th) + (tau_m - Dv * om)
-            powers = {"motor_work": p_m, "hysteresis": D * om2, "viscous": cv * om2}
-            if tc != 0.0:
-                fric_c = tc * np.tanh(om / wc)
-                tau = tau - fric_c
-                powers["coulomb"] = fric_c * om
+        def torque(th, om, ext):
+            tau = base - K * th - gml * np.cos(th) - Dv * om
+            fc = None
+            if coulomb:
+                fc = tc * np.tanh(om * inv_wc)
+                tau = tau - fc
             if ext is not None:
                 tau = tau + ext
-                powers["load_work"] = ext * om
-            p_el = p_m + p_copper
-            if regen:
-                powers["motor_electrical"] = p_el
-            else:
-                drawn = np.maximum(p_el, 0.0)
-                powers["motor_electrical"] = drawn
-                powers["braking"] = drawn - p_el          # max(-p, 0)
-            return om, tau / J, powers, tau
+            return tau, fc
+
+        def braking(om):                                  # electrical power not returned: max(-P_el, 0)
+            return np.maximum(-(tau_m * om + p_copper), 0.0)
 
         th, om = theta0, omega0
         torque0 = None
-        for s in range(self.params.substeps):
-            ext = None if load is None else load[:, s]      # held over the substep
-            k1 = f(th, om, ext)
+        q_om2 = q_fc = q_ext = q_brake = 0.0              # weighted (1, 2, 2, 1) stage sums of the powers
+        half = 0.5 * h
+        for s in range(self._rk_steps):
+            e0, e1, e2 = (None, None, None) if load is None else (load[:, 2 * s], load[:, 2 * s + 1],
+                                                                  load[:, 2 * s + 2])
+            t1, f1 = torque(th, om, e0)
             if torque0 is None:
-                torque0 = k1[3]
-            k2 = f(th + 0.5 * dt * k1[0], om + 0.5 * dt * k1[1], ext)
-            k3 = f(th + 0.5 * dt * k2[0], om + 0.5 * dt * k2[1], ext)
-            k4 = f(th + dt * k3[0], om + dt * k3[1], ext)
-            w = dt / 6.0
-            th = th + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-            om = om + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-            for key in k1[2]:
-                W[key] = W[key] + w * (k1[2][key] + 2.0 * (k2[2][key] + k3[2][key]) + k4[2][key])
-            W["copper"] = W["copper"] + p_copper * dt
+                torque0 = t1
+            o1, a1 = om, t1 * inv_j
+            o2 = om + half * a1
+            t2, f2 = torque(th + half * o1, o2, e1)
+            a2 = t2 * inv_j
+            o3 = om + half * a2
+            t3, f3 = torque(th + half * o2, o3, e1)
+            a3 = t3 * inv_j
+            o4 = om + h * a3
+            t4, f4 = torque(th + h * o3, o4, e2)
+            a4 = t4 * inv_j
+            q_om2 = q_om2 + (o1 * o1 + 2.0 * (o2 * o2 + o3 * o3) + o4 * o4)
+            if coulomb:
+                q_fc = q_fc + (f1 * o1 + 2.0 * (f2 * o2 + f3 * o3) + f4 * o4)
+            if load is not None:
+                q_ext = q_ext + (e0 * o1 + 2.0 * e1 * (o2 + o3) + e2 * o4)
+            if motor_on and not M.regenerative:
+                q_brake = q_brake + (braking(o1) + 2.0 * (braking(o2) + braking(o3)) + braking(o4))
+            w = h / 6.0
+            th = th + w * (o1 + 2.0 * (o2 + o3) + o4)
+            om = om + w * (a1 + 2.0 * (a2 + a3) + a4)
+        w = h / 6.0
         S = th - theta0
+        zeros = np.zeros(theta0.shape)
+        W["motor_work"] = tau_m * S
+        W["hysteresis"] = D * (w * q_om2)
+        W["viscous"] = cv * (w * q_om2)
+        W["coulomb"] = zeros + w * q_fc
+        W["load_work"] = zeros + w * q_ext
+        W["copper"] = p_copper * (h * self._rk_steps)
+        W["braking"] = zeros + w * q_brake
+        W["motor_electrical"] = W["motor_work"] + W["copper"] + W["braking"]
         return th, om, S, torque0
 
     def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None) -> PlantStep:
@@ -249,7 +281,9 @@ class Plant:
         ``x`` (B, n); ``theta``, ``omega`` (B,); ``prev_action`` (the clutches
         before, for the switching loss) and ``action`` (B,) ints; ``motor``
         (B,) commands in [-1, 1] (fraction of ``torque_limit``); ``load``
-        external torque (N m): ``None``, (B,) held, or (B, substeps) per substep.
+        external torque (N m): ``None``, (B,) held, or (B, len(load_offsets)):
+        at those times after the step's start (Euler: each substep's start,
+        held over it; RK4: every stage time, h/2 apart).
         """
         x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
         model, p = self.model, self.params
@@ -264,12 +298,13 @@ class Plant:
         tau_m = cmd * M.torque_limit
         amps = tau_m * self._amps_per_nm
         p_copper = amps * amps * M.winding_resistance
-        zeros = np.zeros(theta0.shape)
-        W = {k: zeros.copy() for k in ("motor_work", "load_work", "hysteresis", "viscous", "coulomb",
-                                       "copper", "motor_electrical", "braking")}
         if self.scheme == "report":
+            zeros = np.zeros(theta0.shape)
+            W = {k: zeros.copy() for k in ("motor_work", "load_work", "hysteresis", "viscous", "coulomb",
+                                           "copper", "motor_electrical", "braking")}
             th, om, S, torque0 = self._euler(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
         else:
+            W = {}
             th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
         x_new = x - model.engaged_radius[act] * S[:, None]
         angle_bad = (th < p.angle_min) | (th > p.angle_max)

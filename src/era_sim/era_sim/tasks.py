@@ -103,11 +103,21 @@ class TaskBatch:
         """External torque (N m) at times ``t`` (s): (B,) or (B, S)."""
         t = np.asarray(t, dtype=np.float64)
         col = (lambda a: a) if t.ndim == 1 else (lambda a: a[:, None])
-        phi = np.mod(t / col(self.period) + col(self.phase), 1.0)
-        st = col(self.stance)
-        gait = np.where(phi < GAIT_STANCE, np.sin(2.0 * math.pi * phi / GAIT_STANCE), 0.0)
-        stair = np.where(phi < st, -np.sin(math.pi * phi / st), 0.0)
-        return col(self.load_constant) + col(self.load_gait) * gait + col(self.load_stair) * stair
+        out = np.broadcast_to(col(self.load_constant), t.shape).copy()
+        # the periodic shapes only for the arms that carry them (a mixed batch: half)
+        for amp, shape in ((self.load_gait, "gait"), (self.load_stair, "stair")):
+            idx = np.flatnonzero(amp)
+            if not idx.size:
+                continue
+            ti = t[idx]
+            phi = np.mod(ti / col(self.period[idx]) + col(self.phase[idx]), 1.0)
+            if shape == "gait":
+                val = np.where(phi < GAIT_STANCE, np.sin((2.0 * math.pi / GAIT_STANCE) * phi), 0.0)
+            else:
+                st = col(self.stance[idx])
+                val = np.where(phi < st, -np.sin(math.pi * phi / st), 0.0)
+            out[idx] += col(amp[idx]) * val
+        return out
 
     def select(self, idx) -> "TaskBatch":
         return TaskBatch(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})

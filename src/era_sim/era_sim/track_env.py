@@ -108,7 +108,7 @@ class _TrackCore:
         self.steps = np.zeros(B, dtype=np.int64)
         self.tasks: Optional[TaskBatch] = None
         self._ahead = np.arange(tr.lookahead + 1)[None, :]
-        self._sub_t = np.arange(params.substeps) * params.dt
+        self._sub_t = self.plant.load_offsets       # when the plant samples the load in a step
 
     def observe(self) -> np.ndarray:
         ref = self.tasks.references_at(self.steps[:, None] + self._ahead)
