@@ -41,6 +41,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "video": "era_controller.video_cli",     # era video (an episode or a bag to MP4/GIF)
     "fig-energy": "era_controller.fig_energy",  # era fig-energy (one tracking episode's energy, a figure)
     "energy": "era_controller.energy",       # era energy (tracking error and energy per task and controller)
+    "frontier": "era_controller.frontier",   # era frontier (error against power, ERA vs motor only)
     "follow": "era_controller.follow_client",  # era follow (a trajectory to sim_node's follow_trajectory action)
 }
 SUBCOMMAND_MODULES: List[str] = list(dict.fromkeys(SUBCOMMANDS.values()))

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Dict, List, Sequence
@@ -42,7 +44,7 @@ from era_sim.track_env import ERATrackVectorEnv
 
 from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
-__all__ = ["EnergyRow", "TASKS", "run_energy", "add_parser"]
+__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "scaled_params", "add_parser"]
 
 #: task name -> (reference kind, load kind)
 TASKS = {"steps": ("steps", "none"), "sine": ("sine", "none"), "gait": ("gait", "gait"),
@@ -73,11 +75,12 @@ class EnergyRow:
 
 
 def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
-               params_file=None, timing_calls: int = 50) -> EnergyRow:
-    """One row: ``episodes`` episodes of ``task`` under ``controller``."""
+               params_file=None, timing_calls: int = 50, params=None) -> EnergyRow:
+    """One row: ``episodes`` episodes of ``task`` under ``controller``
+    (``params``, if given, instead of loading ``n`` / ``params_file``)."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
-    params = load_params(n, params_file)
+    params = params if params is not None else load_params(n, params_file)
     ctl = load_tracking_controller(controller, params=params)
     ref, load = TASKS[task]
     env = ERATrackVectorEnv(episodes, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
@@ -115,8 +118,8 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
         electrical_j=float((acc["motor_electrical"] + acc["clutch_electrical"]).mean()),
         motor_j=float(acc["motor_electrical"].mean()), clutch_j=float(acc["clutch_electrical"].mean()),
         load_work_j=float(acc["load_work"].mean()), stored_change_j=float(stored_change.mean()),
-        residual_j=float(res_max.max()), decision_ms_p50=float(np.percentile(ms, 50)),
-        decision_ms_p99=float(np.percentile(ms, 99)),
+        residual_j=float(res_max.max()), decision_ms_p50=float(np.percentile(ms, 50)) if ms.size else math.nan,
+        decision_ms_p99=float(np.percentile(ms, 99)) if ms.size else math.nan,
         dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS})
 
 
@@ -173,6 +176,46 @@ def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
                                    "braking": e(braking), "clutch": 0.0})
 
 
+#: plant fields the plant divides by (a --scale factor of 0 is refused for them)
+_DIVISORS = ("torque_constant", "gear_ratio", "coulomb_velocity", "spring_loss_frequency_hz")
+
+
+def scaled_params(params, scales: Sequence[str]):
+    """``params`` with plant fields multiplied: each of ``scales`` is
+    ``FIELD=FACTOR``, a field of ``losses`` or ``motor`` (``joint_viscous=2``)
+    or of the baseline's motor (``motor_only.winding_resistance=0.5``); one
+    ValueError naming what is wrong. A factor of 0 switches a loss off; the
+    fields the plant divides by must stay > 0."""
+    from dataclasses import fields, replace
+
+    from era_sim.params import with_plant
+
+    for item in scales:
+        key, sep, factor_text = str(item).partition("=")
+        try:
+            factor = float(factor_text)
+        except ValueError:
+            factor = math.nan
+        if not sep or not math.isfinite(factor) or not 0.0 <= factor <= 1e6:
+            raise ValueError(f"--scale {item!r}: expected FIELD=FACTOR with a factor in [0, 1e6]")
+        plant = params.plant
+        part, _, name = key.rpartition(".")
+        if factor == 0.0 and name in _DIVISORS:
+            raise ValueError(f"--scale {item!r}: {name} must stay > 0 (the plant divides by it)")
+        if part == "motor_only" and plant.motor_only is not None and name in {f.name for f in fields(plant.motor_only)}:
+            old = getattr(plant.motor_only, name)
+            if isinstance(old, bool):
+                raise ValueError(f"--scale {item!r}: {key} is not a number")
+            params = with_plant(params, motor_only=replace(plant.motor_only, **{name: old * factor}))
+            continue
+        owners = [o for o in (plant.losses, plant.motor) if not part and name in {f.name for f in fields(o)}]
+        if not owners or isinstance(getattr(owners[0], name), bool):
+            known = sorted({f.name for o in (plant.losses, plant.motor) for f in fields(o)} - {"regenerative"})
+            raise ValueError(f"--scale {item!r}: unknown field {key!r}; known: {known} and motor_only.<field>")
+        params = with_plant(params, **{name: getattr(owners[0], name) * factor})
+    return params
+
+
 def _table(rows: Sequence[EnergyRow]) -> str:
     head = (f"{'task':<6} {'controller':<14} {'n':>2} {'done':>5} {'rms_deg':>8} {'elec_J':>8} {'motor_J':>8} "
             f"{'clutch_J':>8} {'load_J':>8} {'dStored':>8} {'resid_J':>8} {'ms_p50':>7} {'ms_p99':>7}  dissipated J")
@@ -187,11 +230,22 @@ def _table(rows: Sequence[EnergyRow]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, args.params_file) if c == IDEAL
-            else run_energy(c, t, args.n, args.episodes, args.seed, args.params_file)
+    try:
+        params = scaled_params(load_params(args.n, args.params_file), args.scale)
+    except ValueError as exc:
+        print(f"era energy: {exc}", file=sys.stderr)
+        return 2
+    rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, params=params) if c == IDEAL
+            else run_energy(c, t, args.n, args.episodes, args.seed, params=params)
             for t in args.tasks for c in args.controller]
     print(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else _table(rows))
     return 0
+
+
+def add_scale_argument(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--scale", nargs="+", default=[], metavar="FIELD=FACTOR",
+                    help="multiply plant fields, e.g. spring_loss_factor=2 motor_only.winding_resistance=0.5 "
+                         "(the sensitivity of a figure to an assumed value)")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -206,6 +260,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000,
                     help="episode i uses generator seed SEED + i (held out from any training seeds)")
     ap.add_argument("--params-file", default=None)
+    add_scale_argument(ap)
     ap.add_argument("--json", action="store_true")
     ap.set_defaults(func=_run)
     return ap

@@ -1,0 +1,63 @@
+"""era frontier: the ERA's and the motor-only baseline's error/power points,
+the matched-error ratio, and era energy's --scale (the sensitivity runs)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from era_sim.params import load_params
+from era_controller.energy import run_energy, scaled_params
+from era_controller.frontier import frontier, matched_ratios
+
+
+def _pt(err, power, valid=True, charged=None, setting=0.0):
+    return {"setting": setting, "rms_error_deg": err, "power_w": power,
+            "charged_power_w": power if charged is None else charged, "valid": valid}
+
+
+def test_matched_ratios_interpolate_in_log_power_and_fall_back_to_the_ideal():
+    motor = [_pt(2.0, 10.0), _pt(4.0, 1000.0), _pt(8.0, 5.0, valid=False)]
+    era = [_pt(3.0, 1.0, charged=2.0, setting=1), _pt(1.0, 0.5, setting=2), _pt(9.0, 0.1, setting=3),
+           _pt(3.0, 0.1, valid=False, setting=4), _pt(6.0, 1.0, setting=5)]
+    out = {m["setting"]: m for m in matched_ratios(era, motor, ideal_power=40.0)}
+    assert 4 not in out                                   # an ERA point that lost an episode is not matched
+    assert out[1]["against"] == "interpolated" and out[1]["motor_power_w"] == pytest.approx(100.0)
+    assert out[1]["ratio"] == pytest.approx(2.0 / 100.0) and out[1]["motor_points_valid"]
+    assert out[2]["against"] == "ideal" and out[2]["ratio"] == pytest.approx(0.5 / 40.0)
+    assert out[3]["against"] == "none" and math.isnan(out[3]["ratio"])
+    assert out[5]["motor_power_w"] == pytest.approx(math.sqrt(1000.0 * 5.0)) and not out[5]["motor_points_valid"]
+
+
+def test_a_frontier_on_sines_puts_the_era_far_below_the_motor_alone():
+    """Two weights and two bandwidths on 2 sine episodes: every point ran
+    its episodes, the motor-only points draw tens of watts (holding the arm),
+    the ERA's under one, and the matched ratio is the quotient of the two."""
+    r = frontier("sine", n=3, weights=(0.01, 1.0), bandwidths=(5.0, 15.0), episodes=2, seed=1000)
+    assert all(p["valid"] for p in r["era"] + r["motor_only"])
+    assert all(p["power_w"] > 10.0 for p in r["motor_only"]) and all(p["charged_power_w"] < 2.0 for p in r["era"])
+    lo, hi = r["era"]
+    assert lo["rms_error_deg"] < hi["rms_error_deg"] and lo["power_w"] > hi["power_w"]   # the weight trades them
+    first, second = r["matched"]
+    # at 0.19 deg the ERA is more accurate than either motor-only point (1.44 deg): against the ideal
+    assert first["against"] == "ideal" and 0 < first["ratio"] < 0.05
+    assert first["ratio"] == pytest.approx(first["era_power_w"] / r["ideal_power_w"])
+    assert second["against"] == "none" and second["rms_error_deg"] > max(p["rms_error_deg"] for p in r["motor_only"])
+    assert r["ideal_power_w"] > 10.0
+
+
+def test_scale_multiplies_one_plant_field_and_refuses_bad_ones():
+    p = load_params(5)
+    q = scaled_params(p, ["spring_loss_factor=2", "motor_only.winding_resistance=0.5", "joint_coulomb=0"])
+    assert q.plant.losses.spring_loss_factor == 2 * p.plant.losses.spring_loss_factor
+    assert q.plant.motor_only.winding_resistance == 0.5 * p.plant.motor_only.winding_resistance
+    assert q.plant.losses.joint_coulomb == 0.0 and q.plant.motor == p.plant.motor
+    more = run_energy("greedy-clutch", "sine", params=q, episodes=2, timing_calls=0)
+    base = run_energy("greedy-clutch", "sine", params=p, episodes=2, timing_calls=0)
+    assert more.dissipated_j["coulomb"] == 0.0 < base.dissipated_j["coulomb"]
+    for bad in ("spring_loss_factor", "x=2", "spring_loss_factor=nan", "spring_loss_factor=-1",
+                "spring_loss_factor=1e308", "torque_constant=0", "motor_only.regenerative=2", "regenerative=2",
+                "motor_only.nope=2", ""):
+        with pytest.raises(ValueError, match="--scale"):
+            scaled_params(p, [bad])
