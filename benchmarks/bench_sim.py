@@ -14,6 +14,7 @@ import numpy as np
 from era_sim.env import ERAEnv, ERAVectorEnv
 from era_sim.model import ERAModel, reference_step
 from era_sim.params import load_params
+from era_sim.plant import Plant
 from era_controller.policies import load_policy
 
 
@@ -78,10 +79,11 @@ def main():
         from dataclasses import replace
         # rk4 with integration.substeps (5) RK4 steps (the default), with 2 and 1 (tracking.rk4_substeps:
         # docs/energy.md gives their accuracy), and the report's Euler
-        for scheme, sub in (("rk4", 0), ("rk4", 2), ("rk4", 1), ("report", 0)):
+        for scheme, sub in (("rk4", None), ("rk4", 2), ("rk4", 1), ("report", None)):
             pt = load_params(n)
-            pt = replace(pt, plant=replace(pt.plant, tracking=replace(pt.plant.tracking, integrator=scheme,
-                                                                     rk4_substeps=sub)))
+            tr = pt.plant.tracking
+            pt = replace(pt, plant=replace(pt.plant, tracking=replace(
+                tr, integrator=scheme, rk4_substeps=tr.rk4_substeps if sub is None else sub)))
             tenv = ERATrackVectorEnv(4096, params=pt)
             tenv.reset(seed=0)
             mot = rng.uniform(-1, 1, (8, 4096))
@@ -91,7 +93,7 @@ def main():
                 tenv.step((acts[kt[0] % 8], mot[kt[0] % 8]))
                 kt[0] += 1
             tt = timeit(tstep)
-            label = scheme if scheme == "report" else f"rk4 x{sub or pt.substeps}"
+            label = scheme if scheme == "report" else f"rk4 x{Plant(pt).rk4_steps}"
             print(f"  n={n:2d} ERATrackVectorEnv B=4096 ({label}, losses, motor, load): "
                   f"{4096 / tt / 1e6:6.2f} M env-steps/s = x{t / tt:.2f} the goal task's vector env")
 

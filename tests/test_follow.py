@@ -112,10 +112,9 @@ def test_a_goal_is_followed_with_feedback_each_step_and_a_result_that_matches_th
 def test_bad_goals_are_aborted_at_once_with_the_reason_and_the_episode_goes_on(ros):
     n = 3
     rec = Recorder(ros)
-    make_policy(ros, n=n, policy="greedy", task="track")
+    # no controller yet: in lockstep the episode stands still, so "untouched" is exact
     sim = make_sim(ros, n=n, episodes=0, seed=1, task="track", max_episode_steps=200)
     f = Follower(ros, rec)
-    ros.spin_until(lambda: sim.session.step_index > 2, what="tracking")
     bad = {
         "out of range": trajectory([(0.0, 5.0)]),
         "backwards": trajectory([(1.0, 0.0), (0.5, 0.0)]),
@@ -124,21 +123,69 @@ def test_bad_goals_are_aborted_at_once_with_the_reason_and_the_episode_goes_on(r
         "empty": trajectory([]),
         "two other joints": trajectory([(0.0, 0.0)], names=("a", "b")),
         "past the episode": trajectory([(0.0, 0.0), (60.0, 0.0)]),
+        "past an hour": trajectory([(0.0, 0.0), (4000.0, 0.0)]),
     }
+    before = sim.session.state
     for what, traj in bad.items():
-        before = sim.session.state
         _, result_future, feedback = f.send(traj)
         res = f.wait(result_future)
         assert res.status == GoalStatus.STATUS_ABORTED, what
         assert res.result.message.startswith("refused: ") and len(res.result.message) > 12, what
         assert res.result.steps == 0 and not feedback, what
         now = sim.session.state
-        if now.episode == before.episode and now.step == before.step:
-            assert now.reference_ahead == before.reference_ahead, what
-    assert "past the episode's last step" in res.result.message
+        assert (now.episode, now.step, now.reference, now.reference_ahead) == (
+            before.episode, before.step, before.reference, before.reference_ahead), what
+    assert "past the episode's last step" in res.result.message or "at most" in res.result.message
     assert sim.counters["goals_refused"] == len(bad) and sim.counters["goals_succeeded"] == 0
-    step = sim.session.step_index
-    ros.spin_until(lambda: sim.session.step_index > step + 3, what="the episode going on")
+    make_policy(ros, n=n, policy="greedy", task="track")
+    ros.spin_until(lambda: sim.session.step_index > before.step + 3, what="the episode going on")
+
+
+def test_a_goal_ends_with_its_episode_and_none_is_taken_once_every_episode_has_run(ros):
+    from era_sim.model import Outcome
+
+    n = 3
+    rec = Recorder(ros)
+    make_policy(ros, n=n, policy="hold", task="track")      # the arm untended: it leaves the range
+    sim = make_sim(ros, n=n, episodes=2, seed=4, task="track", max_episode_steps=400)
+    f = Follower(ros, rec)
+    _, result_future, feedback = f.send(trajectory([(0.0, 0.0), (5.0, 0.0)]))
+    res = f.wait(result_future)
+    assert res.status == GoalStatus.STATUS_ABORTED and res.result.message.startswith("episode_ended"), \
+        res.result.message
+    assert res.result.outcome in (Outcome.ANGLE_OUT_OF_RANGE, Outcome.SPRING_OUT_OF_RANGE)
+    assert res.result.steps == len(feedback) > 0
+    ros.spin_until(lambda: sim.done, what="both episodes")
+    _, result_future, _ = f.send(trajectory([(0.0, 0.0)]))
+    res = f.wait(result_future)
+    assert res.status == GoalStatus.STATUS_ABORTED and "no episode is running" in res.result.message
+
+
+def test_a_goal_running_when_sim_node_closes_gets_its_answer(ros):
+    """spin_node_main winds the node down before closing it (rosutil.wind_down,
+    called here as it would): a running goal is answered (episode_ended), not
+    left to the client's timeout."""
+    from era_sim.rosutil import wind_down
+
+    rec = Recorder(ros)
+    sim = make_sim(ros, n=3, episodes=0, seed=2, task="track", max_episode_steps=200)
+    f = Follower(ros, rec)
+    _, result_future, _ = f.send(trajectory([(0.0, 0.0), (3.0, 0.0)]))   # no controller: it never ends
+    ros.spin_for(0.2)
+    assert not result_future.done() and not sim.done
+    wind_down(sim, ros.executor)
+    res = f.wait(result_future, timeout=5.0)
+    assert res.status == GoalStatus.STATUS_ABORTED and "shutting down" in res.result.message
+    assert not sim.wind_down()                   # nothing owed any more
+
+
+def test_the_action_definition_lists_the_endings_the_node_uses():
+    import os
+
+    from ament_index_python.packages import get_package_share_directory
+    text = open(os.path.join(get_package_share_directory("era_msgs"), "action", "FollowTrajectory.action")).read()
+    line = next(ln for ln in text.splitlines() if ln.startswith("string message"))
+    assert [w.strip() for w in line.split(":", 1)[1].split(",")[0].split("|")] == list(ENDINGS)
 
 
 def test_a_goal_ends_when_canceled_replaced_by_a_newer_goal_or_the_topic_or_reset(ros):
@@ -149,8 +196,9 @@ def test_a_goal_ends_when_canceled_replaced_by_a_newer_goal_or_the_topic_or_rese
     make_policy(ros, n=n, policy="greedy", task="track")
     sim = make_sim(ros, n=n, episodes=0, seed=2, task="track", max_episode_steps=200)
     f = Follower(ros, rec)
-    long = trajectory([(0.0, 0.1), (6.0, 0.1)])
     ros.spin_until(lambda: sim.session.step_index > 2, what="tracking")
+    q0 = round(sim.session.state.angle, 3)
+    long = trajectory([(0.0, q0), (6.0, q0 + 0.3)])         # a ramp: a held reference is visible
 
     # canceled: the reference holds where it stood
     handle, result_future, feedback = f.send(long)
@@ -162,6 +210,7 @@ def test_a_goal_ends_when_canceled_replaced_by_a_newer_goal_or_the_topic_or_rese
     assert res.result.steps >= 3
     held = sim.session.state.reference
     assert all(v == held for v in sim.session.state.reference_ahead)
+    assert q0 < held < q0 + 0.3                             # where the ramp stood, not its end
 
     # replaced by a newer goal, then by the reference topic
     handle, first_future, feedback = f.send(long)

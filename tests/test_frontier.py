@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from era_sim.params import load_params
+from era_sim.params import ParamsError, load_params
 from era_controller.energy import run_energy, scaled_params
 from era_controller.frontier import frontier, matched_ratios
 
@@ -49,7 +49,8 @@ def test_a_frontier_on_sines_puts_the_era_far_below_the_motor_alone():
 
 def test_scale_multiplies_one_plant_field_and_refuses_bad_ones():
     p = load_params(5)
-    q = scaled_params(p, ["spring_loss_factor=2", "motor_only.winding_resistance=0.5", "joint_coulomb=0"])
+    assert scaled_params(5, None, []) is p
+    q = scaled_params(5, None, ["spring_loss_factor=2", "motor_only.winding_resistance=0.5", "joint_coulomb=0"])
     assert q.plant.losses.spring_loss_factor == 2 * p.plant.losses.spring_loss_factor
     assert q.plant.motor_only.winding_resistance == 0.5 * p.plant.motor_only.winding_resistance
     assert q.plant.losses.joint_coulomb == 0.0 and q.plant.motor == p.plant.motor
@@ -57,7 +58,28 @@ def test_scale_multiplies_one_plant_field_and_refuses_bad_ones():
     base = run_energy("greedy-clutch", "sine", params=p, episodes=2, timing_calls=0)
     assert more.dissipated_j["coulomb"] == 0.0 < base.dissipated_j["coulomb"]
     for bad in ("spring_loss_factor", "x=2", "spring_loss_factor=nan", "spring_loss_factor=-1",
-                "spring_loss_factor=1e308", "torque_constant=0", "motor_only.regenerative=2", "regenerative=2",
-                "motor_only.nope=2", ""):
+                "spring_loss_factor=1e308", "motor_only.regenerative=2", "regenerative=2",
+                "motor_only.nope=2", "tracking.episode_steps=2", ""):
         with pytest.raises(ValueError, match="--scale"):
-            scaled_params(p, [bad])
+            scaled_params(5, None, [bad])
+    # in range as a factor, out of range as a value: the YAML's own check names the field
+    for bad, field in (("torque_constant=0", "motor.torque_constant"), ("coulomb_velocity=5e-324", "coulomb_velocity"),
+                       ("motor_only.gear_ratio=1e6", "motor_only.gear_ratio")):
+        with pytest.raises(ParamsError, match=field):
+            scaled_params(5, None, [bad])
+    from era_controller.tracking import load_tracking_controller
+    with pytest.raises(ValueError, match="torque_limit must be > 0"):
+        load_tracking_controller("motor-only", params=scaled_params(5, None, ["motor_only.torque_limit=0"]))
+
+
+def test_an_ideal_beyond_the_motor_limit_is_flagged_and_a_worse_era_prints_as_a_multiple():
+    from era_controller.frontier import _table
+
+    era = [_pt(1.0, 0.5, setting=1), _pt(3.0, 90.0, setting=2)]
+    motor = [_pt(2.0, 10.0), _pt(4.0, 1000.0)]
+    out = matched_ratios(era, motor, ideal_power=40.0, ideal_valid=False)
+    assert out[0]["against"] == "ideal" and not out[0]["motor_points_valid"]
+    r = {"task": "t", "n": 3, "episodes": 1, "seed": 0, "ideal_power_w": 40.0, "ideal_within_limit": 0,
+         "era": [], "motor_only": [], "matched": out}
+    text = _table(r)
+    assert "beyond its torque limit" in text and "ratio x0.90" in text and "1/80" in text

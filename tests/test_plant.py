@@ -112,16 +112,17 @@ def _with_rk4_steps(p, sub):
 def test_fewer_runge_kutta_steps_trade_the_balance_at_fourth_order():
     """tracking.rk4_substeps: the same hard swing, every mechanism on, with 1,
     2 and 5 RK4 steps a control step: the residual shrinks by more than 4x
-    per halving of h (fourth order, blunted by the tanh Coulomb term), and
-    stays below 0.1 J even with one step."""
+    from 1 to 2 steps and from 2 to 5 (fourth order, blunted by the tanh
+    Coulomb term), and stays below 0.02 J even with one step (docs/energy.md
+    quotes ~5e-3 J)."""
     p = load_params(5)
-    assert Plant(p)._rk_steps == p.plant.tracking.rk4_substeps == 5
+    assert Plant(p).rk4_steps == p.plant.tracking.rk4_substeps == 5
     res = []
     for sub in (1, 2, 5):
         q = _with_rk4_steps(p, sub)
         tot = _run(q, scheme="rk4")
         res.append(float(np.abs(tot["residual"]).max()))
-    assert res[0] < 0.1 and res[1] < res[0] / 4.0 and res[2] < res[1] / 4.0, res
+    assert res[0] < 0.02 and res[1] < res[0] / 4.0 and res[2] < res[1] / 4.0, res
 
 
 def test_rk4_samples_the_load_at_its_stage_times():
@@ -135,8 +136,23 @@ def test_rk4_samples_the_load_at_its_stage_times():
     wide = plant.step(x, th, om, 0, 3, 0.2, np.array([[1.0] * 5, [-2.0] * 5]))
     assert np.array_equal(held.theta, wide.theta) and np.array_equal(held.energy["load_work"],
                                                                      wide.energy["load_work"])
-    varying = plant.step(x, th, om, 0, 3, 0.2, np.array([[1.0, 1.0, 1.0, 1.0, 3.0]] * 2))
-    assert not np.array_equal(varying.theta, held.theta)        # the last stage's sample is used
+    for col in range(5):                                          # every stage's sample is used
+        ld = np.ones((2, 5)) * np.array([[1.0], [-2.0]])
+        ld[:, col] += 2.0
+        got = plant.step(x, th, om, 0, 3, 0.2, ld)
+        assert not np.array_equal(got.omega, held.omega), col   # (the last reaches omega only)
+    # a smooth load sampled at the stage times converges at RK4's order: against 64 steps, the
+    # error of one step is 16x that of two (measured 15.6 to 17.0 for 0.5 to 4 Hz loads; a wrong
+    # stage index or a held load would be first or second order). Without the Coulomb term, whose
+    # tanh of a 0.01 rad/s scale is not smooth on this step (with it: 2.3 to 6.3)
+    def theta_after(sub):
+        q = _with_rk4_steps(with_plant(load_params(5), joint_coulomb=0.0), sub)
+        pl = Plant(q)
+        ld = 3.0 * np.sin(2.0 * math.pi * 1.0 * pl.load_offsets)[None, :] * np.ones((2, 1))
+        return pl.step(x, th, om, 0, 3, 0.2, ld).theta
+    ref = theta_after(64)
+    e1, e2 = np.abs(theta_after(1) - ref).max(), np.abs(theta_after(2) - ref).max()
+    assert e1 > 12.0 * e2 > 0, (e1, e2)
     for bad in (np.ones((2, 3)), np.ones((2, 5, 1)), np.ones((3, 5))):
         with pytest.raises(ValueError, match="load"):
             plant.step(x, th, om, 0, 3, 0.2, bad)

@@ -176,20 +176,24 @@ def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
                                    "braking": e(braking), "clutch": 0.0})
 
 
-#: plant fields the plant divides by (a --scale factor of 0 is refused for them)
-_DIVISORS = ("torque_constant", "gear_ratio", "coulomb_velocity", "spring_loss_frequency_hz")
+#: the YAML sections whose numbers --scale may multiply
+SCALABLE_SECTIONS = ("losses", "motor", "motor_only")
 
 
-def scaled_params(params, scales: Sequence[str]):
-    """``params`` with plant fields multiplied: each of ``scales`` is
-    ``FIELD=FACTOR``, a field of ``losses`` or ``motor`` (``joint_viscous=2``)
-    or of the baseline's motor (``motor_only.winding_resistance=0.5``); one
-    ValueError naming what is wrong. A factor of 0 switches a loss off; the
-    fields the plant divides by must stay > 0."""
-    from dataclasses import fields, replace
+def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
+    """The actuator of ``n`` / ``params_file`` with YAML values multiplied:
+    each of ``scales`` is ``FIELD=FACTOR``, a field of ``losses`` or ``motor``
+    (``joint_viscous=2``) or ``motor_only.FIELD``. The changed document goes
+    through the YAML's own validation (era_sim.params), so a result out of
+    its range (0 where the plant divides, a subnormal, past a limit) is one
+    ParamsError naming the field; anything else malformed, one ValueError."""
+    import copy
 
-    from era_sim.params import with_plant
+    from era_sim.params import load_yaml, params_from_dict
 
+    if not scales:
+        return load_params(n, params_file)
+    doc = copy.deepcopy(load_yaml(params_file))
     for item in scales:
         key, sep, factor_text = str(item).partition("=")
         try:
@@ -198,22 +202,19 @@ def scaled_params(params, scales: Sequence[str]):
             factor = math.nan
         if not sep or not math.isfinite(factor) or not 0.0 <= factor <= 1e6:
             raise ValueError(f"--scale {item!r}: expected FIELD=FACTOR with a factor in [0, 1e6]")
-        plant = params.plant
-        part, _, name = key.rpartition(".")
-        if factor == 0.0 and name in _DIVISORS:
-            raise ValueError(f"--scale {item!r}: {name} must stay > 0 (the plant divides by it)")
-        if part == "motor_only" and plant.motor_only is not None and name in {f.name for f in fields(plant.motor_only)}:
-            old = getattr(plant.motor_only, name)
-            if isinstance(old, bool):
-                raise ValueError(f"--scale {item!r}: {key} is not a number")
-            params = with_plant(params, motor_only=replace(plant.motor_only, **{name: old * factor}))
-            continue
-        owners = [o for o in (plant.losses, plant.motor) if not part and name in {f.name for f in fields(o)}]
-        if not owners or isinstance(getattr(owners[0], name), bool):
-            known = sorted({f.name for o in (plant.losses, plant.motor) for f in fields(o)} - {"regenerative"})
-            raise ValueError(f"--scale {item!r}: unknown field {key!r}; known: {known} and motor_only.<field>")
-        params = with_plant(params, **{name: getattr(owners[0], name) * factor})
-    return params
+        section, dot, name = key.rpartition(".")
+        if not dot:
+            section = next((sec for sec in ("losses", "motor") if isinstance(doc.get(sec), dict)
+                            and name in doc[sec]), "")
+        table = doc.get(section) if section in SCALABLE_SECTIONS else None
+        value = table.get(name) if isinstance(table, dict) else None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            known = sorted(k for sec in ("losses", "motor") if isinstance(doc.get(sec), dict)
+                           for k, v in doc[sec].items() if not isinstance(v, bool))
+            raise ValueError(f"--scale {item!r}: no number {key!r} in the actuator file; known: {known} "
+                             f"and motor_only.<field>")
+        table[name] = value * factor
+    return params_from_dict(doc, n, source=f"{params_file or 'packaged'} scaled {' '.join(map(str, scales))}")
 
 
 def _table(rows: Sequence[EnergyRow]) -> str:
@@ -231,8 +232,8 @@ def _table(rows: Sequence[EnergyRow]) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        params = scaled_params(load_params(args.n, args.params_file), args.scale)
-    except ValueError as exc:
+        params = scaled_params(args.n, args.params_file, args.scale)
+    except ValueError as exc:                   # ParamsError too
         print(f"era energy: {exc}", file=sys.stderr)
         return 2
     rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, params=params) if c == IDEAL

@@ -22,6 +22,11 @@ import sys
 import time
 from typing import Callable, Optional, Sequence, Tuple
 
+from era_sim.follow import MAX_TRAJECTORY_S as MAX_SECONDS
+
+#: header stamps are int32 seconds
+MAX_STAMP = 2.0**31 - 1.0
+
 
 def parse_point(text: str, degrees: bool = False) -> Tuple[float, float]:
     """``"T:Q"`` (seconds from the start, angle) as floats; ValueError otherwise."""
@@ -32,8 +37,8 @@ def parse_point(text: str, degrees: bool = False) -> Tuple[float, float]:
         t, q = float(parts[0]), float(parts[1])
     except ValueError:
         raise ValueError(f"point {text!r}: SECONDS and ANGLE must be numbers") from None
-    if not (math.isfinite(t) and math.isfinite(q)) or t < 0:
-        raise ValueError(f"point {text!r}: needs a finite time >= 0 and a finite angle")
+    if not (math.isfinite(t) and math.isfinite(q)) or not 0 <= t <= MAX_SECONDS:
+        raise ValueError(f"point {text!r}: needs a time within [0, {MAX_SECONDS:g}] s and a finite angle")
     return t, math.radians(q) if degrees else q
 
 
@@ -79,7 +84,15 @@ def follow(node, executor, trajectory, action: str = "/follow_trajectory", timeo
             executor.spin_once(timeout_sec=0.05)
         sent = client.send_goal_async(FollowTrajectory.Goal(trajectory=trajectory),
                                       feedback_callback=(lambda m: on_feedback(m.feedback)) if on_feedback else None)
-        _wait(executor, sent, deadline, "the goal's acceptance")
+        try:
+            _wait(executor, sent, deadline, "the goal's acceptance")
+        except (KeyboardInterrupt, TimeoutError):
+            # an answer on its way still gets its goal canceled, not left running
+            _wait_quietly(executor, sent, 2.0)
+            if sent.done() and sent.result().accepted:
+                cancel = sent.result().cancel_goal_async()
+                _wait_quietly(executor, cancel, 2.0)
+            raise
         handle = sent.result()
         if not handle.accepted:
             return "rejected", FollowTrajectory.Result(message="rejected by the server")
@@ -88,13 +101,20 @@ def follow(node, executor, trajectory, action: str = "/follow_trajectory", timeo
             _wait(executor, result, deadline, "the result")
         except (KeyboardInterrupt, TimeoutError) as exc:
             handle.cancel_goal_async()
-            _wait(executor, result, time.monotonic() + 5.0, "the canceled goal's result")
-            if isinstance(exc, TimeoutError):
+            _wait_quietly(executor, result, 5.0)
+            if isinstance(exc, TimeoutError) or not result.done():
                 raise
         res = result.result()
         return names.get(res.status, str(res.status)), res.result
     finally:
         client.destroy()
+
+
+def _wait_quietly(executor, future, seconds: float) -> None:
+    try:
+        _wait(executor, future, time.monotonic() + seconds, "")
+    except (KeyboardInterrupt, TimeoutError):
+        pass
 
 
 def _wait(executor, future, deadline: float, what: str) -> None:
@@ -111,15 +131,17 @@ def result_dict(status: str, result) -> dict:
 
 
 def add_parser(subparsers) -> None:
+    from .argtypes import checked_float
     p = subparsers.add_parser("follow", help="send a trajectory to sim_node's follow_trajectory action "
                                              "(like ros2 action send_goal)")
     p.add_argument("points", nargs="+", metavar="SECONDS:ANGLE",
                    help="trajectory points, time from the start (s) and angle (rad, or degrees with --degrees)")
     p.add_argument("--degrees", action="store_true", help="angles in degrees")
-    p.add_argument("--at", type=float, default=0.0, metavar="SECONDS",
+    p.add_argument("--at", type=checked_float(0.0, MAX_STAMP), default=0.0, metavar="SECONDS",
                    help="start at this sim time (the header stamp); 0: now")
     p.add_argument("--action", default="/follow_trajectory", help="the action's name (a namespaced arm's)")
-    p.add_argument("--timeout", type=float, default=60.0, help="give up (and cancel) after this long (s)")
+    p.add_argument("--timeout", type=checked_float(0.01, 86_400.0), default=60.0,
+                   help="give up (and cancel) after this long (s)")
     p.add_argument("--feedback", action="store_true", help="print every step's feedback")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_follow)
@@ -128,8 +150,6 @@ def add_parser(subparsers) -> None:
 def run_follow(args) -> int:
     try:
         points = [parse_point(text, args.degrees) for text in args.points]
-        if not (math.isfinite(args.at) and args.at >= 0 and math.isfinite(args.timeout) and args.timeout > 0):
-            raise ValueError("--at must be finite and >= 0, --timeout finite and > 0")
     except ValueError as exc:
         print(f"era follow: {exc}", file=sys.stderr)
         return 2
@@ -154,6 +174,9 @@ def run_follow(args) -> int:
                                 show if args.feedback else None)
     except TimeoutError as exc:
         print(f"era follow: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("era follow: interrupted (the goal, if accepted, was canceled)", file=sys.stderr)
         return 1
     finally:
         close_node(executor, node)

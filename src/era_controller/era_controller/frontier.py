@@ -13,8 +13,8 @@ floor no motor-only controller beats.
 
 Power, not energy per episode: an episode that leaves the range ends early,
 so each point's energy is divided by the time it ran (``power_w``), and
-``charged_power_w`` adds the energy it drew from the springs' start charge
-(a controller that empties the springs is not given that energy). A point
+``charged_power_w`` adds the stored energy it drew (a controller that
+empties the springs is not given that energy). A point
 is ``valid`` when every episode ran its full length. **Matched error**: for
 each valid ERA point, the motor-only power at the same RMS error,
 interpolated (linearly in log power) between the motor-only points around
@@ -51,9 +51,13 @@ def _point(row: EnergyRow, setting: float, rate: float) -> dict:
             "completed": row.completed, "episodes": row.episodes, "valid": row.completed == row.episodes}
 
 
-def matched_ratios(era: Sequence[dict], motor: Sequence[dict], ideal_power: float, key: str = "charged_power_w"):
+def matched_ratios(era: Sequence[dict], motor: Sequence[dict], ideal_power: float, key: str = "charged_power_w",
+                   ideal_valid: bool = True):
     """Per valid ERA point: ``ratio`` = its ``key`` power over the motor-only
-    power at the same RMS error (see the module docstring)."""
+    power at the same RMS error (see the module docstring); ``ideal_valid``
+    False: the zero-error torque exceeds the motor's limit somewhere, so the
+    ideal is not reachable and a comparison with it is flagged
+    (``motor_points_valid`` False)."""
     pts = sorted((m["rms_error_deg"], m["power_w"], m["valid"]) for m in motor
                  if math.isfinite(m["power_w"]) and m["power_w"] > 0)
     out = []
@@ -70,6 +74,7 @@ def matched_ratios(era: Sequence[dict], motor: Sequence[dict], ideal_power: floa
             motor_power, against = math.exp(math.log(p0) + f * (math.log(p1) - math.log(p0))), "interpolated"
         elif above:                       # more accurate than every motor-only setting
             motor_power, against = ideal_power, "ideal"
+            used = [(0.0, ideal_power, ideal_valid)]
         else:
             motor_power, against = math.nan, "none"
         out.append({"setting": e["setting"], "rms_error_deg": err, "era_power_w": e[key],
@@ -96,7 +101,7 @@ def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidt
     ideal_power = ideal.electrical_j / ideal.steps * rate
     return {"task": task, "n": n, "episodes": episodes, "seed": seed, "era": era, "motor_only": motor,
             "ideal_power_w": ideal_power, "ideal_within_limit": ideal.completed,
-            "matched": matched_ratios(era, motor, ideal_power)}
+            "matched": matched_ratios(era, motor, ideal_power, ideal_valid=ideal.completed == ideal.episodes)}
 
 
 def plot(results: Sequence[dict], out: str) -> None:
@@ -140,19 +145,22 @@ def _table(r: dict) -> str:
             lines.append(f"{name:<12} {p['setting']:>8g} {p['completed']:>2}/{p['episodes']:<2} "
                          f"{p['rms_error_deg']:>8.2f} {p['power_w']:>9.4f} {p['charged_power_w']:>9.4f}")
     for m in r["matched"]:
-        lines.append(f"matched: ERA weight {m['setting']:g} at {m['rms_error_deg']:.2f} deg: {m['era_power_w']:.4f} W "
-                     f"against motor-only {m['motor_power_w']:.2f} W ({m['against']}"
-                     f"{'' if m['motor_points_valid'] else ', from points that lost an episode'}): "
-                     f"ratio 1/{1 / m['ratio']:,.0f}"
-                     if m["ratio"] == m["ratio"] and m["ratio"] > 0 else
-                     f"matched: ERA weight {m['setting']:g} at {m['rms_error_deg']:.2f} deg: no motor-only point")
+        head = f"matched: ERA weight {m['setting']:g} at {m['rms_error_deg']:.2f} deg: "
+        if not (m["ratio"] == m["ratio"] and m["ratio"] > 0):
+            lines.append(head + "no motor-only point at or above that error")
+            continue
+        caveat = "" if m["motor_points_valid"] else (
+            ", beyond its torque limit" if m["against"] == "ideal" else ", from points that lost an episode")
+        ratio = f"1/{1 / m['ratio']:,.0f}" if m["ratio"] < 0.5 else f"x{m['ratio']:.2f}"
+        lines.append(head + f"{m['era_power_w']:.4f} W against motor-only {m['motor_power_w']:.2f} W "
+                            f"({m['against']}{caveat}): ratio {ratio}")
     return "\n".join(lines)
 
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        params = scaled_params(load_params(args.n, args.params_file), args.scale)
-    except ValueError as exc:
+        params = scaled_params(args.n, args.params_file, args.scale)
+    except ValueError as exc:                   # ParamsError too
         print(f"era frontier: {exc}", file=sys.stderr)
         return 2
     results = [frontier(t, args.n, args.weights, args.bandwidths, args.episodes, args.seed, params=params)

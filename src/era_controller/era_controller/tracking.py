@@ -121,6 +121,8 @@ class TrackMotorOnly(TrackingController):
         big = params.plant.motor_only
         if big is None:
             raise ValueError(f"{params.source}: no motor_only section (the baseline's motor)")
+        if not big.torque_limit > 0.0:
+            raise ValueError(f"{params.source}: motor_only.torque_limit must be > 0 for the motor-only baseline")
         if not (np.isfinite(bandwidth) and 0.1 <= bandwidth <= 200.0):
             raise ValueError(f"motor-only bandwidth must be within [0.1, 200] rad/s, got {bandwidth}")
         self.plant_params = with_plant(params, motor=big)

@@ -11,17 +11,23 @@ a graph.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+#: the longest trajectory sim_node follows (topic or action), s
+MAX_TRAJECTORY_S = 3600.0
 
 #: how a followed trajectory ends (FollowTrajectory result ``message`` starts with one)
-ENDINGS = ("succeeded", "canceled", "replaced", "episode_ended", "refused")
+ENDINGS = SUCCEEDED, CANCELED, REPLACED, EPISODE_ENDED, REFUSED = (
+    "succeeded", "canceled", "replaced", "episode_ended", "refused")
 
 
 @dataclass
 class FollowProgress:
     """Error and energy over the states of steps ``first_step .. last_step``
     of ``episode`` (each state: its reference minus its angle; the energy:
-    the episode's running totals less their value at ``first_step``)."""
+    the episode's running totals less their value at ``first_step``, so drawn
+    over the ``last_step - first_step`` control steps between). ``steps``
+    counts the states (the trajectory's samples), one more than those steps."""
 
     episode: int
     first_step: int
@@ -31,8 +37,8 @@ class FollowProgress:
     last_error: float = 0.0
     electrical: float = 0.0
     dissipated: float = 0.0
-    _electrical_start: float = math.nan
-    _dissipated_start: float = math.nan
+    _electrical_start: float = field(default=math.nan, init=False, repr=False, compare=False)
+    _dissipated_start: float = field(default=math.nan, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not 0 <= self.first_step <= self.last_step:

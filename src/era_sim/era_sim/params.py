@@ -288,6 +288,7 @@ LIMITS: Mapping[str, Tuple[float, float, bool]] = {
     "winding_resistance": (0.0, 1e4, False),  # ohm
     "energy_weight": (0.0, 1e6, False),     # reward per J
     "lookahead": (0.0, 1000.0, False),      # reference points
+    "rk4_substeps": (1.0, 100.0, False),    # RK4 steps per control step (2 x + 1 load samples each)
     "seconds": (1e-3, 1e4, False),          # durations, periods
     "load_torque": (-1e6, 1e6, False),      # N m
 }
@@ -678,7 +679,7 @@ def _plant_from_doc(doc: Mapping, amin_deg: float, amax_deg: float) -> PlantPara
             raise ParamsError(f"tracking.integrator: must be 'rk4' or 'report', got {integrator!r}")
         steps = _section_num(sec, "episode_steps", w, "max_episode_steps")
         look = _section_num(sec, "lookahead", w, "lookahead")
-        rk4_sub = _section_num(sec, "rk4_substeps", w, "substeps") if "rk4_substeps" in sec else 0
+        rk4_sub = _section_num(sec, "rk4_substeps", w, "rk4_substeps") if "rk4_substeps" in sec else 0
         for name, v in (("episode_steps", steps), ("lookahead", look), ("rk4_substeps", rk4_sub)):
             if v != int(v):
                 raise ParamsError(f"tracking.{name}: must be a whole number, got {v}")

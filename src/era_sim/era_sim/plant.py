@@ -116,10 +116,11 @@ class Plant:
         self._dt, self._J, self._gml = p.dt, p.inertia, p.gravity * p.mass * p.length
         self._amps_per_nm = 1.0 / (M.gear_ratio * M.torque_constant)
         if self.scheme == "rk4":
-            self._rk_steps = (tr.rk4_substeps if tr is not None and tr.rk4_substeps else p.substeps)
-            self._h = 1.0 / (p.control_rate_hz * self._rk_steps)
+            #: RK4 steps per control step (tracking.rk4_substeps; 0 there: integration.substeps)
+            self.rk4_steps = (tr.rk4_substeps if tr is not None and tr.rk4_substeps else p.substeps)
+            self._h = 1.0 / (p.control_rate_hz * self.rk4_steps)
             #: times (s after the control step's start) of the ``load`` columns step() takes: the stage times
-            self.load_offsets = np.arange(2 * self._rk_steps + 1) * (0.5 * self._h)
+            self.load_offsets = np.arange(2 * self.rk4_steps + 1) * (0.5 * self._h)
         else:
             self.load_offsets = np.arange(p.substeps) * p.dt     # Euler: one per substep, held over it
         self.load_offsets.setflags(write=False)
@@ -236,7 +237,7 @@ class Plant:
         torque0 = None
         q_om2 = q_fc = q_ext = q_brake = 0.0              # weighted (1, 2, 2, 1) stage sums of the powers
         half = 0.5 * h
-        for s in range(self._rk_steps):
+        for s in range(self.rk4_steps):
             e0, e1, e2 = (None, None, None) if load is None else (load[:, 2 * s], load[:, 2 * s + 1],
                                                                   load[:, 2 * s + 2])
             t1, f1 = torque(th, om, e0)
@@ -270,7 +271,7 @@ class Plant:
         W["viscous"] = cv * (w * q_om2)
         W["coulomb"] = zeros + w * q_fc
         W["load_work"] = zeros + w * q_ext
-        W["copper"] = p_copper * (h * self._rk_steps)
+        W["copper"] = p_copper * (h * self.rk4_steps)
         W["braking"] = zeros + w * q_brake
         W["motor_electrical"] = W["motor_work"] + W["copper"] + W["braking"]
         return th, om, S, torque0

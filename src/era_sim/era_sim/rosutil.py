@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import time
 from typing import Callable, Mapping, Optional
 
 import rclpy
@@ -184,6 +185,22 @@ def route_warnings_to(logger) -> Callable[[], None]:
     return restore
 
 
+def wind_down(node, executor, timeout: float = 1.0) -> None:
+    """Let ``node`` finish what it owes its clients before it is closed: while
+    its ``wind_down()`` (if it has one) says so, spin, for at most ``timeout`` s
+    (sim_node: the result of a running follow_trajectory goal)."""
+    fn = getattr(node, "wind_down", None)
+    if fn is None or executor is None:
+        return
+    deadline = time.monotonic() + timeout
+    try:
+        while fn() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.05)       # the answer's bytes out
+    except Exception:  # noqa: BLE001 - closing goes on regardless
+        pass
+
+
 def spin_node_main(node_factory: Callable[[], object], args=None,
                    until: Optional[Callable[[object], bool]] = None, executor_kind: Optional[str] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
@@ -224,6 +241,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
+        wind_down(node, executor)
         close_node(executor, node)
         if restore_warnings is not None:
             restore_warnings()

@@ -101,7 +101,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from . import cdr, markers
-from .follow import FollowProgress
+from .follow import CANCELED, EPISODE_ENDED, MAX_TRAJECTORY_S, REFUSED, REPLACED, SUCCEEDED, FollowProgress
 from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
@@ -235,6 +235,7 @@ class SimNode(Node):
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         # follow_trajectory's running goal: [goal handle, FollowProgress, Future of (ending, detail)]
         self._goal: Optional[list] = None
+        self._open_goals = 0                    # execute callbacks not yet returned (their results unsent)
         if self.task == "track":
             self.create_subscription(JointTrajectory, "reference", self._on_reference, 10)
             self._action = ActionServer(self, FollowTrajectory, "follow_trajectory",
@@ -256,7 +257,8 @@ class SimNode(Node):
     # ------------------------------------------------------------------ helpers
     @property
     def done(self) -> bool:
-        return self.session.done
+        """Every episode has run and every follow_trajectory goal has its answer."""
+        return self.session.done and self._open_goals == 0
 
     def _sim_time(self):
         """lockstep: simulated time (steps / control_rate); realtime: the node clock."""
@@ -565,7 +567,7 @@ class SimNode(Node):
             return response
         aborted = s.abort(self._policy)
         if aborted is not None:
-            self._end_goal("episode_ended", f"episode {aborted.episode} reset by reset_episode")
+            self._end_goal(EPISODE_ENDED, f"episode {aborted.episode} reset by reset_episode")
             self._publish_summary(aborted)
         if s.done:
             # The episode budget counts aborted episodes too; a reset asks for one more.
@@ -605,7 +607,7 @@ class SimNode(Node):
             self.get_logger().warning(f"reference refused: {exc}")
             return
         self.counters["references_accepted"] += 1
-        self._end_goal("replaced", "a trajectory on the reference topic replaced it")
+        self._end_goal(REPLACED, "a trajectory on the reference topic replaced it")
         self.get_logger().info(f"reference of {len(angles)} steps from step {first} (episode {self.session.episode})")
         if self.mode == "lockstep":
             self._publish_state(self.session.state)      # its look-ahead changed
@@ -629,8 +631,8 @@ class SimNode(Node):
         t, q = np.asarray(t), np.asarray(q, dtype=np.float64)
         if np.any(np.diff(t) <= 0) or t[0] < 0:
             raise ValueError("time_from_start must start at >= 0 and increase from point to point")
-        if t[-1] > 3600.0:
-            raise ValueError(f"the trajectory lasts {t[-1]:.0f} s; at most 3600 s")
+        if t[-1] > MAX_TRAJECTORY_S:
+            raise ValueError(f"the trajectory lasts {t[-1]:.0f} s; at most {MAX_TRAJECTORY_S:g} s")
         rate = self.control_rate
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         now_step = self.session.step_index
@@ -655,6 +657,8 @@ class SimNode(Node):
         or when something ends it sooner (:meth:`_end_goal`)."""
         s = self.session
         try:
+            if not s.running:
+                raise ValueError("no episode is running (every episode has run)")
             angles, start = self._sample_trajectory(goal_handle.request.trajectory)
             last = start + len(angles) - 1
             if last > s.max_episode_steps:
@@ -666,27 +670,32 @@ class SimNode(Node):
             self._last_reject = ("follow_trajectory", str(exc))
             self.get_logger().warning(f"follow_trajectory refused: {exc}")
             goal_handle.abort()
-            return self._follow_result(None, f"refused: {exc}", s.state.outcome if s.running else 0)
-        self._end_goal("replaced", "a newer follow_trajectory goal replaced it")
+            return self._follow_result(None, f"{REFUSED}: {exc}",
+                                       s.state.outcome if s.running else int(Outcome.ABORTED))
+        self._end_goal(REPLACED, "a newer follow_trajectory goal replaced it")
         prog = FollowProgress(episode=s.episode, first_step=first, last_step=first + len(angles) - 1)
         done = Future()
         self._goal = [goal_handle, prog, done]
-        self.get_logger().info(f"follow_trajectory: steps {prog.first_step}..{prog.last_step} "
-                               f"of episode {prog.episode}")
-        self._follow_step(s.state, None)       # a trajectory starting now counts the state it starts at
-        if self.mode == "lockstep" and self._goal is not None:
-            self._publish_state(s.state)       # its look-ahead changed
-        ending, detail, outcome = await done
-        if ending == "succeeded":
-            goal_handle.succeed()
-            self.counters["goals_succeeded"] += 1
-        elif ending == "canceled":
-            goal_handle.canceled()
-            self.counters["goals_canceled"] += 1
-        else:
-            goal_handle.abort()
-            self.counters["goals_aborted"] += 1
-        return self._follow_result(prog, f"{ending}: {detail}", outcome)
+        self._open_goals += 1
+        try:
+            self.get_logger().info(f"follow_trajectory: steps {prog.first_step}..{prog.last_step} "
+                                   f"of episode {prog.episode}")
+            self._follow_step(s.state, None)       # a trajectory starting now counts the state it starts at
+            if self.mode == "lockstep":
+                self._publish_state(s.state)       # its look-ahead changed
+            ending, detail, outcome = await done
+            if ending == SUCCEEDED:
+                goal_handle.succeed()
+                self.counters["goals_succeeded"] += 1
+            elif ending == CANCELED:
+                goal_handle.canceled()
+                self.counters["goals_canceled"] += 1
+            else:
+                goal_handle.abort()
+                self.counters["goals_aborted"] += 1
+            return self._follow_result(prog, f"{ending}: {detail}", outcome)
+        finally:
+            self._open_goals -= 1
 
     @staticmethod
     def _follow_result(prog: Optional[FollowProgress], message: str, outcome: int):
@@ -705,10 +714,10 @@ class SimNode(Node):
                 step=snap.step, tracking_error=prog.last_error, rms_error=prog.rms_error,
                 electrical_energy=prog.electrical, dissipated_energy=prog.dissipated))
             if prog.complete:
-                self._end_goal("succeeded", f"{prog.steps} steps followed", snap.outcome)
+                self._end_goal(SUCCEEDED, f"{prog.steps} samples followed", snap.outcome)
                 return
         if ended is not None:
-            self._end_goal("episode_ended", f"episode {ended.episode} ended ({Outcome(ended.outcome).name}) "
+            self._end_goal(EPISODE_ENDED, f"episode {ended.episode} ended ({Outcome(ended.outcome).name}) "
                            f"at step {ended.steps}, before the trajectory's last step {prog.last_step}",
                            ended.outcome)
 
@@ -732,7 +741,7 @@ class SimNode(Node):
             s.replace_reference([s.state.reference])
             if self.mode == "lockstep":
                 self._publish_state(s.state)
-        self._end_goal("canceled", f"canceled at step {s.step_index}; the reference holds there")
+        self._end_goal(CANCELED, f"canceled at step {s.step_index}; the reference holds there")
         return CancelResponse.ACCEPT
 
     def reset_tick_stats(self) -> None:
@@ -810,6 +819,15 @@ class SimNode(Node):
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index,
                       controller=self.bound_controller())
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
+
+    def wind_down(self) -> bool:
+        """Before the node is closed (``spin_node_main``): end a running
+        follow_trajectory goal (aborted, ``episode_ended``); True while a
+        result is still to be sent (the caller spins until it is)."""
+        if not getattr(self, "_constructed", False):
+            return False
+        self._end_goal(EPISODE_ENDED, "sim_node is shutting down")
+        return self._open_goals > 0
 
     def destroy_node(self):
         if not getattr(self, "_constructed", False):  # __init__ refused its parameters

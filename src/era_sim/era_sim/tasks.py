@@ -102,6 +102,9 @@ class TaskBatch:
     def load_at(self, t) -> np.ndarray:
         """External torque (N m) at times ``t`` (s): (B,) or (B, S)."""
         t = np.asarray(t, dtype=np.float64)
+        B = len(self.load_constant)
+        if t.ndim == 0 or t.shape[0] != B:               # a time (row) shared by every arm
+            t = np.broadcast_to(t, (B,) + (t.shape[1:] if t.ndim == 2 else ()))
         col = (lambda a: a) if t.ndim == 1 else (lambda a: a[:, None])
         out = np.broadcast_to(col(self.load_constant), t.shape).copy()
         # the periodic shapes only for the arms that carry them (a mixed batch: half)
