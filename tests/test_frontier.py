@@ -34,7 +34,7 @@ def test_a_frontier_on_sines_puts_the_era_far_below_the_motor_alone():
     """Two weights and two bandwidths on 2 sine episodes: every point ran
     its episodes, the motor-only points draw tens of watts (holding the arm),
     the ERA's under one, and the matched ratio is the quotient of the two."""
-    r = frontier("sine", n=3, weights=(0.01, 1.0), bandwidths=(5.0, 15.0), episodes=2, seed=1000)
+    r = frontier("sine", n=3, weights=(0.01, 1.0), bandwidths=(5.0, 15.0), episodes=2, seed=1000, controller="greedy")
     assert all(p["valid"] for p in r["era"] + r["motor_only"])
     assert all(p["power_w"] > 10.0 for p in r["motor_only"]) and all(p["charged_power_w"] < 2.0 for p in r["era"])
     lo, hi = r["era"]
@@ -79,7 +79,7 @@ def test_an_ideal_beyond_the_motor_limit_is_flagged_and_a_worse_era_prints_as_a_
     motor = [_pt(2.0, 10.0), _pt(4.0, 1000.0)]
     out = matched_ratios(era, motor, ideal_power=40.0, ideal_valid=False)
     assert out[0]["against"] == "ideal" and not out[0]["motor_points_valid"]
-    r = {"task": "t", "n": 3, "episodes": 1, "seed": 0, "ideal_power_w": 40.0, "ideal_within_limit": 0,
-         "era": [], "motor_only": [], "matched": out}
+    r = {"task": "t", "n": 3, "episodes": 1, "seed": 0, "controller": "beam", "ideal_power_w": 40.0,
+         "ideal_within_limit": 0, "era": [], "motor_only": [], "matched": out}
     text = _table(r)
     assert "beyond its torque limit" in text and "ratio x0.90" in text and "1/80" in text

@@ -146,3 +146,48 @@ def test_the_ideal_motor_only_baseline_of_a_held_angle_is_its_copper_loss_exactl
     ideal = ideal_motor_only("sine", n=5, episodes=4, seed=1000)
     sim = run_energy("motor-only", "sine", n=5, episodes=4, seed=1000, timing_calls=3)
     assert abs(sim.electrical_j - ideal.electrical_j) < 0.05 * ideal.electrical_j
+
+
+def test_beam_estimates_a_constant_load_from_its_own_prediction_misses():
+    """A constant 2 N m load the observation does not carry: after a few steps
+    the estimate is within 2% of it; a state no prediction leads to (another
+    episode) starts the estimate again from zero."""
+    from era_controller.tracking import TrackBeam
+    from era_sim.track_env import ERATrackVectorEnv
+
+    p = load_params(5)
+    env = ERATrackVectorEnv(2, params=p, reference="sine", load="none", autoreset_mode="Disabled")
+    ref = 0.2 * np.sin(np.arange(210) / 20.0)
+    obs, _ = env.reset(seed=3, options={"reference_trajectory": ref, "load_torque": 2.0})
+    ctl = TrackBeam(p, width=4)
+    for _ in range(8):
+        obs, _, term, trunc, _ = env.step(ctl.act_batch(obs))
+        assert not (term | trunc).any()
+    ctl.act_batch(obs)
+    np.testing.assert_allclose(ctl.load_estimate, 2.0, rtol=0.02)
+    jumped = obs.copy()
+    jumped[:, ctl.layout.index["angle"]] += 0.3
+    ctl.act_batch(jumped)
+    assert np.all(ctl.load_estimate == 0.0)
+    ctl.reset()
+    assert ctl.load_estimate is None
+
+
+def test_beam_keeps_every_held_out_stair_episode_in_range_where_greedy_loses_some():
+    """The headline of docs/energy.md at reduced size: on the stair task with
+    its load (seeds 1000-1007), the beam search with its load estimate runs all
+    8 episodes to the end at under 1 deg RMS; the one-step greedy does not."""
+    from era_controller.energy import run_energy
+    beam = run_energy("beam", "stair", n=5, episodes=8, seed=1000, timing_calls=0)
+    greedy = run_energy("greedy", "stair", n=5, episodes=8, seed=1000, timing_calls=0)
+    assert beam.completed == 8 and beam.rms_error_deg < 1.0 and beam.residual_j < 1e-4
+    assert greedy.completed < 8
+    assert beam.electrical_j < 5.0            # against the motor alone's ~370 J (era energy)
+
+
+@pytest.mark.parametrize("kw", [dict(horizon=6), dict(horizon=-1), dict(width=0), dict(width=5000), dict(levels=0),
+                                dict(margin_weight=math.nan), dict(store_weight=-1.0), dict(store_weight=math.inf)])
+def test_beam_refuses_bad_settings(kw):
+    from era_controller.tracking import TrackBeam
+    with pytest.raises(ValueError):
+        TrackBeam(load_params(5), **kw)

@@ -92,11 +92,14 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
     res_max = np.zeros(episodes)
     stored = stored_start.copy()
     times: List[float] = []
+    # decisions are timed on a second instance: a controller with state (beam's load
+    # estimate) must see only its own batch's steps
+    timer = load_tracking_controller(controller, params=params) if timing_calls else None
     while alive.any():
         if len(times) < timing_calls:
             one = obs[int(np.flatnonzero(alive)[0])]
             t0 = time.perf_counter()
-            ctl.act(one)
+            timer.act(one)
             times.append(time.perf_counter() - t0)
         a, m = ctl.act_batch(obs)
         obs, _, term, trunc, info = env.step((a, m))

@@ -2,9 +2,10 @@
 
     era frontier --task sine --n 5 --episodes 8 --seed 1000 --out docs/frontier_sine.png [--json]
 
-The ERA's one-step controller (``greedy``: clutches x motor levels, the
-step cost ``error^2 + energy_weight * electrical J``) is run at each
-``--weights`` value of the YAML's ``tracking.energy_weight``; the motor-only
+The ERA's controller (``--controller``: ``beam``, the default, the
+receding-horizon search over clutches x motor levels, or the one-step
+``greedy``; both minimise ``error^2 + energy_weight * electrical J``) is run
+at each ``--weights`` value of the YAML's ``tracking.energy_weight``; the motor-only
 baseline (springs locked, the YAML's ``motor_only`` motor, computed torque)
 at each ``--bandwidths`` value (rad/s). Every point is a row of
 :func:`era_controller.energy.run_energy` on the same episodes (generator
@@ -86,7 +87,7 @@ def matched_ratios(era: Sequence[dict], motor: Sequence[dict], ideal_power: floa
 
 
 def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidths: Sequence[float] = BANDWIDTHS,
-             episodes: int = 8, seed: int = 1000, params_file=None, params=None) -> dict:
+             episodes: int = 8, seed: int = 1000, params_file=None, params=None, controller: str = "beam") -> dict:
     """The ERA's and the motor-only baseline's points on ``task``, and the
     matched-error ratios."""
     base = params if params is not None else load_params(n, params_file)
@@ -94,12 +95,13 @@ def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidt
     era: List[dict] = []
     for w in weights:
         p = with_plant(base, tracking=replace(base.plant.tracking, energy_weight=float(w)))
-        era.append(_point(run_energy("greedy", task, n, episodes, seed, params=p, timing_calls=0), float(w), rate))
+        era.append(_point(run_energy(controller, task, n, episodes, seed, params=p, timing_calls=0), float(w), rate))
     motor = [_point(run_energy(f"motor-only:{b:g}", task, n, episodes, seed, params=base, timing_calls=0),
                     float(b), rate) for b in bandwidths]
     ideal = ideal_motor_only(task, n, episodes, seed, params=base)
     ideal_power = ideal.electrical_j / ideal.steps * rate
-    return {"task": task, "n": n, "episodes": episodes, "seed": seed, "era": era, "motor_only": motor,
+    return {"task": task, "n": n, "episodes": episodes, "seed": seed, "controller": controller, "era": era,
+            "motor_only": motor,
             "ideal_power_w": ideal_power, "ideal_within_limit": ideal.completed,
             "matched": matched_ratios(era, motor, ideal_power, ideal_valid=ideal.completed == ideal.episodes)}
 
@@ -116,7 +118,7 @@ def plot(results: Sequence[dict], out: str) -> None:
         ax.set_visible(False)
     for ax, r in zip(axes.flat, results):
         for pts, label, style in ((r["motor_only"], "motor only (bandwidth, rad/s)", "s-"),
-                                  (r["era"], "ERA + small motor (energy weight)", "o-")):
+                                  (r["era"], f"ERA + small motor, {r['controller']} (energy weight)", "o-")):
             xs = [p["rms_error_deg"] for p in pts]
             ys = [p["charged_power_w"] if "ERA" in label else p["power_w"] for p in pts]
             line, = ax.plot(xs, ys, style, label=label)
@@ -140,7 +142,7 @@ def _table(r: dict) -> str:
     lines = [f"== {r['task']} (n = {r['n']}, {r['episodes']} episodes, seed {r['seed']}); motor-only ideal "
              f"(zero error): {r['ideal_power_w']:.2f} W, {r['ideal_within_limit']}/{r['episodes']} within its limit",
              f"{'controller':<12} {'setting':>8} {'done':>5} {'rms_deg':>8} {'power_W':>9} {'charged_W':>9}"]
-    for name, pts in (("ERA greedy", r["era"]), ("motor-only", r["motor_only"])):
+    for name, pts in ((f"ERA {r['controller']}", r["era"]), ("motor-only", r["motor_only"])):
         for p in pts:
             lines.append(f"{name:<12} {p['setting']:>8g} {p['completed']:>2}/{p['episodes']:<2} "
                          f"{p['rms_error_deg']:>8.2f} {p['power_w']:>9.4f} {p['charged_power_w']:>9.4f}")
@@ -163,8 +165,8 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as exc:                   # ParamsError too
         print(f"era frontier: {exc}", file=sys.stderr)
         return 2
-    results = [frontier(t, args.n, args.weights, args.bandwidths, args.episodes, args.seed, params=params)
-               for t in args.tasks]
+    results = [frontier(t, args.n, args.weights, args.bandwidths, args.episodes, args.seed, params=params,
+                        controller=args.controller) for t in args.tasks]
     if args.out:
         plot(results, args.out)
     print(json.dumps(results, indent=2) if args.json else "\n".join(_table(r) for r in results))
@@ -176,6 +178,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap = subparsers.add_parser("frontier", help="tracking error against electrical power: ERA vs motor only")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--tasks", nargs="+", default=["sine"], choices=list(TASKS))
+    ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch"],
+                    help="the ERA's controller (era_controller.tracking)")
     ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=list(WEIGHTS),
                     help="tracking.energy_weight values for the ERA's greedy")
     ap.add_argument("--bandwidths", nargs="+", type=checked_float(0.1, 200.0), default=list(BANDWIDTHS),

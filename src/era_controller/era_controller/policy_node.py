@@ -157,7 +157,8 @@ class PolicyNode(Node):
             description="seconds a background policy load may take before it is abandoned",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)]))
         self.declare_parameter("task", "goal", choice_descriptor(
-            "goal: the report's goal task; track: the tracking task (policies: greedy, greedy-clutch, hold; "
+            "goal: the report's goal task; track: the tracking task (policies: era_controller.tracking: beam, "
+            "greedy, greedy-clutch, hold; "
             "the command carries a motor torque)", ["goal", "track"]))
         self.n = int(self.get_parameter("n").value)
         self.task = self.get_parameter("task").value

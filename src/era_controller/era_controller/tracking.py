@@ -13,6 +13,16 @@ the clutch action and the motor command in [-1, 1].
                    observation does not carry, taken as zero); a state where
                    every pair leaves the range gets the cheapest anyway
 ``greedy-clutch``  the same search with the motor off (clutches alone)
+``beam``           receding-horizon beam search over the same pairs (5 motor
+                   levels): ``width`` (16) sequences kept per depth, for
+                   ``horizon`` steps (the observation's look-ahead, 5), by
+                   the summed step cost; a sequence that leaves the range is
+                   dropped; at the last depth a cost for springs past half
+                   their travel, ``margin_weight * sum max(0, |x - mid| /
+                   half - 0.5)^2`` (the one-step search fills the springs
+                   until they hit their limits); the first pair of the best
+                   sequence is taken. Its model: the plant with one RK4 step
+                   a control step, the load taken as zero
 ``hold``           clutches locked, motor off (what the arm does untended)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
@@ -36,7 +46,7 @@ from era_sim.layout import tracking_layout
 from era_sim.params import ActuatorParams, load_params
 from era_sim.plant import Plant
 
-__all__ = ["TrackingController", "TrackGreedy", "TrackHold", "TrackMotorOnly", "tracking_spec",
+__all__ = ["TrackingController", "TrackGreedy", "TrackBeam", "TrackHold", "TrackMotorOnly", "tracking_spec",
            "load_tracking_controller", "TRACKING_CONTROLLERS"]
 
 
@@ -110,6 +120,122 @@ class TrackGreedy(TrackingController):
         return self._cand_a[best], self._cand_m[best]
 
 
+class TrackBeam(TrackingController):
+    """Receding-horizon beam search over the hybrid action (see the module table)."""
+
+    name = "beam"
+
+    def __init__(self, params: ActuatorParams, horizon: int = 0, width: int = 16, levels: int = 5,
+                 margin_weight: float = 1.0, store_weight: float = 0.01, observer: bool = True) -> None:
+        super().__init__(params)
+        from dataclasses import replace
+
+        from era_sim.params import with_plant
+        look = params.plant.tracking.lookahead
+        horizon = int(horizon) or look
+        if not 1 <= horizon <= look:
+            raise ValueError(f"beam horizon must be within [1, lookahead = {look}], got {horizon}")
+        if not 1 <= int(width) <= 4096 or not 1 <= int(levels) <= 1025:
+            raise ValueError(f"beam width must be within [1, 4096] and levels within [1, 1025], got {width}, {levels}")
+        if not (np.isfinite(margin_weight) and 0.0 <= margin_weight <= 1e6):
+            raise ValueError(f"margin_weight must be within [0, 1e6], got {margin_weight}")
+        if not (np.isfinite(store_weight) and 0.0 <= store_weight <= 1e6):
+            raise ValueError(f"store_weight must be within [0, 1e6], got {store_weight}")
+        self.horizon, self.width, self.margin_weight = horizon, int(width), float(margin_weight)
+        self.store_weight = float(store_weight)
+        self.observer = bool(observer)
+        self.reset()
+        # its model: the plant with one RK4 step a control step (a prediction, not the energy books)
+        self.plant = Plant(with_plant(params, tracking=replace(params.plant.tracking, rk4_substeps=1)))
+        A = 1 << self.n
+        lv = np.linspace(-1.0, 1.0, int(levels)) if levels > 1 and params.plant.motor.torque_limit else np.zeros(1)
+        self._cand_a = np.repeat(np.arange(A, dtype=np.int64), len(lv))
+        self._cand_m = np.tile(lv, A)
+        self._mid = 0.5 * (params.x_max + params.x_min)
+        self._half = 0.5 * (params.x_max - params.x_min)
+
+    def _margin(self, x) -> np.ndarray:
+        """Terminal cost of springs near their limits: sum of max(0, |x - mid| / half - 0.5)^2."""
+        u = np.maximum(np.abs(x - self._mid) / self._half - 0.5, 0.0)
+        return np.sum(u * u, axis=1)
+
+    def reset(self) -> None:
+        """Forget the load estimate (a new batch of episodes)."""
+        self._expect = None                 # (theta, omega) predicted for the states now observed
+        self.load_estimate = None           # (B,) N m
+
+    def _estimate_load(self, f) -> np.ndarray:
+        """The external load, from how the last step's prediction missed: a
+        torque d held over the step T adds d T / J to the velocity, so
+        ``d += J (omega - omega_predicted) / T``. A state that no prediction
+        leads to (a new episode: the angle off by more than 0.05 rad, or
+        another batch size) starts again from 0."""
+        B = len(f.angle)
+        est = np.zeros(B) if self.load_estimate is None or len(self.load_estimate) != B else self.load_estimate
+        if self._expect is not None and len(self._expect[0]) == B:
+            th_pred, om_pred = self._expect
+            fresh = np.abs(f.angle - th_pred) > 0.05
+            est = np.where(fresh, 0.0, est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz)
+        else:
+            est = np.zeros(B)
+        return np.clip(est, -1e3, 1e3)
+
+    def act_batch(self, obs, load=None):
+        """``load``: the external torque now (N m, (B,)) if known; else, with
+        ``observer``, its estimate from the last step (:meth:`_estimate_load`)."""
+        f = self._split(obs)
+        B, C, W = len(f.angle), len(self._cand_a), self.width
+        if load is None and self.observer:
+            load = self.load_estimate = self._estimate_load(f)
+        weight = self.params.plant.tracking.energy_weight
+        bits = 1 << np.arange(self.n, dtype=np.int64)
+        # the beam: per arm up to W states (row = arm * k + j), their cost so far and first decision
+        arm = np.arange(B)
+        x, th, om = f.spring_displacement, f.angle, f.velocity
+        prev = (f.clutches > 0.5).astype(np.int64) @ bits
+        cost = np.zeros(B)
+        first_a = first_m = None
+        fallback = None
+        for d in range(self.horizon):
+            k = len(arm) // B                                 # beam states per arm now
+            rep = lambda v: np.repeat(v, C, axis=0)          # noqa: E731 - each state once per candidate
+            a = np.tile(self._cand_a, len(arm))
+            m = np.tile(self._cand_m, len(arm))
+            res = self.plant.step(rep(x), rep(th), rep(om), rep(prev), a, m,
+                                  None if load is None else np.repeat(load[arm], C))
+            err = f.reference[np.repeat(arm, C), d + 1] - res.theta
+            c = rep(cost) + err * err + weight * res.electrical
+            if d == 0:
+                first_a, first_m = a, m
+                fallback = np.argmin(c.reshape(B, C), axis=1)   # all leave the range: the cheapest anyway
+            else:
+                first_a, first_m = rep(first_a), rep(first_m)
+            c = np.where(res.outcome != 0, np.inf, c)
+            total = c
+            if d == self.horizon - 1:
+                total = c + self.margin_weight * self._margin(res.x) + self.store_weight * res.energy["elastic"]
+            # keep the W best of each arm's k * C children
+            per = total.reshape(B, k * C)
+            keep = min(W, k * C)
+            idx = np.argpartition(per, keep - 1, axis=1)[:, :keep] if keep < k * C else np.tile(np.arange(k * C),
+                                                                                                 (B, 1))
+            rows = (np.arange(B)[:, None] * (k * C) + idx).ravel()
+            if d == self.horizon - 1:
+                best = rows.reshape(B, keep)[np.arange(B), np.argmin(total[rows].reshape(B, keep), axis=1)]
+                ok = np.isfinite(total[best])
+                a_out = np.where(ok, first_a[best], self._cand_a[fallback])
+                m_out = np.where(ok, first_m[best], self._cand_m[fallback])
+                if self.observer:            # what this decision should lead to, for the next estimate
+                    nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
+                                          (f.clutches > 0.5).astype(np.int64) @ bits, a_out, m_out, load)
+                    self._expect = (nxt.theta, nxt.omega)
+                return a_out, m_out
+            x, th, om, prev, cost = res.x[rows], res.theta[rows], res.omega[rows], a[rows], c[rows]
+            first_a, first_m = first_a[rows], first_m[rows]
+            arm = np.repeat(np.arange(B), keep)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+
 class TrackMotorOnly(TrackingController):
     """The motor-only baseline (see the module table)."""
 
@@ -150,6 +276,7 @@ class TrackMotorOnly(TrackingController):
 TRACKING_CONTROLLERS: Dict[str, Callable[[ActuatorParams], TrackingController]] = {
     "greedy": lambda p: TrackGreedy(p),
     "greedy-clutch": lambda p: TrackGreedy(p, motor=False),
+    "beam": TrackBeam,
     "hold": TrackHold,
     "motor-only": TrackMotorOnly,
 }
