@@ -2,7 +2,12 @@
 
     source env.sh && python benchmarks/bench_loop.py [--quick] [--typed] [--wake]
 
-Prints, for greedy at n = 5 and 10:
+Prints, first, the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
+both ways, the nodes' executor and command QoS) in one process and across
+two, round trips/s; then, for greedy at n = 5 and 10 (and ``random`` with
+``--random``, whose decision costs next to nothing), each lockstep figure as
+a fraction of the same-run ping-pong (one lockstep step is one round trip:
+state out, command back):
 - lockstep control steps/s with sim_node and policy_node in one process
   (one EventsExecutor), and in two processes (sim_node in a subprocess,
   talking over DDS on loopback);
@@ -28,16 +33,102 @@ prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 
 
-def one_process(n: int, episodes: int) -> dict:
+PING_TOPIC, PONG_TOPIC = "bench_ping", "bench_pong"
+
+
+def _ponger(node):
+    """Answer every ping with the same number on the pong topic."""
+    from std_msgs.msg import UInt64
+
+    from era_sim.rosutil import COMMAND_QOS
+    pub = node.create_publisher(UInt64, PONG_TOPIC, COMMAND_QOS)
+    node.create_subscription(UInt64, PING_TOPIC, pub.publish, COMMAND_QOS)
+    return pub
+
+
+def _pong_main(seconds: float) -> int:
+    """--pong: the other process of ping_pong(two=True)."""
+    import rclpy
+
+    from era_sim.rosutil import make_executor
+    rclpy.init()
+    ex = make_executor()
+    node = rclpy.create_node("bench_pong")
+    _ponger(node)
+    ex.add_node(node)
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.1)
+    node.destroy_node()
+    ex.shutdown()
+    rclpy.shutdown()
+    return 0
+
+
+def ping_pong(two: bool, round_trips: int = 5000) -> dict:
+    """Round trips/s of UInt64 ping -> pong -> ping, the next ping sent from the
+    pong's callback (as the lockstep loop sends the next state from the
+    command's): in one process (both nodes on one executor) or with the pong
+    in a subprocess. Best of three runs."""
+    import rclpy
+    from std_msgs.msg import UInt64
+
+    from era_sim.rosutil import COMMAND_QOS, make_executor
+
+    rclpy.init()
+    ex = make_executor()
+    node = rclpy.create_node("bench_ping")
+    pub = node.create_publisher(UInt64, PING_TOPIC, COMMAND_QOS)
+    state = {"k": 0, "target": 0}
+
+    def on_pong(msg):
+        state["k"] = msg.data + 1
+        if state["k"] < state["target"]:
+            pub.publish(UInt64(data=state["k"]))
+    sub = node.create_subscription(UInt64, PONG_TOPIC, on_pong, COMMAND_QOS)
+    ex.add_node(node)
+    other = None
+    if two:
+        other = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--pong", "120"])
+    else:
+        pong_node = rclpy.create_node("bench_pong")
+        _ponger(pong_node)
+        ex.add_node(pong_node)
+    best = 0.0
+    try:
+        deadline = time.monotonic() + 30
+        while (pub.get_subscription_count() == 0 or sub.get_publisher_count() == 0) and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        for rep_i in range(4):                  # the first: warm-up
+            start_k = state["k"]
+            state["target"] = start_k + round_trips
+            t0 = time.perf_counter()
+            pub.publish(UInt64(data=start_k))
+            t_end = time.monotonic() + 60
+            while state["k"] < state["target"] and time.monotonic() < t_end:
+                ex.spin_once(timeout_sec=0.05)
+            rate = (state["k"] - start_k) / (time.perf_counter() - t0)
+            if rep_i:
+                best = max(best, rate)
+    finally:
+        if other is not None:
+            other.kill()
+            other.wait()
+        ex.shutdown()
+        rclpy.shutdown()
+    return {"round_trips_per_s": best}
+
+
+def one_process(n: int, episodes: int, policy: str = "greedy") -> dict:
     """Best of three runs; also the process CPU time per step (all threads),
     which a busy machine inflates less than the wall time."""
     from era_controller.loop import run_loop
 
-    run_loop(n=n, episodes=3, seed=1)  # warm-up (imports, discovery)
+    run_loop(n=n, episodes=3, seed=1, policy=policy)  # warm-up (imports, discovery)
     best = None
     for _ in range(3):
         c0 = time.process_time()
-        res = run_loop(n=n, episodes=episodes, seed=0, starts="train")
+        res = run_loop(n=n, episodes=episodes, seed=0, starts="train", policy=policy)
         cpu = time.process_time() - c0
         r = res.summary() | {"latency": res.latency[0], "cpu_us_per_step": 1e6 * cpu / res.steps}
         if best is None or r["steps_per_s"] > best["steps_per_s"]:
@@ -45,7 +136,7 @@ def one_process(n: int, episodes: int) -> dict:
     return best
 
 
-def two_processes(n: int, episodes: int, controller: str = "") -> dict:
+def two_processes(n: int, episodes: int, controller: str = "", policy: str = "greedy") -> dict:
     """sim_node in a subprocess; policy_node and a listener here. ``controller``
     '' (sim_node's default: it binds its controller, on a SingleThreadedExecutor)
     or ``any`` (no binding: the EventsExecutor)."""
@@ -58,7 +149,7 @@ def two_processes(n: int, episodes: int, controller: str = "") -> dict:
 
     rclpy.init()
     executor = make_executor()
-    pol = PolicyNode(parameter_overrides=[Parameter("n", value=n)])
+    pol = PolicyNode(parameter_overrides=[Parameter("n", value=n), Parameter("policy", value=policy)])
     listener = rclpy.create_node("bench_listener")
     got = []
     listener.create_subscription(EpisodeSummary, "episodes", lambda m: got.append((time.perf_counter(), m.steps)),
@@ -188,10 +279,15 @@ def main() -> int:
                     help="also run the one-process loop with rclpy's typed messages (ERA_FAST_CDR=0)")
     ap.add_argument("--wake", action="store_true",
                     help="first, publish() to another process with its CPU busy and idle")
+    ap.add_argument("--random", action="store_true",
+                    help="also the lockstep loop with the random policy (the loop's own plumbing)")
     ap.add_argument("--reader", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--pong", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.reader is not None:
         return _reader(args.reader)
+    if args.pong is not None:
+        return _pong_main(args.pong)
     episodes = 60 if args.quick else 300
     seconds = 3.0 if args.quick else 10.0
     print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")
@@ -199,20 +295,26 @@ def main() -> int:
         r = publish_cost()
         print(f"== publish() to a reader in another process (p50): its CPU busy {r['busy']} us, "
               f"idle (after a 2 ms pause) {r['idle']} us")
-    print("== lockstep, greedy (train starts, seed 0)")
-    for n in (5, 10):
-        for typed in ((False, True) if args.typed else (False,)):
-            # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
-            os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
-            r = one_process(n, episodes)
-            print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s  "
-                  f"({r['steps']} steps in {r['wall_s']:.2f} s, {r['cpu_us_per_step']:.0f} us CPU a step; "
-                  f"decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
-        os.environ["ERA_FAST_CDR"] = "1"
-        for controller, what in (("", "controller bound"), ("any", "controller:=any")):
-            r = two_processes(n, episodes, controller)
-            print(f"  n={n:2d} two processes ({what}): {r['steps_per_s']:8.0f} steps/s  ({r['steps']} steps in "
-                  f"{r['wall_s']:.2f} s; decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+    ceiling = {two: ping_pong(two)["round_trips_per_s"] for two in (False, True)}
+    print(f"== ceiling: rclpy ping-pong (UInt64, command QoS): one process {ceiling[False]:8.0f} round trips/s, "
+          f"two processes {ceiling[True]:8.0f} round trips/s")
+    for policy in (("greedy", "random") if args.random else ("greedy",)):
+        print(f"== lockstep, {policy} (train starts, seed 0); x = fraction of the same-run ping-pong")
+        for n in (5, 10):
+            for typed in ((False, True) if args.typed else (False,)):
+                # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
+                os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
+                r = one_process(n, episodes, policy)
+                print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s "
+                      f"= x{r['steps_per_s'] / ceiling[False]:.2f}  ({r['steps']} steps in {r['wall_s']:.2f} s, "
+                      f"{r['cpu_us_per_step']:.0f} us CPU a step; decision p50 {r['latency']['p50_us']} us, "
+                      f"p99 {r['latency']['p99_us']} us)")
+            os.environ["ERA_FAST_CDR"] = "1"
+            for controller, what in (("", "controller bound"), ("any", "controller:=any")):
+                r = two_processes(n, episodes, controller, policy)
+                print(f"  n={n:2d} two processes ({what}): {r['steps_per_s']:8.0f} steps/s = "
+                      f"x{r['steps_per_s'] / ceiling[True]:.2f}  ({r['steps']} steps in {r['wall_s']:.2f} s; "
+                      f"decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
     print("== realtime, greedy, one process")
     for n in (5,):
         for rate in (20.0, 500.0):

@@ -146,10 +146,11 @@ def test_a_goal_ends_with_its_episode_and_none_is_taken_once_every_episode_has_r
 
     n = 3
     rec = Recorder(ros)
-    make_policy(ros, n=n, policy="hold", task="track")      # the arm untended: it leaves the range
     sim = make_sim(ros, n=n, episodes=2, seed=4, task="track", max_episode_steps=400)
     f = Follower(ros, rec)
     _, result_future, feedback = f.send(trajectory([(0.0, 0.0), (5.0, 0.0)]))
+    ros.spin_until(lambda: sim._goal is not None, what="the goal running")
+    make_policy(ros, n=n, policy="hold", task="track")      # now the arm, untended, leaves the range
     res = f.wait(result_future)
     assert res.status == GoalStatus.STATUS_ABORTED and res.result.message.startswith("episode_ended"), \
         res.result.message

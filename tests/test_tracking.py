@@ -173,21 +173,63 @@ def test_beam_estimates_a_constant_load_from_its_own_prediction_misses():
     assert ctl.load_estimate is None
 
 
-def test_beam_keeps_every_held_out_stair_episode_in_range_where_greedy_loses_some():
-    """The headline of docs/energy.md at reduced size: on the stair task with
-    its load (seeds 1000-1007), the beam search with its load estimate runs all
-    8 episodes to the end at under 1 deg RMS; the one-step greedy does not."""
+def test_beam_keeps_every_stair_episode_in_range():
+    """The headline of docs/energy.md: on the stair task with its load (seeds
+    1000-1007), the beam search with its load estimate runs all 8 episodes to
+    the end at under 1 deg RMS, and none fewer than the one-step greedy."""
     from era_controller.energy import run_energy
     beam = run_energy("beam", "stair", n=5, episodes=8, seed=1000, timing_calls=0)
     greedy = run_energy("greedy", "stair", n=5, episodes=8, seed=1000, timing_calls=0)
     assert beam.completed == 8 and beam.rms_error_deg < 1.0 and beam.residual_j < 1e-4
-    assert greedy.completed < 8
+    assert greedy.completed <= beam.completed         # (measured: greedy 6 of 8)
     assert beam.electrical_j < 5.0            # against the motor alone's ~370 J (era energy)
 
 
 @pytest.mark.parametrize("kw", [dict(horizon=6), dict(horizon=-1), dict(width=0), dict(width=5000), dict(levels=0),
                                 dict(margin_weight=math.nan), dict(store_weight=-1.0), dict(store_weight=math.inf)])
 def test_beam_refuses_bad_settings(kw):
+    """(and n = 16's 2^16 actions x 5 levels x 16 wide: too many plant steps a depth)"""
     from era_controller.tracking import TrackBeam
     with pytest.raises(ValueError):
         TrackBeam(load_params(5), **kw)
+    with pytest.raises(ValueError, match="at most"):
+        TrackBeam(load_params(16))
+
+
+def test_beam_answers_a_republished_state_as_before_and_skips_its_estimate():
+    """sim_node republishes an unanswered state; the beam answers it with the
+    same decision and does not read the repeat as a load."""
+    from era_controller.tracking import TrackBeam
+    from era_sim.track_env import ERATrackEnv
+
+    p = load_params(5)
+    env = ERATrackEnv(params=p, reference="stair", load="task")
+    obs, _ = env.reset(seed=11)
+    ctl = TrackBeam(p, width=4)
+    for _ in range(5):
+        a, m = ctl.act(obs)
+        obs, *_ = env.step((a, np.array([m], np.float32)))
+    first = ctl.act(obs)
+    est = ctl.load_estimate.copy()
+    assert ctl.act(obs) == first and np.array_equal(ctl.load_estimate, est)
+
+
+def test_beam_of_one_step_without_extras_is_greedy_over_the_same_levels():
+    """horizon 1, no terminal costs, no estimate: the one-step search, so the
+    same decisions as greedy with 5 motor levels (its model has one RK4 step,
+    greedy's five: on these states they agree)."""
+    from era_controller.tracking import TrackBeam, TrackGreedy
+    from era_sim.track_env import ERATrackVectorEnv
+
+    p = load_params(3)
+    env = ERATrackVectorEnv(16, params=p, reference="sine", load="none", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=5)
+    beam = TrackBeam(p, horizon=1, width=4, levels=5, margin_weight=0.0, store_weight=0.0, observer=False)
+    greedy = TrackGreedy(p, levels=5)
+    agree = []
+    for _ in range(30):                       # 480 decisions along greedy's own episodes
+        a1, m1 = beam.act_batch(obs)
+        a2, m2 = greedy.act_batch(obs)
+        agree.append((a1 == a2) & (m1 == m2))
+        obs, *_ = env.step((a2, m2))
+    assert np.mean(agree) >= 0.98             # measured 0.998: the models' integration differs

@@ -207,15 +207,18 @@ def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
             raise ValueError(f"--scale {item!r}: expected FIELD=FACTOR with a factor in [0, 1e6]")
         section, dot, name = key.rpartition(".")
         if not dot:
-            section = next((sec for sec in ("losses", "motor") if isinstance(doc.get(sec), dict)
-                            and name in doc[sec]), "")
+            owners = [sec for sec in ("losses", "motor") if isinstance(doc.get(sec), dict) and name in doc[sec]]
+            if len(owners) > 1:
+                raise ValueError(f"--scale {item!r}: {name} is in both losses and motor; write losses.{name} "
+                                 f"or motor.{name}")
+            section = owners[0] if owners else ""
         table = doc.get(section) if section in SCALABLE_SECTIONS else None
         value = table.get(name) if isinstance(table, dict) else None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             known = sorted(k for sec in ("losses", "motor") if isinstance(doc.get(sec), dict)
                            for k, v in doc[sec].items() if not isinstance(v, bool))
             raise ValueError(f"--scale {item!r}: no number {key!r} in the actuator file; known: {known} "
-                             f"and motor_only.<field>")
+                             f"(also as losses.<field>, motor.<field>) and motor_only.<field>")
         table[name] = value * factor
     return params_from_dict(doc, n, source=f"{params_file or 'packaged'} scaled {' '.join(map(str, scales))}")
 

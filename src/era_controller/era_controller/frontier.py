@@ -181,7 +181,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch"],
                     help="the ERA's controller (era_controller.tracking)")
     ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=list(WEIGHTS),
-                    help="tracking.energy_weight values for the ERA's greedy")
+                    help="tracking.energy_weight values for the ERA's controller")
     ap.add_argument("--bandwidths", nargs="+", type=checked_float(0.1, 200.0), default=list(BANDWIDTHS),
                     help="motor-only computed-torque bandwidths (rad/s)")
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)

@@ -21,8 +21,13 @@ the clutch action and the motor command in [-1, 1].
                    their travel, ``margin_weight * sum max(0, |x - mid| /
                    half - 0.5)^2`` (the one-step search fills the springs
                    until they hit their limits); the first pair of the best
-                   sequence is taken. Its model: the plant with one RK4 step
-                   a control step, the load taken as zero
+                   sequence is taken; ``store_weight`` (0.01) adds the
+                   stored elastic energy (J) to that last cost. Its model: the
+                   plant with one RK4 step a control step, and the load its
+                   own estimate (``observer``, on by default: the velocity its
+                   last prediction missed by, times J / T; so it has state:
+                   one instance per stream of consecutive states, ``reset()``
+                   between batches); the others take the load as zero
 ``hold``           clutches locked, motor off (what the arm does untended)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
@@ -141,6 +146,10 @@ class TrackBeam(TrackingController):
             raise ValueError(f"margin_weight must be within [0, 1e6], got {margin_weight}")
         if not (np.isfinite(store_weight) and 0.0 <= store_weight <= 1e6):
             raise ValueError(f"store_weight must be within [0, 1e6], got {store_weight}")
+        per_state = int(width) * (1 << self.n) * (int(levels) if levels > 1 else 1)
+        if per_state > 200_000:
+            raise ValueError(f"beam: width x 2^n x levels = {per_state:,} plant steps a depth per arm; at most "
+                             f"200,000 (n = {self.n}: a smaller width or fewer levels)")
         self.horizon, self.width, self.margin_weight = horizon, int(width), float(margin_weight)
         self.store_weight = float(store_weight)
         self.observer = bool(observer)
@@ -161,24 +170,29 @@ class TrackBeam(TrackingController):
 
     def reset(self) -> None:
         """Forget the load estimate (a new batch of episodes)."""
-        self._expect = None                 # (theta, omega) predicted for the states now observed
+        self._expect = None                 # (theta, omega, x, action) predicted for the states now observed
         self.load_estimate = None           # (B,) N m
+        self._last = None                   # (observation, decision): a state seen again gets the same answer
 
     def _estimate_load(self, f) -> np.ndarray:
         """The external load, from how the last step's prediction missed: a
         torque d held over the step T adds d T / J to the velocity, so
         ``d += J (omega - omega_predicted) / T``. A state that no prediction
-        leads to (a new episode: the angle off by more than 0.05 rad, or
-        another batch size) starts again from 0."""
+        leads to (a new episode: the angle off by more than 0.05 rad or a
+        spring by more than 5 mm; another batch size) starts again from 0;
+        one reached under other clutches than decided (a command refused or
+        late) keeps the estimate as it was. Clipped to twice m g L."""
         B = len(f.angle)
         est = np.zeros(B) if self.load_estimate is None or len(self.load_estimate) != B else self.load_estimate
-        if self._expect is not None and len(self._expect[0]) == B:
-            th_pred, om_pred = self._expect
-            fresh = np.abs(f.angle - th_pred) > 0.05
-            est = np.where(fresh, 0.0, est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz)
-        else:
-            est = np.zeros(B)
-        return np.clip(est, -1e3, 1e3)
+        if self._expect is None or len(self._expect[0]) != B:
+            return np.zeros(B)
+        th_pred, om_pred, x_pred, decided = self._expect
+        applied = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
+        fresh = (np.abs(f.angle - th_pred) > 0.05) | (np.abs(f.spring_displacement - x_pred).max(axis=1) > 5e-3)
+        update = est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz
+        est = np.where(fresh, 0.0, np.where(applied == decided, update, est))
+        limit = 2.0 * self.params.gravity * self.params.mass * self.params.length
+        return np.clip(est, -limit, limit)
 
     def act_batch(self, obs, load=None):
         """``load``: the external torque now (N m, (B,)) if known; else, with
@@ -186,6 +200,9 @@ class TrackBeam(TrackingController):
         f = self._split(obs)
         B, C, W = len(f.angle), len(self._cand_a), self.width
         if load is None and self.observer:
+            obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+            if self._last is not None and self._last[0].shape == obs2.shape and np.array_equal(self._last[0], obs2):
+                return self._last[1][0].copy(), self._last[1][1].copy()   # republished: decided already
             load = self.load_estimate = self._estimate_load(f)
         weight = self.params.plant.tracking.energy_weight
         bits = 1 << np.arange(self.n, dtype=np.int64)
@@ -207,7 +224,8 @@ class TrackBeam(TrackingController):
             c = rep(cost) + err * err + weight * res.electrical
             if d == 0:
                 first_a, first_m = a, m
-                fallback = np.argmin(c.reshape(B, C), axis=1)   # all leave the range: the cheapest anyway
+                # every sequence leaves the range: the cheapest first step, one that stays in if any does
+                fallback = np.argmin((c + np.where(res.outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
             else:
                 first_a, first_m = rep(first_a), rep(first_m)
             c = np.where(res.outcome != 0, np.inf, c)
@@ -228,7 +246,8 @@ class TrackBeam(TrackingController):
                 if self.observer:            # what this decision should lead to, for the next estimate
                     nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
                                           (f.clutches > 0.5).astype(np.int64) @ bits, a_out, m_out, load)
-                    self._expect = (nxt.theta, nxt.omega)
+                    self._expect = (nxt.theta, nxt.omega, nxt.x, a_out)
+                    self._last = (np.atleast_2d(np.asarray(obs, dtype=np.float64)).copy(), (a_out, m_out))
                 return a_out, m_out
             x, th, om, prev, cost = res.x[rows], res.theta[rows], res.omega[rows], a[rows], c[rows]
             first_a, first_m = first_a[rows], first_m[rows]

@@ -197,8 +197,13 @@ def wind_down(node, executor, timeout: float = 1.0) -> None:
         while fn() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
         executor.spin_once(timeout_sec=0.05)       # the answer's bytes out
-    except Exception:  # noqa: BLE001 - closing goes on regardless
+    except KeyboardInterrupt:                      # a second Ctrl-C: close now
         pass
+    except Exception as exc:  # noqa: BLE001 - closing goes on regardless, but says why
+        try:
+            node.get_logger().warning(f"winding down: {type(exc).__name__}: {exc}")
+        except Exception:  # noqa: BLE001 - the context may be gone
+            pass
 
 
 def spin_node_main(node_factory: Callable[[], object], args=None,
