@@ -48,13 +48,19 @@ def _ponger(node):
 
 def _pong_main(seconds: float) -> int:
     """--pong: the other process of ping_pong(two=True)."""
+    return _serve("bench_pong", _ponger, seconds)
+
+
+def _serve(name: str, setup, seconds: float) -> int:
+    """A node ``name`` of its own process, ``setup(node)`` giving it its
+    entities, spun for ``seconds``."""
     import rclpy
 
     from era_sim.rosutil import make_executor
     rclpy.init()
     ex = make_executor()
-    node = rclpy.create_node("bench_pong")
-    _ponger(node)
+    node = rclpy.create_node(name)
+    setup(node)
     ex.add_node(node)
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:
@@ -214,23 +220,11 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
 
 def _reader(seconds: float) -> int:
     """--reader: a subscriber in its own process, for publish_cost()."""
-    import rclpy
-
     from era_msgs.msg import ClutchCommand
-    from era_sim.rosutil import COMMAND_QOS, make_executor
+    from era_sim.rosutil import COMMAND_QOS
 
-    rclpy.init()
-    ex = make_executor()
-    node = rclpy.create_node("bench_reader")
-    node.create_subscription(ClutchCommand, "bench_wake", lambda data: None, COMMAND_QOS, raw=True)
-    ex.add_node(node)
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        ex.spin_once(timeout_sec=0.1)
-    node.destroy_node()
-    ex.shutdown()
-    rclpy.shutdown()
-    return 0
+    return _serve("bench_reader", lambda node: node.create_subscription(
+        ClutchCommand, "bench_wake", lambda data: None, COMMAND_QOS, raw=True), seconds)
 
 
 def publish_cost(samples: int = 1000) -> dict:

@@ -13,9 +13,9 @@ from era_sim.session import ArmSession
 rclpy = pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
 from rclpy.action import ActionClient  # noqa: E402
 from action_msgs.msg import GoalStatus  # noqa: E402
-from builtin_interfaces.msg import Duration  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from era_msgs.action import FollowTrajectory  # noqa: E402
+from era_controller.follow_client import trajectory_msg  # noqa: E402
 
 from test_nodes import Recorder, make_policy, make_sim  # noqa: E402
 
@@ -42,17 +42,8 @@ def test_progress_counts_only_the_trajectory_steps_of_its_episode_and_energy_fro
         FollowProgress(episode=0, first_step=5, last_step=4)
 
 
-def trajectory(points, names=("era_joint",), stamp=0.0):
-    msg = JointTrajectory()
-    msg.joint_names = list(names)
-    msg.header.stamp.sec = int(stamp)
-    msg.header.stamp.nanosec = int(round((stamp - int(stamp)) * 1e9))
-    for t, q in points:
-        pt = JointTrajectoryPoint()
-        pt.positions = [q] * len(names)
-        pt.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
-        msg.points.append(pt)
-    return msg
+def trajectory(points, names=None, stamp=0.0):
+    return trajectory_msg(points, stamp, names)
 
 
 class Follower:
@@ -79,15 +70,19 @@ class Follower:
         return res
 
 
-def test_a_goal_is_followed_with_feedback_each_step_and_a_result_that_matches_the_states(ros):
-    n = 3
+def _tracking(ros, seed):
+    """greedy tracking n = 3 under way: (recorder, sim_node, follower, the arm's angle rounded)."""
     rec = Recorder(ros)
-    make_policy(ros, n=n, policy="greedy", task="track")
-    sim = make_sim(ros, n=n, episodes=0, seed=3, task="track", max_episode_steps=200)
+    make_policy(ros, n=3, policy="greedy", task="track")
+    sim = make_sim(ros, n=3, episodes=0, seed=seed, task="track", max_episode_steps=200)
     f = Follower(ros, rec)
     ros.spin_until(lambda: sim.session.step_index > 2, what="tracking")
+    return rec, sim, f, round(sim.session.state.angle, 3)
+
+
+def test_a_goal_is_followed_with_feedback_each_step_and_a_result_that_matches_the_states(ros):
+    rec, sim, f, q0 = _tracking(ros, seed=3)
     # a 2 s ramp from where the arm is: 41 samples at 20 Hz, the last held
-    q0 = round(sim.session.state.angle, 3)
     handle, result_future, feedback = f.send(trajectory([(0.0, q0), (2.0, q0 + 0.4)]))
     res = f.wait(result_future)
     assert res.status == GoalStatus.STATUS_SUCCEEDED, res.result.message
@@ -192,13 +187,7 @@ def test_the_action_definition_lists_the_endings_the_node_uses():
 def test_a_goal_ends_when_canceled_replaced_by_a_newer_goal_or_the_topic_or_reset(ros):
     from era_msgs.srv import ResetEpisode
 
-    n = 3
-    rec = Recorder(ros)
-    make_policy(ros, n=n, policy="greedy", task="track")
-    sim = make_sim(ros, n=n, episodes=0, seed=2, task="track", max_episode_steps=200)
-    f = Follower(ros, rec)
-    ros.spin_until(lambda: sim.session.step_index > 2, what="tracking")
-    q0 = round(sim.session.state.angle, 3)
+    rec, sim, f, q0 = _tracking(ros, seed=2)
     long = trajectory([(0.0, q0), (6.0, q0 + 0.3)])         # a ramp: a held reference is visible
 
     # canceled: the reference holds where it stood

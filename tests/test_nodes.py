@@ -460,8 +460,9 @@ def test_the_tracking_task_runs_over_ros_with_motor_torque_and_energy_on_the_mes
 
 
 def test_a_reference_trajectory_topic_replaces_the_reference_and_bad_ones_are_refused(ros):
-    from builtin_interfaces.msg import Duration
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from trajectory_msgs.msg import JointTrajectory
+
+    from era_controller.follow_client import trajectory_msg
 
     n = 3
     rec = Recorder(ros)
@@ -470,15 +471,8 @@ def test_a_reference_trajectory_topic_replaces_the_reference_and_bad_ones_are_re
     pub = rec.node.create_publisher(JointTrajectory, "/reference", 10)
     ros.spin_until(lambda: pub.get_subscription_count() > 0 and sim.session.step_index > 3, what="tracking")
 
-    def traj(points, names=("era_joint",)):
-        msg = JointTrajectory()
-        msg.joint_names = list(names)
-        for t, q in points:
-            pt = JointTrajectoryPoint()
-            pt.positions = [q] * len(names)
-            pt.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
-            msg.points.append(pt)
-        return msg
+    def traj(points, names=None):
+        return trajectory_msg(points, joints=names)
     pub.publish(traj([(0.0, -0.3), (2.0, -0.3)]))
     ros.spin_until(lambda: sim.counters["references_accepted"] == 1, what="the reference accepted")
     ros.spin_until(lambda: any(abs(x.reference + 0.3) < 1e-12 for x in rec.states[-3:]), what="it tracked")
@@ -530,21 +524,13 @@ def test_the_goal_task_refuses_a_motor_torque_and_the_tracking_task_one_past_its
 def test_a_stamped_trajectory_starts_at_its_stamp_sampled_at_its_own_time(ros):
     """A trajectory stamped 1.23 s of sim time ahead starts at the first control
     step at or after it, sampled at its own time there (not rounded to a step)."""
-    from builtin_interfaces.msg import Duration
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from era_controller.follow_client import trajectory_msg
     sim = make_sim(ros, n=3, episodes=0, seed=2, task="track")
     rec = Recorder(ros)
     ros.spin_until(lambda: sim.session.running, what="an episode")
-    msg = JointTrajectory()
-    msg.joint_names = ["era_joint"]
-    for t, q in ((0.0, -0.4), (2.0, 0.0)):        # a ramp: its value tells the time it was sampled at
-        pt = JointTrajectoryPoint()
-        pt.positions = [q]
-        pt.time_from_start = Duration(sec=int(t), nanosec=0)
-        msg.points.append(pt)
     sec, nanosec = sim._sim_time()
     stamp = sec + nanosec * 1e-9 + 1.23
-    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp), int(round((stamp - int(stamp)) * 1e9))
+    msg = trajectory_msg([(0.0, -0.4), (2.0, 0.0)], stamp)   # a ramp: its value tells the time it was sampled at
     angles, start = sim._sample_trajectory(msg)
     now = sim.session.step_index
     rate = sim.control_rate

@@ -236,11 +236,19 @@ def _table(rows: Sequence[EnergyRow]) -> str:
     return "\n".join(out)
 
 
-def _run(args: argparse.Namespace) -> int:
+def params_of_args(args: argparse.Namespace, prog: str):
+    """The actuator of ``--n``, ``--params-file`` and ``--scale``; None (the
+    reason on stderr) if they are refused."""
     try:
-        params = scaled_params(args.n, args.params_file, args.scale)
+        return scaled_params(args.n, args.params_file, args.scale)
     except ValueError as exc:                   # ParamsError too
-        print(f"era energy: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None
+
+
+def _run(args: argparse.Namespace) -> int:
+    params = params_of_args(args, "era energy")
+    if params is None:
         return 2
     rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, params=params) if c == IDEAL
             else run_energy(c, t, args.n, args.episodes, args.seed, params=params)

@@ -42,21 +42,23 @@ def parse_point(text: str, degrees: bool = False) -> Tuple[float, float]:
     return t, math.radians(q) if degrees else q
 
 
-def trajectory_msg(points: Sequence[Tuple[float, float]], stamp: float = 0.0, joint: Optional[str] = None):
-    """A one-joint ``trajectory_msgs/JointTrajectory`` of ``(seconds, rad)``
-    points, stamped ``stamp`` seconds (0: start now); the joint is sim_node's."""
+def trajectory_msg(points: Sequence[Tuple[float, float]], stamp: float = 0.0,
+                   joints: Optional[Sequence[str]] = None):
+    """A ``trajectory_msgs/JointTrajectory`` of ``(seconds, rad)`` points,
+    stamped ``stamp`` seconds (0: start now); ``joints`` default: sim_node's
+    one joint (with more, every joint gets the same position)."""
     from builtin_interfaces.msg import Duration
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from era_sim.sim_node import JOINT_NAME
 
     msg = JointTrajectory()
-    msg.joint_names = [joint or JOINT_NAME]
+    msg.joint_names = list(joints) if joints is not None else [JOINT_NAME]
     msg.header.stamp.sec = int(stamp)
     msg.header.stamp.nanosec = int(round((stamp - int(stamp)) * 1e9))
     for t, q in points:
         pt = JointTrajectoryPoint()
-        pt.positions = [float(q)]
+        pt.positions = [float(q)] * len(msg.joint_names)
         sec = int(t)
         pt.time_from_start = Duration(sec=sec, nanosec=min(999_999_999, int(round((t - sec) * 1e9))))
         msg.points.append(pt)

@@ -29,13 +29,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from dataclasses import replace
 from typing import List, Sequence
 
 from era_sim.params import load_params, with_plant
 
-from .energy import TASKS, EnergyRow, add_scale_argument, ideal_motor_only, run_energy, scaled_params
+from .energy import TASKS, EnergyRow, add_scale_argument, ideal_motor_only, params_of_args, run_energy
 
 __all__ = ["frontier", "matched_ratios", "add_parser", "WEIGHTS", "BANDWIDTHS"]
 
@@ -160,10 +159,8 @@ def _table(r: dict) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    try:
-        params = scaled_params(args.n, args.params_file, args.scale)
-    except ValueError as exc:                   # ParamsError too
-        print(f"era frontier: {exc}", file=sys.stderr)
+    params = params_of_args(args, "era frontier")
+    if params is None:
         return 2
     results = [frontier(t, args.n, args.weights, args.bandwidths, args.episodes, args.seed, params=params,
                         controller=args.controller) for t in args.tasks]

@@ -197,10 +197,10 @@ class TrackBeam(TrackingController):
     def act_batch(self, obs, load=None):
         """``load``: the external torque now (N m, (B,)) if known; else, with
         ``observer``, its estimate from the last step (:meth:`_estimate_load`)."""
-        f = self._split(obs)
+        obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        f = self._split(obs2)
         B, C, W = len(f.angle), len(self._cand_a), self.width
         if load is None and self.observer:
-            obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
             if self._last is not None and self._last[0].shape == obs2.shape and np.array_equal(self._last[0], obs2):
                 return self._last[1][0].copy(), self._last[1][1].copy()   # republished: decided already
             load = self.load_estimate = self._estimate_load(f)
@@ -247,7 +247,7 @@ class TrackBeam(TrackingController):
                     nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
                                           (f.clutches > 0.5).astype(np.int64) @ bits, a_out, m_out, load)
                     self._expect = (nxt.theta, nxt.omega, nxt.x, a_out)
-                    self._last = (np.atleast_2d(np.asarray(obs, dtype=np.float64)).copy(), (a_out, m_out))
+                    self._last = (obs2.copy(), (a_out, m_out))
                 return a_out, m_out
             x, th, om, prev, cost = res.x[rows], res.theta[rows], res.omega[rows], a[rows], c[rows]
             first_a, first_m = first_a[rows], first_m[rows]
