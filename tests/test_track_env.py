@@ -176,3 +176,13 @@ def test_sb3_ppo_trains_a_few_steps_on_the_discrete_tracking_env():
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(256)
     assert model.num_timesteps >= 256
+
+
+def test_load_at_takes_a_time_or_a_time_row_shared_by_every_arm():
+    p = load_params(5)
+    t = draw_tasks(p, [np.random.default_rng(i) for i in range(3)], 40, reference="mixed", load="gait")
+    assert np.all(t.load_at(0.1) != 0.0)                    # every arm carries the gait load
+    np.testing.assert_array_equal(t.load_at(0.37), t.load_at(np.full(3, 0.37)))
+    row = np.array([[0.0, 0.01, 0.02]])
+    np.testing.assert_array_equal(t.load_at(row), t.load_at(np.repeat(row, 3, axis=0)))
+    assert t.load_at(row).shape == (3, 3)
