@@ -51,8 +51,8 @@ from era_sim.layout import tracking_layout
 from era_sim.params import ActuatorParams, load_params
 from era_sim.plant import Plant
 
-__all__ = ["TrackingController", "TrackGreedy", "TrackBeam", "TrackHold", "TrackMotorOnly", "tracking_spec",
-           "load_tracking_controller", "TRACKING_CONTROLLERS"]
+__all__ = ["TrackingController", "LoadObserver", "TrackGreedy", "TrackBeam", "TrackHold", "TrackMotorOnly",
+           "tracking_spec", "load_tracking_controller", "TRACKING_CONTROLLERS"]
 
 
 class TrackingController:
@@ -125,6 +125,55 @@ class TrackGreedy(TrackingController):
         return self._cand_a[best], self._cand_m[best]
 
 
+class LoadObserver:
+    """The external load a controller cannot see, estimated from how its last
+    prediction missed: a torque d held over the step T adds d T / J to the
+    velocity, so ``d += J (omega - omega_predicted) / T``. A state that no
+    prediction leads to (a new episode: the angle off by more than 0.05 rad or
+    a spring by more than 5 mm; another batch size) starts again from 0; one
+    reached under other clutches than decided (a command refused or late)
+    keeps the estimate as it was. Clipped to twice m g L.
+
+    One instance per stream of consecutive states: :meth:`observe` each
+    state, then :meth:`expect` the decision taken in it; :meth:`reset`
+    between batches. ``plant``: the prediction model (:class:`era_sim.plant.Plant`)."""
+
+    #: a state this far from the prediction starts a new estimate (rad, m)
+    FRESH_ANGLE, FRESH_SPRING = 0.05, 5e-3
+
+    def __init__(self, params: ActuatorParams, plant: Plant) -> None:
+        self.params, self.plant, self.n = params, plant, params.n
+        self.limit = 2.0 * params.gravity * params.mass * params.length
+        self.reset()
+
+    def reset(self) -> None:
+        self._expect = None                 # (theta, omega, x, action) predicted for the states now observed
+        self.estimate = None                # (B,) N m
+
+    def observe(self, f) -> np.ndarray:
+        """The estimate (B,) N m for the states ``f`` (a :class:`era_sim.layout.TrackingObservation`)."""
+        B = len(f.angle)
+        if self._expect is None or len(self._expect[0]) != B:
+            self.estimate = np.zeros(B)
+            return self.estimate
+        est = np.zeros(B) if self.estimate is None or len(self.estimate) != B else self.estimate
+        th_pred, om_pred, x_pred, decided = self._expect
+        applied = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
+        fresh = ((np.abs(f.angle - th_pred) > self.FRESH_ANGLE)
+                 | (np.abs(f.spring_displacement - x_pred).max(axis=1) > self.FRESH_SPRING))
+        update = est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz
+        est = np.where(fresh, 0.0, np.where(applied == decided, update, est))
+        self.estimate = np.clip(est, -self.limit, self.limit)
+        return self.estimate
+
+    def expect(self, f, actions, motor, load) -> None:
+        """Record what the decision (``actions``, ``motor``) taken in ``f`` should lead to."""
+        bits = 1 << np.arange(self.n, dtype=np.int64)
+        nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
+                              (f.clutches > 0.5).astype(np.int64) @ bits, actions, motor, load)
+        self._expect = (nxt.theta, nxt.omega, nxt.x, np.asarray(actions))
+
+
 class TrackBeam(TrackingController):
     """Receding-horizon beam search over the hybrid action (see the module table)."""
 
@@ -153,9 +202,10 @@ class TrackBeam(TrackingController):
         self.horizon, self.width, self.margin_weight = horizon, int(width), float(margin_weight)
         self.store_weight = float(store_weight)
         self.observer = bool(observer)
-        self.reset()
         # its model: the plant with one RK4 step a control step (a prediction, not the energy books)
         self.plant = Plant(with_plant(params, tracking=replace(params.plant.tracking, rk4_substeps=1)))
+        self.load_observer = LoadObserver(params, self.plant)
+        self.reset()
         A = 1 << self.n
         lv = np.linspace(-1.0, 1.0, int(levels)) if levels > 1 and params.plant.motor.torque_limit else np.zeros(1)
         self._cand_a = np.repeat(np.arange(A, dtype=np.int64), len(lv))
@@ -170,40 +220,24 @@ class TrackBeam(TrackingController):
 
     def reset(self) -> None:
         """Forget the load estimate (a new batch of episodes)."""
-        self._expect = None                 # (theta, omega, x, action) predicted for the states now observed
-        self.load_estimate = None           # (B,) N m
+        self.load_observer.reset()
         self._last = None                   # (observation, decision): a state seen again gets the same answer
 
-    def _estimate_load(self, f) -> np.ndarray:
-        """The external load, from how the last step's prediction missed: a
-        torque d held over the step T adds d T / J to the velocity, so
-        ``d += J (omega - omega_predicted) / T``. A state that no prediction
-        leads to (a new episode: the angle off by more than 0.05 rad or a
-        spring by more than 5 mm; another batch size) starts again from 0;
-        one reached under other clutches than decided (a command refused or
-        late) keeps the estimate as it was. Clipped to twice m g L."""
-        B = len(f.angle)
-        est = np.zeros(B) if self.load_estimate is None or len(self.load_estimate) != B else self.load_estimate
-        if self._expect is None or len(self._expect[0]) != B:
-            return np.zeros(B)
-        th_pred, om_pred, x_pred, decided = self._expect
-        applied = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
-        fresh = (np.abs(f.angle - th_pred) > 0.05) | (np.abs(f.spring_displacement - x_pred).max(axis=1) > 5e-3)
-        update = est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz
-        est = np.where(fresh, 0.0, np.where(applied == decided, update, est))
-        limit = 2.0 * self.params.gravity * self.params.mass * self.params.length
-        return np.clip(est, -limit, limit)
+    @property
+    def load_estimate(self):
+        """(B,) N m: the load estimate of the last decision, or None."""
+        return self.load_observer.estimate
 
     def act_batch(self, obs, load=None):
         """``load``: the external torque now (N m, (B,)) if known; else, with
-        ``observer``, its estimate from the last step (:meth:`_estimate_load`)."""
+        ``observer``, its estimate from the last step (:class:`LoadObserver`)."""
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         f = self._split(obs2)
         B, C, W = len(f.angle), len(self._cand_a), self.width
         if load is None and self.observer:
             if self._last is not None and self._last[0].shape == obs2.shape and np.array_equal(self._last[0], obs2):
                 return self._last[1][0].copy(), self._last[1][1].copy()   # republished: decided already
-            load = self.load_estimate = self._estimate_load(f)
+            load = self.load_observer.observe(f)
         weight = self.params.plant.tracking.energy_weight
         bits = 1 << np.arange(self.n, dtype=np.int64)
         # the beam: per arm up to W states (row = arm * k + j), their cost so far and first decision
@@ -244,9 +278,7 @@ class TrackBeam(TrackingController):
                 a_out = np.where(ok, first_a[best], self._cand_a[fallback])
                 m_out = np.where(ok, first_m[best], self._cand_m[fallback])
                 if self.observer:            # what this decision should lead to, for the next estimate
-                    nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
-                                          (f.clutches > 0.5).astype(np.int64) @ bits, a_out, m_out, load)
-                    self._expect = (nxt.theta, nxt.omega, nxt.x, a_out)
+                    self.load_observer.expect(f, a_out, m_out, load)
                     self._last = (obs2.copy(), (a_out, m_out))
                 return a_out, m_out
             x, th, om, prev, cost = res.x[rows], res.theta[rows], res.omega[rows], a[rows], c[rows]
