@@ -37,6 +37,7 @@ setup(
             "era-wolpertinger = era_controller.learning.checkpoint:WOLPERTINGER",
             "era-peer = era_controller.peers.common:PEER",
             "era-sb3 = era_controller.sb3_artifact:SB3_FORMAT",
+            "era-hybrid = era_controller.learning.hybrid:HYBRID",
         ],
     },
 )

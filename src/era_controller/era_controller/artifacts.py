@@ -92,6 +92,8 @@ class ArtifactFormat:
     validate: Callable[[dict], None]                         # the format's own keys
     shapes: Callable[[dict], Dict[str, Tuple[int, ...]]]     # tensor name -> shape
     build: Callable[..., Any]                                # (meta, tensors, params, **kw) -> Policy
+    #: the observation width obs_offset / obs_scale cover (default: the goal task's, era_sim.layout)
+    obs_width: Optional[Callable[[dict], int]] = None
 
 
 _FORMATS: Dict[str, ArtifactFormat] = {}
@@ -338,7 +340,7 @@ def validate_common(meta: dict) -> ArtifactFormat:
         raise CheckpointError(f"metadata: format_version {fv} of {fmt.name} is not supported "
                               f"(this code reads {fmt.version}){hint}")
     n = check_int(meta, "n", lo=1, hi=16)
-    width = observation_width(n)
+    width = fmt.obs_width(meta) if fmt.obs_width is not None else observation_width(n)
     # observation = (raw - offset) / scale; sanity bounds around any actuator's ranges
     check_floats(meta, "obs_offset", width, -1e6, 1e6)
     check_floats(meta, "obs_scale", width, 1e-6, 1e6)
@@ -445,11 +447,12 @@ def read_artifact(path, expect_format: Optional[str] = None) -> Tuple[dict, Dict
 
 
 def load_artifact_policy(path, n: Optional[int] = None, params_file=None, expect_format: Optional[str] = None,
-                         **kw):
+                         params=None, **kw):
     """The numpy policy of the artifact at ``path``, for the actuator ``n`` /
-    ``params_file`` (default: the artifact's n, the packaged YAML); refused
-    with the names of the fields that differ if it was made for another one.
-    ``kw`` goes to the format's ``build`` (``k``, ``name``, ...)."""
+    ``params_file`` (default: the artifact's n, the packaged YAML), or for
+    ``params`` itself; refused with the names of the fields that differ if it
+    was made for another one. ``kw`` goes to the format's ``build`` (``k``,
+    ``name``, ...)."""
     from era_sim.params import ParamsError, load_params
 
     meta, tensors = read_artifact(path, expect_format)
@@ -459,8 +462,10 @@ def load_artifact_policy(path, n: Optional[int] = None, params_file=None, expect
             raise CheckpointError(f"n must be an integer, got {n!r}")
         if int(n) != cn:
             raise CheckpointError(f"artifact is for n={cn}, this actuator has n={int(n)}")
+    if params is not None and params.n != cn:
+        raise CheckpointError(f"artifact is for n={cn}, this actuator has n={params.n}")
     try:
-        params = load_params(cn, params_file)
+        params = load_params(cn, params_file) if params is None else params
     except ParamsError as exc:
         raise CheckpointError(f"cannot load actuator parameters for n={cn}: {exc}") from None
     if actuator_fingerprint(params) != meta["actuator"]["fingerprint"]:

@@ -30,6 +30,7 @@ SUBCOMMANDS: Dict[str, str] = {
     "train": "era_controller.learning.train",
     "train-bags": "era_controller.learning.online",
     "distill": "era_controller.learning.distill",  # era distill (DAgger imitation of the planner)
+    "distill-track": "era_controller.learning.track_distill",  # the learned tracking controller (imitates beam)
     "table1": "era_controller.learning.table1",  # era table1 (report's Table 1 grid, summary)
     "optimum": "era_controller.optimum",     # era optimum (exact best return per start)
     "run": "era_controller.loop",            # the closed loop in one process

@@ -29,6 +29,7 @@ their full length, and every figure covers the steps that were run.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import sys
@@ -69,32 +70,42 @@ class EnergyRow:
     decision_ms_p50: float
     decision_ms_p99: float
     dissipated_j: Dict[str, float] = field(default_factory=dict)
+    #: mean episode cost: minus the return (squared error, weight x electrical J, out-of-range penalty)
+    cost: float = math.nan
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
-def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
+def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
                params_file=None, timing_calls: int = 50, params=None) -> EnergyRow:
-    """One row: ``episodes`` episodes of ``task`` under ``controller``
-    (``params``, if given, instead of loading ``n`` / ``params_file``)."""
+    """One row: ``episodes`` episodes of ``task`` under ``controller`` (a spec,
+    or a :class:`TrackingController`, which is reset first) (``params``, if
+    given, instead of loading ``n`` / ``params_file``)."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
     params = params if params is not None else load_params(n, params_file)
-    ctl = load_tracking_controller(controller, params=params)
+    if isinstance(controller, str):
+        ctl = load_tracking_controller(controller, params=params)
+        # decisions are timed on a second instance: a controller with state (beam's load
+        # estimate) must see only its own batch's steps
+        timer = load_tracking_controller(controller, params=params) if timing_calls else None
+    else:
+        ctl = controller
+        timer = copy.deepcopy(ctl) if timing_calls else None
+    for c in (ctl, timer):
+        if hasattr(c, "reset"):
+            c.reset()
     ref, load = TASKS[task]
     env = ERATrackVectorEnv(episodes, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
     obs, info0 = env.reset(seed=seed)     # its info: the stored energy at the start
     stored_start = info0["elastic"] + info0["kinetic"] + info0["gravitational"]
     alive = np.ones(episodes, dtype=bool)
-    acc = {k: np.zeros(episodes) for k in ("se", "steps", "motor_electrical", "clutch_electrical", "load_work",
+    acc = {k: np.zeros(episodes) for k in ("se", "steps", "cost", "motor_electrical", "clutch_electrical", "load_work",
                                            *DISSIPATION_KEYS)}
     res_max = np.zeros(episodes)
     stored = stored_start.copy()
     times: List[float] = []
-    # decisions are timed on a second instance: a controller with state (beam's load
-    # estimate) must see only its own batch's steps
-    timer = load_tracking_controller(controller, params=params) if timing_calls else None
     while alive.any():
         if len(times) < timing_calls:
             one = obs[int(np.flatnonzero(alive)[0])]
@@ -102,8 +113,9 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
             timer.act(one)
             times.append(time.perf_counter() - t0)
         a, m = ctl.act_batch(obs)
-        obs, _, term, trunc, info = env.step((a, m))
+        obs, reward, term, trunc, info = env.step((a, m))
         e = lambda k: np.where(alive, info[k], 0.0)   # noqa: E731 - only the steps of running episodes
+        acc["cost"] -= np.where(alive, reward, 0.0)
         acc["se"] += e("tracking_error") ** 2
         acc["steps"] += alive
         for k in ("motor_electrical", "clutch_electrical", "load_work", *DISSIPATION_KEYS):
@@ -115,7 +127,7 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
     stored_change = stored - stored_start
     ms = np.asarray(times) * 1e3
     return EnergyRow(
-        task=task, controller=controller, n=n, episodes=episodes,
+        task=task, controller=controller if isinstance(controller, str) else ctl.name, n=params.n, episodes=episodes,
         completed=int(np.sum(acc["steps"] >= env.max_episode_steps)), steps=float(acc["steps"].mean()),
         rms_error_deg=float(np.degrees(np.sqrt(acc["se"].sum() / acc["steps"].sum()))),
         electrical_j=float((acc["motor_electrical"] + acc["clutch_electrical"]).mean()),
@@ -123,7 +135,7 @@ def run_energy(controller: str, task: str, n: int = 5, episodes: int = 8, seed: 
         load_work_j=float(acc["load_work"].mean()), stored_change_j=float(stored_change.mean()),
         residual_j=float(res_max.max()), decision_ms_p50=float(np.percentile(ms, 50)) if ms.size else math.nan,
         decision_ms_p99=float(np.percentile(ms, 99)) if ms.size else math.nan,
-        dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS})
+        dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS}, cost=float(acc["cost"].mean()))
 
 
 #: the pseudo-controller of the exact motor-only baseline (see :func:`ideal_motor_only`)
@@ -190,7 +202,6 @@ def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
     through the YAML's own validation (era_sim.params), so a result out of
     its range (0 where the plant divides, a subnormal, past a limit) is one
     ParamsError naming the field; anything else malformed, one ValueError."""
-    import copy
 
     from era_sim.params import load_yaml, params_from_dict
 
@@ -225,14 +236,15 @@ def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
 
 def _table(rows: Sequence[EnergyRow]) -> str:
     head = (f"{'task':<6} {'controller':<14} {'n':>2} {'done':>5} {'rms_deg':>8} {'elec_J':>8} {'motor_J':>8} "
-            f"{'clutch_J':>8} {'load_J':>8} {'dStored':>8} {'resid_J':>8} {'ms_p50':>7} {'ms_p99':>7}  dissipated J")
+            f"{'clutch_J':>8} {'load_J':>8} {'dStored':>8} {'resid_J':>8} {'ms_p50':>7} {'ms_p99':>7} {'cost':>8}"
+            "  dissipated J")
     out = [head]
     for r in rows:
         d = " ".join(f"{k}={v:.3g}" for k, v in r.dissipated_j.items())
         out.append(f"{r.task:<6} {r.controller:<14} {r.n:>2} {r.completed:>2}/{r.episodes:<2} "
                    f"{r.rms_error_deg:>8.2f} {r.electrical_j:>8.3f} {r.motor_j:>8.3f} {r.clutch_j:>8.3f} "
                    f"{r.load_work_j:>8.2f} {r.stored_change_j:>8.2f} {r.residual_j:>8.1e} "
-                   f"{r.decision_ms_p50:>7.2f} {r.decision_ms_p99:>7.2f}  {d}")
+                   f"{r.decision_ms_p50:>7.2f} {r.decision_ms_p99:>7.2f} {r.cost:>8.3f}  {d}")
     return "\n".join(out)
 
 

@@ -29,6 +29,10 @@ the clutch action and the motor command in [-1, 1].
                    one instance per stream of consecutive states, ``reset()``
                    between batches); the others take the load as zero
 ``hold``           clutches locked, motor off (what the arm does untended)
+``learned``        the learned controller shipped for n
+                   (``era_controller/pretrained/track_n<N>``, an ``era-hybrid``
+                   artifact: :mod:`era_controller.learning.hybrid`); any path
+                   of such an artifact works the same way
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
                    computed torque: ``J (a_ref + wn^2 e + 2 wn de) + m g L
@@ -52,7 +56,7 @@ from era_sim.params import ActuatorParams, load_params
 from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "TrackGreedy", "TrackBeam", "TrackHold", "TrackMotorOnly",
-           "tracking_spec", "load_tracking_controller", "TRACKING_CONTROLLERS"]
+           "tracking_spec", "is_tracking_spec", "load_tracking_controller", "TRACKING_CONTROLLERS", "LEARNED"]
 
 
 class TrackingController:
@@ -149,6 +153,7 @@ class LoadObserver:
     def reset(self) -> None:
         self._expect = None                 # (theta, omega, x, action) predicted for the states now observed
         self.estimate = None                # (B,) N m
+        self._last = None                   # (observation, decision): a state seen again gets the same answer
 
     def observe(self, f) -> np.ndarray:
         """The estimate (B,) N m for the states ``f`` (a :class:`era_sim.layout.TrackingObservation`)."""
@@ -166,12 +171,20 @@ class LoadObserver:
         self.estimate = np.clip(est, -self.limit, self.limit)
         return self.estimate
 
-    def expect(self, f, actions, motor, load) -> None:
-        """Record what the decision (``actions``, ``motor``) taken in ``f`` should lead to."""
+    def expect(self, f, actions, motor, load, obs=None) -> None:
+        """Record what the decision (``actions``, ``motor``) taken in ``f`` should lead to;
+        with ``obs`` (the raw (B, width) observation), :meth:`recall` gives it back."""
         bits = 1 << np.arange(self.n, dtype=np.int64)
         nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
                               (f.clutches > 0.5).astype(np.int64) @ bits, actions, motor, load)
         self._expect = (nxt.theta, nxt.omega, nxt.x, np.asarray(actions))
+        self._last = None if obs is None else (np.array(obs, dtype=np.float64), (np.array(actions), np.array(motor)))
+
+    def recall(self, obs):
+        """The decision recorded for exactly this observation (republished unchanged), or None."""
+        if self._last is not None and self._last[0].shape == obs.shape and np.array_equal(self._last[0], obs):
+            return self._last[1][0].copy(), self._last[1][1].copy()
+        return None
 
 
 class TrackBeam(TrackingController):
@@ -221,7 +234,6 @@ class TrackBeam(TrackingController):
     def reset(self) -> None:
         """Forget the load estimate (a new batch of episodes)."""
         self.load_observer.reset()
-        self._last = None                   # (observation, decision): a state seen again gets the same answer
 
     @property
     def load_estimate(self):
@@ -235,8 +247,9 @@ class TrackBeam(TrackingController):
         f = self._split(obs2)
         B, C, W = len(f.angle), len(self._cand_a), self.width
         if load is None and self.observer:
-            if self._last is not None and self._last[0].shape == obs2.shape and np.array_equal(self._last[0], obs2):
-                return self._last[1][0].copy(), self._last[1][1].copy()   # republished: decided already
+            again = self.load_observer.recall(obs2)
+            if again is not None:                                  # republished: decided already
+                return again
             load = self.load_observer.observe(f)
         weight = self.params.plant.tracking.energy_weight
         bits = 1 << np.arange(self.n, dtype=np.int64)
@@ -278,8 +291,7 @@ class TrackBeam(TrackingController):
                 a_out = np.where(ok, first_a[best], self._cand_a[fallback])
                 m_out = np.where(ok, first_m[best], self._cand_m[fallback])
                 if self.observer:            # what this decision should lead to, for the next estimate
-                    self.load_observer.expect(f, a_out, m_out, load)
-                    self._last = (obs2.copy(), (a_out, m_out))
+                    self.load_observer.expect(f, a_out, m_out, load, obs=obs2)
                 return a_out, m_out
             x, th, om, prev, cost = res.x[rows], res.theta[rows], res.omega[rows], a[rows], c[rows]
             first_a, first_m = first_a[rows], first_m[rows]
@@ -333,11 +345,22 @@ TRACKING_CONTROLLERS: Dict[str, Callable[[ActuatorParams], TrackingController]] 
 }
 
 
+#: the spec of the shipped learned controller (``pretrained/track_n<N>``)
+LEARNED = "learned"
+
+
+def is_tracking_spec(text: str) -> bool:
+    """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path)."""
+    from .artifacts import looks_like_artifact
+    return text in TRACKING_CONTROLLERS or text == LEARNED or looks_like_artifact(text)
+
+
 def tracking_spec(text: str) -> str:
-    """argparse type: a tracking controller name, or ``motor-only:WN`` with WN a number."""
+    """argparse type: a tracking controller name, ``learned`` or an artifact path, or
+    ``motor-only:WN`` with WN a number."""
     import argparse
     import math
-    if text in TRACKING_CONTROLLERS or text == "motor-ideal":   # era energy's computed baseline
+    if is_tracking_spec(text) or text == "motor-ideal":   # era energy's computed baseline
         return text
     if text.startswith("motor-only:"):
         try:
@@ -345,7 +368,8 @@ def tracking_spec(text: str) -> str:
                 return text
         except ValueError:
             pass
-    raise argparse.ArgumentTypeError(f"{text!r}: one of {sorted(TRACKING_CONTROLLERS)} or motor-only:WN (rad/s)")
+    raise argparse.ArgumentTypeError(f"{text!r}: one of {sorted(TRACKING_CONTROLLERS) + [LEARNED]}, an artifact "
+                                     "path, or motor-only:WN (rad/s)")
 
 
 def load_tracking_controller(spec: str, n: int = 5, params_file=None,
@@ -359,6 +383,17 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         except ValueError:
             raise ValueError(f"motor-only:WN: WN must be a number (rad/s), got {spec!r}") from None
         return TrackMotorOnly(p, wn)
+    if spec == LEARNED or (spec not in TRACKING_CONTROLLERS and is_tracking_spec(spec)):
+        import os
+
+        from .artifacts import CheckpointError, load_artifact_policy, pretrained_dir
+        path = os.path.join(pretrained_dir(), f"track_n{p.n}") if spec == LEARNED else spec
+        if spec == LEARNED and not os.path.isfile(path + ".json"):
+            raise CheckpointError(f"no learned tracking controller shipped for n={p.n} ({path}.json)")
+        ctl = load_artifact_policy(path, n=p.n, params=p, name="learned")   # its format by entry point
+        if not isinstance(ctl, TrackingController):
+            raise CheckpointError(f"{path}: a policy for the goal task, not a tracking controller")
+        return ctl
     if spec not in TRACKING_CONTROLLERS:
         raise ValueError(f"unknown tracking controller {spec!r}; known: {sorted(TRACKING_CONTROLLERS)}")
     return TRACKING_CONTROLLERS[spec](p)

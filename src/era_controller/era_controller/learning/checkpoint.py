@@ -34,7 +34,8 @@ from ..artifacts import (ArtifactFormat, CheckpointError, check_int, check_str, 
                          read_artifact, register_format, resolve_prefix, show, versions, write_artifact)
 
 __all__ = ["CheckpointError", "FORMAT", "FORMAT_VERSION", "WOLPERTINGER", "save_checkpoint", "read_checkpoint",
-           "load_checkpoint_policy", "resolve_prefix", "versions", "MAX_LAYER_WIDTH"]
+           "load_checkpoint_policy", "resolve_prefix", "versions", "MAX_LAYER_WIDTH", "layer_sizes",
+           "layers_of", "mlp_shapes"]
 
 FORMAT = "era-wolpertinger"
 #: 2: the actuator block records every field (version 1: n, k, b, r only)
@@ -48,7 +49,8 @@ MAX_LAYERS = 64
 _KEYS = ("k", "neighbours", "critic_action", "actor_sizes", "critic_sizes", "critic_action_dim")
 
 
-def _sizes(meta, key) -> List[int]:
+def layer_sizes(meta, key) -> List[int]:
+    """``meta[key]``: a checked list of layer widths (2 to MAX_LAYERS integers in [1, MAX_LAYER_WIDTH])."""
     v = meta.get(key)
     if not isinstance(v, list) or not 2 <= len(v) <= MAX_LAYERS or any(
             isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= MAX_LAYER_WIDTH for s in v):
@@ -71,8 +73,8 @@ def _validate(meta: dict) -> None:
     enc = check_str(meta, "critic_action", ("scalar", "scalar+bits", "scalar+onehot"))
     obs_dim = observation_width(n)
     d_a = {"scalar": 1, "scalar+bits": 1 + n, "scalar+onehot": 1 + (1 << n)}[enc]
-    a_sizes = _sizes(meta, "actor_sizes")
-    c_sizes = _sizes(meta, "critic_sizes")
+    a_sizes = layer_sizes(meta, "actor_sizes")
+    c_sizes = layer_sizes(meta, "critic_sizes")
     if a_sizes[0] != obs_dim or a_sizes[-1] != 1:
         raise CheckpointError(f"metadata: actor_sizes {a_sizes} must start with the observation width "
                               f"{obs_dim} (n={n}) and end with 1")
@@ -88,18 +90,25 @@ def _validate(meta: dict) -> None:
         check_int(ev, "k", "metadata.evaluation")
 
 
-def _shapes(meta) -> Dict[str, Tuple[int, ...]]:
+def mlp_shapes(meta, nets=("actor", "critic")) -> Dict[str, Tuple[int, ...]]:
+    """Tensor name -> shape of the MLPs ``nets`` (widths ``meta[f"{net}_sizes"]``)."""
     out = {}
-    for net in ("actor", "critic"):
+    for net in nets:
         s = meta[f"{net}_sizes"]
         for i in range(len(s) - 1):
             out[f"{net}.layers.{i}.weight"] = (s[i + 1], s[i])
             out[f"{net}.layers.{i}.bias"] = (s[i + 1],)
+    return out
+
+
+def _shapes(meta) -> Dict[str, Tuple[int, ...]]:
+    out = mlp_shapes(meta)
     out["critic.action_in.weight"] = (meta["critic_sizes"][2], meta["critic_action_dim"])
     return out
 
 
-def _layers(tensors, net, sizes):
+def layers_of(tensors, net, sizes):
+    """[(W, b), ...] of the MLP ``net`` (tensors ``net.layers.{i}.weight/bias``) with widths ``sizes``."""
     return [(tensors[f"{net}.layers.{i}.weight"], tensors[f"{net}.layers.{i}.bias"])
             for i in range(len(sizes) - 1)]
 
@@ -115,8 +124,8 @@ def _build(meta, tensors, params, k: Optional[int] = None, name: Optional[str] =
     kk = meta["k"] if k is None else k
     if isinstance(kk, bool) or not isinstance(kk, (int, np.integer)) or not 1 <= int(kk) <= (1 << cn):
         raise CheckpointError(f"k must be an integer in [1, 2^n = {1 << cn}], got {kk!r}")
-    return WolpertingerPolicy(params, _layers(tensors, "actor", meta["actor_sizes"]),
-                              _layers(tensors, "critic", meta["critic_sizes"]),
+    return WolpertingerPolicy(params, layers_of(tensors, "actor", meta["actor_sizes"]),
+                              layers_of(tensors, "critic", meta["critic_sizes"]),
                               tensors["critic.action_in.weight"],
                               meta["obs_offset"], meta["obs_scale"], meta["neighbours"], int(kk),
                               meta["critic_action"], name=name or "wolpertinger")

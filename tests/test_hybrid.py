@@ -1,0 +1,129 @@
+"""The learned tracking controller (era-hybrid artifacts, era distill-track)."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from era_sim.params import load_params
+from era_controller.artifacts import CheckpointError, pretrained_dir
+from era_controller.energy import run_energy, scaled_params
+from era_controller.learning.hybrid import TrackLearned
+from era_controller.learning.track_distill import collect_labels, distill_track
+from era_controller.policy_node import PolicySpecError, build_policy
+from era_controller.tracking import TrackBeam, load_tracking_controller
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A learned controller of one short DAgger iteration (its quality is not the point)."""
+    out = str(tmp_path_factory.mktemp("track") / "run")
+    summary = distill_track(5, out, iterations=2, episodes=1, tasks=("sine",), epochs=2, hidden=(16, 16),
+                            beam_width=2, beam_levels=3, val_episodes=1, log=lambda *_: None)
+    return out, summary
+
+
+def test_distill_track_writes_artifacts_that_load_and_reproduce_their_validation_score(tiny):
+    out, summary = tiny
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
+    assert summary["iterations"][1]["labels"] > summary["iterations"][0]["labels"] > 0
+    for name in ("best", "last"):
+        assert os.path.isfile(os.path.join(out, name + ".json"))
+    ctl = load_tracking_controller(os.path.join(out, "best"), n=5)
+    assert isinstance(ctl, TrackLearned) and ctl.k == 32
+    meta = json.load(open(os.path.join(out, "best.json")))
+    ev = meta["evaluation"]
+    row = run_energy(ctl, "sine", n=5, episodes=ev["episodes"], seed=ev["seed"], timing_calls=0)
+    assert row.cost == pytest.approx(-ev["mean_return"], rel=1e-12) and row.cost == summary["best_val_cost"]
+
+
+def test_a_learned_decision_is_in_range_deterministic_and_the_same_for_a_republished_state(tiny):
+    ctl = load_tracking_controller(os.path.join(tiny[0], "best"), n=5)
+    twin = load_tracking_controller(os.path.join(tiny[0], "best"), n=5)
+    from era_sim.track_env import ERATrackVectorEnv
+    env = ERATrackVectorEnv(6, params=ctl.params, reference="sine", load="none", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        a, m = ctl.act_batch(obs)
+        assert a.dtype == np.int64 and np.all((0 <= a) & (a < 32)) and np.all(np.abs(m) <= 1.0)
+        a2, m2 = ctl.act_batch(obs)                     # republished: the same answer
+        assert np.array_equal(a, a2) and np.array_equal(m, m2)
+        b, mb = twin.act_batch(obs)
+        assert np.array_equal(a, b) and np.array_equal(m, mb)
+        obs, *_ = env.step((a, m))
+
+
+def test_the_critic_picks_the_best_scored_of_the_actors_neighbours(tiny):
+    """act_batch = the argmax, over the k neighbours of the actor's proto-action,
+    of the critic's scores of (state, clutch bits, the actor's motor command):
+    checked against the stored networks run literally, one candidate at a time."""
+    from era_sim.layout import action_bits
+    from era_sim.track_env import ERATrackVectorEnv
+    from era_controller.artifacts import read_artifact
+    from era_controller.learning.checkpoint import layers_of
+    from era_controller.learning.policy import mlp_forward
+    path = os.path.join(tiny[0], "best")
+    meta, tensors = read_artifact(path)
+    actor = layers_of(tensors, "actor", meta["actor_sizes"])
+    critic = layers_of(tensors, "critic", meta["critic_sizes"])
+    ctl = load_tracking_controller(path, n=5)
+    small = TrackLearned(ctl.params, actor, critic, meta["obs_offset"], meta["obs_scale"], "torque", 8)
+    env = ERATrackVectorEnv(4, params=ctl.params, reference="steps", load="none", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=5)
+    a, m = small.act_batch(obs)
+    s = small.inputs(obs, np.zeros(4))          # the first state of a stream: no load estimate
+    out = mlp_forward(s, actor, out="tanh")
+    for i in range(4):
+        cand = small.scheme(small.scheme.denormalise(out[i:i + 1, 0]), 8)[0]
+        q = [mlp_forward(np.concatenate([s[i], action_bits(5)[c], [out[i, 1]]])[None, :], critic)[0, 0]
+             for c in cand]
+        assert a[i] == cand[int(np.argmax(q))]
+        assert m[i] == pytest.approx(out[i, 1], abs=1e-6)
+
+
+def test_collect_labels_under_the_planner_follows_its_labels():
+    p = load_params(5)
+    beam = TrackBeam(p, width=2, levels=3, observer=False)
+    X, L, A, M = collect_labels(p, "stair", 2, 11, beam)
+    assert len(X) == len(L) == len(A) == len(M) > 0
+    # the first state of each episode: no estimate yet; later ones see the stair's load
+    assert np.all(L[:2] == 0.0) and np.abs(L).max() > 0.1
+    a0, m0 = beam.act_batch(X[:2], load=L[:2])
+    assert np.array_equal(a0, A[:2]) and np.array_equal(m0, M[:2])
+
+
+def test_a_learned_artifact_is_refused_for_another_plant_another_n_or_the_goal_task(tiny):
+    path = os.path.join(tiny[0], "best")
+    with pytest.raises(CheckpointError, match="another plant.*losses.joint_viscous"):
+        load_tracking_controller(path, params=scaled_params(5, None, ["joint_viscous=2"]))
+    with pytest.raises(CheckpointError, match="n=5"):
+        load_tracking_controller(path, n=8)
+    goal = os.path.join(pretrained_dir(), "n5")
+    with pytest.raises(CheckpointError, match="not a tracking controller"):
+        load_tracking_controller(goal, n=5)
+    with pytest.raises(PolicySpecError, match="task track"):
+        build_policy("no/such/thing", "", 0, 5, None, task="track")
+    assert isinstance(build_policy(path, "", 0, 5, None, task="track"), TrackLearned)
+    assert isinstance(build_policy("checkpoint", path, 0, 5, None, task="track"), TrackLearned)
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda m: m.update(actor_sizes=[3, 2]), "actor_sizes"),
+    (lambda m: m.update(critic_sizes=m["critic_sizes"][:-1] + [2]), "critic_sizes"),
+    (lambda m: m.update(k=10 ** 30), "k"),
+    (lambda m: m.update(lookahead=0), "lookahead"),
+    (lambda m: m.update(plant=[]), "plant"),
+    (lambda m: m.pop("neighbours"), "neighbours"),
+])
+def test_a_malformed_learned_artifact_is_one_clear_error(tiny, tmp_path, edit, match):
+    import shutil
+    src = os.path.join(tiny[0], "best")
+    for ext in (".json", ".safetensors"):
+        shutil.copy(src + ext, str(tmp_path / ("p" + ext)))
+    meta = json.load(open(src + ".json"))
+    edit(meta)
+    json.dump(meta, open(str(tmp_path / "p.json"), "w"))
+    with pytest.raises(CheckpointError, match=match):
+        load_tracking_controller(str(tmp_path / "p"), n=5)
