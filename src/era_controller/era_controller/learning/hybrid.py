@@ -7,7 +7,11 @@ the ``k`` clutch actions nearest the proto-action (the ``torque`` scheme of
 :mod:`.neighbours` by default: actions ordered by the spring torque they
 give at mid travel) are each scored by the critic **with that motor
 command**, and the best is taken (report section 3.3, with the motor beside
-the proto-action as section 6 asks).
+the proto-action as section 6 asks). With ``safe`` (the default) a
+candidate that the plant model (one RK4 step, the load estimate) says
+leaves the range on this step is passed over while any other stays in:
+the one-step check the beam makes at its first depth, k plant steps a
+decision.
 
 Inputs to both networks: the tracking observation
 (:class:`era_sim.layout.TrackingLayout`, scaled by the stored
@@ -74,7 +78,7 @@ class TrackLearned(TrackingController):
     name = "learned"
 
     def __init__(self, params, actor_layers, critic_layers, obs_offset, obs_scale, neighbours: str = "torque",
-                 k: Optional[int] = None, name: str = "learned") -> None:
+                 k: Optional[int] = None, name: str = "learned", safe: bool = True) -> None:
         super().__init__(params)
         n, A = self.n, 1 << self.n
         self.k = A if k is None else int(k)
@@ -94,6 +98,7 @@ class TrackLearned(TrackingController):
         self._h_bits = action_bits(n).astype(np.float64) @ W0[:, w:w + n].T         # (2^n, H)
         self._rest = crit[1:]
         self.name = name
+        self.safe = bool(safe)
         self.load_observer = LoadObserver(
             params, Plant(with_plant(params, tracking=replace(params.plant.tracking, rk4_substeps=1))))
         self.reset()
@@ -123,7 +128,16 @@ class TrackLearned(TrackingController):
         out = mlp_forward(s, self.actor, out="tanh")
         motor = out[:, 1].copy()
         cand = self.scheme(self.scheme.denormalise(out[:, 0]), self.k)
-        best = np.argmax(self.scores(s, cand, motor), axis=1)
+        q = self.scores(s, cand, motor)
+        if self.safe:
+            B, k = cand.shape
+            rep = lambda v: np.repeat(v, k, axis=0)  # noqa: E731 - each state once per candidate
+            prev = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
+            out_of_range = self.load_observer.plant.step(
+                rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev), cand.ravel(), rep(motor),
+                rep(load)).outcome.reshape(B, k) != 0
+            q = np.where(out_of_range & ~out_of_range.all(axis=1, keepdims=True), -np.inf, q)
+        best = np.argmax(q, axis=1)
         actions = cand[np.arange(len(cand)), best]
         self.load_observer.expect(f, actions, motor, load, obs=obs2)
         return actions, motor
