@@ -69,7 +69,7 @@ def test_the_critic_picks_the_best_scored_of_the_actors_neighbours(tiny):
     actor = layers_of(tensors, "actor", meta["actor_sizes"])
     critic = layers_of(tensors, "critic", meta["critic_sizes"])
     ctl = load_tracking_controller(path, n=5)
-    small = TrackLearned(ctl.params, actor, critic, meta["obs_offset"], meta["obs_scale"], "torque", 8)
+    small = TrackLearned(ctl.params, actor, critic, meta["obs_offset"], meta["obs_scale"], "torque", 8, safe=False)
     env = ERATrackVectorEnv(4, params=ctl.params, reference="steps", load="none", autoreset_mode="Disabled")
     obs, _ = env.reset(seed=5)
     a, m = small.act_batch(obs)
@@ -81,6 +81,35 @@ def test_the_critic_picks_the_best_scored_of_the_actors_neighbours(tiny):
              for c in cand]
         assert a[i] == cand[int(np.argmax(q))]
         assert m[i] == pytest.approx(out[i, 1], abs=1e-6)
+
+
+def test_safe_passes_over_a_candidate_the_model_says_leaves_the_range(tiny):
+    """A critic that prefers a clutch action driving a spring past its limit:
+    safe takes the best of the others, unsafe takes it."""
+    ctl = load_tracking_controller(os.path.join(tiny[0], "best"), n=5)
+    p = ctl.params
+    lay = ctl.layout
+    # spring 0 at its upper limit, the arm swinging the way that stretches it: connecting
+    # spring 0 (the odd actions) leaves the range
+    x = np.full(5, 0.5 * (p.x_min + p.x_max))
+    x[0] = p.x_max - 1e-4
+    obs = lay.build([[1, 0, 0, 0, 0]], [x], [0.0], [-3.0], [np.zeros(lay.lookahead + 1)])
+    f = lay.split(obs)
+    every = np.arange(32)
+    leaves = ctl.load_observer.plant.step(np.repeat(f.spring_displacement, 32, 0), np.repeat(f.angle, 32),
+                                          np.repeat(f.velocity, 32), np.zeros(32, np.int64) + 1, every,
+                                          np.zeros(32), np.zeros(32)).outcome != 0
+    assert leaves.any() and not leaves.all()
+    bad = int(np.flatnonzero(leaves)[0])
+    ctl.scores = lambda s, cand, motor: np.where(cand == bad, 1e9, -np.abs(cand - bad).astype(float))
+    ctl.actor = [(np.zeros((2, lay.width + 1)), np.zeros(2))]          # motor 0, proto mid
+    ctl.reset()
+    a, _ = ctl.act_batch(obs)
+    assert not leaves[a[0]]
+    ctl.safe = False
+    ctl.reset()
+    a, _ = ctl.act_batch(obs)
+    assert a[0] == bad
 
 
 def test_collect_labels_under_the_planner_follows_its_labels():

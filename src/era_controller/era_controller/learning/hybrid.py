@@ -115,7 +115,10 @@ class TrackLearned(TrackingController):
     def scores(self, s: np.ndarray, cand: np.ndarray, motor: np.ndarray) -> np.ndarray:
         """(B, k) critic scores of the clutch actions ``cand`` (B, k), each with ``motor`` (B,)."""
         h = (s @ self._w_state.T + self._b0)[:, None, :] + self._h_bits[cand] + motor[:, None, None] * self._w_motor
-        return mlp_forward(np.maximum(h, 0.0), self._rest)[..., 0] if self._rest else h[..., 0]
+        if not self._rest:
+            return h[..., 0]
+        B, k, H = h.shape       # 2-D for the matrix products (a 3-D matmul here is ~100x slower)
+        return mlp_forward(np.maximum(h, 0.0).reshape(B * k, H), self._rest).reshape(B, k)
 
     def act_batch(self, obs):
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
