@@ -30,6 +30,7 @@ BOUNDS: Dict[str, Tuple[float, float]] = {
     "seed": (0, INT64_MAX), "eval_seed": (0, INT64_MAX),
     "episodes": (0, 10**8), "eval_episodes": (1, 10**7), "score_episodes": (1, 10**7),
     "arms": (1, 64),
+    "workers": (1, 1 << 16),                        # --ray: tasks at once (era_controller.distributed)
     "threads": (1, 1024),
     "control_rate": LIMITS["control_rate_hz"][:2],  # Hz, as the YAML and sim_node's parameter
     "target_score": (-1e9, 1e9),

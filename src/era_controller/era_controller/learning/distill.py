@@ -43,16 +43,26 @@ import torch
 from era_sim.layout import observation_width
 from era_sim.rollout import BatchedArms
 
+from ..distributed import add_arguments, pool_of
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint, versions
 
 __all__ = ["distill", "add_parser"]
 
 
-def labelled_rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int):
+def labelled_rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps: int, label_map=None):
     """Run ``episodes`` training starts under ``actor_fn`` (batched); label each
     visited state (up to ``label_steps`` per episode) with ``label_fn``.
-    Returns (observations (N, width), labels (N,))."""
+    Returns (observations (N, width), labels (N,)).
+
+    ``label_map(label_fn, observations) -> labels`` labels a batch (default:
+    one after another; :meth:`era_controller.distributed.Pool.map` spreads
+    it over workers). Following the teacher (``actor_fn`` None), each step's
+    states are labelled before the arms move on; following a learner, the
+    labels cannot change where it goes, so every state of the rollout is
+    labelled in one batch at the end. Either way a label is a function of its
+    state alone: the result does not depend on how the batches are split."""
+    label_map = label_map if label_map is not None else (lambda fn, obs: [fn(o) for o in obs])
     p, n = model.params, model.n
     arms = BatchedArms(p, episodes, rng=rng, max_episode_steps=min(label_steps, p.max_episode_steps), model=model)
     obs_all, lab_all = [], []
@@ -61,13 +71,19 @@ def labelled_rollout(model, actor_fn, label_fn, rng, episodes: int, label_steps:
         if idx.size == 0:
             break
         obs = arms.observation(idx)
-        labels = np.array([label_fn(o) for o in obs], dtype=np.int64)
         obs_all.append(obs)
-        lab_all.append(labels)
-        arms.step(labels if actor_fn is None else np.asarray(actor_fn(obs), dtype=np.int64), idx)
+        if actor_fn is None:
+            labels = np.asarray(label_map(label_fn, obs), dtype=np.int64).reshape(len(obs))
+            lab_all.append(labels)
+            arms.step(labels, idx)
+        else:
+            arms.step(np.asarray(actor_fn(obs), dtype=np.int64), idx)
     if not obs_all:
         return np.zeros((0, observation_width(n))), np.zeros(0, dtype=np.int64)
-    return np.concatenate(obs_all), np.concatenate(lab_all)
+    X = np.concatenate(obs_all)
+    if actor_fn is not None:
+        lab_all = [np.asarray(label_map(label_fn, X), dtype=np.int64).reshape(len(X))]
+    return X, np.concatenate(lab_all)
 
 
 def fit_labels(agent: WolpertingerAgent, X: np.ndarray, Y: np.ndarray, epochs: int, batch: int,
@@ -114,12 +130,15 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
             planner_candidates: int = 0, seed: int = 0, neighbours: str = "integer",
             critic_action: str = "scalar+onehot", eval_episodes: int = 100, eval_seed: int = 0,
             max_candidates: int = 1024,
-            max_wall_s: Optional[float] = None, threads: int = 1, data=(), log=print) -> dict:
+            max_wall_s: Optional[float] = None, threads: int = 1, data=(), log=print, pool=None) -> dict:
     """Train by DAgger from the planner; write ``out_dir``/best.*, last.*,
     iterations.csv, summary.json and labels.npz (every labelled state so far).
     ``data``: labels.npz files of earlier runs (same n) to start from; with
     them, iteration 0 follows the network trained on them, not the planner.
-    Returns the summary."""
+    ``pool``: an :class:`era_controller.distributed.Pool` that computes the
+    planner labels (one task a state; on Ray, spread over its workers), with
+    a progress bar; the networks train here either way, and the result is
+    the same as without it. Returns the summary."""
     from ..evaluate import evaluate_policy
     from ..policies.planner import BeamPlanner
 
@@ -166,7 +185,12 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
                      "success", "mean_steps", "wall_s"])
         for it in range(iterations):
             actor_fn = None if it == 0 and not len(Y) else agent.greedy_policy().act_batch
-            Xn, Yn = labelled_rollout(model, actor_fn, planner.act, rng, episodes, label_steps)
+            if pool is None:
+                Xn, Yn = labelled_rollout(model, actor_fn, planner.act, rng, episodes, label_steps)
+            else:
+                with pool.progress(0, f"iteration {it} labels", "label") as bar:
+                    Xn, Yn = labelled_rollout(model, actor_fn, planner.act, rng, episodes, label_steps,
+                                              label_map=lambda fn, obs: pool.map(fn, obs, bar=bar))
             X, Y = np.concatenate([X, Xn]), np.concatenate([Y, Yn])
             np.savez_compressed(os.path.join(out_dir, "labels.npz"), obs=X, labels=Y)
             losses = fit_labels(agent, X, Y, epochs, batch, rng, max_candidates)
@@ -230,18 +254,21 @@ def add_parser(subparsers) -> None:
     p.add_argument("--data", nargs="+", default=[], metavar="NPZ",
                    help="labels.npz of earlier runs to start from (the labels are the costly part)")
     p.add_argument("--out", required=True)
+    add_arguments(p, unit="label")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
     if args.n < 1 or args.iterations < 1 or args.episodes < 1:
         raise ValueError("--n, --iterations and --episodes must be >= 1")
-    s = distill(args.n, args.out, k=args.k, iterations=args.iterations, episodes=args.episodes,
-                label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
-                planner_width=args.planner_width, planner_horizon=args.planner_horizon,
-                planner_candidates=args.planner_candidates, seed=args.seed,
-                neighbours=args.neighbours, critic_action=args.critic_action,
-                eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data)
+    with pool_of(args) as pool:
+        s = distill(args.n, args.out, k=args.k, iterations=args.iterations, episodes=args.episodes,
+                    label_steps=args.label_steps, epochs=args.epochs, hidden=args.hidden,
+                    planner_width=args.planner_width, planner_horizon=args.planner_horizon,
+                    planner_candidates=args.planner_candidates, seed=args.seed,
+                    neighbours=args.neighbours, critic_action=args.critic_action,
+                    eval_episodes=args.eval_episodes, max_wall_s=args.max_wall_s, data=args.data,
+                    pool=pool)
     print(f"best {s['best_score']:.3f} at iteration {s['best_eval']['iteration']} "
           f"({s['labels']} planner labels, {s['wall_s']:.0f} s); checkpoint {s['best_checkpoint']}")
     return 0
