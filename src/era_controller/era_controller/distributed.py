@@ -132,7 +132,8 @@ class Pool:
         if ray.is_initialized():        # a driver already connected (a test, a notebook): use it
             self._connected_here = False
         else:
-            kwargs = dict(include_dashboard=False, log_to_driver=True)
+            kwargs = dict(include_dashboard=False, log_to_driver=True,
+                          logging_level="ERROR" if self.quiet else "INFO")
             if local:
                 kwargs.update(address="local", _node_ip_address="127.0.0.1", num_cpus=self.workers)
             else:
@@ -262,7 +263,13 @@ def _init_with_timeout(ray, kwargs: dict, address: str) -> None:
             pass
         raise ValueError(f"--ray {address!r}: no Ray cluster answered within {CONNECT_TIMEOUT_S:.0f} s") \
             from None
-    except (ValueError, ConnectionError, TimeoutError, RuntimeError) as exc:
+    except ConnectionError as exc:
+        if address == "auto":
+            raise ValueError("--ray 'auto': no running Ray cluster found on this machine (start one with "
+                             "`ray start --head`, set RAY_ADDRESS, or use --ray local)") from None
+        text = str(exc).strip().splitlines()
+        raise ValueError(f"--ray {address!r}: {text[0] if text else type(exc).__name__}") from None
+    except (ValueError, TimeoutError, RuntimeError) as exc:
         text = str(exc).strip().splitlines()
         raise ValueError(f"--ray {address!r}: {text[0] if text else type(exc).__name__}") from None
     finally:

@@ -1,6 +1,6 @@
 """``era energy``: tracking error and energy of tracking controllers, task by task.
 
-    era energy --n 5 --controller greedy greedy-clutch --episodes 8 --seed 1000 [--json]
+    era energy --n 5 --controller greedy greedy-clutch --episodes 8 --seed 1000 [--json] [--ray ADDRESS]
 
 For every task (``steps``, ``sine``: no load; ``gait``, ``stair``: with their
 loads, :mod:`era_sim.tasks`) and controller
@@ -29,6 +29,7 @@ their full length, and every figure covers the steps that were run.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -42,9 +43,10 @@ from era_sim.params import load_params
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
+from .distributed import add_arguments, pool_of
 from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
-__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "scaled_params", "add_parser"]
+__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "add_parser"]
 
 #: task name -> (reference kind, load kind)
 TASKS = {"steps": ("steps", "none"), "sine": ("sine", "none"), "gait": ("gait", "gait"),
@@ -246,13 +248,22 @@ def params_of_args(args: argparse.Namespace, prog: str):
         return None
 
 
+def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=None) -> EnergyRow:
+    """One task of ``era energy``: the row of a ``(task, controller)`` pair."""
+    task, controller = pair
+    if controller == IDEAL:
+        return ideal_motor_only(task, n, episodes, seed, params=params)
+    return run_energy(controller, task, n, episodes, seed, params=params)
+
+
 def _run(args: argparse.Namespace) -> int:
     params = params_of_args(args, "era energy")
     if params is None:
         return 2
-    rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, params=params) if c == IDEAL
-            else run_energy(c, t, args.n, args.episodes, args.seed, params=params)
-            for t in args.tasks for c in args.controller]
+    pairs = [(t, c) for t in args.tasks for c in args.controller]
+    task = functools.partial(energy_row, n=args.n, episodes=args.episodes, seed=args.seed, params=params)
+    with pool_of(args) as pool, pool.progress(0, "energy", "row") as bar:
+        rows = pool.map(task, pairs, bar=bar)
     print(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else _table(rows))
     return 0
 
@@ -277,5 +288,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--params-file", default=None)
     add_scale_argument(ap)
     ap.add_argument("--json", action="store_true")
+    add_arguments(ap, unit="(task, controller) row")
     ap.set_defaults(func=_run)
     return ap

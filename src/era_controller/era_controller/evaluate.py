@@ -18,11 +18,13 @@ outcomes       count per Outcome name
 =============  ======================================================
 
 CLI: ``era eval --policy greedy pd --n 3 5 --episodes 100 --seed 0 [--json]
-[--params-file F] [--max-episode-steps N]``.
+[--params-file F] [--max-episode-steps N] [--ray ADDRESS [--workers W]]``
+(with ``--ray``, one task a (policy, n) pair: :mod:`era_controller.distributed`).
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from dataclasses import asdict, dataclass, field
@@ -34,9 +36,10 @@ from era_sim.model import Outcome, report_test_starts
 from era_sim.rollout import BatchedArms, rest_starts
 from era_sim.params import ActuatorParams, load_params
 
+from .distributed import add_arguments, pool_of
 from .policies import Policy, load_policy
 
-__all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate", "add_parser", "main"]
+__all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate_pair", "evaluate", "add_parser", "main"]
 
 
 @dataclass
@@ -87,17 +90,28 @@ def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 0,
     )
 
 
+def evaluate_pair(pair, episodes: int = 100, seed: int = 0, params_file=None,
+                  max_episode_steps: Optional[int] = None, policy_kwargs: Optional[dict] = None) -> EvalResult:
+    """One task of :func:`evaluate`: the ``(policy spec, n)`` pair, loaded and evaluated."""
+    spec, n = pair
+    p = load_params(n, params_file)
+    pol = load_policy(spec, n=n, params_file=params_file, **(policy_kwargs or {}))
+    return evaluate_policy(pol, episodes, seed, p, max_episode_steps)
+
+
 def evaluate(policies: Sequence[str], ns: Sequence[int], episodes: int = 100, seed: int = 0,
              params_file=None, max_episode_steps: Optional[int] = None,
-             policy_kwargs: Optional[dict] = None) -> List[EvalResult]:
-    """Evaluate every (policy spec, n) pair; returns results in that order."""
-    out = []
-    for spec in policies:
-        for n in ns:
-            p = load_params(n, params_file)
-            pol = load_policy(spec, n=n, params_file=params_file, **(policy_kwargs or {}))
-            out.append(evaluate_policy(pol, episodes, seed, p, max_episode_steps))
-    return out
+             policy_kwargs: Optional[dict] = None, pool=None) -> List[EvalResult]:
+    """Evaluate every (policy spec, n) pair; returns results in that order.
+    ``pool`` (:class:`era_controller.distributed.Pool`): one task a pair,
+    each loading its policy where it runs."""
+    pairs = [(spec, n) for spec in policies for n in ns]
+    task = functools.partial(evaluate_pair, episodes=episodes, seed=seed, params_file=params_file,
+                             max_episode_steps=max_episode_steps, policy_kwargs=policy_kwargs)
+    if pool is None:
+        return [task(pair) for pair in pairs]
+    with pool.progress(0, "eval", "policy") as bar:
+        return pool.map(task, pairs, bar=bar)
 
 
 def format_table(results: Sequence[EvalResult]) -> str:
@@ -112,8 +126,9 @@ def format_table(results: Sequence[EvalResult]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    results = evaluate(args.policy, args.n, args.episodes, args.seed, args.params_file,
-                       args.max_episode_steps)
+    with pool_of(args) as pool:
+        results = evaluate(args.policy, args.n, args.episodes, args.seed, args.params_file,
+                           args.max_episode_steps, pool=pool)
     if args.json:
         print(json.dumps([r.as_dict() for r in results], indent=2))
     else:
@@ -132,6 +147,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--max-episode-steps", type=int, default=None)
     ap.add_argument("--params-file", default=None, help="YAML of the packaged file's shape")
     ap.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
+    add_arguments(ap, unit="(policy, n) pair")
     ap.set_defaults(func=_run)
     return ap
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from .common import CheckpointError, PeerPolicy, load_peer_policy, read_peer, resolve_peer_spec, save_peer
 
 __all__ = ["PeerPolicy", "load_peer_policy", "read_peer", "save_peer", "resolve_peer_spec",
-           "CheckpointError", "train"]
+           "CheckpointError", "train", "train_files"]
 
 
 def train(cfg, out_dir: str, log=print) -> dict:
@@ -25,3 +25,21 @@ def train(cfg, out_dir: str, log=print) -> dict:
     if cfg.method == "bdq":
         return train_bdq(cfg, out_dir, log)
     raise ValueError(f"unknown method {cfg.method!r} (dqn, ppo, bdq)")
+
+
+def train_files(cfg, log=print) -> tuple:
+    """:func:`train` into a temporary directory: ``(summary, {file name: bytes})``,
+    for a run whose files are written elsewhere (``era peers train --ray``:
+    the worker may be another machine)."""
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="era-peers-") as d:
+        summary = train(cfg, d, log)
+        files = {}
+        for name in sorted(os.listdir(d)):
+            path = os.path.join(d, name)
+            if os.path.isfile(path) and not os.path.islink(path):
+                with open(path, "rb") as fh:
+                    files[name] = fh.read()
+    return summary, files

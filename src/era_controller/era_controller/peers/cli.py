@@ -1,6 +1,7 @@
 """``era peers``: train and compare the peer RL baselines.
 
     era peers train --method dqn|ppo|bdq --n N --steps S --seed 0 --out DIR [--set key=value ...]
+    era peers train --method dqn ppo bdq --seed 0 1 2 --out ROOT [--ray ADDRESS]   # ROOT/<method>_s<seed>
     era peers table DIR [DIR ...] [--baselines greedy pd pretrained] [--json]
     era peers bench --n 5 --num-envs 64
 
@@ -41,10 +42,9 @@ def _coerce(field, value: str):
     return value
 
 
-def _train(args) -> int:
-    from . import train
+def _config(args, method: str, seed: int):
     from .runner import PeerConfig
-    cfg = PeerConfig(method=args.method, n=args.n, steps=args.steps, seed=args.seed)
+    cfg = PeerConfig(method=method, n=args.n, steps=args.steps, seed=seed)
     fields = {f.name: f for f in dataclasses.fields(PeerConfig)}
     for kv in args.set or []:
         if "=" not in kv:
@@ -54,9 +54,34 @@ def _train(args) -> int:
         if k not in fields or k in ("method", "n", "steps", "seed"):
             raise ValueError(f"--set: unknown or reserved key {k!r}")
         setattr(cfg, k, _coerce(fields[k], v))
-    s = train(cfg, args.out)
-    print(json.dumps({k: s[k] for k in ("method", "n", "seed", "env_steps", "budget_steps", "hit_wall_limit",
-                                        "updates", "wall_s", "best_mean_return", "best_env_steps")}))
+    return cfg
+
+
+SUMMARY_KEYS = ("method", "n", "seed", "env_steps", "budget_steps", "hit_wall_limit", "updates", "wall_s",
+                "best_mean_return", "best_env_steps")
+
+
+def _train(args) -> int:
+    from . import train, train_files
+    from ..distributed import pool_of
+    runs = [(m, s) for m in dict.fromkeys(args.method) for s in dict.fromkeys(args.seed)]
+    cfgs = [_config(args, m, s) for m, s in runs]
+    # one run: --out is its directory (as it always was); several: OUT/<method>_s<seed>
+    outs = [args.out] if len(runs) == 1 else [os.path.join(args.out, f"{m}_s{s}") for m, s in runs]
+    with pool_of(args) as pool:
+        if not pool.on_ray:
+            for cfg, out in zip(cfgs, outs):
+                print(json.dumps({k: train(cfg, out)[k] for k in SUMMARY_KEYS}))
+            return 0
+        # on Ray a worker may be another machine: it trains in a temporary
+        # directory and sends the run's files back, written here
+        with pool.progress(0, "peers train", "run") as bar:
+            for i, (summary, files) in pool.imap(train_files, cfgs, bar=bar):
+                os.makedirs(outs[i], exist_ok=True)
+                for name, data in files.items():
+                    with open(os.path.join(outs[i], name), "wb") as fh:
+                        fh.write(data)
+                print(json.dumps({k: summary[k] for k in SUMMARY_KEYS}), flush=True)
     return 0
 
 
@@ -135,17 +160,20 @@ def _bench(args) -> int:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from ..distributed import add_arguments
     ap = subparsers.add_parser("peers", help="peer RL baselines (DQN, PPO, BDQ): train / table / bench",
                                description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="peers_command", metavar="SUBCOMMAND")
     sub.required = True
-    t = sub.add_parser("train", help="train one peer method")
-    t.add_argument("--method", required=True, choices=["dqn", "ppo", "bdq"])
+    t = sub.add_parser("train", help="train peer methods (one run per method and seed)")
+    t.add_argument("--method", required=True, nargs="+", choices=["dqn", "ppo", "bdq"])
     t.add_argument("--n", type=int, default=5)
     t.add_argument("--steps", type=int, default=300_000, help="environment control steps")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", required=True)
+    t.add_argument("--seed", type=int, nargs="+", default=[0])
+    t.add_argument("--out", required=True,
+                   help="the run's directory; with several methods or seeds, the root of OUT/<method>_s<seed>")
     t.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override PeerConfig fields")
+    add_arguments(t, unit="run")
     t.set_defaults(func=_train)
     tb = sub.add_parser("table", help="evaluate trained runs (and baselines) into one table")
     tb.add_argument("runs", nargs="*", help="run directories (or roots searched for summary.json)")
