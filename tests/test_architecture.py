@@ -118,3 +118,17 @@ def test_no_module_imports_another_modules_private_names():
                 if n.startswith("_") and not n.startswith("__") and mod.split(".")[0] in PACKAGES:
                     bad.append(f"{m}:{line} imports {mod}.{n}")
     assert not bad, bad
+
+
+def test_ray_is_imported_by_the_distributed_module_alone():
+    importers = sorted({m for m, p in MODULES.items() for mod, _, _ in _imports(m, p) if mod.split(".")[0] == "ray"})
+    assert importers == ["era_controller.distributed"], importers
+
+
+def test_the_distributed_module_imports_ray_only_when_a_pool_connects():
+    # module-level imports run for every user of the module (the CLI parsers, the nodes' evaluate);
+    # the nodes and the demo never running a --ray path is checked in test_ray (in a fresh process)
+    tree = ast.parse(open(MODULES["era_controller.distributed"], encoding="utf-8").read())
+    top = [a.name for node in tree.body if isinstance(node, ast.Import) for a in node.names]
+    top += [node.module or "" for node in tree.body if isinstance(node, ast.ImportFrom)]
+    assert top and not [m for m in top if m.split(".")[0] == "ray"], top

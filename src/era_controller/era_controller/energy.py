@@ -43,7 +43,6 @@ from era_sim.params import load_params
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
-from .distributed import add_arguments, pool_of
 from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
 __all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "add_parser"]
@@ -257,6 +256,7 @@ def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=Non
 
 
 def _run(args: argparse.Namespace) -> int:
+    from .distributed import pool_of        # the CLI's (the frontier and figures use this module too)
     params = params_of_args(args, "era energy")
     if params is None:
         return 2
@@ -276,6 +276,7 @@ def add_scale_argument(ap: argparse.ArgumentParser) -> None:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from .argtypes import checked_int
+    from .distributed import add_arguments
     ap = subparsers.add_parser("energy", help="tracking error and energy of tracking controllers, per task")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--controller", nargs="+", default=["greedy", "greedy-clutch"],

@@ -36,7 +36,6 @@ from era_sim.model import Outcome, report_test_starts
 from era_sim.rollout import BatchedArms, rest_starts
 from era_sim.params import ActuatorParams, load_params
 
-from .distributed import add_arguments, pool_of
 from .policies import Policy, load_policy
 
 __all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate_pair", "evaluate", "add_parser", "main"]
@@ -126,6 +125,7 @@ def format_table(results: Sequence[EvalResult]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from .distributed import pool_of        # the CLI's; the nodes use this module without it
     with pool_of(args) as pool:
         results = evaluate(args.policy, args.n, args.episodes, args.seed, args.params_file,
                            args.max_episode_steps, pool=pool)
@@ -138,6 +138,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``eval`` subcommand on an argparse subparsers object."""
+    from .distributed import add_arguments
     ap = subparsers.add_parser("eval", help="evaluate policies on the report's test protocol",
                                description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", nargs="+", default=["greedy"], help="policy specs (greedy, pd, random, ...)")

@@ -43,7 +43,6 @@ import torch
 from era_sim.layout import observation_width
 from era_sim.rollout import BatchedArms
 
-from ..distributed import add_arguments, pool_of
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint, versions
 
@@ -254,11 +253,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--data", nargs="+", default=[], metavar="NPZ",
                    help="labels.npz of earlier runs to start from (the labels are the costly part)")
     p.add_argument("--out", required=True)
+    from ..distributed import add_arguments
     add_arguments(p, unit="label")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
+    from ..distributed import pool_of
     if args.n < 1 or args.iterations < 1 or args.episodes < 1:
         raise ValueError("--n, --iterations and --episodes must be >= 1")
     with pool_of(args) as pool:
