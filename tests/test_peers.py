@@ -195,4 +195,7 @@ def test_cli_registered():
     assert SUBCOMMANDS["peers"] == "era_controller.peers.cli"
     args = build_parser("peers").parse_args(["peers", "train", "--method", "bdq", "--n", "3",
                                              "--steps", "10", "--out", "/tmp/x"])
-    assert args.method == "bdq" and args.n == 3
+    assert args.method == ["bdq"] and args.seed == [0] and args.n == 3     # lists: one run per method and seed
+    args = build_parser("peers").parse_args(["peers", "train", "--method", "bdq", "dqn", "--seed", "1", "2",
+                                             "--out", "/tmp/x"])
+    assert args.method == ["bdq", "dqn"] and args.seed == [1, 2] and args.ray is None
