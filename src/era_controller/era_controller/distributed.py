@@ -50,7 +50,8 @@ def add_arguments(parser, unit: str = "task") -> None:
     parser.add_argument("--workers", type=int, default=None,
                         help=f"with --ray: the most {unit}s running at once (default: as many as the "
                              "cluster's CPUs take); with --ray local, also the CPUs it starts with")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar (stderr)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bar (stderr), and with --ray only Ray's errors")
 
 
 def pool_of(args) -> "Pool":
