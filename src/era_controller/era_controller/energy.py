@@ -1,6 +1,6 @@
 """``era energy``: tracking error and energy of tracking controllers, task by task.
 
-    era energy --n 5 --controller greedy greedy-clutch --episodes 8 --seed 1000 [--json]
+    era energy --n 5 --controller greedy greedy-clutch --episodes 8 --seed 1000 [--json] [--ray ADDRESS]
 
 For every task (``steps``, ``sine``: no load; ``gait``, ``stair``: with their
 loads, :mod:`era_sim.tasks`) and controller
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import json
 import math
 import sys
@@ -45,7 +46,7 @@ from era_sim.track_env import ERATrackVectorEnv
 
 from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
-__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "scaled_params", "add_parser"]
+__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "add_parser"]
 
 #: task name -> (reference kind, load kind)
 TASKS = {"steps": ("steps", "none"), "sine": ("sine", "none"), "gait": ("gait", "gait"),
@@ -258,13 +259,23 @@ def params_of_args(args: argparse.Namespace, prog: str):
         return None
 
 
+def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=None) -> EnergyRow:
+    """One task of ``era energy``: the row of a ``(task, controller)`` pair."""
+    task, controller = pair
+    if controller == IDEAL:
+        return ideal_motor_only(task, n, episodes, seed, params=params)
+    return run_energy(controller, task, n, episodes, seed, params=params)
+
+
 def _run(args: argparse.Namespace) -> int:
+    from .distributed import pool_of        # the CLI's (the frontier and figures use this module too)
     params = params_of_args(args, "era energy")
     if params is None:
         return 2
-    rows = [ideal_motor_only(t, args.n, args.episodes, args.seed, params=params) if c == IDEAL
-            else run_energy(c, t, args.n, args.episodes, args.seed, params=params)
-            for t in args.tasks for c in args.controller]
+    pairs = [(t, c) for t in args.tasks for c in args.controller]
+    task = functools.partial(energy_row, n=args.n, episodes=args.episodes, seed=args.seed, params=params)
+    with pool_of(args) as pool, pool.progress(0, "energy", "row") as bar:
+        rows = pool.map(task, pairs, bar=bar)
     print(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else _table(rows))
     return 0
 
@@ -277,11 +288,13 @@ def add_scale_argument(ap: argparse.ArgumentParser) -> None:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from .argtypes import checked_int
+    from .distributed import add_arguments
     ap = subparsers.add_parser("energy", help="tracking error and energy of tracking controllers, per task")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--controller", nargs="+", default=["greedy", "greedy-clutch"],
                     type=tracking_spec,
-                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, or motor-only:WN (bandwidth, rad/s)")
+                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, learned (the shipped learned controller), an "
+                         "era-hybrid artifact path, or motor-only:WN (bandwidth, rad/s)")
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000,
@@ -289,5 +302,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--params-file", default=None)
     add_scale_argument(ap)
     ap.add_argument("--json", action="store_true")
+    add_arguments(ap, unit="(task, controller) row")
     ap.set_defaults(func=_run)
     return ap
