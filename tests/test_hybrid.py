@@ -156,3 +156,23 @@ def test_a_malformed_learned_artifact_is_one_clear_error(tiny, tmp_path, edit, m
     json.dump(meta, open(str(tmp_path / "p.json"), "w"))
     with pytest.raises(CheckpointError, match=match):
         load_tracking_controller(str(tmp_path / "p"), n=5)
+
+
+SHIPPED_TRACK = sorted(int(f[len("track_n"):-len(".json")]) for f in os.listdir(pretrained_dir())
+                       if f.startswith("track_n") and f.endswith(".json"))
+
+
+def test_learned_tracking_controllers_are_shipped_for_n_5_and_8():
+    assert {5, 8} <= set(SHIPPED_TRACK)
+
+
+@pytest.mark.parametrize("n", SHIPPED_TRACK)
+def test_a_shipped_learned_controller_reproduces_its_recorded_validation_score(n):
+    """The shipped artifact's evaluation (mean over its tasks of the episode cost
+    on its validation seed) is what the controller does today, exactly."""
+    ctl = load_tracking_controller("learned", n=n)
+    meta = json.load(open(os.path.join(pretrained_dir(), f"track_n{n}.json")))
+    ev = meta["evaluation"]
+    costs = [run_energy(ctl, t, n=n, episodes=ev["episodes"], seed=ev["seed"], timing_calls=0).cost
+             for t in ev["tasks"]]
+    assert float(np.mean(costs)) == pytest.approx(-ev["mean_return"], rel=1e-9)

@@ -459,6 +459,32 @@ def test_the_tracking_task_runs_over_ros_with_motor_torque_and_energy_on_the_mes
     assert sim.counters["commands_rejected"] == 0
 
 
+def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_refuses_a_bad_one(ros):
+    """task:=track: the shipped learned controller (an era-hybrid artifact) takes
+    over from greedy through the policy parameter; a goal-task artifact or a
+    missing path is refused with its reason and the running controller goes on."""
+    from era_controller.artifacts import pretrained_path
+
+    n = 5
+    pol = make_policy(ros, n=n, policy="greedy", task="track", load_wait=20.0)
+    sim = make_sim(ros, n=n, episodes=0, seed=3, task="track")
+    ros.spin_until(lambda: sim.session.step_index > 3, what="tracking under greedy")
+    client = ros.node("param_client")
+    ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", "learned")
+    assert ok, reason
+    ros.spin_until(lambda: pol.counters["swaps"] == 1, what="the learned controller taking over")
+    accepted = sim.counters["commands_accepted"]
+    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control under learned")
+    assert pol.policy_label == "learned" and type(pol.policy).__name__ == "TrackLearned"
+    for bad, why in ((pretrained_path(n), "not a tracking controller"), ("/no/such/artifact.json", "cannot load")):
+        ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", bad)
+        assert not ok and why in reason, reason
+    assert pol.policy_label == "learned" and pol.counters["swaps_rejected"] == 2
+    accepted = sim.counters["commands_accepted"]
+    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control going on")
+    assert sim.counters["commands_rejected"] == 0
+
+
 def test_a_reference_trajectory_topic_replaces_the_reference_and_bad_ones_are_refused(ros):
     from trajectory_msgs.msg import JointTrajectory
 
