@@ -11,7 +11,7 @@ import gymnasium as gym
 import era_sim  # noqa: F401 - registers the envs
 from era_sim.model import Outcome
 from era_sim.params import load_params
-from era_sim.tasks import LOAD_KINDS, REFERENCE_KINDS, draw_tasks, min_jerk
+from era_sim.tasks import LOAD_KINDS, REFERENCE_KINDS, cycle_phase, draw_tasks, min_jerk
 from era_sim.track_env import TRACK_INFO_KEYS, DiscreteMotor, ERATrackEnv, ERATrackVectorEnv
 
 
@@ -186,3 +186,18 @@ def test_load_at_takes_a_time_or_a_time_row_shared_by_every_arm():
     row = np.array([[0.0, 0.01, 0.02]])
     np.testing.assert_array_equal(t.load_at(row), t.load_at(np.repeat(row, 3, axis=0)))
     assert t.load_at(row).shape == (3, 3)
+
+
+def test_cycle_phase_is_np_mod_1_bit_for_bit():
+    """The phases of the periodic references and loads: x - floor(x) in place of
+    np.mod(x, 1.0), equal to the last bit (the sign of zero included) on
+    negative, tiny, huge, integral and the task's own arguments."""
+    rng = np.random.default_rng(0)
+    tiny = np.finfo(np.float64).tiny
+    x = np.concatenate([rng.uniform(-50, 50, 100_000), rng.uniform(0, 40, 100_000) / 1.1 + rng.random(100_000),
+                        np.ldexp(rng.uniform(-1, 1, 20_000), rng.integers(-1074, 60, 20_000)),
+                        np.arange(-20, 21, dtype=np.float64), np.nextafter(np.arange(-5.0, 6.0), np.inf),
+                        np.nextafter(np.arange(-5.0, 6.0), -np.inf), [0.0, -0.0, tiny, -tiny, 5e-324, -5e-324,
+                                                                     1e300, -1e300, 0.5, -0.5, 2.0 ** 52 + 1]])
+    got, want = cycle_phase(x), np.mod(x, 1.0)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))

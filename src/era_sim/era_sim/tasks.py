@@ -38,7 +38,7 @@ import numpy as np
 
 from .params import ActuatorParams
 
-__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "check_kinds", "min_jerk"]
+__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "check_kinds", "min_jerk", "cycle_phase"]
 
 REFERENCE_KINDS = ("steps", "sine", "gait", "stair")
 LOAD_KINDS = ("none", "constant", "gait", "stair")
@@ -54,6 +54,15 @@ def min_jerk(s):
     """Minimum-jerk blend 10 s^3 - 15 s^4 + 6 s^5 of s in [0, 1] (clipped)."""
     s = np.clip(s, 0.0, 1.0)
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def cycle_phase(x):
+    """``x mod 1`` (float64), as ``np.mod(x, 1.0)`` bit for bit but ~10x faster:
+    ``x - floor(x)`` is exact where the fractional part is exact, and where
+    ``np.mod`` adds 1 to a negative remainder both round the same exact sum
+    (tested against ``np.mod``)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x - np.floor(x)
 
 
 def _bump(phi, a: float, b: float):
@@ -113,7 +122,7 @@ class TaskBatch:
             if not idx.size:
                 continue
             ti = t[idx]
-            phi = np.mod(ti / col(self.period[idx]) + col(self.phase[idx]), 1.0)
+            phi = cycle_phase(ti / col(self.period[idx]) + col(self.phase[idx]))
             if shape == "gait":
                 val = np.where(phi < GAIT_STANCE, np.sin((2.0 * math.pi / GAIT_STANCE) * phi), 0.0)
             else:
@@ -218,13 +227,13 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     if idx.size:
         c = R["gait"]
         low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
-        refs[idx] = low + (high - low) * gait_shape(np.mod(t[None, :] / period[idx, None] + phase[idx, None], 1.0))
+        refs[idx] = low + (high - low) * gait_shape(cycle_phase(t[None, :] / period[idx, None] + phase[idx, None]))
     idx = np.flatnonzero(name == "stair")
     if idx.size:
         c = R["stair"]
         period[idx], stance[idx] = c["period_s"], c["stance_fraction"]
         low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
-        phi = np.mod(t[None, :] / period[idx, None] + phase[idx, None], 1.0)
+        phi = cycle_phase(t[None, :] / period[idx, None] + phase[idx, None])
         refs[idx] = low + (high - low) * stair_shape(phi, stance[idx, None])
 
     if load_fixed is not None:
