@@ -201,3 +201,12 @@ def test_cycle_phase_is_np_mod_1_bit_for_bit():
                                                                      1e300, -1e300, 0.5, -0.5, 2.0 ** 52 + 1]])
     got, want = cycle_phase(x), np.mod(x, 1.0)
     assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
+def test_reference_window_equals_references_at_inside_and_past_the_end():
+    p = load_params(5)
+    t = draw_tasks(p, [np.random.default_rng(i) for i in range(6)], 30)
+    T = t.reference.shape[1]
+    for k in (np.zeros(6, dtype=np.int64), np.array([0, 3, 9, T - 6, 17, 2]), np.array([T - 1, T + 4, 0, T - 3, 5, 1])):
+        np.testing.assert_array_equal(t.window(k, 6), t.references_at(k[:, None] + np.arange(6)[None, :]))
+        assert t.window(k, 6).shape == (6, 6)

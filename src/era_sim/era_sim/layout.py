@@ -188,11 +188,22 @@ class TrackingLayout:
         """The (B, width) observation; ``reference`` (B, H + 1)."""
         clutches = np.atleast_2d(np.asarray(clutches, dtype=np.float64))
         x = np.atleast_2d(np.asarray(spring_displacement, dtype=np.float64))
-        cols = [np.atleast_1d(np.asarray(v, dtype=np.float64))[:, None] for v in (angle, velocity)]
+        cols = [np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (angle, velocity)]
         ref = np.atleast_2d(np.asarray(reference, dtype=np.float64))
         if ref.shape[1] != self.lookahead + 1:
             raise ValueError(f"reference must have {self.lookahead + 1} columns, got {ref.shape}")
-        return np.concatenate([clutches, x] + cols + [ref], axis=1)
+        B = len(x)
+        if len(clutches) != B or len(cols[0]) != B or len(cols[1]) != B or len(ref) != B:
+            raise ValueError(f"build: every field needs {B} rows, got {len(clutches)}, {B}, "
+                             f"{len(cols[0])}, {len(cols[1])}, {len(ref)}")
+        out = np.empty((B, self.width))      # filled column block by column block (cheaper than concatenate)
+        sl = self.slices
+        out[:, sl["clutches"]] = clutches
+        out[:, sl["spring_displacement"]] = x
+        out[:, self.index["angle"]] = cols[0]
+        out[:, self.index["velocity"]] = cols[1]
+        out[:, sl["reference"]] = ref
+        return out
 
     def split(self, obs) -> TrackingObservation:
         obs = np.asarray(obs, dtype=np.float64)

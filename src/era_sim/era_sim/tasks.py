@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from .params import ActuatorParams
 
@@ -107,6 +108,17 @@ class TaskBatch:
         if k.ndim == 1:
             return self.reference[np.arange(len(k)), k]
         return np.take_along_axis(self.reference, k, axis=1)
+
+    def window(self, k, width: int) -> np.ndarray:
+        """(B, width): the reference at control steps ``k .. k + width - 1`` of
+        each arm (``k`` (B,) ints), the last value held past the end: what
+        ``references_at(k[:, None] + arange(width))`` gives, read as one strided
+        window per arm while every window lies inside the array."""
+        k = np.asarray(k)
+        ref = self.reference
+        if len(k) and k.min() >= 0 and k.max() + width <= ref.shape[1]:
+            return sliding_window_view(ref, width, axis=1)[np.arange(len(k)), k]
+        return self.references_at(k[:, None] + np.arange(width)[None, :])
 
     def load_at(self, t) -> np.ndarray:
         """External torque (N m) at times ``t`` (s): (B,) or (B, S)."""

@@ -111,8 +111,9 @@ class _TrackCore:
         self._sub_t = self.plant.load_offsets       # when the plant samples the load in a step
 
     def observe(self) -> np.ndarray:
-        ref = self.tasks.references_at(self.steps[:, None] + self._ahead)
-        return self.layout.build(self.plant.model.action_bits[self.clutches], self.x, self.theta, self.omega, ref)
+        ref = self.tasks.window(self.steps, self.lookahead + 1)
+        bits = np.take(self.plant.model.action_bits, self.clutches, axis=0)
+        return self.layout.build(bits, self.x, self.theta, self.omega, ref)
 
     def reset_arms(self, idx: np.ndarray, rngs, options: Optional[dict]) -> None:
         tasks = draw_tasks(self.params, rngs, self.horizon, self.reference_kind, self.load_kind)
