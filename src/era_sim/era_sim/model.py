@@ -193,14 +193,37 @@ class ERAModel:
                         "stiffness": self.stiffness_table.tolist()}
 
     # ------------------------------------------------------------------
-    def spring_forces_torque(self, x: np.ndarray) -> np.ndarray:
-        """Per-spring torque contribution ``r (k x + b)`` for displacements x[..., n]."""
-        return self._r * (self._k * x + self._b)
+    def spring_constants(self, rows: int) -> dict:
+        """The per-spring constants ``r``, ``k``, ``b``, ``half_k`` repeated to
+        (rows, n), read-only (the last size asked for is kept): for
+        :meth:`spring_forces_torque` and :meth:`elastic_energy` on (rows, n)
+        arrays. The same products, element by element, so the same bits; but
+        numpy broadcasting an n-wide row over a batch runs its inner loop n
+        elements at a time, ~5x slower at n = 5 than two full arrays."""
+        rows = int(rows)
+        cached = getattr(self, "_tiles", None)
+        if cached is None or cached[0] != rows:
+            tiles = {}
+            for name, v in (("r", self._r), ("k", self._k), ("b", self._b), ("half_k", self._half_k)):
+                a = np.ascontiguousarray(np.broadcast_to(v, (rows, self.n)))
+                a.setflags(write=False)
+                tiles[name] = a
+            cached = self._tiles = (rows, tiles)
+        return cached[1]
 
-    def elastic_energy(self, x: np.ndarray) -> np.ndarray:
-        """sum_i k_i x_i^2/2 + b_i x_i over the last axis."""
+    def spring_forces_torque(self, x: np.ndarray, constants: Optional[dict] = None) -> np.ndarray:
+        """Per-spring torque contribution ``r (k x + b)`` for displacements x[..., n]
+        (``constants``: :meth:`spring_constants` of x's rows, for speed)."""
+        c = constants
+        r, k, b = (self._r, self._k, self._b) if c is None else (c["r"], c["k"], c["b"])
+        return r * (k * x + b)
+
+    def elastic_energy(self, x: np.ndarray, constants: Optional[dict] = None) -> np.ndarray:
+        """sum_i k_i x_i^2/2 + b_i x_i over the last axis (``constants``: as
+        :meth:`spring_forces_torque`)."""
         x = np.asarray(x, dtype=np.float64)
-        return _rowsum_seq((self._half_k * x + self._b) * x)
+        half_k, b = (self._half_k, self._b) if constants is None else (constants["half_k"], constants["b"])
+        return _rowsum_seq((half_k * x + b) * x)
 
     def _integrate(self, T0, K, theta, omega):
         dt, J, gml = self._dt, self._J, self._gml

@@ -125,11 +125,17 @@ class Plant:
             self.load_offsets = np.arange(p.substeps) * p.dt     # Euler: one per substep, held over it
         self.load_offsets.setflags(write=False)
 
+    def _constants(self, x):
+        """The model's per-spring constants repeated to x's rows, for batches
+        (where broadcasting an n-wide row is slow), else None."""
+        return self.model.spring_constants(len(x)) if x.ndim == 2 and len(x) >= 256 else None
+
     def state_energy(self, x, theta, omega) -> Dict[str, np.ndarray]:
         """Stored energy of states: ``elastic``, ``kinetic``, ``gravitational`` (J)."""
         theta = np.asarray(theta, dtype=np.float64)
         omega = np.asarray(omega, dtype=np.float64)
-        return {"elastic": self.model.elastic_energy(np.asarray(x, dtype=np.float64)),
+        x = np.asarray(x, dtype=np.float64)
+        return {"elastic": self.model.elastic_energy(x, self._constants(x)),
                 "kinetic": 0.5 * self._J * omega * omega,
                 "gravitational": self._gml * np.sin(theta)}
 
@@ -173,11 +179,15 @@ class Plant:
         S = np.zeros(theta0.shape)
         th, om = theta0, omega0
         torque0 = None
+        copper_dt = p_copper * dt                 # the same every substep
         for s in range(self.params.substeps):
             tau_s = T0 - K * S
             tau = tau_s - gml * np.cos(th)
-            friction = cv * om + tc * np.tanh(om / wc)
-            extra = tau_m - D * om - friction
+            viscous = cv * om                     # each loss torque computed once, for the torque
+            coulomb = tc * np.tanh(om / wc)       # and for its power
+            hysteresis = D * om
+            friction = viscous + coulomb
+            extra = tau_m - hysteresis - friction
             if load is not None:
                 extra = extra + load[:, s]
             tau = tau + extra                 # + exact zeros when nothing is on: the report's step
@@ -187,10 +197,10 @@ class Plant:
             W["motor_work"] = W["motor_work"] + tau_m * dth
             if load is not None:
                 W["load_work"] = W["load_work"] + load[:, s] * dth
-            W["hysteresis"] = W["hysteresis"] + D * om * dth
-            W["viscous"] = W["viscous"] + cv * om * dth
-            W["coulomb"] = W["coulomb"] + tc * np.tanh(om / wc) * dth
-            W["copper"] = W["copper"] + p_copper * dt
+            W["hysteresis"] = W["hysteresis"] + hysteresis * dth
+            W["viscous"] = W["viscous"] + viscous * dth
+            W["coulomb"] = W["coulomb"] + coulomb * dth
+            W["copper"] = W["copper"] + copper_dt
             p_el = tau_m * om + p_copper
             if M.regenerative:
                 W["motor_electrical"] = W["motor_electrical"] + p_el * dt
@@ -289,13 +299,13 @@ class Plant:
         x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
         model, p = self.model, self.params
         L, M = self.losses, self.motor
-        u = model.action_bits[act]
-        c0 = model.spring_forces_torque(x)
+        u = np.take(model.action_bits, act, axis=0)          # (np.take: as indexing, cheaper)
+        c0 = model.spring_forces_torque(x, self._constants(x))
         T0 = np.zeros(theta0.shape, dtype=np.float64)
         for i in range(self.n):               # spring order, as ERAModel.step
             T0 = T0 + u[:, i] * c0[:, i]
-        K = model.stiffness_table[act]
-        D = self.damping_table[act]
+        K = np.take(model.stiffness_table, act)
+        D = np.take(self.damping_table, act)
         tau_m = cmd * M.torque_limit
         amps = tau_m * self._amps_per_nm
         p_copper = amps * amps * M.winding_resistance
@@ -307,9 +317,12 @@ class Plant:
         else:
             W = {}
             th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
-        x_new = x - model.engaged_radius[act] * S[:, None]
+        x_new = x - np.take(model.engaged_radius, act, axis=0) * S[:, None]
         angle_bad = (th < p.angle_min) | (th > p.angle_max)
-        spring_bad = np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1)
+        out = (x_new > p.x_max) | (x_new < p.x_min)
+        spring_bad = out[:, 0].copy()
+        for i in range(1, self.n):            # any over the springs, a column at a time (np.any(axis=1) is slow)
+            spring_bad |= out[:, i]
         outcome = np.where(angle_bad, np.int8(Outcome.ANGLE_OUT_OF_RANGE),
                            np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
                                     np.int8(Outcome.RUNNING))).astype(np.int8)
