@@ -194,7 +194,7 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     U = np.empty((B, 8))
     seqs = {}
     for j, g in enumerate(rngs):
-        U[j] = g.random(8)           # every draw of an arm, kind or not, from its own generator
+        g.random(out=U[j])           # every draw of an arm, kind or not, from its own generator
         kind = ref_fixed if ref_fixed is not None else int(U[j, 0] * len(REFERENCE_KINDS))
         if REFERENCE_KINDS[kind] == "steps":
             seqs[j] = g.random((n_changes, 3))
@@ -204,9 +204,9 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     period = np.full(B, float(R["gait"]["period_s"]))
     stance = np.full(B, GAIT_STANCE)
     phase = U[:, 1].copy()
-    name = np.array(REFERENCE_KINDS)[kinds]
+    ref_is = {k: kinds == i for i, k in enumerate(REFERENCE_KINDS)}      # kind masks (integer compares)
 
-    idx = np.flatnonzero(name == "steps")
+    idx = np.flatnonzero(ref_is["steps"])
     if idx.size:
         f = cs["levels_fraction"]
         D = np.stack([seqs[j] for j in idx])                                      # (b, J, 3)
@@ -223,9 +223,10 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
         jj = np.maximum(last, 0)
         rows = np.arange(len(idx))[:, None]
         s0 = starts[rows, jj]
-        y = levels[rows, jj] + (levels[rows, jj + 1] - levels[rows, jj]) * min_jerk((t[None, :] - s0) / trans[rows, jj])
+        y0 = levels[rows, jj]
+        y = y0 + (levels[rows, jj + 1] - y0) * min_jerk((t[None, :] - s0) / trans[rows, jj])
         refs[idx] = np.where(last < 0, levels[:, :1], y)
-    idx = np.flatnonzero(name == "sine")
+    idx = np.flatnonzero(ref_is["sine"])
     if idx.size:
         c = R["sine"]
         f = c["center_fraction"]
@@ -235,12 +236,12 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
         freq = c["frequency_hz"][0] + (c["frequency_hz"][1] - c["frequency_hz"][0]) * U[idx, 4]
         refs[idx] = center[:, None] + amp[:, None] * np.sin(2.0 * math.pi * (freq[:, None] * t[None, :]
                                                                              + U[idx, 5:6]))
-    idx = np.flatnonzero(name == "gait")
+    idx = np.flatnonzero(ref_is["gait"])
     if idx.size:
         c = R["gait"]
         low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
         refs[idx] = low + (high - low) * gait_shape(cycle_phase(t[None, :] / period[idx, None] + phase[idx, None]))
-    idx = np.flatnonzero(name == "stair")
+    idx = np.flatnonzero(ref_is["stair"])
     if idx.size:
         c = R["stair"]
         period[idx], stance[idx] = c["period_s"], c["stance_fraction"]
@@ -251,14 +252,14 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     if load_fixed is not None:
         load_kinds = np.full(B, load_fixed, dtype=np.int64)
     else:
-        load_kinds = np.where(name == "gait", LOAD_KINDS.index("gait"),
-                              np.where(name == "stair", LOAD_KINDS.index("stair"), 0)).astype(np.int64)
-    lname = np.array(LOAD_KINDS)[load_kinds]
+        load_kinds = np.where(ref_is["gait"], LOAD_KINDS.index("gait"),
+                              np.where(ref_is["stair"], LOAD_KINDS.index("stair"), 0)).astype(np.int64)
+    load_is = {k: load_kinds == i for i, k in enumerate(LOAD_KINDS)}
     a, b = Ld["constant"]["torque"]
-    load_constant = np.where(lname == "constant", a + (b - a) * U[:, 6], 0.0)
-    load_gait = np.where(lname == "gait", Ld["gait"]["amplitude"], 0.0)
-    load_stair = np.where(lname == "stair", Ld["stair"]["amplitude"], 0.0)
-    other = (lname == "stair") & (name != "stair")   # a stair load on another reference: the stair's cycle
+    load_constant = np.where(load_is["constant"], a + (b - a) * U[:, 6], 0.0)
+    load_gait = np.where(load_is["gait"], Ld["gait"]["amplitude"], 0.0)
+    load_stair = np.where(load_is["stair"], Ld["stair"]["amplitude"], 0.0)
+    other = load_is["stair"] & ~ref_is["stair"]   # a stair load on another reference: the stair's cycle
     period[other], stance[other] = R["stair"]["period_s"], R["stair"]["stance_fraction"]
     return TaskBatch(reference=refs, kind=kinds, load_kind=load_kinds, load_constant=load_constant,
                      load_gait=load_gait, load_stair=load_stair, period=period, phase=phase, stance=stance)
