@@ -250,3 +250,37 @@ def test_a_file_without_the_new_sections_has_no_losses_and_the_same_fingerprint(
     assert q.plant.lossless and not load_params(5).plant.lossless
     # the goal task's fingerprint does not see the plant: shipped artifacts still load
     assert actuator_fingerprint(q) == actuator_fingerprint(load_params(5))
+
+
+@pytest.mark.parametrize("scheme", ["report", "rk4"])
+def test_a_large_batch_and_the_callers_shortcuts_give_the_same_bits(scheme):
+    """B = 512 (the per-spring constants repeated to the batch) equals the arms
+    stepped 7 at a time (broadcast constants); ``stored`` (the last step's
+    stored energy) and ``checked=True`` change nothing; with everything off the
+    large batch is still ERAModel.step bit for bit."""
+    p = load_params(5)
+    B = 512
+    plant, model, off = Plant(p, scheme=scheme), ERAModel(p), Plant(with_plant(p, **OFF), scheme="report")
+    rng, x, th, om = _start(p, B, 7)
+    prev = np.zeros(B, dtype=np.int64)
+    S = len(plant.load_offsets)
+    stored = None
+    for _ in range(12):
+        a = rng.integers(0, 32, B)
+        mot = rng.uniform(-1, 1, B)
+        ld = rng.uniform(-3, 3, (B, S))
+        s = plant.step(x, th, om, prev, a, mot, ld)
+        fast = plant.step(x, th, om, prev, a, mot, ld, stored=stored, checked=True)
+        for j in range(0, B, 7):
+            part = plant.step(x[j:j + 7], th[j:j + 7], om[j:j + 7], prev[j:j + 7], a[j:j + 7], mot[j:j + 7],
+                              ld[j:j + 7])
+            assert np.array_equal(part.x, s.x[j:j + 7]) and np.array_equal(part.omega, s.omega[j:j + 7])
+            for k in ENERGY_KEYS:
+                assert np.array_equal(part.energy[k], s.energy[k][j:j + 7]), k
+        assert np.array_equal(fast.x, s.x) and np.array_equal(fast.theta, s.theta)
+        for k in ENERGY_KEYS:
+            assert np.array_equal(fast.energy[k], s.energy[k]), k
+        r, o = model.step(x, th, om, np.zeros(B), a), off.step(x, th, om, prev, a)
+        assert np.array_equal(r.x, o.x) and np.array_equal(r.theta, o.theta) and np.array_equal(r.omega, o.omega)
+        stored = {k: s.energy[k] for k in ("elastic", "kinetic", "gravitational")}
+        x, th, om, prev = s.x, s.theta, s.omega, a

@@ -286,7 +286,8 @@ class Plant:
         W["motor_electrical"] = W["motor_work"] + W["copper"] + W["braking"]
         return th, om, S, torque0
 
-    def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None) -> PlantStep:
+    def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None, *,
+             stored: Optional[Dict[str, np.ndarray]] = None, checked: bool = False) -> PlantStep:
         """Step B arms one control step.
 
         ``x`` (B, n); ``theta``, ``omega`` (B,); ``prev_action`` (the clutches
@@ -295,8 +296,18 @@ class Plant:
         external torque (N m): ``None``, (B,) held, or (B, len(load_offsets)):
         at those times after the step's start (Euler: each substep's start,
         held over it; RK4: every stage time, h/2 apart).
+
+        For a caller that steps the same arms again (the tracking env):
+        ``stored``, :meth:`state_energy` of (x, theta, omega) if it has it (the
+        last step's ``elastic``, ``kinetic``, ``gravitational``), is not
+        computed again; ``checked=True`` skips the checks of the arguments,
+        which must then be float64 (B, n) and (B,) arrays, int64 actions in
+        range, (B,) motor commands in [-1, 1] and None or a (B, S) load.
         """
-        x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
+        if checked:
+            theta0, omega0, prev, act, cmd = theta, omega, prev_action, action, motor
+        else:
+            x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
         model, p = self.model, self.params
         L, M = self.losses, self.motor
         u = np.take(model.action_bits, act, axis=0)          # (np.take: as indexing, cheaper)
@@ -327,7 +338,7 @@ class Plant:
                            np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
                                     np.int8(Outcome.RUNNING))).astype(np.int8)
         clutch = L.clutch_switch_energy * self._popcount[prev ^ act]
-        before = self.state_energy(x, theta0, omega0)
+        before = self.state_energy(x, theta0, omega0) if stored is None else stored
         after = self.state_energy(x_new, th, om)
         stored = sum(after[k] - before[k] for k in after)
         flows = W["motor_work"] + W["load_work"] - W["hysteresis"] - W["viscous"] - W["coulomb"]

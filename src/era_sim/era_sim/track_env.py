@@ -109,6 +109,9 @@ class _TrackCore:
         self.tasks: Optional[TaskBatch] = None
         self._ahead = np.arange(tr.lookahead + 1)[None, :]
         self._sub_t = self.plant.load_offsets       # when the plant samples the load in a step
+        # the stored energy (elastic, kinetic, gravitational) of every arm's state, as the
+        # plant computes it (its last step's, the reset arms' at their start); None: not yet
+        self._stored: Optional[dict] = None
 
     def observe(self) -> np.ndarray:
         ref = self.tasks.window(self.steps, self.lookahead + 1)
@@ -135,6 +138,15 @@ class _TrackCore:
         self.clutches[idx] = 0
         self.x[idx] = -np.asarray(self.params.r)[None, :] * th0[:, None]
         self.steps[idx] = 0
+        if self._stored is not None:
+            for k, v in self.plant.state_energy(self.x[idx], self.theta[idx], self.omega[idx]).items():
+                self._stored[k][idx] = v
+
+    def stored_energy(self, idx) -> dict:
+        """The stored energy (J) of arms ``idx`` now: ``elastic``, ``kinetic``, ``gravitational``."""
+        if self._stored is not None:
+            return {k: v[idx] for k, v in self._stored.items()}
+        return self.plant.state_energy(self.x[idx], self.theta[idx], self.omega[idx])
 
     def _given_reference(self, tasks: TaskBatch, traj, torque) -> TaskBatch:
         arr = reference_angles(self.params, traj, "reference_trajectory")
@@ -160,8 +172,11 @@ class _TrackCore:
         p = self.params
         t0 = self.steps / p.control_rate_hz
         load = self.tasks.load_at(t0[:, None] + self._sub_t[None, :])
-        res = self.plant.step(self.x, self.theta, self.omega, self.clutches, action, motor, load)
+        # action, motor: checked by the env (int64 in range, float64 in [-1, 1]); the rest is ours
+        res = self.plant.step(self.x, self.theta, self.omega, self.clutches, action, motor, load,
+                              stored=self._stored, checked=True)
         self.x, self.theta, self.omega = res.x, res.theta, res.omega
+        self._stored = {k: res.energy[k].copy() for k in ("elastic", "kinetic", "gravitational")}  # info may be written
         self.clutches = action.astype(np.int64)
         self.steps = self.steps + 1
         ref = self.tasks.references_at(self.steps)
@@ -304,7 +319,7 @@ class ERATrackEnv(gym.Env):
 
     def step(self, action):
         a, m = _split_action(action, self.n)
-        reward, terminated, info = self._core.step(np.array([a]), np.array([m]))
+        reward, terminated, info = self._core.step(np.array([a], dtype=np.int64), np.array([m], dtype=np.float64))
         term = bool(terminated[0])
         trunc = (not term) and self.truncates_itself and int(self._core.steps[0]) >= self.max_episode_steps
         out = {k: (int(v[0]) if np.asarray(v).dtype.kind in "iu" else float(v[0])) for k, v in info.items()}
@@ -441,7 +456,7 @@ class ERATrackVectorEnv(VectorEnv):
                     info[k] = np.array(info[k], dtype=np.float64 if k not in ("outcome", "steps") else np.int64)
                     info[k][idx] = 0
                 info["reference"][idx] = core.tasks.reference[idx, 0]
-                rest = core.plant.state_energy(core.x[idx], core.theta[idx], core.omega[idx])
+                rest = core.stored_energy(idx)
                 for k, v in rest.items():        # what is stored at the new start, as reset() reports
                     info[k][idx] = v
             self._autoreset = terminated | truncated
