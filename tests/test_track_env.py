@@ -210,3 +210,14 @@ def test_reference_window_equals_references_at_inside_and_past_the_end():
     for k in (np.zeros(6, dtype=np.int64), np.array([0, 3, 9, T - 6, 17, 2]), np.array([T - 1, T + 4, 0, T - 3, 5, 1])):
         np.testing.assert_array_equal(t.window(k, 6), t.references_at(k[:, None] + np.arange(6)[None, :]))
         assert t.window(k, 6).shape == (6, 6)
+
+
+def test_load_at_offsets_is_load_at_of_the_same_times():
+    p = load_params(5)
+    t = draw_tasks(p, [np.random.default_rng(i) for i in range(64)], 40, reference="mixed", load="task")
+    assert set(t.load_kind.tolist()) >= {LOAD_KINDS.index("gait"), LOAD_KINDS.index("stair"), 0}
+    t0 = np.random.default_rng(1).integers(0, 200, 64) / 20.0
+    for off in (np.arange(5) * 0.01, np.arange(11) * 0.005):
+        got = t.load_at_offsets(t0, off)
+        assert got.shape == (64, len(off))
+        assert np.array_equal(got, t.load_at(t0[:, None] + off[None, :]))

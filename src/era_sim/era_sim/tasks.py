@@ -126,21 +126,36 @@ class TaskBatch:
         B = len(self.load_constant)
         if t.ndim == 0 or t.shape[0] != B:               # a time (row) shared by every arm
             t = np.broadcast_to(t, (B,) + (t.shape[1:] if t.ndim == 2 else ()))
-        col = (lambda a: a) if t.ndim == 1 else (lambda a: a[:, None])
-        out = np.broadcast_to(col(self.load_constant), t.shape).copy()
+        if t.ndim == 1:
+            return self._load_by_time(t)
+        return self._load_by_time(np.ascontiguousarray(t.T)).T
+
+    def load_at_offsets(self, t0, offsets) -> np.ndarray:
+        """(B, S): the load at times ``t0[:, None] + offsets[None, :]`` (s; ``t0``
+        (B,), ``offsets`` (S,)), as :meth:`load_at` of those times (the same
+        bits), computed time-major: the result is a (B, S) view of an (S, B)
+        array, so each column ``[:, s]`` is contiguous."""
+        t0 = np.asarray(t0, dtype=np.float64)
+        offsets = np.asarray(offsets, dtype=np.float64)
+        return self._load_by_time(offsets[:, None] + t0[None, :]).T
+
+    def _load_by_time(self, t) -> np.ndarray:
+        """The load at times ``t``: (B,) or time-major (S, B) (one row per sample time)."""
+        row = (lambda a: a) if t.ndim == 1 else (lambda a: a[None, :])
+        out = np.broadcast_to(row(self.load_constant), t.shape).copy()
         # the periodic shapes only for the arms that carry them (a mixed batch: half)
         for amp, shape in ((self.load_gait, "gait"), (self.load_stair, "stair")):
             idx = np.flatnonzero(amp)
             if not idx.size:
                 continue
-            ti = t[idx]
-            phi = cycle_phase(ti / col(self.period[idx]) + col(self.phase[idx]))
+            ti = t[..., idx]
+            phi = cycle_phase(ti / row(self.period[idx]) + row(self.phase[idx]))
             if shape == "gait":
                 val = np.where(phi < GAIT_STANCE, np.sin((2.0 * math.pi / GAIT_STANCE) * phi), 0.0)
             else:
-                st = col(self.stance[idx])
+                st = row(self.stance[idx])
                 val = np.where(phi < st, -np.sin(math.pi * phi / st), 0.0)
-            out[idx] += col(amp[idx]) * val
+            out[..., idx] += row(amp[idx]) * val
         return out
 
     def select(self, idx) -> "TaskBatch":

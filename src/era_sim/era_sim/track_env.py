@@ -171,7 +171,7 @@ class _TrackCore:
     def step(self, action: np.ndarray, motor: np.ndarray):
         p = self.params
         t0 = self.steps / p.control_rate_hz
-        load = self.tasks.load_at(t0[:, None] + self._sub_t[None, :])
+        load = self.tasks.load_at_offsets(t0, self._sub_t)
         # action, motor: checked by the env (int64 in range, float64 in [-1, 1]); the rest is ours
         res = self.plant.step(self.x, self.theta, self.omega, self.clutches, action, motor, load,
                               stored=self._stored, checked=True)
