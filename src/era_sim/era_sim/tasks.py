@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from .params import ActuatorParams
 
@@ -106,19 +105,23 @@ class TaskBatch:
         """Reference at control step(s) ``k`` ((B,) or (B, K) ints), the last held past the end."""
         k = np.minimum(np.asarray(k), self.reference.shape[1] - 1)
         if k.ndim == 1:
+            if len(k) and k.min() >= 0:        # one flat gather (cheaper than indexing by row and column)
+                return np.take(self.reference, np.arange(len(k)) * self.reference.shape[1] + k)
             return self.reference[np.arange(len(k)), k]
         return np.take_along_axis(self.reference, k, axis=1)
 
     def window(self, k, width: int) -> np.ndarray:
         """(B, width): the reference at control steps ``k .. k + width - 1`` of
-        each arm (``k`` (B,) ints), the last value held past the end: what
-        ``references_at(k[:, None] + arange(width))`` gives, read as one strided
-        window per arm while every window lies inside the array."""
+        each arm (``k`` (B,) non-negative ints), the last value held past the
+        end: what ``references_at(k[:, None] + arange(width))`` gives, gathered
+        time-major (a (B, width) view of a (width, B) array)."""
         k = np.asarray(k)
-        ref = self.reference
-        if len(k) and k.min() >= 0 and k.max() + width <= ref.shape[1]:
-            return sliding_window_view(ref, width, axis=1)[np.arange(len(k)), k]
-        return self.references_at(k[:, None] + np.arange(width)[None, :])
+        T = self.reference.shape[1]
+        if not len(k) or k.min() < 0:
+            return self.references_at(k[:, None] + np.arange(width)[None, :])
+        flat = np.minimum(np.arange(width)[:, None] + k[None, :], T - 1)
+        flat += (np.arange(len(k)) * T)[None, :]
+        return np.take(self.reference, flat).T
 
     def load_at(self, t) -> np.ndarray:
         """External torque (N m) at times ``t`` (s): (B,) or (B, S)."""

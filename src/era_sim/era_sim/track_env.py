@@ -112,9 +112,14 @@ class _TrackCore:
         # the stored energy (elastic, kinetic, gravitational) of every arm's state, as the
         # plant computes it (its last step's, the reset arms' at their start); None: not yet
         self._stored: Optional[dict] = None
+        # (B, H + 1): every arm's reference now and ahead (the observation's), kept from the
+        # step that gathered it for the reward; None: gather it again
+        self._window: Optional[np.ndarray] = None
 
     def observe(self) -> np.ndarray:
-        ref = self.tasks.window(self.steps, self.lookahead + 1)
+        if self._window is None:
+            self._window = self.tasks.window(self.steps, self.lookahead + 1)
+        ref = self._window
         bits = np.take(self.plant.model.action_bits, self.clutches, axis=0)
         return self.layout.build(bits, self.x, self.theta, self.omega, ref)
 
@@ -138,6 +143,8 @@ class _TrackCore:
         self.clutches[idx] = 0
         self.x[idx] = -np.asarray(self.params.r)[None, :] * th0[:, None]
         self.steps[idx] = 0
+        if self._window is not None:
+            self._window[idx] = tasks.window(np.zeros(len(idx), dtype=np.int64), self.lookahead + 1)
         if self._stored is not None:
             for k, v in self.plant.state_energy(self.x[idx], self.theta[idx], self.omega[idx]).items():
                 self._stored[k][idx] = v
@@ -179,7 +186,8 @@ class _TrackCore:
         self._stored = {k: res.energy[k].copy() for k in ("elastic", "kinetic", "gravitational")}  # info may be written
         self.clutches = action.astype(np.int64)
         self.steps = self.steps + 1
-        ref = self.tasks.references_at(self.steps)
+        self._window = self.tasks.window(self.steps, self.lookahead + 1)
+        ref = self._window[:, 0].copy()                 # references_at(steps)
         err = ref - res.theta
         elec = res.electrical
         terminated = np.isin(res.outcome, _FAILS)
@@ -300,6 +308,7 @@ class ERATrackEnv(gym.Env):
         ref[0, start:start + m] = arr[:m]
         if m == arr.size:
             ref[0, start + m:] = arr[-1]
+        c._window = None                                 # the look-ahead is read again
         return start
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
