@@ -352,8 +352,8 @@ def _split_action(action, n: int):
     except (TypeError, ValueError):
         raise ValueError(f"action must be a (clutch action, motor) pair, got {action!r}") from None
     arr = np.asarray(a)
-    if arr.shape != () or arr.dtype.kind not in "iuf" or not float(arr) == round(float(arr)) \
-            or not 0 <= float(arr) < (1 << n):
+    if arr.shape != () or arr.dtype.kind not in "iuf" or not math.isfinite(float(arr)) \
+            or not float(arr) == round(float(arr)) or not 0 <= float(arr) < (1 << n):
         raise ValueError(f"clutch action must be an integer in [0, {1 << n}), got {a!r}")
     mv = np.asarray(m, dtype=np.float64).reshape(-1) if np.asarray(m).dtype.kind in "iuf" else np.array([np.nan])
     if mv.shape != (1,) or not np.isfinite(mv[0]) or abs(mv[0]) > 1.0:
