@@ -176,40 +176,57 @@ class Plant:
         L, M = self.losses, self.motor
         cv, tc, wc = L.joint_viscous, L.joint_coulomb, L.coulomb_velocity
         dt, J, gml = self._dt, self._J, self._gml
+        # numpy in place (out=, +=) into buffers of the call's own: the same operations
+        # in the same order as the formulas in the comments, so the same bits, without
+        # a fresh array per operation (which costs more than the arithmetic at B ~ 4096)
         S = np.zeros(theta0.shape)
-        th, om = theta0, omega0
+        th, om = theta0.copy(), omega0.copy()
         torque0 = None
         copper_dt = p_copper * dt                 # the same every substep
+        tau_s, tmp, viscous, coulomb, hysteresis, friction, extra, dth, p_el = (
+            np.empty(theta0.shape) for _ in range(9))
         for s in range(self.params.substeps):
-            tau_s = T0 - K * S
-            tau = tau_s - gml * np.cos(th)
-            viscous = cv * om                     # each loss torque computed once, for the torque
-            coulomb = tc * np.tanh(om / wc)       # and for its power
-            hysteresis = D * om
-            friction = viscous + coulomb
-            extra = tau_m - hysteresis - friction
+            np.multiply(K, S, out=tmp)
+            np.subtract(T0, tmp, out=tau_s)                    # tau_s = T0 - K S
+            tau = np.cos(th)
+            tau *= gml
+            np.subtract(tau_s, tau, out=tau)                   # tau = tau_s - g m L cos(theta)
+            np.multiply(om, cv, out=viscous)                   # each loss torque computed once, for the
+            np.divide(om, wc, out=coulomb)                     # torque and for its power
+            np.tanh(coulomb, out=coulomb)
+            coulomb *= tc                                      # tau_c tanh(omega / w)
+            np.multiply(D, om, out=hysteresis)
+            np.add(viscous, coulomb, out=friction)
+            np.subtract(tau_m, hysteresis, out=extra)
+            extra -= friction                                  # extra = tau_m - D omega - friction
             if load is not None:
-                extra = extra + load[:, s]
-            tau = tau + extra                 # + exact zeros when nothing is on: the report's step
+                extra += load[:, s]
+            tau += extra                      # + exact zeros when nothing is on: the report's step
             if torque0 is None:
                 torque0 = tau
-            dth = dt * om
-            W["motor_work"] = W["motor_work"] + tau_m * dth
+            np.multiply(om, dt, out=dth)                       # dth = dt omega
+            W["motor_work"] += np.multiply(tau_m, dth, out=tmp)
             if load is not None:
-                W["load_work"] = W["load_work"] + load[:, s] * dth
-            W["hysteresis"] = W["hysteresis"] + hysteresis * dth
-            W["viscous"] = W["viscous"] + viscous * dth
-            W["coulomb"] = W["coulomb"] + coulomb * dth
-            W["copper"] = W["copper"] + copper_dt
-            p_el = tau_m * om + p_copper
+                W["load_work"] += np.multiply(load[:, s], dth, out=tmp)
+            W["hysteresis"] += np.multiply(hysteresis, dth, out=tmp)
+            W["viscous"] += np.multiply(viscous, dth, out=tmp)
+            W["coulomb"] += np.multiply(coulomb, dth, out=tmp)
+            W["copper"] += copper_dt
+            np.multiply(tau_m, om, out=p_el)
+            p_el += p_copper                                   # P_el = tau_m omega + i^2 R
             if M.regenerative:
-                W["motor_electrical"] = W["motor_electrical"] + p_el * dt
+                W["motor_electrical"] += np.multiply(p_el, dt, out=tmp)
             else:
-                W["motor_electrical"] = W["motor_electrical"] + np.maximum(p_el, 0.0) * dt
-                W["braking"] = W["braking"] + np.maximum(-p_el, 0.0) * dt
-            th = th + dth
-            S = S + dth
-            om = om + dt * (tau / J)
+                np.maximum(p_el, 0.0, out=tmp)
+                W["motor_electrical"] += np.multiply(tmp, dt, out=tmp)
+                np.negative(p_el, out=tmp)
+                np.maximum(tmp, 0.0, out=tmp)
+                W["braking"] += np.multiply(tmp, dt, out=tmp)
+            th += dth
+            S += dth
+            np.divide(tau, J, out=tmp)
+            tmp *= dt
+            om += tmp                                          # omega' = omega + dt tau / J
         return th, om, S, torque0
 
     def _rk4(self, T0, K, D, tau_m, p_copper, theta0, omega0, load, W):
@@ -230,49 +247,90 @@ class Plant:
         # tau = T0 - K (theta - theta0) - g m L cos(theta) + tau_m - Dv omega [- tau_c tanh(omega / w)] [+ ext]
         base = T0 + K * theta0 + tau_m
 
-        def torque(th, om, ext):
-            tau = base - K * th - gml * np.cos(th) - Dv * om
-            fc = None
+        # in place into the call's own buffers (as _euler): each line's formula in its comment
+        shape = theta0.shape
+        buf = lambda: np.empty(shape)                   # noqa: E731
+        t1, t2, t3, t4, a1, a2, a3, a4, o2, o3, o4, ths, tmp, tmp2, tmp3 = (buf() for _ in range(15))
+        f1, f2, f3, f4 = (buf() for _ in range(4)) if coulomb else (None,) * 4
+
+        def torque(th, om, ext, tau, fc):
+            np.multiply(K, th, out=tau)
+            np.subtract(base, tau, out=tau)                 # base - K th
+            tau -= np.multiply(np.cos(th, out=tmp), gml, out=tmp)   # - g m L cos(theta)
+            tau -= np.multiply(Dv, om, out=tmp)             # - Dv omega
             if coulomb:
-                fc = tc * np.tanh(om * inv_wc)
-                tau = tau - fc
+                np.multiply(om, inv_wc, out=fc)
+                np.tanh(fc, out=fc)
+                fc *= tc                                    # fc = tau_c tanh(omega / w)
+                tau -= fc
             if ext is not None:
-                tau = tau + ext
-            return tau, fc
+                tau += ext
 
-        def braking(om):                                  # electrical power not returned: max(-P_el, 0)
-            return np.maximum(-(tau_m * om + p_copper), 0.0)
+        def braking(om, out):                               # electrical power not returned: max(-P_el, 0)
+            np.multiply(tau_m, om, out=out)
+            out += p_copper
+            np.negative(out, out=out)
+            return np.maximum(out, 0.0, out=out)
 
-        th, om = theta0, omega0
+        def weighted(v1, v2, v3, v4, out):                  # out = v1 + 2 (v2 + v3) + v4 (v2, v3 in tmp3: free)
+            np.add(v2, v3, out=out)
+            out *= 2.0
+            out += v1
+            out += v4
+            return out
+
+        th, om = theta0.copy(), omega0.copy()
         torque0 = None
-        q_om2 = q_fc = q_ext = q_brake = 0.0              # weighted (1, 2, 2, 1) stage sums of the powers
+        q_om2 = np.zeros(shape)                            # weighted (1, 2, 2, 1) stage sums of the powers
+        q_fc = np.zeros(shape) if coulomb else 0.0
+        q_ext = np.zeros(shape) if load is not None else 0.0
+        q_brake = np.zeros(shape) if motor_on and not M.regenerative else 0.0
         half = 0.5 * h
         for s in range(self.rk4_steps):
             e0, e1, e2 = (None, None, None) if load is None else (load[:, 2 * s], load[:, 2 * s + 1],
                                                                   load[:, 2 * s + 2])
-            t1, f1 = torque(th, om, e0)
+            torque(th, om, e0, t1, f1)
             if torque0 is None:
-                torque0 = t1
-            o1, a1 = om, t1 * inv_j
-            o2 = om + half * a1
-            t2, f2 = torque(th + half * o1, o2, e1)
-            a2 = t2 * inv_j
-            o3 = om + half * a2
-            t3, f3 = torque(th + half * o2, o3, e1)
-            a3 = t3 * inv_j
-            o4 = om + h * a3
-            t4, f4 = torque(th + h * o3, o4, e2)
-            a4 = t4 * inv_j
-            q_om2 = q_om2 + (o1 * o1 + 2.0 * (o2 * o2 + o3 * o3) + o4 * o4)
-            if coulomb:
-                q_fc = q_fc + (f1 * o1 + 2.0 * (f2 * o2 + f3 * o3) + f4 * o4)
-            if load is not None:
-                q_ext = q_ext + (e0 * o1 + 2.0 * e1 * (o2 + o3) + e2 * o4)
-            if motor_on and not M.regenerative:
-                q_brake = q_brake + (braking(o1) + 2.0 * (braking(o2) + braking(o3)) + braking(o4))
+                torque0 = t1.copy()
+            o1 = om
+            np.multiply(t1, inv_j, out=a1)
+            np.multiply(a1, half, out=o2)
+            o2 += om                                        # o2 = om + h/2 a1
+            np.multiply(o1, half, out=ths)
+            ths += th
+            torque(ths, o2, e1, t2, f2)                     # t2 = torque(th + h/2 o1, o2)
+            np.multiply(t2, inv_j, out=a2)
+            np.multiply(a2, half, out=o3)
+            o3 += om                                        # o3 = om + h/2 a2
+            np.multiply(o2, half, out=ths)
+            ths += th
+            torque(ths, o3, e1, t3, f3)                     # t3 = torque(th + h/2 o2, o3)
+            np.multiply(t3, inv_j, out=a3)
+            np.multiply(a3, h, out=o4)
+            o4 += om                                        # o4 = om + h a3
+            np.multiply(o3, h, out=ths)
+            ths += th
+            torque(ths, o4, e2, t4, f4)                     # t4 = torque(th + h o3, o4)
+            np.multiply(t4, inv_j, out=a4)
+            # q_om2 += o1^2 + 2 (o2^2 + o3^2) + o4^2
+            q_om2 += weighted(np.multiply(o1, o1, out=tmp), np.multiply(o2, o2, out=tmp2),
+                              np.multiply(o3, o3, out=tmp3), np.multiply(o4, o4, out=ths), tmp2)
+            if coulomb:                                     # q_fc += f1 o1 + 2 (f2 o2 + f3 o3) + f4 o4
+                q_fc += weighted(np.multiply(f1, o1, out=tmp), np.multiply(f2, o2, out=tmp2),
+                                 np.multiply(f3, o3, out=tmp3), np.multiply(f4, o4, out=ths), tmp2)
+            if load is not None:                            # q_ext += e0 o1 + 2 e1 (o2 + o3) + e2 o4
+                np.add(o2, o3, out=tmp)
+                np.multiply(e1, 2.0, out=tmp2)
+                tmp2 *= tmp
+                np.multiply(e0, o1, out=tmp)
+                tmp += tmp2
+                tmp += np.multiply(e2, o4, out=tmp2)
+                q_ext += tmp
+            if motor_on and not M.regenerative:             # q_brake += b(o1) + 2 (b(o2) + b(o3)) + b(o4)
+                q_brake += weighted(braking(o1, tmp), braking(o2, tmp2), braking(o3, tmp3), braking(o4, ths), tmp2)
             w = h / 6.0
-            th = th + w * (o1 + 2.0 * (o2 + o3) + o4)
-            om = om + w * (a1 + 2.0 * (a2 + a3) + a4)
+            th += np.multiply(weighted(o1, o2, o3, o4, tmp), w, out=tmp)    # th + w (o1 + 2 (o2 + o3) + o4)
+            om += np.multiply(weighted(a1, a2, a3, a4, tmp), w, out=tmp)    # om + w (a1 + 2 (a2 + a3) + a4)
         w = h / 6.0
         S = th - theta0
         zeros = np.zeros(theta0.shape)
