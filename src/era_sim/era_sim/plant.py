@@ -386,7 +386,9 @@ class Plant:
         else:
             W = {}
             th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
-        x_new = x - np.take(model.engaged_radius, act, axis=0) * S[:, None]
+        moved = np.take(model.engaged_radius, act, axis=0)
+        moved *= np.repeat(S, self.n).reshape(moved.shape)        # u r S (S repeated: a full-width product)
+        x_new = np.subtract(x, moved, out=moved)                  # x - u r S
         angle_bad = (th < p.angle_min) | (th > p.angle_max)
         out = (x_new > p.x_max) | (x_new < p.x_min)
         spring_bad = out[:, 0].copy()

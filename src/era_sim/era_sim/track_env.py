@@ -190,7 +190,7 @@ class _TrackCore:
         ref = self._window[:, 0].copy()                 # references_at(steps)
         err = ref - res.theta
         elec = res.electrical
-        terminated = np.isin(res.outcome, _FAILS)
+        terminated = (res.outcome == _FAILS[0]) | (res.outcome == _FAILS[1])     # np.isin, ~10x cheaper
         reward = np.where(terminated, p.reward_invalid,
                           -(err * err) - p.plant.tracking.energy_weight * elec)
         info = {"outcome": res.outcome.astype(np.int64), "steps": self.steps.copy(), "reference": ref,
