@@ -8,6 +8,7 @@ n = 10, 16; and, in the same run, the plain per-arm Python loop over the same
 equations (``reference_step``) with the speed-up ratio.
 """
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -15,6 +16,8 @@ from era_sim.env import ERAEnv, ERAVectorEnv
 from era_sim.model import ERAModel, reference_step
 from era_sim.params import load_params
 from era_sim.plant import Plant
+from era_sim.tasks import draw_tasks
+from era_sim.track_env import ERATrackVectorEnv
 from era_controller.policies import load_policy
 
 
@@ -27,6 +30,102 @@ def timeit(fn, min_time=0.5, min_reps=3):
         el = time.perf_counter() - t0
         if el >= min_time and reps >= min_reps:
             return el / reps
+
+
+def median_ratio(base_fn, fn, rounds=5, min_time=0.2):
+    """(median of base/fn time ratios, median base time, median fn time, min, max
+    ratio) over ``rounds`` rounds, each timing the baseline just before: the
+    machine's speed moves within a run, so each figure gets the baseline
+    measured beside it."""
+    pairs = [(timeit(base_fn, min_time), timeit(fn, min_time)) for _ in range(rounds)]
+    r = sorted(b / f for b, f in pairs)
+    return (r[len(r) // 2], sorted(b for b, _ in pairs)[len(r) // 2], sorted(f for _, f in pairs)[len(r) // 2],
+            r[0], r[-1])
+
+
+def rhs_evaluations(th, om, evals):
+    """An operation-count floor, not the physics: ``evals`` evaluations of a
+    right-hand side with the plant's terms on B arms, each the two
+    transcendental terms (gravity's cos, Coulomb's tanh), one in-place numpy
+    operation for each other term (springs, damping, motor and load) and the
+    stage's state update; nothing booked, nothing checked, nothing allocated."""
+    tau, tmp, t, o = np.empty_like(th), np.empty_like(th), th.copy(), om.copy()
+    for _ in range(evals):
+        np.cos(t, out=tau)                                   # gravity
+        tau += np.tanh(o, out=tmp)                           # Coulomb friction
+        tau -= np.multiply(o, 0.3, out=tmp)                  # damping
+        tau -= np.multiply(t, 0.2, out=tmp)                  # springs
+        tau += 0.1                                           # motor + load
+        o += np.multiply(tau, 1e-4, out=tmp)                 # stage velocity
+        t += np.multiply(o, 1e-4, out=tmp)                   # stage angle
+    return t
+
+
+def tracking_vs_goal(n, vstep, rng, acts):
+    """The tracking task (plant with losses, motor and load) against the goal
+    task's vector env, its same-run baseline, for each integrator; then what
+    the tracking step cannot do without, timed alone against the same baseline:
+    a ceiling for any env wrapper around today's plant and tasks."""
+    B = 4096
+    rows = []
+    # rk4 with integration.substeps (5) RK4 steps (the default), with 2 and 1 (tracking.rk4_substeps:
+    # docs/energy.md gives their accuracy), and the report's Euler
+    for scheme, sub in (("rk4", None), ("rk4", 2), ("rk4", 1), ("report", None)):
+        pt = load_params(n)
+        tr = pt.plant.tracking
+        pt = replace(pt, plant=replace(pt.plant, tracking=replace(
+            tr, integrator=scheme, rk4_substeps=tr.rk4_substeps if sub is None else sub)))
+        tenv = ERATrackVectorEnv(B, params=pt)
+        tenv.reset(seed=0)
+        mot = rng.uniform(-1, 1, (8, B))
+        kt, ends = [0], [0]
+
+        def tstep():
+            _, _, te, tru, _ = tenv.step((acts[kt[0] % 8], mot[kt[0] % 8]))
+            ends[0] += int(np.count_nonzero(te | tru))
+            kt[0] += 1
+        for _ in range(300):                 # past the synchronised first episodes: resets at their steady rate
+            tstep()
+        kt[0] = ends[0] = 0
+        r, tg, tt, lo, hi = median_ratio(vstep, tstep)
+        resets = ends[0] / max(kt[0], 1)
+        plant = Plant(pt)
+        label = scheme if scheme == "report" else f"rk4 x{plant.rk4_steps}"
+        print(f"  n={n:2d} ERATrackVectorEnv B={B} ({label}, losses, motor, load): {B / tt / 1e6:6.2f} M env-steps/s"
+              f" = x{r:.2f} the goal task's vector env ({B / tg / 1e6:.2f} M/s beside it; rounds x{lo:.2f}-x{hi:.2f})")
+        rows.append((label, pt, plant, resets))
+    if n != 5:
+        return
+    print(f"== n=5 B={B}: what a tracking step cannot do without, timed alone, against the goal env's step")
+    p = rows[0][1]
+    th = rng.uniform(0.4 * p.angle_min, 0.4 * p.angle_max, B)
+    om = rng.uniform(-1.0, 1.0, B)
+    x = -np.asarray(p.r)[None, :] * th[:, None]
+    a, prev, mot = rng.integers(0, 1 << n, B), rng.integers(0, 1 << n, B), rng.uniform(-1, 1, B)
+    horizon = p.plant.tracking.episode_steps + p.plant.tracking.lookahead
+    tasks = draw_tasks(p, [np.random.default_rng(i) for i in range(B)], horizon)
+    t0 = rng.integers(0, p.plant.tracking.episode_steps, B) / p.control_rate_hz
+    for label, pt, plant, resets in rows:
+        k = int(round(resets))
+        gens = [np.random.default_rng(10_000 + i) for i in range(k)]
+        load = tasks.load_at_offsets(t0, plant.load_offsets)
+        stored = plant.state_energy(x, th, om)
+        evals = 4 * plant.rk4_steps if plant.scheme == "rk4" else p.substeps   # 4 a RK4 step, 1 an Euler substep
+        parts = {"plant step (Plant.step: physics, outcome, energy)":
+                 lambda: plant.step(x, th, om, prev, a, mot, load, stored=stored, checked=True),
+                 "load at its sample times (load_at_offsets)": lambda: tasks.load_at_offsets(t0, plant.load_offsets),
+                 f"the tasks of {k} resetting arms (draw_tasks; the run's mean)":   # (their generators move on:
+                 lambda: draw_tasks(pt, gens, horizon)}                          # other draws, the same cost)
+        print(f"  {label}:")
+        total = 0.0
+        for what, fn in parts.items():
+            r, tg, tp, _, _ = median_ratio(vstep, fn, rounds=3, min_time=0.15)
+            total += 1.0 / r
+            print(f"    {what:58s} {tp * 1e3:6.3f} ms = {1 / r:5.2f} of the goal env's step ({tg * 1e3:.3f} ms)")
+        print(f"    {'together':58s} {'':9s} {total:5.2f}: a wrapper around them reaches at most x{1 / total:.2f}")
+        r, tg, tp, _, _ = median_ratio(vstep, lambda: rhs_evaluations(th, om, evals), rounds=3, min_time=0.15)
+        print(f"    {f'bare {evals} right-hand-side evaluations (op-count floor)':58s} {tp * 1e3:6.3f} ms = "
+              f"{1 / r:5.2f} of the goal env's step ({tg * 1e3:.3f} ms)")
 
 
 def states(p, B, rng):
@@ -73,29 +172,7 @@ def main():
             k[0] += 1
         t = timeit(vstep)
         print(f"  n={n:2d} ERAVectorEnv B=4096 (autoreset, random actions): {4096 / t / 1e6:6.2f} M env-steps/s")
-        # the tracking task on the plant with losses, motor and load, in the same run:
-        # its per-step cost against the goal task's vector env (the same-run baseline)
-        from era_sim.track_env import ERATrackVectorEnv
-        from dataclasses import replace
-        # rk4 with integration.substeps (5) RK4 steps (the default), with 2 and 1 (tracking.rk4_substeps:
-        # docs/energy.md gives their accuracy), and the report's Euler
-        for scheme, sub in (("rk4", None), ("rk4", 2), ("rk4", 1), ("report", None)):
-            pt = load_params(n)
-            tr = pt.plant.tracking
-            pt = replace(pt, plant=replace(pt.plant, tracking=replace(
-                tr, integrator=scheme, rk4_substeps=tr.rk4_substeps if sub is None else sub)))
-            tenv = ERATrackVectorEnv(4096, params=pt)
-            tenv.reset(seed=0)
-            mot = rng.uniform(-1, 1, (8, 4096))
-            kt = [0]
-
-            def tstep():
-                tenv.step((acts[kt[0] % 8], mot[kt[0] % 8]))
-                kt[0] += 1
-            tt = timeit(tstep)
-            label = scheme if scheme == "report" else f"rk4 x{Plant(pt).rk4_steps}"
-            print(f"  n={n:2d} ERATrackVectorEnv B=4096 ({label}, losses, motor, load): "
-                  f"{4096 / tt / 1e6:6.2f} M env-steps/s = x{t / tt:.2f} the goal task's vector env")
+        tracking_vs_goal(n, vstep, rng, acts)
 
     print("== greedy decision (one state, all 2^n actions)")
     for n in (10, 16):
