@@ -444,10 +444,11 @@ class ERATrackVectorEnv(VectorEnv):
             raise ValueError("actions must be a pair (clutch actions (B,), motor (B, 1))") from None
         a = np.asarray(a)
         m = np.asarray(m, dtype=np.float64).reshape(-1) if np.asarray(m).dtype.kind in "iuf" else None
-        if a.shape != (B,) or a.dtype.kind not in "iuf" or not np.all(a == np.round(a)) \
-                or np.any(a < 0) or np.any(a >= (1 << self.n)):
+        # (reductions rather than whole-array compares; NaN fails every comparison, so is refused)
+        if a.shape != (B,) or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.all(a == np.round(a))) \
+                or not (0 <= a.min() and a.max() < (1 << self.n)):
             raise ValueError(f"clutch actions must be {B} integers in [0, {1 << self.n})")
-        if m is None or m.shape != (B,) or not np.all(np.isfinite(m)) or np.any(np.abs(m) > 1.0):
+        if m is None or m.shape != (B,) or not np.abs(m).max() <= 1.0:
             raise ValueError(f"motor must be {B} numbers in [-1, 1]")
         core = self._core
         reward, terminated, info = core.step(a.astype(np.int64), m)
