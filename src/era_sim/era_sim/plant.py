@@ -279,7 +279,16 @@ class Plant:
             out += v4
             return out
 
-        th, om = theta0.copy(), omega0.copy()
+        th, om = theta0.copy(), omega0.copy()     # updated in place, so the closures below see the step's
+
+        def stage(o_prev, a_prev, step, ext, o, t, f, a):    # o = om + step a_prev; t = torque(th + step o_prev, o)
+            np.multiply(a_prev, step, out=o)
+            o += om
+            np.multiply(o_prev, step, out=ths)
+            np.add(ths, th, out=ths)
+            torque(ths, o, ext, t, f)
+            np.multiply(t, inv_j, out=a)                        # a = t / J
+
         torque0 = None
         q_om2 = np.zeros(shape)                            # weighted (1, 2, 2, 1) stage sums of the powers
         q_fc = np.zeros(shape) if coulomb else 0.0
@@ -294,24 +303,9 @@ class Plant:
                 torque0 = t1.copy()
             o1 = om
             np.multiply(t1, inv_j, out=a1)
-            np.multiply(a1, half, out=o2)
-            o2 += om                                        # o2 = om + h/2 a1
-            np.multiply(o1, half, out=ths)
-            ths += th
-            torque(ths, o2, e1, t2, f2)                     # t2 = torque(th + h/2 o1, o2)
-            np.multiply(t2, inv_j, out=a2)
-            np.multiply(a2, half, out=o3)
-            o3 += om                                        # o3 = om + h/2 a2
-            np.multiply(o2, half, out=ths)
-            ths += th
-            torque(ths, o3, e1, t3, f3)                     # t3 = torque(th + h/2 o2, o3)
-            np.multiply(t3, inv_j, out=a3)
-            np.multiply(a3, h, out=o4)
-            o4 += om                                        # o4 = om + h a3
-            np.multiply(o3, h, out=ths)
-            ths += th
-            torque(ths, o4, e2, t4, f4)                     # t4 = torque(th + h o3, o4)
-            np.multiply(t4, inv_j, out=a4)
+            stage(o1, a1, half, e1, o2, t2, f2, a2)
+            stage(o2, a2, half, e1, o3, t3, f3, a3)
+            stage(o3, a3, h, e2, o4, t4, f4, a4)
             # q_om2 += o1^2 + 2 (o2^2 + o3^2) + o4^2
             q_om2 += weighted(np.multiply(o1, o1, out=tmp), np.multiply(o2, o2, out=tmp2),
                               np.multiply(o3, o3, out=tmp3), np.multiply(o4, o4, out=ths), tmp2)
