@@ -5,7 +5,10 @@
 Reports: single env step time; batched model control-steps/s (and the vector
 env with autoreset) for B = 1024, 4096 at n = 5, 10; greedy decision time at
 n = 10, 16; and, in the same run, the plain per-arm Python loop over the same
-equations (``reference_step``) with the speed-up ratio.
+equations (``reference_step``) with the speed-up ratio; the tracking vector
+env against the goal task's vector env (each integrator, the goal env timed
+beside each figure), and at n = 5 what a tracking step cannot do without,
+timed alone against the goal env's step (the ceiling of any env wrapper).
 """
 import time
 from dataclasses import replace
