@@ -38,7 +38,7 @@ import numpy as np
 
 from .params import ActuatorParams
 
-__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "check_kinds", "min_jerk"]
+__all__ = ["REFERENCE_KINDS", "LOAD_KINDS", "TaskBatch", "draw_tasks", "check_kinds", "min_jerk", "cycle_phase"]
 
 REFERENCE_KINDS = ("steps", "sine", "gait", "stair")
 LOAD_KINDS = ("none", "constant", "gait", "stair")
@@ -54,6 +54,15 @@ def min_jerk(s):
     """Minimum-jerk blend 10 s^3 - 15 s^4 + 6 s^5 of s in [0, 1] (clipped)."""
     s = np.clip(s, 0.0, 1.0)
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def cycle_phase(x):
+    """``x mod 1`` (float64), as ``np.mod(x, 1.0)`` bit for bit but ~10x faster:
+    ``x - floor(x)`` is exact where the fractional part is exact, and where
+    ``np.mod`` adds 1 to a negative remainder both round the same exact sum
+    (tested against ``np.mod``)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x - np.floor(x)
 
 
 def _bump(phi, a: float, b: float):
@@ -96,8 +105,23 @@ class TaskBatch:
         """Reference at control step(s) ``k`` ((B,) or (B, K) ints), the last held past the end."""
         k = np.minimum(np.asarray(k), self.reference.shape[1] - 1)
         if k.ndim == 1:
+            if len(k) and k.min() >= 0:        # one flat gather (cheaper than indexing by row and column)
+                return np.take(self.reference, np.arange(len(k)) * self.reference.shape[1] + k)
             return self.reference[np.arange(len(k)), k]
         return np.take_along_axis(self.reference, k, axis=1)
+
+    def window(self, k, width: int) -> np.ndarray:
+        """(B, width): the reference at control steps ``k .. k + width - 1`` of
+        each arm (``k`` (B,) non-negative ints), the last value held past the
+        end: what ``references_at(k[:, None] + arange(width))`` gives, gathered
+        time-major (a (B, width) view of a (width, B) array)."""
+        k = np.asarray(k)
+        T = self.reference.shape[1]
+        if not len(k) or k.min() < 0:
+            return self.references_at(k[:, None] + np.arange(width)[None, :])
+        flat = np.minimum(np.arange(width)[:, None] + k[None, :], T - 1)
+        flat += (np.arange(len(k)) * T)[None, :]
+        return np.take(self.reference, flat).T
 
     def load_at(self, t) -> np.ndarray:
         """External torque (N m) at times ``t`` (s): (B,) or (B, S)."""
@@ -105,21 +129,36 @@ class TaskBatch:
         B = len(self.load_constant)
         if t.ndim == 0 or t.shape[0] != B:               # a time (row) shared by every arm
             t = np.broadcast_to(t, (B,) + (t.shape[1:] if t.ndim == 2 else ()))
-        col = (lambda a: a) if t.ndim == 1 else (lambda a: a[:, None])
-        out = np.broadcast_to(col(self.load_constant), t.shape).copy()
+        if t.ndim == 1:
+            return self._load_by_time(t)
+        return self._load_by_time(np.ascontiguousarray(t.T)).T
+
+    def load_at_offsets(self, t0, offsets) -> np.ndarray:
+        """(B, S): the load at times ``t0[:, None] + offsets[None, :]`` (s; ``t0``
+        (B,), ``offsets`` (S,)), as :meth:`load_at` of those times (the same
+        bits), computed time-major: the result is a (B, S) view of an (S, B)
+        array, so each column ``[:, s]`` is contiguous."""
+        t0 = np.asarray(t0, dtype=np.float64)
+        offsets = np.asarray(offsets, dtype=np.float64)
+        return self._load_by_time(offsets[:, None] + t0[None, :]).T
+
+    def _load_by_time(self, t) -> np.ndarray:
+        """The load at times ``t``: (B,) or time-major (S, B) (one row per sample time)."""
+        row = (lambda a: a) if t.ndim == 1 else (lambda a: a[None, :])
+        out = np.broadcast_to(row(self.load_constant), t.shape).copy()
         # the periodic shapes only for the arms that carry them (a mixed batch: half)
         for amp, shape in ((self.load_gait, "gait"), (self.load_stair, "stair")):
             idx = np.flatnonzero(amp)
             if not idx.size:
                 continue
-            ti = t[idx]
-            phi = np.mod(ti / col(self.period[idx]) + col(self.phase[idx]), 1.0)
+            ti = t[..., idx]
+            phi = cycle_phase(ti / row(self.period[idx]) + row(self.phase[idx]))
             if shape == "gait":
                 val = np.where(phi < GAIT_STANCE, np.sin((2.0 * math.pi / GAIT_STANCE) * phi), 0.0)
             else:
-                st = col(self.stance[idx])
+                st = row(self.stance[idx])
                 val = np.where(phi < st, -np.sin(math.pi * phi / st), 0.0)
-            out[idx] += col(amp[idx]) * val
+            out[..., idx] += row(amp[idx]) * val
         return out
 
     def select(self, idx) -> "TaskBatch":
@@ -173,7 +212,7 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     U = np.empty((B, 8))
     seqs = {}
     for j, g in enumerate(rngs):
-        U[j] = g.random(8)           # every draw of an arm, kind or not, from its own generator
+        g.random(out=U[j])           # every draw of an arm, kind or not, from its own generator
         kind = ref_fixed if ref_fixed is not None else int(U[j, 0] * len(REFERENCE_KINDS))
         if REFERENCE_KINDS[kind] == "steps":
             seqs[j] = g.random((n_changes, 3))
@@ -183,9 +222,9 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
     period = np.full(B, float(R["gait"]["period_s"]))
     stance = np.full(B, GAIT_STANCE)
     phase = U[:, 1].copy()
-    name = np.array(REFERENCE_KINDS)[kinds]
+    ref_is = {k: kinds == i for i, k in enumerate(REFERENCE_KINDS)}      # kind masks (integer compares)
 
-    idx = np.flatnonzero(name == "steps")
+    idx = np.flatnonzero(ref_is["steps"])
     if idx.size:
         f = cs["levels_fraction"]
         D = np.stack([seqs[j] for j in idx])                                      # (b, J, 3)
@@ -202,9 +241,10 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
         jj = np.maximum(last, 0)
         rows = np.arange(len(idx))[:, None]
         s0 = starts[rows, jj]
-        y = levels[rows, jj] + (levels[rows, jj + 1] - levels[rows, jj]) * min_jerk((t[None, :] - s0) / trans[rows, jj])
+        y0 = levels[rows, jj]
+        y = y0 + (levels[rows, jj + 1] - y0) * min_jerk((t[None, :] - s0) / trans[rows, jj])
         refs[idx] = np.where(last < 0, levels[:, :1], y)
-    idx = np.flatnonzero(name == "sine")
+    idx = np.flatnonzero(ref_is["sine"])
     if idx.size:
         c = R["sine"]
         f = c["center_fraction"]
@@ -214,30 +254,30 @@ def draw_tasks(params: ActuatorParams, rngs: Sequence[np.random.Generator], step
         freq = c["frequency_hz"][0] + (c["frequency_hz"][1] - c["frequency_hz"][0]) * U[idx, 4]
         refs[idx] = center[:, None] + amp[:, None] * np.sin(2.0 * math.pi * (freq[:, None] * t[None, :]
                                                                              + U[idx, 5:6]))
-    idx = np.flatnonzero(name == "gait")
+    idx = np.flatnonzero(ref_is["gait"])
     if idx.size:
         c = R["gait"]
         low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
-        refs[idx] = low + (high - low) * gait_shape(np.mod(t[None, :] / period[idx, None] + phase[idx, None], 1.0))
-    idx = np.flatnonzero(name == "stair")
+        refs[idx] = low + (high - low) * gait_shape(cycle_phase(t[None, :] / period[idx, None] + phase[idx, None]))
+    idx = np.flatnonzero(ref_is["stair"])
     if idx.size:
         c = R["stair"]
         period[idx], stance[idx] = c["period_s"], c["stance_fraction"]
         low, high = math.radians(c["low_deg"]), math.radians(c["high_deg"])
-        phi = np.mod(t[None, :] / period[idx, None] + phase[idx, None], 1.0)
+        phi = cycle_phase(t[None, :] / period[idx, None] + phase[idx, None])
         refs[idx] = low + (high - low) * stair_shape(phi, stance[idx, None])
 
     if load_fixed is not None:
         load_kinds = np.full(B, load_fixed, dtype=np.int64)
     else:
-        load_kinds = np.where(name == "gait", LOAD_KINDS.index("gait"),
-                              np.where(name == "stair", LOAD_KINDS.index("stair"), 0)).astype(np.int64)
-    lname = np.array(LOAD_KINDS)[load_kinds]
+        load_kinds = np.where(ref_is["gait"], LOAD_KINDS.index("gait"),
+                              np.where(ref_is["stair"], LOAD_KINDS.index("stair"), 0)).astype(np.int64)
+    load_is = {k: load_kinds == i for i, k in enumerate(LOAD_KINDS)}
     a, b = Ld["constant"]["torque"]
-    load_constant = np.where(lname == "constant", a + (b - a) * U[:, 6], 0.0)
-    load_gait = np.where(lname == "gait", Ld["gait"]["amplitude"], 0.0)
-    load_stair = np.where(lname == "stair", Ld["stair"]["amplitude"], 0.0)
-    other = (lname == "stair") & (name != "stair")   # a stair load on another reference: the stair's cycle
+    load_constant = np.where(load_is["constant"], a + (b - a) * U[:, 6], 0.0)
+    load_gait = np.where(load_is["gait"], Ld["gait"]["amplitude"], 0.0)
+    load_stair = np.where(load_is["stair"], Ld["stair"]["amplitude"], 0.0)
+    other = load_is["stair"] & ~ref_is["stair"]   # a stair load on another reference: the stair's cycle
     period[other], stance[other] = R["stair"]["period_s"], R["stair"]["stance_fraction"]
     return TaskBatch(reference=refs, kind=kinds, load_kind=load_kinds, load_constant=load_constant,
                      load_gait=load_gait, load_stair=load_stair, period=period, phase=phase, stance=stance)

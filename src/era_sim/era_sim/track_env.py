@@ -109,10 +109,19 @@ class _TrackCore:
         self.tasks: Optional[TaskBatch] = None
         self._ahead = np.arange(tr.lookahead + 1)[None, :]
         self._sub_t = self.plant.load_offsets       # when the plant samples the load in a step
+        # the stored energy (elastic, kinetic, gravitational) of every arm's state, as the
+        # plant computes it (its last step's, the reset arms' at their start); None: not yet
+        self._stored: Optional[dict] = None
+        # (B, H + 1): every arm's reference now and ahead (the observation's), kept from the
+        # step that gathered it for the reward; None: gather it again
+        self._window: Optional[np.ndarray] = None
 
     def observe(self) -> np.ndarray:
-        ref = self.tasks.references_at(self.steps[:, None] + self._ahead)
-        return self.layout.build(self.plant.model.action_bits[self.clutches], self.x, self.theta, self.omega, ref)
+        if self._window is None:
+            self._window = self.tasks.window(self.steps, self.lookahead + 1)
+        ref = self._window
+        bits = np.take(self.plant.model.action_bits, self.clutches, axis=0)
+        return self.layout.build(bits, self.x, self.theta, self.omega, ref)
 
     def reset_arms(self, idx: np.ndarray, rngs, options: Optional[dict]) -> None:
         tasks = draw_tasks(self.params, rngs, self.horizon, self.reference_kind, self.load_kind)
@@ -134,6 +143,17 @@ class _TrackCore:
         self.clutches[idx] = 0
         self.x[idx] = -np.asarray(self.params.r)[None, :] * th0[:, None]
         self.steps[idx] = 0
+        if self._window is not None:
+            self._window[idx] = tasks.window(np.zeros(len(idx), dtype=np.int64), self.lookahead + 1)
+        if self._stored is not None:
+            for k, v in self.plant.state_energy(self.x[idx], self.theta[idx], self.omega[idx]).items():
+                self._stored[k][idx] = v
+
+    def stored_energy(self, idx) -> dict:
+        """The stored energy (J) of arms ``idx`` now: ``elastic``, ``kinetic``, ``gravitational``."""
+        if self._stored is not None:
+            return {k: v[idx] for k, v in self._stored.items()}
+        return self.plant.state_energy(self.x[idx], self.theta[idx], self.omega[idx])
 
     def _given_reference(self, tasks: TaskBatch, traj, torque) -> TaskBatch:
         arr = reference_angles(self.params, traj, "reference_trajectory")
@@ -158,15 +178,19 @@ class _TrackCore:
     def step(self, action: np.ndarray, motor: np.ndarray):
         p = self.params
         t0 = self.steps / p.control_rate_hz
-        load = self.tasks.load_at(t0[:, None] + self._sub_t[None, :])
-        res = self.plant.step(self.x, self.theta, self.omega, self.clutches, action, motor, load)
+        load = self.tasks.load_at_offsets(t0, self._sub_t)
+        # action, motor: checked by the env (int64 in range, float64 in [-1, 1]); the rest is ours
+        res = self.plant.step(self.x, self.theta, self.omega, self.clutches, action, motor, load,
+                              stored=self._stored, checked=True)
         self.x, self.theta, self.omega = res.x, res.theta, res.omega
+        self._stored = {k: res.energy[k].copy() for k in ("elastic", "kinetic", "gravitational")}  # info may be written
         self.clutches = action.astype(np.int64)
         self.steps = self.steps + 1
-        ref = self.tasks.references_at(self.steps)
+        self._window = self.tasks.window(self.steps, self.lookahead + 1)
+        ref = self._window[:, 0].copy()                 # references_at(steps)
         err = ref - res.theta
         elec = res.electrical
-        terminated = np.isin(res.outcome, _FAILS)
+        terminated = (res.outcome == _FAILS[0]) | (res.outcome == _FAILS[1])     # np.isin, ~10x cheaper
         reward = np.where(terminated, p.reward_invalid,
                           -(err * err) - p.plant.tracking.energy_weight * elec)
         info = {"outcome": res.outcome.astype(np.int64), "steps": self.steps.copy(), "reference": ref,
@@ -284,6 +308,7 @@ class ERATrackEnv(gym.Env):
         ref[0, start:start + m] = arr[:m]
         if m == arr.size:
             ref[0, start + m:] = arr[-1]
+        c._window = None                                 # the look-ahead is read again
         return start
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
@@ -303,7 +328,7 @@ class ERATrackEnv(gym.Env):
 
     def step(self, action):
         a, m = _split_action(action, self.n)
-        reward, terminated, info = self._core.step(np.array([a]), np.array([m]))
+        reward, terminated, info = self._core.step(np.array([a], dtype=np.int64), np.array([m], dtype=np.float64))
         term = bool(terminated[0])
         trunc = (not term) and self.truncates_itself and int(self._core.steps[0]) >= self.max_episode_steps
         out = {k: (int(v[0]) if np.asarray(v).dtype.kind in "iu" else float(v[0])) for k, v in info.items()}
@@ -327,8 +352,8 @@ def _split_action(action, n: int):
     except (TypeError, ValueError):
         raise ValueError(f"action must be a (clutch action, motor) pair, got {action!r}") from None
     arr = np.asarray(a)
-    if arr.shape != () or arr.dtype.kind not in "iuf" or not float(arr) == round(float(arr)) \
-            or not 0 <= float(arr) < (1 << n):
+    if arr.shape != () or arr.dtype.kind not in "iuf" or not math.isfinite(float(arr)) \
+            or not float(arr) == round(float(arr)) or not 0 <= float(arr) < (1 << n):
         raise ValueError(f"clutch action must be an integer in [0, {1 << n}), got {a!r}")
     mv = np.asarray(m, dtype=np.float64).reshape(-1) if np.asarray(m).dtype.kind in "iuf" else np.array([np.nan])
     if mv.shape != (1,) or not np.isfinite(mv[0]) or abs(mv[0]) > 1.0:
@@ -419,10 +444,11 @@ class ERATrackVectorEnv(VectorEnv):
             raise ValueError("actions must be a pair (clutch actions (B,), motor (B, 1))") from None
         a = np.asarray(a)
         m = np.asarray(m, dtype=np.float64).reshape(-1) if np.asarray(m).dtype.kind in "iuf" else None
-        if a.shape != (B,) or a.dtype.kind not in "iuf" or not np.all(a == np.round(a)) \
-                or np.any(a < 0) or np.any(a >= (1 << self.n)):
+        # (reductions rather than whole-array compares; NaN fails every comparison, so is refused)
+        if a.shape != (B,) or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.all(a == np.round(a))) \
+                or not (0 <= a.min() and a.max() < (1 << self.n)):
             raise ValueError(f"clutch actions must be {B} integers in [0, {1 << self.n})")
-        if m is None or m.shape != (B,) or not np.all(np.isfinite(m)) or np.any(np.abs(m) > 1.0):
+        if m is None or m.shape != (B,) or not np.abs(m).max() <= 1.0:
             raise ValueError(f"motor must be {B} numbers in [-1, 1]")
         core = self._core
         reward, terminated, info = core.step(a.astype(np.int64), m)
@@ -440,7 +466,7 @@ class ERATrackVectorEnv(VectorEnv):
                     info[k] = np.array(info[k], dtype=np.float64 if k not in ("outcome", "steps") else np.int64)
                     info[k][idx] = 0
                 info["reference"][idx] = core.tasks.reference[idx, 0]
-                rest = core.plant.state_energy(core.x[idx], core.theta[idx], core.omega[idx])
+                rest = core.stored_energy(idx)
                 for k, v in rest.items():        # what is stored at the new start, as reset() reports
                     info[k][idx] = v
             self._autoreset = terminated | truncated
