@@ -466,7 +466,7 @@ def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_ref
     from era_controller.artifacts import pretrained_path
 
     n = 5
-    pol = make_policy(ros, n=n, policy="greedy", task="track", load_wait=20.0)
+    pol = make_policy(ros, n=n, policy="greedy", task="track", load_wait=10.0)
     sim = make_sim(ros, n=n, episodes=0, seed=3, task="track")
     ros.spin_until(lambda: sim.session.step_index > 3, what="tracking under greedy")
     client = ros.node("param_client")
