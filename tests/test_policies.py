@@ -195,3 +195,23 @@ def test_the_readme_lists_the_policy_specs_the_registry_accepts():
     if "an artifact path" in row:
         listed.add("<artifact path>")
     assert listed == set(known_specs())
+
+
+def test_wolpertinger_q_values_equal_the_critic_written_out_for_any_candidates_and_batch():
+    """q_values (in-place buffer, every-action fast path) against the critic as
+    written: relu(relu(s W0' + b0) W1' + b1 + A[c]) w' + b (to the last bits
+    a BLAS product's order may change, and the same best candidate), for
+    k = 2^n in nearest-first order, for k < 2^n, and batch sizes up and down."""
+    from era_controller.artifacts import pretrained_path
+    from era_controller.learning.checkpoint import load_checkpoint_policy
+    pol = load_checkpoint_policy(pretrained_path(5), n=5)
+    (W0, b0), (W1, b1), (W, b) = pol.critic_layers[0], pol.critic_layers[1], pol.critic_layers[-1]
+    rng = np.random.default_rng(4)
+    for B, k in ((3, 32), (1, 32), (7, 5), (2, 32), (4, 1)):
+        s = rng.normal(size=(B, W0.shape[1]))
+        cand = np.stack([rng.permutation(32)[:k] for _ in range(B)])
+        h = (np.maximum(s @ W0.T + b0, 0.0) @ W1.T + b1)[:, None, :] + pol.action_table[cand]
+        literal = (np.maximum(h, 0.0) @ W.T + b)[..., 0]
+        q = pol.q_values(s, cand)
+        np.testing.assert_allclose(q, literal, rtol=1e-13, atol=1e-12)
+        assert np.array_equal(np.argmax(q, axis=1), np.argmax(literal, axis=1))

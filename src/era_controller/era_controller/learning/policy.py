@@ -74,6 +74,7 @@ class WolpertingerPolicy(Policy):
         self.features = action_feature_table(self.scheme, encoding)
         # action term of the critic's second layer, once per action: (2^n, H2)
         self.action_table = self.features @ self.critic_action_w.T
+        self._buf = None        # q_values' second-layer buffer, (B k, H), kept between calls
         if name:
             self.name = name
 
@@ -96,17 +97,33 @@ class WolpertingerPolicy(Policy):
         return cand[np.arange(B), j].astype(np.int64)
 
     def q_values(self, s: np.ndarray, cand: np.ndarray) -> np.ndarray:
-        """Critic on scaled states s (B, D) and candidate actions (B, k) -> (B, k)."""
+        """Critic on scaled states s (B, D) and candidate actions (B, k) -> (B, k).
+
+        The (B k, H) second layer is the big array (4096 x 256 at n = 12): it is
+        filled in place in a buffer kept between calls (a fresh 8 MB array a
+        decision cost more than the arithmetic), and the products are 2-D."""
         L = self.critic_layers
         W0, b0 = L[0]
         W1, b1 = L[1]
-        h = np.maximum(s @ W0.T + b0, 0.0)
-        h = (h @ W1.T + b1)[:, None, :] + self.action_table[cand]
+        h1 = np.maximum(s @ W0.T + b0, 0.0) @ W1.T + b1                 # (B, H)
+        B, k = cand.shape
+        H = h1.shape[1]
+        if self._buf is None or self._buf.shape[0] < B * k:
+            self._buf = np.empty((B * k, H))
+        h = self._buf[:B * k]
+        h3 = h.reshape(B, k, H)
+        every = k == len(self.action_table)     # each row is every action (in nearest-first order)
+        if every:    # score the actions in their own order, no gather, then read them in the rows' order
+            np.add(self.action_table[None, :, :], h1[:, None, :], out=h3)
+        else:
+            np.take(self.action_table, cand.ravel(), axis=0, out=h)
+            np.add(h3, h1[:, None, :], out=h3)
         np.maximum(h, 0.0, out=h)
         for W, b in L[2:-1]:
             h = np.maximum(h @ W.T + b, 0.0)
         W, b = L[-1]
-        return (h @ W.T + b)[..., 0]
+        q = (h @ W.T + b)[:, 0].reshape(B, k)
+        return np.take_along_axis(q, cand, axis=1) if every else q
 
     def __repr__(self) -> str:
         return f"WolpertingerPolicy(n={self.n}, k={self.k}, scheme={self.scheme.name})"

@@ -1,0 +1,124 @@
+"""Decision times of the shipped controllers, each beside a same-run greedy decision.
+
+Goal task: ``lock:pretrained`` (the shipped network and the goal lock) on the
+report's test starts, one observation a call, rolled out so the states are the
+ones it meets; tracking task: ``learned`` (and ``beam`` where it runs) on the
+test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
+max in ms and p50 / p99 as multiples of the greedy decision of the same task
+and n timed in the same run (interleaved rounds, so a busy spell hits both).
+
+    python benchmarks/bench_decide.py [--quick] [--goal-n 5 10 12 16] [--track-n 5 8]
+        [--track-artifact N=PATH ...]
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+for sub in ("era_sim", "era_controller"):
+    p = os.path.join(HERE, "..", "src", sub)
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+from era_controller.energy import TASKS  # noqa: E402
+from era_controller.policies import load_policy  # noqa: E402
+from era_controller.tracking import load_tracking_controller  # noqa: E402
+from era_sim.env import ERAEnv  # noqa: E402
+from era_sim.track_env import ERATrackVectorEnv  # noqa: E402
+
+
+def goal_states(n: int, count: int) -> np.ndarray:
+    """Observations that ``lock:pretrained`` meets on the report's starts."""
+    pol = load_policy("lock:pretrained", n=n)
+    env = ERAEnv(n=n, starts="report")
+    out, ep = [], 0
+    obs, _ = env.reset(seed=0)
+    while len(out) < count:
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(pol.act(obs))
+        if term or trunc:
+            ep += 1
+            obs, _ = env.reset(seed=ep)
+    return np.asarray(out)
+
+
+def track_states(ctl, count: int) -> np.ndarray:
+    """Observations ``ctl`` meets on era energy's test episodes (seed 1000), every task."""
+    out = []
+    for ref, load in TASKS.values():
+        env = ERATrackVectorEnv(1, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
+        obs, _ = env.reset(seed=1000)
+        ctl.reset() if hasattr(ctl, "reset") else None
+        for _ in range(count // len(TASKS)):
+            out.append(obs[0])
+            obs, _, term, trunc, _ = env.step(ctl.act_batch(obs))
+            if term[0] or trunc[0]:
+                break
+    return np.asarray(out)
+
+
+def timed(calls, states, rounds: int):
+    """Per-call seconds of each callable in ``calls`` over ``states``, interleaved by round."""
+    times = [[] for _ in calls]
+    gc.collect()
+    for _ in range(rounds):
+        for j, f in enumerate(calls):
+            for s in states:
+                t0 = time.perf_counter()
+                f(s)
+                times[j].append(time.perf_counter() - t0)
+    return [np.asarray(t) * 1e3 for t in times]
+
+
+def line(name, ms, base):
+    p50, p99 = np.percentile(ms, 50), np.percentile(ms, 99)
+    b50, b99 = np.percentile(base, 50), np.percentile(base, 99)
+    return (f"  {name:<22} p50 {p50:8.3f}  p99 {p99:8.3f}  max {ms.max():8.3f} ms   "
+            f"= x{p50 / b50:5.2f} / x{p99 / b99:5.2f} of greedy (p50 {b50:.3f}, p99 {b99:.3f} ms)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--goal-n", type=int, nargs="*", default=[3, 5, 8, 10, 12, 16])
+    ap.add_argument("--track-n", type=int, nargs="*", default=[5, 8])
+    ap.add_argument("--track-artifact", nargs="*", default=[], metavar="N=PATH",
+                    help="an era-hybrid artifact to time too (e.g. a trained n = 12)")
+    args = ap.parse_args(argv)
+    count, rounds = (40, 2) if args.quick else (200, 3)
+    print(f"decision times, one observation a call, {rounds} interleaved rounds of {count} states")
+    print("goal task (report starts):")
+    for n in args.goal_n:
+        states = goal_states(n, count)
+        lock, greedy = load_policy("lock:pretrained", n=n), load_policy("greedy", n=n)
+        ms_lock, ms_greedy = timed([lock.act, greedy.act], states, rounds)
+        print(f" n = {n}")
+        print(line("lock:pretrained", ms_lock, ms_greedy))
+    print("tracking task (era energy's test episodes):")
+    specs = [(n, "learned") for n in args.track_n]
+    for item in args.track_artifact:
+        n, _, path = item.partition("=")
+        specs.append((int(n), path))
+    for n, spec in specs:
+        ctl = load_tracking_controller(spec, n=n)
+        greedy = load_tracking_controller("greedy", n=n)
+        states = track_states(load_tracking_controller(spec, n=n), count)
+        calls, names = [ctl.act, greedy.act], [spec if spec == "learned" else "learned (artifact)"]
+        if n <= 8:
+            calls.insert(1, load_tracking_controller("beam", n=n).act)
+            names.append("beam")
+        out = timed(calls, states, rounds)
+        print(f" n = {n}")
+        for name, ms in zip(names, out[:-1]):
+            print(line(name, ms, out[-1]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
