@@ -130,8 +130,16 @@ def test_a_learned_artifact_is_refused_for_another_plant_another_n_or_the_goal_t
     with pytest.raises(CheckpointError, match="n=5"):
         load_tracking_controller(path, n=8)
     goal = os.path.join(pretrained_dir(), "n5")
-    with pytest.raises(CheckpointError, match="not a tracking controller"):
+    with pytest.raises(CheckpointError, match="goal task, not the track task"):
         load_tracking_controller(goal, n=5)
+    # and the other way: a tracking artifact is no goal-task policy
+    from era_controller.policies import load_policy
+    with pytest.raises(CheckpointError, match="track task, not the goal task"):
+        load_policy(path, n=5)
+    with pytest.raises(PolicySpecError, match="track task, not the goal task"):
+        build_policy(path, "", 0, 5, None, task="goal")
+    with pytest.raises(CheckpointError, match="no learned tracking controller shipped for n=3"):
+        load_tracking_controller("learned", n=3)
     with pytest.raises(PolicySpecError, match="task track"):
         build_policy("no/such/thing", "", 0, 5, None, task="track")
     assert isinstance(build_policy(path, "", 0, 5, None, task="track"), TrackLearned)
@@ -143,6 +151,7 @@ def test_a_learned_artifact_is_refused_for_another_plant_another_n_or_the_goal_t
     (lambda m: m.update(critic_sizes=m["critic_sizes"][:-1] + [2]), "critic_sizes"),
     (lambda m: m.update(k=10 ** 30), "k"),
     (lambda m: m.update(lookahead=0), "lookahead"),
+    (lambda m: m.update(lookahead=4), "lookahead 4 differs from the plant's tracking.lookahead 5"),
     (lambda m: m.update(plant=[]), "plant"),
     (lambda m: m.pop("neighbours"), "neighbours"),
 ])
@@ -176,3 +185,59 @@ def test_a_shipped_learned_controller_reproduces_its_recorded_validation_score(n
     costs = [run_energy(ctl, t, n=n, episodes=ev["episodes"], seed=ev["seed"], timing_calls=0).cost
              for t in ev["tasks"]]
     assert float(np.mean(costs)) == pytest.approx(-ev["mean_return"], rel=1e-9)
+
+
+def test_the_training_networks_and_the_numpy_controller_read_the_same_inputs(tiny):
+    """The torch critic on critic_inputs(state, bits, motor), as training feeds it,
+    equals TrackLearned.scores, which splits its first layer by that order."""
+    import torch
+    from era_sim.layout import action_bits
+    from era_controller.learning.track_distill import HybridNets
+    p = load_params(5)
+    nets = HybridNets(5, p.plant.tracking.lookahead, (16, 16), 1e-3, seed=3)
+    w = 2 * 5 + 2 + p.plant.tracking.lookahead + 1
+    rng = np.random.default_rng(2)
+    ctl = nets.policy(p, rng.normal(size=w), rng.uniform(0.5, 2, size=w), "torque", 8)
+    from era_controller.learning.hybrid import critic_inputs, network_inputs
+    obs, load = rng.normal(size=(3, w)), rng.normal(size=3)
+    s = network_inputs(obs, load, ctl.obs_offset, ctl.obs_scale, ctl.load_observer.limit)
+    np.testing.assert_array_equal(s, ctl.inputs(obs, load))
+    cand, motor = rng.integers(0, 32, (3, 8)), rng.uniform(-1, 1, 3)
+    with torch.no_grad():
+        x = critic_inputs(torch.as_tensor(s), torch.as_tensor(np.array(action_bits(5))[cand]), torch.as_tensor(motor))
+        q_torch = nets.critic.double()(x)[..., 0].numpy()
+    np.testing.assert_allclose(ctl.scores(s, cand, motor), q_torch, rtol=1e-5, atol=1e-6)
+
+
+def test_run_energy_takes_the_actuator_of_a_controller_object_and_refuses_another(tiny):
+    ctl = load_tracking_controller(os.path.join(tiny[0], "best"), n=5)
+    row = run_energy(ctl, "sine", n=8, episodes=1, seed=3, timing_calls=0)     # n=8 ignored: the controller's
+    assert row.n == 5 and row.controller == "learned"
+    with pytest.raises(ValueError, match="another actuator"):
+        run_energy(ctl, "sine", params=scaled_params(5, None, ["joint_viscous=2"]), episodes=1, timing_calls=0)
+
+
+def test_era_energy_runs_the_learned_controller_and_every_cost_is_a_finite_json_number(capsys):
+    from era_controller.cli import main
+    assert main(["energy", "--n", "5", "--controller", "learned", "motor-ideal", "--tasks", "sine",
+                 "--episodes", "1", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["controller"] for r in rows] == ["learned", "motor-ideal"]
+    assert all(np.isfinite(r["cost"]) and r["cost"] > 0 for r in rows)
+
+
+@pytest.mark.parametrize("argv", [["--iterations", "0"], ["--tasks"], ["--tasks", "walk"], ["--n", "17"],
+                                  ["--k", "0"], ["--hidden", "0"]])
+def test_era_distill_track_refuses_bad_arguments_with_exit_2(argv, tmp_path, capsys):
+    from era_controller.cli import main
+    with pytest.raises(SystemExit) as exc:
+        main(["distill-track", "--out", str(tmp_path / "x"), *argv])
+    assert exc.value.code == 2 and "error" in capsys.readouterr().err
+
+
+def test_distill_track_refuses_nothing_to_do_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="iterations"):
+        distill_track(5, str(tmp_path / "x"), iterations=0)
+    with pytest.raises(ValueError, match="tasks not empty"):
+        distill_track(5, str(tmp_path / "x"), tasks=())
+    assert not os.path.exists(tmp_path / "x")

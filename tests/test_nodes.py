@@ -476,7 +476,7 @@ def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_ref
     accepted = sim.counters["commands_accepted"]
     ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control under learned")
     assert pol.policy_label == "learned" and type(pol.policy).__name__ == "TrackLearned"
-    for bad, why in ((pretrained_path(n), "not a tracking controller"), ("/no/such/artifact.json", "cannot load")):
+    for bad, why in ((pretrained_path(n), "not the track task"), ("/no/such/artifact.json", "cannot load")):
         ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", bad)
         assert not ok and why in reason, reason
     assert pol.policy_label == "learned" and pol.counters["swaps_rejected"] == 2

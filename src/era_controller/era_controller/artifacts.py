@@ -94,6 +94,8 @@ class ArtifactFormat:
     build: Callable[..., Any]                                # (meta, tensors, params, **kw) -> Policy
     #: the observation width obs_offset / obs_scale cover (default: the goal task's, era_sim.layout)
     obs_width: Optional[Callable[[dict], int]] = None
+    #: the task its policies act in: ``goal`` (era_sim/ERA-v0) or ``track`` (ERA-track-v0)
+    task: str = "goal"
 
 
 _FORMATS: Dict[str, ArtifactFormat] = {}
@@ -447,15 +449,19 @@ def read_artifact(path, expect_format: Optional[str] = None) -> Tuple[dict, Dict
 
 
 def load_artifact_policy(path, n: Optional[int] = None, params_file=None, expect_format: Optional[str] = None,
-                         params=None, **kw):
+                         params=None, task: Optional[str] = None, **kw):
     """The numpy policy of the artifact at ``path``, for the actuator ``n`` /
     ``params_file`` (default: the artifact's n, the packaged YAML), or for
     ``params`` itself; refused with the names of the fields that differ if it
     was made for another one. ``kw`` goes to the format's ``build`` (``k``,
-    ``name``, ...)."""
+    ``name``, ...). ``task`` (``goal`` / ``track``): refuse a policy for the other task."""
     from era_sim.params import ParamsError, load_params
 
     meta, tensors = read_artifact(path, expect_format)
+    fmt = artifact_format(meta["format"])
+    if task is not None and fmt.task != task:
+        raise CheckpointError(f"{resolve_prefix(path)}: a {fmt.name} artifact is a policy for the {fmt.task} task, "
+                              f"not the {task} task")
     cn = meta["n"]
     if n is not None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
@@ -473,7 +479,7 @@ def load_artifact_policy(path, n: Optional[int] = None, params_file=None, expect
         raise CheckpointError(
             f"artifact was made for another actuator ({meta['actuator'].get('source')!r}); "
             f"this one ({params.source}) differs in {', '.join(diff) or 'its fingerprint'}")
-    return artifact_format(meta["format"]).build(meta, tensors, params, **kw)
+    return fmt.build(meta, tensors, params, **kw)
 
 
 # ---------------------------------------------------------------- shipped artifacts
@@ -520,10 +526,11 @@ def resolve_spec(spec: str, n: int = 5, params_file=None, k: Optional[int] = Non
         m = s.split(":", 1)[1] if ":" in s else str(n)
         if not (m.isascii() and m.isdigit() and len(m) <= 2):
             raise CheckpointError(f"pretrained spec must be 'pretrained' or 'pretrained:<n>', got {spec!r}")
-        return load_artifact_policy(pretrained_path(int(m)), n=n, params_file=params_file, k=k, name="pretrained")
+        return load_artifact_policy(pretrained_path(int(m)), n=n, params_file=params_file, k=k, name="pretrained",
+                                    task="goal")
     scheme = s.split(":", 1)[0] if ":" in s.split("/", 1)[0] else ""
     if not scheme and looks_like_artifact(s):   # "peer:..." and the like are other resolvers'
-        return load_artifact_policy(s, n=n, params_file=params_file, k=k)
+        return load_artifact_policy(s, n=n, params_file=params_file, k=k, task="goal")
     return None
 
 

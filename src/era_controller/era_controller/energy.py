@@ -24,6 +24,9 @@ their full length, and every figure covers the steps that were run.
 ``motor-ideal``     (a controller name) the motor-only baseline at zero error,
                     computed by inverse dynamics (:func:`ideal_motor_only`)
 ``decision_ms``     p50 / p99 of one controller call for one state
+``cost``            minus the return per episode (mean): the task's own
+                    objective, squared error + weight x electrical J + the
+                    out-of-range penalty (motor-ideal: weight x its J)
 ==================  ==========================================================
 """
 from __future__ import annotations
@@ -40,7 +43,7 @@ from typing import Dict, List, Sequence
 
 import numpy as np
 
-from era_sim.params import load_params
+from era_sim.params import load_params, plant_fields
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
@@ -85,6 +88,11 @@ def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int =
     given, instead of loading ``n`` / ``params_file``)."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
+    if not isinstance(controller, str):
+        if params is not None and (params.n != controller.params.n or plant_fields(params)
+                                   != plant_fields(controller.params)):
+            raise ValueError(f"run_energy: the controller is for another actuator than params ({params.source})")
+        params = controller.params
     params = params if params is not None else load_params(n, params_file)
     if isinstance(controller, str):
         ctl = load_tracking_controller(controller, params=params)
@@ -187,7 +195,7 @@ def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
                      completed=int(np.sum(np.abs(tau).max(axis=1) <= M.torque_limit)), steps=float(steps),
                      rms_error_deg=0.0, electrical_j=e(drawn), motor_j=e(drawn), clutch_j=0.0,
                      load_work_j=e(load_torque * omega), stored_change_j=0.0, residual_j=0.0,
-                     decision_ms_p50=0.0, decision_ms_p99=0.0,
+                     decision_ms_p50=0.0, decision_ms_p99=0.0, cost=params.plant.tracking.energy_weight * e(drawn),
                      dissipated_j={"hysteresis": 0.0, "viscous": e(visc), "coulomb": e(coul), "copper": e(copper),
                                    "braking": e(braking), "clutch": 0.0})
 

@@ -160,7 +160,7 @@ class LoadObserver:
         B = len(f.angle)
         if self._expect is None or len(self._expect[0]) != B:
             self.estimate = np.zeros(B)
-            return self.estimate
+            return self.estimate.copy()
         est = np.zeros(B) if self.estimate is None or len(self.estimate) != B else self.estimate
         th_pred, om_pred, x_pred, decided = self._expect
         applied = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
@@ -169,7 +169,7 @@ class LoadObserver:
         update = est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz
         est = np.where(fresh, 0.0, np.where(applied == decided, update, est))
         self.estimate = np.clip(est, -self.limit, self.limit)
-        return self.estimate
+        return self.estimate.copy()
 
     def expect(self, f, actions, motor, load, obs=None) -> None:
         """Record what the decision (``actions``, ``motor``) taken in ``f`` should lead to;
@@ -177,7 +177,7 @@ class LoadObserver:
         bits = 1 << np.arange(self.n, dtype=np.int64)
         nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
                               (f.clutches > 0.5).astype(np.int64) @ bits, actions, motor, load)
-        self._expect = (nxt.theta, nxt.omega, nxt.x, np.asarray(actions))
+        self._expect = (nxt.theta, nxt.omega, nxt.x, np.array(actions))
         self._last = None if obs is None else (np.array(obs, dtype=np.float64), (np.array(actions), np.array(motor)))
 
     def recall(self, obs):
@@ -390,10 +390,7 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         path = os.path.join(pretrained_dir(), f"track_n{p.n}") if spec == LEARNED else spec
         if spec == LEARNED and not os.path.isfile(path + ".json"):
             raise CheckpointError(f"no learned tracking controller shipped for n={p.n} ({path}.json)")
-        ctl = load_artifact_policy(path, n=p.n, params=p, name="learned")   # its format by entry point
-        if not isinstance(ctl, TrackingController):
-            raise CheckpointError(f"{path}: a policy for the goal task, not a tracking controller")
-        return ctl
+        return load_artifact_policy(path, n=p.n, params=p, name="learned", task="track")  # format by entry point
     if spec not in TRACKING_CONTROLLERS:
         raise ValueError(f"unknown tracking controller {spec!r}; known: {sorted(TRACKING_CONTROLLERS)}")
     return TRACKING_CONTROLLERS[spec](p)

@@ -53,18 +53,40 @@ from era_sim.layout import action_bits, tracking_layout
 from era_sim.params import plant_fields, with_plant
 from era_sim.plant import Plant
 
-from ..artifacts import ArtifactFormat, CheckpointError, check_int, check_str, register_format, write_artifact
+from ..artifacts import ArtifactFormat, CheckpointError, check_int, check_str, register_format, show, write_artifact
 from ..tracking import LoadObserver, TrackingController
 from .checkpoint import layer_sizes, layers_of, mlp_shapes
 from .neighbours import make_neighbours
 from .policy import mlp_forward
 
 __all__ = ["TrackLearned", "HYBRID", "FORMAT", "FORMAT_VERSION", "save_hybrid", "input_width", "sizes_of",
+           "network_inputs", "critic_inputs",
            "plant_differences"]
 
 FORMAT = "era-hybrid"
 FORMAT_VERSION = 1
 _KEYS = ("k", "neighbours", "lookahead", "actor_sizes", "critic_sizes", "plant")
+
+
+def network_inputs(obs, load, obs_offset, obs_scale, load_limit: float) -> np.ndarray:
+    """The networks' (B, width + 1) input: the scaled observation, then the load
+    estimate over ``load_limit`` (2 m g L). The critic reads this, then the
+    clutch bits (n), then the motor command (1): :func:`critic_inputs`."""
+    return np.concatenate([(np.asarray(obs, np.float64) - obs_offset) / obs_scale,
+                           (np.asarray(load, np.float64) / load_limit)[:, None]], axis=1)
+
+
+def critic_inputs(s, bits, motor):
+    """(B, k, width + 1 + n + 1) critic input of states ``s`` (B, width + 1), clutch
+    bits (B, k, n) and motor commands (B,): numpy or torch, the order
+    :class:`TrackLearned` splits its first layer by."""
+    if isinstance(s, np.ndarray):
+        k = bits.shape[1]
+        return np.concatenate([np.repeat(s[:, None, :], k, axis=1), bits,
+                               np.repeat(np.asarray(motor)[:, None, None], k, axis=1)], axis=2)
+    import torch
+    k = bits.shape[1]
+    return torch.cat([s[:, None, :].expand(-1, k, -1), bits, motor[:, None, None].expand(-1, k, 1)], dim=2)
 
 
 def input_width(n: int, lookahead: int) -> int:
@@ -108,9 +130,8 @@ class TrackLearned(TrackingController):
         self.load_observer.reset()
 
     def inputs(self, obs2: np.ndarray, load: np.ndarray) -> np.ndarray:
-        """The networks' (B, width + 1) input: the scaled observation and the load over 2 m g L."""
-        return np.concatenate([(obs2 - self.obs_offset) / self.obs_scale,
-                               (load / self.load_observer.limit)[:, None]], axis=1)
+        """The networks' (B, width + 1) input (:func:`network_inputs`)."""
+        return network_inputs(obs2, load, self.obs_offset, self.obs_scale, self.load_observer.limit)
 
     def scores(self, s: np.ndarray, cand: np.ndarray, motor: np.ndarray) -> np.ndarray:
         """(B, k) critic scores of the clutch actions ``cand`` (B, k), each with ``motor`` (B,)."""
@@ -164,7 +185,13 @@ def plant_differences(recorded: dict, params) -> list:
 
 def _obs_width(meta: dict) -> int:
     n = check_int(meta, "n", lo=1, hi=16)
-    return tracking_layout(n, check_int(meta, "lookahead", lo=1, hi=1000)).width
+    look = check_int(meta, "lookahead", lo=1, hi=1000)
+    plant = meta.get("plant")
+    track = plant.get("tracking") if isinstance(plant, dict) else None
+    if not isinstance(track, dict) or track.get("lookahead") != look:
+        raise CheckpointError(f"metadata: lookahead {look} differs from the plant's tracking.lookahead "
+                              f"{show(track.get('lookahead') if isinstance(track, dict) else None)}")
+    return tracking_layout(n, look).width
 
 
 def _validate(meta: dict) -> None:
@@ -205,7 +232,7 @@ def _build(meta, tensors, params, k: Optional[int] = None, name: Optional[str] =
 
 
 HYBRID = register_format(ArtifactFormat(FORMAT, FORMAT_VERSION, _validate, lambda m: mlp_shapes(m), _build,
-                                        obs_width=_obs_width))
+                                        obs_width=_obs_width, task="track"))
 
 
 def save_hybrid(prefix, params, tensors: Dict[str, np.ndarray], actor_sizes, critic_sizes, obs_offset, obs_scale,

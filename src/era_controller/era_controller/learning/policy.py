@@ -57,6 +57,8 @@ class WolpertingerPolicy(Policy):
     """Actor + critic + neighbour lookup, numpy float64, no exploration noise."""
 
     name = "wolpertinger"
+    #: the largest second-layer buffer kept between calls (float64 elements: 64 MB)
+    MAX_KEPT = 8 << 20
 
     def __init__(self, params, actor_layers, critic_layers, critic_action_w, obs_offset, obs_scale,
                  scheme: str, k: int, encoding: str, name: Optional[str] = None):
@@ -101,16 +103,20 @@ class WolpertingerPolicy(Policy):
 
         The (B k, H) second layer is the big array (4096 x 256 at n = 12): it is
         filled in place in a buffer kept between calls (a fresh 8 MB array a
-        decision cost more than the arithmetic), and the products are 2-D."""
+        decision cost more than the arithmetic; so one policy object is for one
+        thread at a time, as in policy_node), and the products are 2-D."""
         L = self.critic_layers
         W0, b0 = L[0]
         W1, b1 = L[1]
         h1 = np.maximum(s @ W0.T + b0, 0.0) @ W1.T + b1                 # (B, H)
         B, k = cand.shape
         H = h1.shape[1]
-        if self._buf is None or self._buf.shape[0] < B * k:
-            self._buf = np.empty((B * k, H))
-        h = self._buf[:B * k]
+        if B * k * H > self.MAX_KEPT:     # a big batch (an evaluation): its own array, not kept
+            h = np.empty((B * k, H))
+        else:
+            if self._buf is None or self._buf.shape[0] < B * k:
+                self._buf = np.empty((B * k, H))
+            h = self._buf[:B * k]
         h3 = h.reshape(B, k, H)
         every = k == len(self.action_table)     # each row is every action (in nearest-first order)
         if every:    # score the actions in their own order, no gather, then read them in the rows' order

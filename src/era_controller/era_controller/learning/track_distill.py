@@ -40,9 +40,9 @@ from era_sim.track_env import ERATrackVectorEnv
 
 from ..argtypes import checked_int
 from ..tracking import LoadObserver, TrackBeam
-from .hybrid import TrackLearned, save_hybrid, sizes_of
+from .hybrid import TrackLearned, critic_inputs, network_inputs, save_hybrid, sizes_of
 
-__all__ = ["distill_track", "collect_labels", "TRAIN_SEED_BASE", "add_parser"]
+__all__ = ["distill_track", "collect_labels", "HybridNets", "TRAIN_SEED_BASE", "add_parser"]
 
 #: the first training seed; iteration i, task j uses TRAIN_SEED_BASE + 100 i + j
 TRAIN_SEED_BASE = 100_000
@@ -80,7 +80,7 @@ def collect_labels(params, task: str, episodes: int, seed: int, beam: TrackBeam,
     return tuple(np.concatenate(v) for v in out)
 
 
-class _Nets:
+class HybridNets:
     """The torch actor and critic (names ``actor.layers.*``, ``critic.layers.*``)."""
 
     def __init__(self, n: int, lookahead: int, hidden, lr: float, seed: int):
@@ -106,7 +106,7 @@ class _Nets:
                             neighbours, k)
 
 
-def _fit(nets: _Nets, s: np.ndarray, actions: np.ndarray, motor: np.ndarray, scheme, k: int, epochs: int,
+def _fit(nets: HybridNets, s: np.ndarray, actions: np.ndarray, motor: np.ndarray, scheme, k: int, epochs: int,
          batch: int, rng: np.random.Generator) -> dict:
     import torch
     import torch.nn.functional as F
@@ -135,8 +135,7 @@ def _fit(nets: _Nets, s: np.ndarray, actions: np.ndarray, motor: np.ndarray, sch
             loss_a.backward()
             nets.opt_a.step()
             sb, cb = S[b], C[b]
-            x = torch.cat([sb[:, None, :].expand(-1, cb.shape[1], -1), bits[cb],
-                           Mo[b][:, None, None].expand(-1, cb.shape[1], 1)], dim=2)
+            x = critic_inputs(sb, bits[cb], Mo[b])
             loss_c = F.cross_entropy(nets.critic(x)[..., 0], T[b])
             nets.opt_c.zero_grad(set_to_none=True)
             loss_c.backward()
@@ -164,9 +163,17 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
     k = min(A, 64) if k is None else int(k)
     if not 1 <= k <= A:
         raise ValueError(f"k must be within [1, 2^n = {A}], got {k}")
+    if int(iterations) < 1 or not tasks or int(episodes) < 1 or int(epochs) < 1 or int(val_episodes) < 1:
+        raise ValueError("iterations, episodes, epochs and val_episodes must be >= 1 and tasks not empty")
+    from ..energy import TASKS
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown:
+        raise ValueError(f"unknown task(s) {unknown}; known: {sorted(TASKS)}")
     look = params.plant.tracking.lookahead
+    if look < 1:
+        raise ValueError(f"{params.source}: tracking.lookahead is {look}; the learned controller needs >= 1")
     beam = TrackBeam(params, width=beam_width, levels=beam_levels, observer=False)
-    nets = _Nets(n, look, hidden, lr, seed)
+    nets = HybridNets(n, look, hidden, lr, seed)
     from .neighbours import make_neighbours
     scheme = make_neighbours(neighbours, n, k, params)
     rng = np.random.default_rng(seed + 10)
@@ -189,7 +196,7 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
         if offset is None:      # the scaling is fixed by the planner's own states (iteration 0)
             offset = X.mean(axis=0)
             scale = np.maximum(X.std(axis=0), 1e-3)
-        s = np.concatenate([(X - offset) / scale, (L / beam.load_observer.limit)[:, None]], axis=1)
+        s = network_inputs(X, L, offset, scale, beam.load_observer.limit)
         losses = _fit(nets, s, Ya, Ym, scheme, k, epochs, batch, rng)
         policy = nets.policy(params, offset, scale, neighbours, k)
         val = {t: run_energy(policy, t, params=params, episodes=val_episodes, seed=val_seed, timing_calls=0)
