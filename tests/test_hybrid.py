@@ -241,3 +241,21 @@ def test_distill_track_refuses_nothing_to_do_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="tasks not empty"):
         distill_track(5, str(tmp_path / "x"), tasks=())
     assert not os.path.exists(tmp_path / "x")
+
+
+def test_distill_track_starts_from_an_earlier_runs_labels_and_refuses_a_bad_file(tiny, tmp_path):
+    out, summary = tiny
+    earlier = summary["iterations"][-1]["labels"]
+    s = distill_track(5, str(tmp_path / "more"), iterations=1, episodes=1, tasks=("sine",), epochs=1,
+                      hidden=(16, 16), beam_width=2, beam_levels=3, val_episodes=1, seed=1,
+                      start_from=[os.path.join(out, "labels.npz")], log=lambda *_: None)
+    assert s["iterations"][0]["labels"] > earlier
+    z = np.load(str(tmp_path / "more" / "labels.npz"))
+    assert len(z["actions"]) == s["iterations"][0]["labels"]
+    bad = tmp_path / "bad.npz"
+    np.savez(str(bad), obs=np.zeros((2, 7)), load=np.zeros(2), actions=np.zeros(2, np.int64), motor=np.zeros(2))
+    with pytest.raises(ValueError, match="another actuator"):
+        distill_track(5, str(tmp_path / "x"), start_from=[str(bad)], log=lambda *_: None)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a labels file"):
+        distill_track(5, str(tmp_path / "y"), start_from=[str(tmp_path / "junk.npz")], log=lambda *_: None)

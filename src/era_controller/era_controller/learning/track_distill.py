@@ -42,9 +42,9 @@ from ..argtypes import checked_int
 from ..tracking import LoadObserver, TrackBeam
 from .hybrid import TrackLearned, critic_inputs, network_inputs, save_hybrid, sizes_of
 
-__all__ = ["distill_track", "collect_labels", "HybridNets", "TRAIN_SEED_BASE", "add_parser"]
+__all__ = ["distill_track", "collect_labels", "read_labels", "HybridNets", "TRAIN_SEED_BASE", "add_parser"]
 
-#: the first training seed; iteration i, task j uses TRAIN_SEED_BASE + 100 i + j
+#: the first training seed; with ``seed`` s, iteration i, task j uses TRAIN_SEED_BASE + 1000 s + 100 i + j
 TRAIN_SEED_BASE = 100_000
 
 
@@ -78,6 +78,25 @@ def collect_labels(params, task: str, episodes: int, seed: int, beam: TrackBeam,
         obs, _, term, trunc, _ = env.step((a, m))
         alive &= ~(term | trunc)
     return tuple(np.concatenate(v) for v in out)
+
+
+def read_labels(path, n: int, width: int):
+    """(obs, load, actions, motor) of a labels.npz that distill_track wrote, checked."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = [np.asarray(z[k], dtype=t) for k, t in (("obs", np.float64), ("load", np.float64),
+                                                          ("actions", np.int64), ("motor", np.float64))]
+    except (OSError, KeyError, ValueError, EOFError) as exc:
+        raise ValueError(f"{path}: not a labels file of era distill-track ({exc})") from None
+    X, L, A, M = out
+    N = len(A)
+    if X.shape != (N, width) or L.shape != (N,) or M.shape != (N,):
+        raise ValueError(f"{path}: labelled states for another actuator (obs {X.shape}), expected n={n}, "
+                         f"width {width}")
+    if N and not (A.min() >= 0 and A.max() < (1 << n) and np.all(np.isfinite(X)) and np.all(np.isfinite(L))
+                  and np.all(np.abs(M) <= 1.0)):
+        raise ValueError(f"{path}: labels out of range (actions in [0, 2^{n}), finite states, motor in [-1, 1])")
+    return out
 
 
 class HybridNets:
@@ -148,9 +167,12 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
                   tasks: Sequence[str] = ("sine", "steps", "gait", "stair"), epochs: int = 40, batch: int = 256,
                   lr: float = 1e-3, hidden=(128, 128), neighbours: str = "torque", beam_width: int = 16,
                   beam_levels: int = 5, seed: int = 0, val_episodes: int = 4, val_seed: int = 500,
-                  params_file=None, max_wall_s: Optional[float] = None, threads: int = 1, log=print) -> dict:
+                  params_file=None, max_wall_s: Optional[float] = None, threads: int = 1, start_from=(),
+                  log=print) -> dict:
     """DAgger from the beam planner; writes ``out_dir``/best.*, last.*, labels.npz and
-    summary.json. Returns the summary."""
+    summary.json. ``start_from``: labels.npz files of earlier runs (same n) to
+    train on first (then use another ``seed``: it also picks the episodes).
+    Returns the summary."""
     import torch
 
     from ..energy import run_energy
@@ -186,11 +208,20 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
               "seed": seed, "train_seed_base": TRAIN_SEED_BASE, "val_seed": val_seed, "val_episodes": val_episodes}
     t0 = time.time()
     data = [np.zeros((0, beam.layout.width)), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0)]
+    for f in start_from:
+        data = [np.concatenate([d, v]) for d, v in zip(data, read_labels(f, n, beam.layout.width))]
     offset = scale = None
     best, rows, policy = np.inf, [], None
+    if len(data[2]):        # labels of earlier runs: iteration 0 follows the networks trained on them
+        offset, scale = data[0].mean(axis=0), np.maximum(data[0].std(axis=0), 1e-3)
+        _fit(nets, network_inputs(data[0], data[1], offset, scale, beam.load_observer.limit), data[2], data[3],
+             scheme, k, epochs, batch, rng)
+        policy = nets.policy(params, offset, scale, neighbours, k)
+        log(f"started from {len(data[2])} labelled states in {len(start_from)} file(s)")
     for it in range(iterations):
         for j, task in enumerate(tasks):
-            new = collect_labels(params, task, episodes, TRAIN_SEED_BASE + 100 * it + j, beam, policy)
+            new = collect_labels(params, task, episodes, TRAIN_SEED_BASE + 1000 * seed + 100 * it + j, beam,
+                                 policy)
             data = [np.concatenate([d, v]) for d, v in zip(data, new)]
         X, L, Ya, Ym = data
         if offset is None:      # the scaling is fixed by the planner's own states (iteration 0)
@@ -248,6 +279,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--val-seed", type=checked_int(0, 2**31 - 1), default=500)
     p.add_argument("--params-file", default=None)
     p.add_argument("--max-wall-s", type=float, default=None)
+    p.add_argument("--data", nargs="+", default=[], metavar="NPZ",
+                   help="labels.npz of earlier runs to start from (then pass another --seed)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_run)
 
@@ -257,6 +290,6 @@ def _run(args) -> int:
                       tasks=args.tasks, epochs=args.epochs, hidden=args.hidden, neighbours=args.neighbours,
                       beam_width=args.beam_width, beam_levels=args.beam_levels, seed=args.seed,
                       val_episodes=args.val_episodes, val_seed=args.val_seed, params_file=args.params_file,
-                      max_wall_s=args.max_wall_s)
+                      max_wall_s=args.max_wall_s, start_from=args.data)
     print(f"best validation cost {s['best_val_cost']:.3f}: {s['best_checkpoint']}")
     return 0
