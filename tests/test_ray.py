@@ -181,7 +181,9 @@ def test_a_local_run_listens_on_loopback_only_and_imports_ray_only_when_asked():
             print(json.dumps({"gcs": ray.get_runtime_context().gcs_address, "socks": socks,
                               "stats": os.environ.get("RAY_USAGE_STATS_ENABLED")}))
     """)
+    # an environment asking for the opposite: a local run overrides it
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env.update(RAY_USAGE_STATS_ENABLED="1", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="1")
     r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     got = json.loads(r.stdout.strip().splitlines()[-1])

@@ -119,7 +119,10 @@ class Pool:
     def _connect(self) -> None:
         address = self.address
         local = address == "local"
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        # a Ray started here reports nothing and binds to loopback whatever the
+        # environment says; a cluster the user names keeps its own settings
+        set_env = os.environ.__setitem__ if local else os.environ.setdefault
+        set_env("RAY_USAGE_STATS_ENABLED", "0")
         if not local and address != "auto":
             host, _ = _probe(address)
         if local or (address != "auto" and _is_loopback(host)):
@@ -127,7 +130,7 @@ class Pool:
             # address is then the loopback one and its servers bind to it (read
             # when Ray is imported); without it Ray swaps 127.0.0.1 for this
             # machine's network address
-            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+            set_env("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         import ray
         self._ray = ray
         if ray.is_initialized():        # a driver already connected (a test, a notebook): use it
