@@ -54,7 +54,7 @@ def track_states(ctl, count: int) -> np.ndarray:
     for ref, load in TASKS.values():
         env = ERATrackVectorEnv(1, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
         obs, _ = env.reset(seed=1000)
-        ctl.reset() if hasattr(ctl, "reset") else None
+        ctl.reset()
         for _ in range(count // len(TASKS)):
             out.append(obs[0])
             obs, _, term, trunc, _ = env.step(ctl.act_batch(obs))

@@ -103,7 +103,7 @@ def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int =
         ctl = controller
         timer = copy.deepcopy(ctl) if timing_calls else None
     for c in (ctl, timer):
-        if hasattr(c, "reset"):
+        if c is not None:
             c.reset()
     ref, load = TASKS[task]
     env = ERATrackVectorEnv(episodes, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")

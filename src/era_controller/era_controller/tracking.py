@@ -51,7 +51,7 @@ from typing import Callable, Dict, Tuple
 
 import numpy as np
 
-from era_sim.layout import tracking_layout
+from era_sim.layout import bits_to_action, tracking_layout
 from era_sim.params import ActuatorParams, load_params
 from era_sim.plant import Plant
 
@@ -80,6 +80,10 @@ class TrackingController:
 
     def act_batch(self, obs) -> Tuple[np.ndarray, np.ndarray]:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget what the last states taught (a new batch of episodes); the
+        stateless controllers have nothing to forget."""
 
     def act(self, obs) -> Tuple[int, float]:
         a, m = self.act_batch(np.asarray(obs, dtype=np.float64)[None, :])
@@ -117,7 +121,7 @@ class TrackGreedy(TrackingController):
         f = self._split(obs)
         B = len(f.angle)
         C = len(self._cand_a)
-        prev = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
+        prev = bits_to_action(f.clutches > 0.5)
         rep = lambda v: np.repeat(v, C, axis=0)   # noqa: E731 - each state once per candidate
         res = self.plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
                               np.tile(self._cand_a, B), np.tile(self._cand_m, B))
@@ -163,7 +167,7 @@ class LoadObserver:
             return self.estimate.copy()
         est = np.zeros(B) if self.estimate is None or len(self.estimate) != B else self.estimate
         th_pred, om_pred, x_pred, decided = self._expect
-        applied = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
+        applied = bits_to_action(f.clutches > 0.5)
         fresh = ((np.abs(f.angle - th_pred) > self.FRESH_ANGLE)
                  | (np.abs(f.spring_displacement - x_pred).max(axis=1) > self.FRESH_SPRING))
         update = est + self.params.inertia * (f.velocity - om_pred) * self.params.control_rate_hz
@@ -171,13 +175,15 @@ class LoadObserver:
         self.estimate = np.clip(est, -self.limit, self.limit)
         return self.estimate.copy()
 
-    def expect(self, f, actions, motor, load, obs=None) -> None:
-        """Record what the decision (``actions``, ``motor``) taken in ``f`` should lead to;
-        with ``obs`` (the raw (B, width) observation), :meth:`recall` gives it back."""
-        bits = 1 << np.arange(self.n, dtype=np.int64)
-        nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity,
-                              (f.clutches > 0.5).astype(np.int64) @ bits, actions, motor, load)
-        self._expect = (nxt.theta, nxt.omega, nxt.x, np.array(actions))
+    def expect(self, f, actions, motor, load, obs=None, predicted=None) -> None:
+        """Record what the decision (``actions``, ``motor``) taken in ``f`` should lead to
+        (``predicted``: its (theta, omega, x) if the caller stepped the plant on it
+        already); with ``obs`` (the raw (B, width) observation), :meth:`recall` gives it back."""
+        if predicted is None:
+            nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity, bits_to_action(f.clutches > 0.5),
+                                  actions, motor, load)
+            predicted = (nxt.theta, nxt.omega, nxt.x)
+        self._expect = (*predicted, np.array(actions))
         self._last = None if obs is None else (np.array(obs, dtype=np.float64), (np.array(actions), np.array(motor)))
 
     def recall(self, obs):
@@ -252,11 +258,10 @@ class TrackBeam(TrackingController):
                 return again
             load = self.load_observer.observe(f)
         weight = self.params.plant.tracking.energy_weight
-        bits = 1 << np.arange(self.n, dtype=np.int64)
         # the beam: per arm up to W states (row = arm * k + j), their cost so far and first decision
         arm = np.arange(B)
         x, th, om = f.spring_displacement, f.angle, f.velocity
-        prev = (f.clutches > 0.5).astype(np.int64) @ bits
+        prev = bits_to_action(f.clutches > 0.5)
         cost = np.zeros(B)
         first_a = first_m = None
         fallback = None

@@ -35,6 +35,7 @@ from ..artifacts import (ArtifactFormat, CheckpointError, check_int, check_str, 
 
 __all__ = ["CheckpointError", "FORMAT", "FORMAT_VERSION", "WOLPERTINGER", "save_checkpoint", "read_checkpoint",
            "load_checkpoint_policy", "resolve_prefix", "versions", "MAX_LAYER_WIDTH", "layer_sizes",
+           "check_wolpertinger_keys",
            "layers_of", "mlp_shapes"]
 
 FORMAT = "era-wolpertinger"
@@ -59,10 +60,12 @@ def layer_sizes(meta, key) -> List[int]:
     return v
 
 
-def _validate(meta: dict) -> None:
+def check_wolpertinger_keys(meta: dict, keys) -> int:
+    """The keys a Wolpertinger format has in common: ``keys`` all present, n,
+    k in [1, 2^n] and a known neighbour scheme. Returns n."""
     from .neighbours import SCHEMES
 
-    missing = [k for k in _KEYS if k not in meta]
+    missing = [k for k in keys if k not in meta]
     if missing:
         raise CheckpointError(f"metadata: missing key(s) {missing}")
     n = check_int(meta, "n", lo=1, hi=16)
@@ -70,6 +73,11 @@ def _validate(meta: dict) -> None:
     if not 1 <= k <= (1 << n):
         raise CheckpointError(f"metadata: k must be in [1, 2^n = {1 << n}], got {k}")
     check_str(meta, "neighbours", tuple(SCHEMES))
+    return n
+
+
+def _validate(meta: dict) -> None:
+    n = check_wolpertinger_keys(meta, _KEYS)
     enc = check_str(meta, "critic_action", ("scalar", "scalar+bits", "scalar+onehot"))
     obs_dim = observation_width(n)
     d_a = {"scalar": 1, "scalar+bits": 1 + n, "scalar+onehot": 1 + (1 << n)}[enc]

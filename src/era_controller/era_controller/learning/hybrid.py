@@ -49,13 +49,13 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
-from era_sim.layout import action_bits, tracking_layout
+from era_sim.layout import action_bits, bits_to_action, tracking_layout
 from era_sim.params import plant_fields, with_plant
 from era_sim.plant import Plant
 
-from ..artifacts import ArtifactFormat, CheckpointError, check_int, check_str, register_format, show, write_artifact
+from ..artifacts import ArtifactFormat, CheckpointError, check_int, register_format, show, write_artifact
 from ..tracking import LoadObserver, TrackingController
-from .checkpoint import layer_sizes, layers_of, mlp_shapes
+from .checkpoint import check_wolpertinger_keys, layer_sizes, layers_of, mlp_shapes
 from .neighbours import make_neighbours
 from .policy import mlp_forward
 
@@ -77,13 +77,9 @@ def network_inputs(obs, load, obs_offset, obs_scale, load_limit: float) -> np.nd
 
 
 def critic_inputs(s, bits, motor):
-    """(B, k, width + 1 + n + 1) critic input of states ``s`` (B, width + 1), clutch
-    bits (B, k, n) and motor commands (B,): numpy or torch, the order
-    :class:`TrackLearned` splits its first layer by."""
-    if isinstance(s, np.ndarray):
-        k = bits.shape[1]
-        return np.concatenate([np.repeat(s[:, None, :], k, axis=1), bits,
-                               np.repeat(np.asarray(motor)[:, None, None], k, axis=1)], axis=2)
+    """(B, k, width + 1 + n + 1) torch critic input of states ``s`` (B, width + 1),
+    clutch bits (B, k, n) and motor commands (B,): the training side of the
+    order :class:`TrackLearned` splits its first layer by."""
     import torch
     k = bits.shape[1]
     return torch.cat([s[:, None, :].expand(-1, k, -1), bits, motor[:, None, None].expand(-1, k, 1)], dim=2)
@@ -153,17 +149,21 @@ class TrackLearned(TrackingController):
         motor = out[:, 1].copy()
         cand = self.scheme(self.scheme.denormalise(out[:, 0]), self.k)
         q = self.scores(s, cand, motor)
+        B, k = cand.shape
+        predicted = None
         if self.safe:
-            B, k = cand.shape
             rep = lambda v: np.repeat(v, k, axis=0)  # noqa: E731 - each state once per candidate
-            prev = (f.clutches > 0.5).astype(np.int64) @ (1 << np.arange(self.n, dtype=np.int64))
-            out_of_range = self.load_observer.plant.step(
-                rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev), cand.ravel(), rep(motor),
-                rep(load)).outcome.reshape(B, k) != 0
+            res = self.load_observer.plant.step(
+                rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(bits_to_action(f.clutches > 0.5)),
+                cand.ravel(), rep(motor), rep(load))
+            out_of_range = res.outcome.reshape(B, k) != 0
             q = np.where(out_of_range & ~out_of_range.all(axis=1, keepdims=True), -np.inf, q)
         best = np.argmax(q, axis=1)
-        actions = cand[np.arange(len(cand)), best]
-        self.load_observer.expect(f, actions, motor, load, obs=obs2)
+        actions = cand[np.arange(B), best]
+        if self.safe:       # the chosen candidates' rows are the prediction the load observer needs
+            row = np.arange(B) * k + best
+            predicted = (res.theta[row], res.omega[row], res.x[row])
+        self.load_observer.expect(f, actions, motor, load, obs=obs2, predicted=predicted)
         return actions, motor
 
 
@@ -195,16 +195,7 @@ def _obs_width(meta: dict) -> int:
 
 
 def _validate(meta: dict) -> None:
-    from .neighbours import SCHEMES
-
-    missing = [k for k in _KEYS if k not in meta]
-    if missing:
-        raise CheckpointError(f"metadata: missing key(s) {missing}")
-    n = check_int(meta, "n", lo=1, hi=16)
-    k = check_int(meta, "k")
-    if not 1 <= k <= (1 << n):
-        raise CheckpointError(f"metadata: k must be in [1, 2^n = {1 << n}], got {k}")
-    check_str(meta, "neighbours", tuple(SCHEMES))
+    n = check_wolpertinger_keys(meta, _KEYS)
     w = _obs_width(meta) + 1
     a, c = layer_sizes(meta, "actor_sizes"), layer_sizes(meta, "critic_sizes")
     if a[0] != w or a[-1] != 2:

@@ -210,13 +210,19 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
     data = [np.zeros((0, beam.layout.width)), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0)]
     for f in start_from:
         data = [np.concatenate([d, v]) for d, v in zip(data, read_labels(f, n, beam.layout.width))]
-    offset = scale = None
+    scaling = []            # (offset, scale): fixed by the first states trained on
+
+    def fit(data):
+        X, L, Ya, Ym = data
+        if not scaling:
+            scaling.extend((X.mean(axis=0), np.maximum(X.std(axis=0), 1e-3)))
+        losses = _fit(nets, network_inputs(X, L, *scaling, beam.load_observer.limit), Ya, Ym, scheme, k, epochs,
+                      batch, rng)
+        return losses, nets.policy(params, *scaling, neighbours, k)
+
     best, rows, policy = np.inf, [], None
     if len(data[2]):        # labels of earlier runs: iteration 0 follows the networks trained on them
-        offset, scale = data[0].mean(axis=0), np.maximum(data[0].std(axis=0), 1e-3)
-        _fit(nets, network_inputs(data[0], data[1], offset, scale, beam.load_observer.limit), data[2], data[3],
-             scheme, k, epochs, batch, rng)
-        policy = nets.policy(params, offset, scale, neighbours, k)
+        _, policy = fit(data)
         log(f"started from {len(data[2])} labelled states in {len(start_from)} file(s)")
     for it in range(iterations):
         for j, task in enumerate(tasks):
@@ -224,12 +230,7 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
                                  policy)
             data = [np.concatenate([d, v]) for d, v in zip(data, new)]
         X, L, Ya, Ym = data
-        if offset is None:      # the scaling is fixed by the planner's own states (iteration 0)
-            offset = X.mean(axis=0)
-            scale = np.maximum(X.std(axis=0), 1e-3)
-        s = network_inputs(X, L, offset, scale, beam.load_observer.limit)
-        losses = _fit(nets, s, Ya, Ym, scheme, k, epochs, batch, rng)
-        policy = nets.policy(params, offset, scale, neighbours, k)
+        losses, policy = fit(data)
         val = {t: run_energy(policy, t, params=params, episodes=val_episodes, seed=val_seed, timing_calls=0)
                for t in tasks}
         cost = float(np.mean([r.cost for r in val.values()]))
@@ -246,13 +247,13 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
         if cost < best:
             best = cost
             save_hybrid(os.path.join(out_dir, "best"), params, nets.tensors(), nets.actor_sizes,
-                        nets.critic_sizes, offset, scale, k, neighbours, config, evaluation, extra)
+                        nets.critic_sizes, *scaling, k, neighbours, config, evaluation, extra)
         np.savez_compressed(os.path.join(out_dir, "labels.npz"), obs=X, load=L, actions=Ya, motor=Ym)
         if max_wall_s is not None and wall > max_wall_s:
             log(f"stopping: wall time {wall:.0f} s > {max_wall_s:.0f} s")
             break
     save_hybrid(os.path.join(out_dir, "last"), params, nets.tensors(), nets.actor_sizes, nets.critic_sizes,
-                offset, scale, k, neighbours, config, evaluation, extra)
+                *scaling, k, neighbours, config, evaluation, extra)
     summary = {"config": config, "iterations": rows, "best_val_cost": best, "wall_s": time.time() - t0,
                "best_checkpoint": os.path.join(out_dir, "best")}
     with open(os.path.join(out_dir, "summary.json"), "w") as fh:
