@@ -58,3 +58,62 @@ def test_takes_a_lock_exactly_when_one_step_reaches_the_goal():
 def test_bad_lock_specs_are_refused(spec):
     with pytest.raises(ValueError, match="lock:|unknown policy spec"):
         load_policy(spec, n=3)
+
+
+def _lock_by_stepping_every_action(model, x, th, om, g) -> int:
+    """Ground truth: ERAModel.step of every action, the lowest that locks (or -1)."""
+    A = model.num_actions
+    res = model.step(np.repeat(x[None, :], A, axis=0), np.full(A, th), np.full(A, om), np.full(A, g),
+                     np.arange(A))
+    hits = np.flatnonzero(res.outcome == Outcome.GOAL_REACHED)
+    return int(hits[0]) if hits.size else -1
+
+
+def _near_goal_states(p, rng, count):
+    """States one step or so from the goal, springs near their limits in a third."""
+    n = p.n
+    out = []
+    for j in range(count):
+        th = rng.uniform(0.5 * p.angle_min, 0.5 * p.angle_max)
+        g = th + rng.choice([0.0, rng.uniform(-0.05, 0.05), rng.uniform(-0.2, 0.2), rng.uniform(-1, 1)])
+        om = rng.choice([rng.uniform(-0.1, 0.1), rng.uniform(-3, 3)])
+        x = -np.asarray(p.r) * th + rng.normal(0, 0.004, n)
+        if j % 3 == 2:
+            x = rng.choice([p.x_min, p.x_max], n) + rng.normal(0, 1e-4, n)
+        out.append((x, float(th), float(om), float(g)))
+    return out
+
+
+@pytest.mark.parametrize("n", [3, 5, 8, 12])
+def test_lock_action_is_the_lowest_action_whose_step_locks(n):
+    """ERAModel.lock_action against stepping every action; and its bound
+    (lock_reachable) never rules out a state that has a lock, while it does
+    rule out the far ones (else it would save nothing)."""
+    p = load_params(n=n)
+    model = ERAModel(p)
+    rng = np.random.default_rng(7 + n)
+    locks = ruled_out = 0
+    for x, th, om, g in _near_goal_states(p, rng, 150 if n < 12 else 40):
+        truth = _lock_by_stepping_every_action(model, x, th, om, g)
+        assert model.lock_action(x, th, om, g) == truth
+        if not model.lock_reachable(x, th, om, g):
+            ruled_out += 1
+            assert truth == -1
+        locks += truth >= 0
+    assert locks >= 5 and ruled_out >= 5
+
+
+def test_one_state_integration_is_the_same_in_any_chunk_size():
+    """_one_state_integrate works INTEGRATE_CHUNK actions at a time; the bits
+    must not depend on the chunk (a chunk of 7 splits every doubling block)."""
+    p = load_params(n=10)
+    a, b = ERAModel(p), ERAModel(p)
+    b.INTEGRATE_CHUNK = 7
+    rng = np.random.default_rng(3)
+    for x, th, om, _ in _near_goal_states(p, rng, 20):
+        for u, v in zip(a._one_state_integrate(x, th, om), b._one_state_integrate(x, th, om)):
+            assert np.array_equal(u, v)
+        r = a.all_actions_core(x[None, :], np.array([th]), np.array([om]), np.array([0.0]))
+        th_b, om_b, S_b = b._one_state_integrate(x, th, om)[1:]
+        assert np.array_equal(th_b, r["theta"][0]) and np.array_equal(om_b, r["omega"][0])
+        assert np.array_equal(S_b, r["S"][0])

@@ -375,26 +375,66 @@ class ERAModel:
         reward, outcome = self._classify(th, om, goal[:, None], spring_bad)
         return dict(theta=th, omega=om, S=S, work=work, T0=T0, reward=reward, outcome=outcome)
 
+    #: actions integrated at a time by :meth:`_one_state_integrate`: its six
+    #: scratch arrays (64 KB each) stay in the core's cache, where whole
+    #: 2^16-wide temporaries (512 KB each) did not
+    INTEGRATE_CHUNK = 8192
+
     def _one_state_integrate(self, x, theta: float, omega: float):
-        """Every action from ONE state: ``(T0, theta, omega, S)``, each (2^n,)."""
+        """Every action from ONE state: ``(T0, theta, omega, S)``, each (2^n,).
+
+        The same operations in the same order as :meth:`_integrate` (so the
+        same bits), in place, ``INTEGRATE_CHUNK`` actions at a time. theta and
+        omega start as Python floats and become arrays once the actions'
+        torques differ (omega after substep 1, theta after 2)."""
         T0 = subset_sums(self._r * (self._k * x + self._b))     # (A,)
-        K = self.stiffness_table
+        A = T0.shape[0]
+        out_th, out_om, out_S = np.empty(A), np.empty(A), np.empty(A)
+        ch = min(A, self.INTEGRATE_CHUNK)
+        scratch = (np.empty(ch), np.empty(ch), np.empty(ch))
+        for c in range(0, A, ch):
+            e = min(A, c + ch)
+            self._integrate_chunk(T0[c:e], self.stiffness_table[c:e], theta, omega,
+                                  out_th[c:e], out_om[c:e], out_S[c:e], [b[:e - c] for b in scratch])
+        return T0, out_th, out_om, out_S
+
+    def _integrate_chunk(self, T0, K, theta: float, omega: float, out_th, out_om, out_S, scratch):
+        """:meth:`_one_state_integrate` for one chunk of actions, into ``out_*``."""
         dt, J, gml = self._dt, self._J, self._gml
-        # theta and omega start as Python floats and become arrays once the
-        # actions' torques differ (omega after substep 1, theta after 2).
-        S = 0.0
-        th = theta
-        om = omega
+        tau, tmp, dth = scratch
+        S, th, om = 0.0, theta, omega
         for _ in range(self._steps):
-            tau_s = T0 - K * S
-            tau = tau_s - gml * (np.cos(th) if isinstance(th, np.ndarray) else math.cos(th))
-            dth = dt * om
-            th = th + dth
-            S = S + dth
-            om = om + dt * (tau / J)
-        th = np.broadcast_to(th, T0.shape) if not isinstance(th, np.ndarray) else th
-        S = np.broadcast_to(S, T0.shape) if not isinstance(S, np.ndarray) else S
-        return T0, th, om, S
+            np.multiply(K, S, out=tmp)
+            np.subtract(T0, tmp, out=tau)                       # tau_s = T0 - K S
+            if isinstance(th, np.ndarray):                      # tau = tau_s - gml cos(theta)
+                np.cos(th, out=tmp)
+                np.multiply(tmp, gml, out=tmp)
+                np.subtract(tau, tmp, out=tau)
+            else:
+                np.subtract(tau, gml * math.cos(th), out=tau)
+            if isinstance(om, np.ndarray):                      # dth = dt omega (old omega)
+                np.multiply(om, dt, out=dth)
+                d = dth
+            else:
+                d = dt * om
+            if isinstance(th, np.ndarray) or isinstance(d, np.ndarray):
+                np.add(th, d, out=out_th)
+                th = out_th
+            else:
+                th = th + d
+            if isinstance(S, np.ndarray) or isinstance(d, np.ndarray):
+                np.add(S, d, out=out_S)
+                S = out_S
+            else:
+                S = S + d
+            np.divide(tau, J, out=tau)                          # omega += dt (tau / J)
+            np.multiply(tau, dt, out=tau)
+            np.add(om, tau, out=out_om)
+            om = out_om
+        if not isinstance(th, np.ndarray):
+            out_th[:] = th
+        if not isinstance(S, np.ndarray):
+            out_S[:] = S
 
     def _direct_spring_check(self) -> bool:
         """Whether one-state spring checks use the new displacements (small
@@ -475,6 +515,53 @@ class ERAModel:
                 return a
             reward[a] = invalid
         return int(np.argmax(self.one_state_rewards(x, theta, omega, goal)[0]))
+
+    def lock_reachable(self, x, theta: float, omega: float, goal: float) -> bool:
+        """False only if no action can end this step locked at the goal.
+
+        A sound bound, no search: with every spring torque at once
+        (``|T0| <= sum |r (k x + b)|``, ``0 <= K <= sum r^2 k``) and gravity
+        at its largest, the substeps cannot move theta by more than ``Sb`` or
+        omega by more than ``Wb``; a lock needs theta within the goal window
+        and ``|omega| < lock_velocity`` afterwards. The bounds are widened by
+        1e-6 relative and 1e-9 absolute, far above the rounding of 5 substeps.
+        """
+        p, c = self.params, self._scalar
+        t_max = self._gml
+        for r, k, b, xi in zip(c["r"], c["k"], c["b"], x):
+            t_max += abs(r * (k * float(xi) + b))
+        k_max = sum(abs(v) for v in self._kr2.tolist())
+        dt, J = self._dt, self._J
+        s_b = w_b = 0.0
+        for _ in range(self._steps):
+            tau_b = t_max + k_max * s_b
+            s_b, w_b = s_b + dt * (abs(omega) + w_b), w_b + dt * tau_b / J
+        slack = 1.0 + 1e-6
+        return (abs(goal - theta) < (p.goal_window + s_b) * slack + 1e-9
+                and abs(omega) < (p.lock_velocity + w_b) * slack + 1e-9)
+
+    def lock_action(self, x, theta: float, omega: float, goal: float) -> int:
+        """The lowest action whose :meth:`step` ends at ``GOAL_REACHED``, or -1.
+
+        The goal lock's check (``reward_goal`` is the highest reward there is,
+        so this is also the greedy action whenever it is not -1), at a
+        fraction of a greedy decision: :meth:`lock_reachable` first, then the
+        goal window on every action's theta and omega, and the angle and
+        spring ranges only for the actions inside it, in action order, with
+        the arithmetic of :meth:`step` (the env's own end check)."""
+        p = self.params
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        theta, omega, goal = float(theta), float(omega), float(goal)
+        if not self.lock_reachable(x, theta, omega, goal):
+            return -1
+        _, th, om, S = self._one_state_integrate(x, theta, omega)
+        angle_bad, goal_ok, _ = self._angle_and_goal(th, om, goal)
+        idx = np.flatnonzero(goal_ok & ~angle_bad)
+        if idx.size == 0:
+            return -1
+        x_new = x - self.engaged_radius[idx] * S[idx, None]
+        ok = ~(np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1))
+        return int(idx[np.argmax(ok)]) if ok.any() else -1
 
     def expand_all(self, x, theta, omega, goal) -> dict:
         """Every action from each of B states: the next states, for planners.

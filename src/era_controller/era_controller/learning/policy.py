@@ -57,8 +57,9 @@ class WolpertingerPolicy(Policy):
     """Actor + critic + neighbour lookup, numpy float64, no exploration noise."""
 
     name = "wolpertinger"
-    #: the largest second-layer buffer kept between calls (float64 elements: 64 MB)
-    MAX_KEPT = 8 << 20
+    #: (state, candidate) rows of the critic's second layer built at a time
+    #: (128 x 256 float64: 256 KB, in the core's cache)
+    ROWS = 128
 
     def __init__(self, params, actor_layers, critic_layers, critic_action_w, obs_offset, obs_scale,
                  scheme: str, k: int, encoding: str, name: Optional[str] = None):
@@ -101,34 +102,40 @@ class WolpertingerPolicy(Policy):
     def q_values(self, s: np.ndarray, cand: np.ndarray) -> np.ndarray:
         """Critic on scaled states s (B, D) and candidate actions (B, k) -> (B, k).
 
-        The (B k, H) second layer is the big array (4096 x 256 at n = 12): it is
-        filled in place in a buffer kept between calls (a fresh 8 MB array a
-        decision cost more than the arithmetic; so one policy object is for one
-        thread at a time, as in policy_node), and the products are 2-D."""
+        The (B k, H) second layer is the big array (4096 x 256 at n = 12). It
+        is built and reduced ``ROWS`` (state, candidate) rows at a time in one
+        buffer kept between calls: a chunk stays in the core's cache through
+        its three passes (add, ReLU, the rest of the network), where the whole
+        array did not, and a fresh array a decision cost more than the
+        arithmetic. So one policy object is for one thread at a time, as in
+        policy_node. When k = 2^n, every action is scored in its own order
+        (no gather) and read back in the rows' order."""
         L = self.critic_layers
         W0, b0 = L[0]
         W1, b1 = L[1]
         h1 = np.maximum(s @ W0.T + b0, 0.0) @ W1.T + b1                 # (B, H)
         B, k = cand.shape
         H = h1.shape[1]
-        if B * k * H > self.MAX_KEPT:     # a big batch (an evaluation): its own array, not kept
-            h = np.empty((B * k, H))
-        else:
-            if self._buf is None or self._buf.shape[0] < B * k:
-                self._buf = np.empty((B * k, H))
-            h = self._buf[:B * k]
-        h3 = h.reshape(B, k, H)
         every = k == len(self.action_table)     # each row is every action (in nearest-first order)
-        if every:    # score the actions in their own order, no gather, then read them in the rows' order
-            np.add(self.action_table[None, :, :], h1[:, None, :], out=h3)
-        else:
-            np.take(self.action_table, cand.ravel(), axis=0, out=h)
-            np.add(h3, h1[:, None, :], out=h3)
-        np.maximum(h, 0.0, out=h)
-        for W, b in L[2:-1]:
-            h = np.maximum(h @ W.T + b, 0.0)
-        W, b = L[-1]
-        q = (h @ W.T + b)[:, 0].reshape(B, k)
+        rows = max(1, min(B * k, self.ROWS))
+        if self._buf is None or self._buf.shape != (rows, H):
+            self._buf = np.empty((rows, H))
+        flat = None if every else cand.ravel()
+        q = np.empty(B * k)
+        for c in range(0, B * k, rows):
+            e = min(B * k, c + rows)
+            h = self._buf[:e - c]
+            if every and c // k == (e - 1) // k:      # one state's actions c % k .. (e-1) % k, in order
+                np.add(self.action_table[c % k:c % k + e - c], h1[c // k], out=h)
+            else:
+                np.take(self.action_table, np.arange(c, e) % k if every else flat[c:e], axis=0, out=h)
+                np.add(h, h1[np.arange(c, e) // k], out=h)
+            np.maximum(h, 0.0, out=h)
+            for W, b in L[2:-1]:
+                h = np.maximum(h @ W.T + b, 0.0)
+            W, b = L[-1]
+            q[c:e] = (h @ W.T)[:, 0]
+        q = (q + L[-1][1][0]).reshape(B, k)
         return np.take_along_axis(q, cand, axis=1) if every else q
 
     def __repr__(self) -> str:

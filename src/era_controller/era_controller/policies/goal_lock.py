@@ -3,10 +3,12 @@
 An action that locks the arm at the goal this step ends the episode with
 ``reward_goal`` (+100). Every other continuation pays ``-(goal - theta)^2 <= 0``
 a step and at most ``reward_goal`` at its end, so locking now is never worse
-than anything else: taking it is exact, not a heuristic. The check is the
-greedy controller's (highest one-step reward over all 2^n actions, which is a
-lock whenever one exists, lowest action number among them) plus one model step
-to see whether that action locks; it costs what one greedy decision costs.
+than anything else: taking it is exact, not a heuristic. The check is
+:meth:`era_sim.model.ERAModel.lock_action`: the lowest action whose step
+locks, which is the greedy action whenever a lock exists. A bound rules out
+most states far from the goal without a search; otherwise it costs less than
+one greedy decision (no reward over all 2^n actions, springs checked only
+inside the goal window).
 
 Why it is here: the networks distilled from the planner time out on a few
 starts in a thousand, hovering near the goal without taking a lock that was
@@ -16,10 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from era_sim.model import Outcome
-
 from .base import Policy
-from .greedy import GreedyPolicy
 
 __all__ = ["GoalLockPolicy", "PREFIX"]
 
@@ -33,36 +32,29 @@ class GoalLockPolicy(Policy):
         super().__init__(params=inner.params)
         self.inner = inner
         self.name = f"{PREFIX}{inner.name}"
-        self._greedy = GreedyPolicy(params=inner.params)
         self.locks_taken = 0  # decisions where the lock replaced the inner policy's action
 
     def reset(self) -> None:
         self.inner.reset()
 
     def act(self, obs) -> int:
-        x, th, om, g = self._one(obs)
         a = int(self.inner.act(obs))
-        lock = self._greedy.act(obs)
-        if lock != a:
-            res = self.model.step(x[None, :], np.array([th]), np.array([om]), np.array([g]),
-                                  np.array([lock]))
-            if res.outcome[0] == Outcome.GOAL_REACHED:
-                self.locks_taken += 1
-                return int(lock)
-        return a
+        return self._with_lock(a, *self._one(obs))
 
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         a = np.asarray(self.inner.act_batch(obs), dtype=np.int64).copy()
-        lock = self._greedy.act_batch(obs)
-        idx = np.flatnonzero(lock != a)
-        if idx.size:
-            _, x, th, om, g = self.model.split_observation(obs[idx])
-            res = self.model.step(x, th, om, g, lock[idx])
-            take = idx[res.outcome == Outcome.GOAL_REACHED]
-            a[take] = lock[take]
-            self.locks_taken += int(take.size)
+        _, x, th, om, g = self.model.split_observation(obs)
+        for j in range(a.shape[0]):
+            a[j] = self._with_lock(int(a[j]), x[j], th[j], om[j], g[j])
         return a
+
+    def _with_lock(self, a: int, x, th, om, g) -> int:
+        lock = self.model.lock_action(x, th, om, g)
+        if lock < 0 or lock == a:
+            return a
+        self.locks_taken += 1
+        return lock
 
     def __repr__(self) -> str:
         return f"GoalLockPolicy({self.inner!r})"
