@@ -102,6 +102,13 @@ def test_random_policy_seeded():
     b = load_policy("random", n=4, seed=3).act_batch(np.zeros((50, 11)))
     np.testing.assert_array_equal(a, b)
     assert a.min() >= 0 and a.max() < 16 and len(set(a.tolist())) > 5
+    # act (one observation, the control loop's call) draws the same numbers, at n = 4 and 16
+    for n in (4, 16):
+        one, rows = load_policy("random", n=n, seed=3), load_policy("random", n=n, seed=3)
+        obs = np.zeros(rows.obs_dim)
+        assert [one.act(obs) for _ in range(50)] == [int(rows.act_batch(obs[None])[0]) for _ in range(50)]
+    with pytest.raises(ValueError, match="shape"):
+        load_policy("random", n=4).act(np.zeros((1, 11)))
 
 
 def test_bad_specs_and_shapes():

@@ -119,6 +119,9 @@ def _clutch_mask(value: Any, n: int, B: Optional[int] = None) -> np.ndarray:
                      f"got shape {arr.shape}")
 
 
+_OUTCOMES = {int(o): o for o in Outcome}   # Outcome(code) without the enum call
+
+
 def _action_int(action: Any, n: int) -> int:
     """An action as a Python int in [0, 2^n); ValueError otherwise."""
     if isinstance(action, (int, np.integer)) and not isinstance(action, (bool, np.bool_)):
@@ -409,7 +412,7 @@ class ERAEnv(_StateMixin, gym.Env):
         terminated = res.outcome != Outcome.RUNNING
         truncated = (not terminated) and self.truncates_itself and self._steps >= self.max_episode_steps
         outcome = int(Outcome.TIMEOUT) if truncated else res.outcome
-        self._outcome = Outcome(outcome)
+        self._outcome = _OUTCOMES[outcome]
         info = {"outcome": outcome, "steps": self._steps, "torque": res.torque,
                 "elastic_energy": res.elastic_energy, "gravitational_energy": res.gravitational_energy,
                 "kinetic_energy": res.kinetic_energy, "spring_work": res.spring_work}

@@ -308,7 +308,8 @@ class ERAModel:
         c = self._scalar
         k, b, r, ur, half_k = c["k"], c["b"], c["r"], c["ur"][action], c["half_k"]
         n = self.n
-        xs = [float(v) for v in x]
+        xs = (x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1 and x.dtype == np.float64
+              else [float(v) for v in x])
         T0 = 0.0
         for i in range(n):
             if ur[i] != 0.0:  # u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0
@@ -327,7 +328,12 @@ class ERAModel:
             om = om + dt * (tau / J)
         x_new = [xs[i] - ur[i] * S for i in range(n)]
         p = self.params
-        spring_bad = any(v > p.x_max or v < p.x_min for v in x_new)
+        x_max, x_min = p.x_max, p.x_min
+        spring_bad = False
+        for v in x_new:
+            if v > x_max or v < x_min:
+                spring_bad = True
+                break
         angle_bad = th < p.angle_min or th > p.angle_max
         goal_ok = (goal - p.goal_window < th) and (th < goal + p.goal_window) and abs(om) < p.lock_velocity
         if angle_bad:
@@ -342,10 +348,10 @@ class ERAModel:
         elastic = 0.0
         for i in range(n):
             elastic = elastic + (half_k[i] * x_new[i] + b[i]) * x_new[i]
-        return OneStep(x=x_new, theta=th, omega=om, reward=float(reward), outcome=outcome,
-                       torque=T0 - gml * cos(float(theta)), spring_torque=T0,
-                       elastic_energy=elastic, gravitational_energy=gml * math.sin(th),
-                       kinetic_energy=0.5 * J * om * om, spring_work=work)
+        # positional (x, theta, omega, reward, outcome, torque, spring_torque, elastic,
+        # gravitational, kinetic, spring_work): a keyword NamedTuple call costs 2x
+        return OneStep(x_new, th, om, float(reward), outcome, T0 - gml * cos(float(theta)), T0,
+                       elastic, gml * math.sin(th), 0.5 * J * om * om, work)
 
     def all_actions_core(self, x, theta, omega, goal):
         """Batched all-action step of B states under all 2^n actions: x (B, n);

@@ -174,6 +174,7 @@ class ArmSession:
         self._next_number = 0
         self._obs = None
         self._state: Optional[StateSnapshot] = None
+        self._bits: dict = {}   # check_command: each action's clutch bits, built once (a dict: 2^16 at n = 16)
 
     # ------------------------------------------------------------------ state
     @property
@@ -323,8 +324,11 @@ class ArmSession:
             raise CommandRejected("out_of_range", f"action {action} out of range [0, {1 << self.n}) for n={self.n}")
         if len(clutches) != self.n:
             raise CommandRejected("wrong_length", f"clutches has length {len(clutches)}, expected n={self.n}")
-        bits = bit_list(action, self.n)
-        if [bool(c) for c in clutches] != bits:
+        bits = self._bits.get(action)
+        if bits is None:
+            bits = self._bits[action] = bit_list(action, self.n)
+        # a list of bools (what the codec gives) compares as it is; anything else bool by bool
+        if not (type(clutches) is list and clutches == bits) and [bool(c) for c in clutches] != bits:
             raise CommandRejected("bits_disagree", f"clutches {[int(bool(c)) for c in clutches]} disagree with "
                                                    f"action {action} (bits {[int(b) for b in bits]})")
         if episode != self._episode.number or step != self.step_index:

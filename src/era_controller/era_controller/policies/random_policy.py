@@ -15,6 +15,17 @@ class RandomPolicy(Policy):
         super().__init__(n=n, params_file=params_file, params=params)
         self.rng = np.random.default_rng(seed)
 
+    def act(self, obs) -> int:
+        """One draw, as ``act_batch`` of one row draws it (the same numbers from
+        the same generator, tested), without building a batch: in a control
+        loop this policy is the cost-free decision the loop's plumbing is
+        measured with."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
+                             f"n={self.n}, got {obs.shape}")
+        return int(self.rng.integers(0, 1 << self.n, dtype=np.int64))
+
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         return self.rng.integers(0, 1 << self.n, size=obs.shape[0], dtype=np.int64)
