@@ -3,14 +3,19 @@
     source env.sh && python benchmarks/bench_loop.py [--quick] [--typed] [--wake]
 
 Prints, first, the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
-both ways, the nodes' executor and command QoS) in one process and across
-two, round trips/s; then, for greedy at n = 5 and 10 (and ``random`` with
-``--random``, whose decision costs next to nothing), each lockstep figure as
-a fraction of the same-run ping-pong (one lockstep step is one round trip:
-state out, command back):
+both ways, the nodes' executor and QoS) in one process and across two, round
+trips/s; beside it the same ping-pong with the loop's own two messages as
+bytes and no work (the loop's plumbing alone). Then, for ``random`` (whose
+decision costs next to nothing: the figure is the loop's own plumbing) and
+greedy at n = 5 and 10, each lockstep figure as a fraction of the same-run
+ping-pong (one lockstep step is one round trip: state out, command back):
 - lockstep control steps/s with sim_node and policy_node in one process
-  (one EventsExecutor), and in two processes (sim_node in a subprocess,
-  talking over DDS on loopback);
+  (one EventsExecutor), and where a step's time goes there (sim_node's
+  callback, policy_node's, the executor and DDS);
+- the same in two processes (sim_node in a subprocess, talking over DDS on
+  loopback);
+- for greedy, each step against the round trip plus greedy's own decision
+  (timed alone in the same run): the target is at most x1.25;
 - realtime at 20 Hz and 500 Hz: timer period jitter p50/p99/max and missed
   deadlines (periods over 1.5x nominal), with greedy answering every state.
 With ``--wake``, first the cost of one ``publish()`` to a reader in another
@@ -36,19 +41,38 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 PING_TOPIC, PONG_TOPIC = "bench_ping", "bench_pong"
 
 
-def _ponger(node):
-    """Answer every ping with the same number on the pong topic."""
+def _messages():
+    """One ActuatorState and one ClutchCommand (n = 5) as the codec packs them."""
+    from era_sim import cdr
+    from era_sim.layout import bit_list
+    state = cdr.encode_state(0, 0, "era_joint", 0, 0, 0.1, 0.2, 0.3, 0.4, [0.001] * 5, [-1.5] * 5,
+                             [True, False, True, False, False], -0.04, 0, 0.3)
+    return state, cdr.encode_command(0, 0, "era_joint", 0, 0, 5, bit_list(5, 5), "random", 0.0)
+
+
+def _ponger(node, raw: bool = False):
+    """Answer every ping on the pong topic, with the nodes' QoS (the ping as
+    the state topic: STATE_QOS out, STATE_LISTENER_QOS in; the pong as the
+    command topic): the same UInt64 (typed), or a ClutchCommand's bytes
+    (``raw``, as the nodes publish)."""
     from std_msgs.msg import UInt64
 
-    from era_sim.rosutil import COMMAND_QOS
-    pub = node.create_publisher(UInt64, PONG_TOPIC, COMMAND_QOS)
-    node.create_subscription(UInt64, PING_TOPIC, pub.publish, COMMAND_QOS)
+    from era_msgs.msg import ActuatorState, ClutchCommand
+    from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS
+    if raw:
+        command = _messages()[1]
+        pub = node.create_publisher(ClutchCommand, PONG_TOPIC, COMMAND_QOS)
+        node.create_subscription(ActuatorState, PING_TOPIC, lambda data: pub.publish(command),
+                                 STATE_LISTENER_QOS, raw=True)
+    else:
+        pub = node.create_publisher(UInt64, PONG_TOPIC, COMMAND_QOS)
+        node.create_subscription(UInt64, PING_TOPIC, pub.publish, STATE_LISTENER_QOS)
     return pub
 
 
-def _pong_main(seconds: float) -> int:
-    """--pong: the other process of ping_pong(two=True)."""
-    return _serve("bench_pong", _ponger, seconds)
+def _pong_main(seconds: float, raw: bool) -> int:
+    """--pong / --pong-raw: the other process of ping_pong(two=True)."""
+    return _serve("bench_pong", lambda node: _ponger(node, raw), seconds)
 
 
 def _serve(name: str, setup, seconds: float) -> int:
@@ -71,34 +95,55 @@ def _serve(name: str, setup, seconds: float) -> int:
     return 0
 
 
-def ping_pong(two: bool, round_trips: int = 5000) -> dict:
-    """Round trips/s of UInt64 ping -> pong -> ping, the next ping sent from the
+def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False) -> dict:
+    """Round trips/s of ping -> pong -> ping, the next ping sent from the
     pong's callback (as the lockstep loop sends the next state from the
-    command's): in one process (both nodes on one executor) or with the pong
-    in a subprocess. Best of three runs."""
+    command's), with the nodes' executor and QoS: in one process (both nodes
+    on one executor) or with the pong in a subprocess. ``raw``: the loop's
+    own two messages as bytes (an ActuatorState out, a ClutchCommand back)
+    instead of ``std_msgs/UInt64``: the loop's plumbing with no work at all.
+    Best of three runs."""
     import rclpy
     from std_msgs.msg import UInt64
 
-    from era_sim.rosutil import COMMAND_QOS, make_executor
+    from era_msgs.msg import ActuatorState, ClutchCommand
+    from era_sim.rosutil import COMMAND_QOS, STATE_QOS, make_executor
 
     rclpy.init()
     ex = make_executor()
     node = rclpy.create_node("bench_ping")
-    pub = node.create_publisher(UInt64, PING_TOPIC, COMMAND_QOS)
     state = {"k": 0, "target": 0}
+    if raw:
+        ping_bytes = _messages()[0]
+        pub = node.create_publisher(ActuatorState, PING_TOPIC, STATE_QOS)
 
-    def on_pong(msg):
-        state["k"] = msg.data + 1
-        if state["k"] < state["target"]:
-            pub.publish(UInt64(data=state["k"]))
-    sub = node.create_subscription(UInt64, PONG_TOPIC, on_pong, COMMAND_QOS)
+        def send(k):
+            pub.publish(ping_bytes)
+
+        def on_pong(data):
+            state["k"] += 1
+            if state["k"] < state["target"]:
+                send(state["k"])
+        sub = node.create_subscription(ClutchCommand, PONG_TOPIC, on_pong, COMMAND_QOS, raw=True)
+    else:
+        pub = node.create_publisher(UInt64, PING_TOPIC, STATE_QOS)
+
+        def send(k):
+            pub.publish(UInt64(data=k))
+
+        def on_pong(msg):
+            state["k"] = msg.data + 1
+            if state["k"] < state["target"]:
+                send(state["k"])
+        sub = node.create_subscription(UInt64, PONG_TOPIC, on_pong, COMMAND_QOS)
     ex.add_node(node)
     other = None
     if two:
-        other = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--pong", "120"])
+        other = subprocess.Popen([sys.executable, os.path.abspath(__file__),
+                                  "--pong-raw" if raw else "--pong", "120"])
     else:
         pong_node = rclpy.create_node("bench_pong")
-        _ponger(pong_node)
+        _ponger(pong_node, raw)
         ex.add_node(pong_node)
     best = 0.0
     try:
@@ -109,7 +154,7 @@ def ping_pong(two: bool, round_trips: int = 5000) -> dict:
             start_k = state["k"]
             state["target"] = start_k + round_trips
             t0 = time.perf_counter()
-            pub.publish(UInt64(data=start_k))
+            send(start_k)
             t_end = time.monotonic() + 60
             while state["k"] < state["target"] and time.monotonic() < t_end:
                 ex.spin_once(timeout_sec=0.05)
@@ -140,6 +185,62 @@ def one_process(n: int, episodes: int, policy: str = "greedy") -> dict:
         if best is None or r["steps_per_s"] > best["steps_per_s"]:
             best = r
     return best
+
+
+def callback_parts(n: int, episodes: int, policy: str) -> dict:
+    """Where a one-process step goes: us a step in sim_node's command callback
+    (judge, step the arm, publish the state) and in policy_node's state
+    callback (read, decide, publish the command), each wrapped in
+    perf_counter calls in a run of its own (the wrapping costs about a
+    microsecond); the rest of the step is the executor and DDS."""
+    from era_controller.loop import run_loop
+    from era_controller.policy_node import PolicyNode
+    from era_sim.sim_node import SimNode
+
+    spent = {"sim": 0.0, "policy": 0.0}
+    wrapped = [(SimNode, "_on_command_bytes", "sim"), (PolicyNode, "_on_state_bytes", "policy")]
+    originals = [getattr(cls, name) for cls, name, _ in wrapped]
+
+    def timed(f, key):
+        def g(self, *a):
+            t = time.perf_counter()
+            try:
+                return f(self, *a)
+            finally:
+                spent[key] += time.perf_counter() - t
+        return g
+    for (cls, name, key), f in zip(wrapped, originals):
+        setattr(cls, name, timed(f, key))
+    try:
+        res = run_loop(n=n, episodes=episodes, seed=0, starts="train", policy=policy)
+    finally:
+        for (cls, name, _), f in zip(wrapped, originals):
+            setattr(cls, name, f)
+    step = res.wall_s / res.steps
+    return {"step_us": 1e6 * step, "sim_us": 1e6 * spent["sim"] / res.steps,
+            "policy_us": 1e6 * spent["policy"] / res.steps}
+
+
+def decision_us(n: int, policy: str, states: int = 2000) -> float:
+    """p50 of one ``policy.act`` (us) on the states the loop meets (train
+    starts, seed 0, the policy's own actions): the decision alone."""
+    import numpy as np
+
+    from era_controller.policies import load_policy
+    from era_sim.env import ERAEnv
+
+    pol, env = load_policy(policy, n=n), ERAEnv(n=n, starts="train")
+    obs, _ = env.reset(seed=0)
+    ts, ep = [], 0
+    while len(ts) < states:
+        t = time.perf_counter()
+        a = pol.act(obs)
+        ts.append(time.perf_counter() - t)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            ep += 1
+            obs, _ = env.reset(seed=ep)
+    return 1e6 * float(np.median(ts))
 
 
 def two_processes(n: int, episodes: int, controller: str = "", policy: str = "greedy") -> dict:
@@ -266,6 +367,15 @@ def publish_cost(samples: int = 1000) -> dict:
     return out
 
 
+def _print_step_parts(step_us: float, rtt_us: float, decision: "float | None") -> None:
+    """The greedy target: a step costs at most the round trip plus the decision plus 25%."""
+    if decision is None:
+        return
+    bound = rtt_us + decision
+    print(f"        step {step_us:.0f} us = x{step_us / bound:.2f} of round trip {rtt_us:.1f} + decision "
+          f"{decision:.1f} us (same run; target <= x1.25)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer episodes, shorter realtime runs")
@@ -273,15 +383,14 @@ def main() -> int:
                     help="also run the one-process loop with rclpy's typed messages (ERA_FAST_CDR=0)")
     ap.add_argument("--wake", action="store_true",
                     help="first, publish() to another process with its CPU busy and idle")
-    ap.add_argument("--random", action="store_true",
-                    help="also the lockstep loop with the random policy (the loop's own plumbing)")
     ap.add_argument("--reader", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--pong-raw", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.reader is not None:
         return _reader(args.reader)
-    if args.pong is not None:
-        return _pong_main(args.pong)
+    if args.pong is not None or args.pong_raw is not None:
+        return _pong_main(args.pong if args.pong is not None else args.pong_raw, raw=args.pong is None)
     episodes = 60 if args.quick else 300
     seconds = 3.0 if args.quick else 10.0
     print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")
@@ -290,25 +399,40 @@ def main() -> int:
         print(f"== publish() to a reader in another process (p50): its CPU busy {r['busy']} us, "
               f"idle (after a 2 ms pause) {r['idle']} us")
     ceiling = {two: ping_pong(two)["round_trips_per_s"] for two in (False, True)}
-    print(f"== ceiling: rclpy ping-pong (UInt64, command QoS): one process {ceiling[False]:8.0f} round trips/s, "
-          f"two processes {ceiling[True]:8.0f} round trips/s")
-    for policy in (("greedy", "random") if args.random else ("greedy",)):
-        print(f"== lockstep, {policy} (train starts, seed 0); x = fraction of the same-run ping-pong")
+    floor = {two: ping_pong(two, raw=True)["round_trips_per_s"] for two in (False, True)}
+    rtt = {two: 1e6 / ceiling[two] for two in (False, True)}
+    print(f"== ceiling: rclpy ping-pong (UInt64 typed, the nodes' executor and QoS): one process "
+          f"{ceiling[False]:8.0f} round trips/s ({rtt[False]:.1f} us), two processes {ceiling[True]:8.0f} "
+          f"({rtt[True]:.1f} us)")
+    print(f"   the loop's own two messages as bytes, no work (its plumbing alone): one process "
+          f"{floor[False]:8.0f} round trips/s (x{floor[False] / ceiling[False]:.2f} the UInt64 ping-pong), "
+          f"two processes {floor[True]:8.0f} (x{floor[True] / ceiling[True]:.2f})")
+    for policy in ("random", "greedy"):
+        print(f"== lockstep, {policy} (train starts, seed 0); x = fraction of the same-run UInt64 ping-pong"
+              + (" (target >= x0.50)" if policy == "random" else ""))
         for n in (5, 10):
+            dec = decision_us(n, policy) if policy == "greedy" else None
             for typed in ((False, True) if args.typed else (False,)):
                 # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
                 os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
                 r = one_process(n, episodes, policy)
                 print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s "
                       f"= x{r['steps_per_s'] / ceiling[False]:.2f}  ({r['steps']} steps in {r['wall_s']:.2f} s, "
-                      f"{r['cpu_us_per_step']:.0f} us CPU a step; decision p50 {r['latency']['p50_us']} us, "
+                      f"{r['cpu_us_per_step']:.0f} us CPU a step; latency p50 {r['latency']['p50_us']} us, "
                       f"p99 {r['latency']['p99_us']} us)")
+                if not typed:
+                    _print_step_parts(1e6 / r["steps_per_s"], rtt[False], dec)
             os.environ["ERA_FAST_CDR"] = "1"
+            parts = callback_parts(n, episodes, policy)
+            print(f"        where a one-process step goes (a run of its own, {parts['step_us']:.0f} us a step): "
+                  f"sim_node's callback {parts['sim_us']:.1f} us, policy_node's {parts['policy_us']:.1f} us, "
+                  f"the executor and DDS {parts['step_us'] - parts['sim_us'] - parts['policy_us']:.1f} us")
             for controller, what in (("", "controller bound"), ("any", "controller:=any")):
                 r = two_processes(n, episodes, controller, policy)
                 print(f"  n={n:2d} two processes ({what}): {r['steps_per_s']:8.0f} steps/s = "
                       f"x{r['steps_per_s'] / ceiling[True]:.2f}  ({r['steps']} steps in {r['wall_s']:.2f} s; "
-                      f"decision p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+                      f"latency p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
+                _print_step_parts(1e6 / r["steps_per_s"], rtt[True], dec)
     print("== realtime, greedy, one process")
     for n in (5,):
         for rate in (20.0, 500.0):
