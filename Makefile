@@ -13,7 +13,8 @@ help:
 	@echo "make test    run the test suite"
 	@echo "make fuzz    wide random hypothesis searches (FUZZ_MINUTES, FUZZ_FACTOR)"
 	@echo "make stress  the fault tests STRESS_RUNS times: crashes, hangs, lost transitions"
-	@echo "make bench   run the benchmarks (prints figures)"
+	@echo "make bench   run every benchmark (prints each figure beside its same-run baseline), then"
+	@echo "             write docs/benchmarks.md and README.md's table from that run (BENCH_ARGS=--quick)"
 
 setup:
 	@bash $(ROOT)/scripts/setup.sh
@@ -50,8 +51,12 @@ STRESS_RUNS ?= 20
 stress: setup
 	@$(RUN) cd $(ROOT) && python scripts/stress.py --runs $(STRESS_RUNS)
 
+# benchmarks/run_all.py: its BENCHMARKS list, each with its arguments; a
+# failing benchmark stops the run and nothing is written. BENCH_ARGS: --quick,
+# --only NAME ... (writes nothing), --no-write (prints the tables instead).
+BENCH_ARGS ?=
 bench: setup
-	@$(RUN) for b in $(ROOT)/benchmarks/bench_*.py; do echo "== $$b"; python $$b || exit 1; done
+	@$(RUN) cd $(ROOT) && python benchmarks/run_all.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(ROOT)/build $(ROOT)/install $(ROOT)/log $(ROOT)/env.sh

@@ -26,13 +26,15 @@ ENV = "ERA_BENCH_RECORD"
 _REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _number(name: str, value, notes: list) -> float | None:
-    """``value`` as a float, or None (with a note) when it is NaN or infinite:
+def _number(name: str, value, notes: list) -> float | int | None:
+    """``value`` as a float (an int if it is one), or None (with a note) when it is NaN or infinite:
     a benchmark whose figure came out non-finite still finishes."""
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"record: {name} must be a real number or None, not {type(value).__name__} {value!r}")
+    if isinstance(value, numbers.Integral):
+        return int(value)                 # a count stays a count
     value = float(value)
     if not math.isfinite(value):
         notes.append(f"{name} was {value}")
