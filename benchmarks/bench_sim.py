@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from benchlib import record
 from era_sim.env import ERAEnv, ERAVectorEnv
 from era_sim.model import ERAModel, reference_step
 from era_sim.params import load_params
@@ -96,6 +97,12 @@ def tracking_vs_goal(n, vstep, rng, acts):
         label = scheme if scheme == "report" else f"rk4 x{plant.rk4_steps}"
         print(f"  n={n:2d} ERATrackVectorEnv B={B} ({label}, losses, motor, load): {B / tt / 1e6:6.2f} M env-steps/s"
               f" = x{r:.2f} the goal task's vector env ({B / tg / 1e6:.2f} M/s beside it; rounds x{lo:.2f}-x{hi:.2f})")
+        default = scheme == "rk4" and sub is None
+        record(f"track_n{n}_{scheme}_{sub or 'default'}",
+               f"tracking vector env, n = {n}, {B:,} arms ({label}{', the default' if default else ''})",
+               B / tt / 1e6, "M env-steps/s", baseline=B / tg / 1e6, baseline_what="the goal task's vector env",
+               ratio=r, ratio_what=f"the goal task's vector env (median of rounds x{lo:.2f}-x{hi:.2f})",
+               readme=n == 5 and default)
         rows.append((label, pt, plant, resets))
     if n != 5:
         return
@@ -108,7 +115,7 @@ def tracking_vs_goal(n, vstep, rng, acts):
     horizon = p.plant.tracking.episode_steps + p.plant.tracking.lookahead
     tasks = draw_tasks(p, [np.random.default_rng(i) for i in range(B)], horizon)
     t0 = rng.integers(0, p.plant.tracking.episode_steps, B) / p.control_rate_hz
-    for label, pt, plant, resets in rows:
+    for j, (label, pt, plant, resets) in enumerate(rows):
         k = int(round(resets))
         gens = [np.random.default_rng(10_000 + i) for i in range(k)]
         load = tasks.load_at_offsets(t0, plant.load_offsets)
@@ -121,14 +128,24 @@ def tracking_vs_goal(n, vstep, rng, acts):
                  lambda: draw_tasks(pt, gens, horizon)}                          # other draws, the same cost)
         print(f"  {label}:")
         total = 0.0
-        for what, fn in parts.items():
+        for i, (what, fn) in enumerate(parts.items()):
             r, tg, tp, _, _ = median_ratio(vstep, fn, rounds=3, min_time=0.15)
             total += 1.0 / r
             print(f"    {what:58s} {tp * 1e3:6.3f} ms = {1 / r:5.2f} of the goal env's step ({tg * 1e3:.3f} ms)")
+            record(f"track_part_{j}_{i}",
+                   f"n = 5 tracking step ({label}), alone: {what}", tp * 1e3, "ms", baseline=tg * 1e3,
+                   baseline_what="the goal env's step", ratio=1 / r, ratio_what="of the goal env's step")
         print(f"    {'together':58s} {'':9s} {total:5.2f}: a wrapper around them reaches at most x{1 / total:.2f}")
+        record(f"track_parts_{j}_together",
+               f"n = 5 tracking step ({label}): those parts together", total, "goal env steps",
+               ratio=1 / total, ratio_what="the goal env's speed at most, for a wrapper around them")
         r, tg, tp, _, _ = median_ratio(vstep, lambda: rhs_evaluations(th, om, evals), rounds=3, min_time=0.15)
         print(f"    {f'bare {evals} right-hand-side evaluations (op-count floor)':58s} {tp * 1e3:6.3f} ms = "
               f"{1 / r:5.2f} of the goal env's step ({tg * 1e3:.3f} ms)")
+        record(f"track_floor_{j}",
+               f"n = 5 tracking step ({label}): bare {evals} right-hand-side evaluations (op-count floor)",
+               tp * 1e3, "ms", baseline=tg * 1e3, baseline_what="the goal env's step", ratio=1 / r,
+               ratio_what="of the goal env's step")
 
 
 def states(p, B, rng):
@@ -149,6 +166,7 @@ def main():
             env.reset()
     t = timeit(one)
     print(f"  ERAEnv.step: {t * 1e6:8.1f} us/step  ({1 / t:,.0f} steps/s)")
+    record("env_step_n5", "single env step (ERAEnv.step, n = 5); no same-run baseline", t * 1e6, "us")
 
     print("== batched control steps (ERAModel.step, random actions) vs per-arm Python loop")
     for n in (5, 10):
@@ -165,6 +183,10 @@ def main():
             rate = B / t
             print(f"  n={n:2d} B={B:5d}: {rate / 1e6:6.2f} M control-steps/s ({t * 1e3:.3f} ms/batch)"
                   f" | reference_step loop: {1 / t_ref:,.0f} steps/s | ratio x{rate * t_ref:,.0f}")
+            record(f"batched_n{n}_b{B}", f"batched control steps (ERAModel.step), n = {n}, {B:,} arms",
+                   rate / 1e6, "M control-steps/s", baseline=1 / t_ref / 1e6,
+                   baseline_what="per-arm Python loop (reference_step)", ratio=rate * t_ref,
+                   ratio_what="the speed of the per-arm Python loop", readme=n == 10 and B == 1024)
         venv = ERAVectorEnv(num_envs=4096, n=n)
         venv.reset(seed=0)
         acts = rng.integers(0, 1 << n, (8, 4096))
@@ -175,9 +197,13 @@ def main():
             k[0] += 1
         t = timeit(vstep)
         print(f"  n={n:2d} ERAVectorEnv B=4096 (autoreset, random actions): {4096 / t / 1e6:6.2f} M env-steps/s")
+        record(f"vector_env_n{n}", f"goal vector env (ERAVectorEnv, autoreset), n = {n}, 4,096 arms",
+               4096 / t / 1e6, "M env-steps/s", baseline=rate / 1e6, baseline_what="ERAModel.step, 4,096 arms (above)",
+               ratio=4096 / t / rate, ratio_what="the speed of the bare model step")
         tracking_vs_goal(n, vstep, rng, acts)
 
     print("== greedy decision (one state, all 2^n actions)")
+    t_greedy = {}
     for n in (10, 16):
         p = load_params(n)
         pol = load_policy("greedy", n=n)
@@ -190,6 +216,10 @@ def main():
         note = "" if n_ref == 1 << n else f" (extrapolated from {n_ref} actions)"
         print(f"  n={n:2d}: greedy {t * 1e3:8.3f} ms/decision | reference_step loop "
               f"{t_ref * 1e3:9.1f} ms{note} | ratio x{t_ref / t:,.0f}")
+        record(f"greedy_n{n}", f"greedy decision, n = {n} (one state, all 2^n actions)", t * 1e3, "ms",
+               baseline=t_ref * 1e3, baseline_what=f"per-arm Python loop over the same actions{note}",
+               ratio=t_ref / t, ratio_what="the speed of the per-arm Python loop", readme=True)
+        t_greedy[n] = t
     if True:
         p = load_params(10)
         pol = load_policy("greedy", n=10)
@@ -197,6 +227,9 @@ def main():
                               for v in states(p, 1000, rng)]], axis=1)
         t = timeit(lambda: pol.act_batch(obs))
         print(f"  n=10 batched greedy B=1000: {t / 1000 * 1e6:8.1f} us/decision")
+        record("greedy_batched_n10", "batched greedy decision, n = 10, 1,000 states", t / 1000 * 1e6, "us",
+               baseline=t_greedy[10] * 1e6, baseline_what="one-state greedy decision, n = 10 (above)",
+               ratio=t_greedy[10] / (t / 1000), ratio_what="the speed of one-state decisions")
 
 
 if __name__ == "__main__":
