@@ -5,7 +5,8 @@
 
 Median and max seconds of one ``act()`` on report-start observations (the
 same observations as ``era peers table``'s latency column, fewer of them:
-at n = 10 one decision takes about half a second). Figures, not assertions.
+at n = 10 one decision takes about half a second), beside a greedy decision
+on the same observations in the same run. Figures, not assertions.
 ``--candidates M``: the planner expanding M torque-spread actions per state;
 ``--score-episodes E``: also its test average on the first E report starts
 (seed 0) and the wall time of that evaluation.
@@ -16,6 +17,7 @@ import argparse
 import sys
 
 import numpy as np
+from benchlib import record
 
 
 def main() -> int:
@@ -44,6 +46,20 @@ def main() -> int:
         print(f"planner n={n:2d}: decision p50 {1e3 * np.median(ts):8.1f} ms, max {1e3 * max(ts):8.1f} ms "
               f"({args.reps} decisions, width {pol.width}, horizon {pol.horizon}, "
               f"candidates {pol.candidates or 'all'})", flush=True)
+        greedy = load_policy("greedy", n=n)
+        greedy.act(obs[0])
+        tg = []
+        for i in range(args.reps):
+            t = time.perf_counter()
+            greedy.act(obs[i % 100])
+            tg.append(time.perf_counter() - t)
+        print(f"  same states, greedy (the same-run baseline): p50 {1e3 * np.median(tg):.3f} ms; "
+              f"the planner x{np.median(ts) / np.median(tg):,.0f} of it", flush=True)
+        record(f"planner_n{n}_p50", f"planner decision, n = {n} (width {pol.width}, horizon {pol.horizon}, "
+               f"candidates {pol.candidates or 'all'}), p50", 1e3 * np.median(ts), "ms",
+               baseline=1e3 * np.median(tg), baseline_what="greedy's p50, same states",
+               ratio=np.median(ts) / np.median(tg), ratio_what="greedy's p50")
+        record(f"planner_n{n}_max", f"planner decision, n = {n}, max; no same-run baseline", 1e3 * max(ts), "ms")
         if args.score_episodes:
             from era_controller.evaluate import evaluate_policy
 
