@@ -13,6 +13,8 @@ import argparse
 import sys
 import timeit
 
+from benchlib import record
+
 
 def _us(fn, number=20000) -> float:
     return min(timeit.repeat(fn, number=number, repeat=3)) / number * 1e6
@@ -50,6 +52,8 @@ def main() -> int:
     for typ, what, slow, fast in rows:
         a, b = _us(slow), _us(fast)
         print(f"  {typ:14s} {what:12s} {a:6.1f} us  {b:6.1f} us  (x{a / b:.1f})")
+        record(f"{typ}_{what}_n{n}", f"{typ} {what}, era_sim.cdr, n = {n}", b, "us", baseline=a,
+               baseline_what="rclpy's typed path", ratio=a / b, ratio_what="the speed of rclpy's typed path")
     return 0
 
 
