@@ -19,6 +19,7 @@ import sys
 import time
 
 import numpy as np
+from benchlib import record
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 for sub in ("era_sim", "era_controller"):
@@ -83,6 +84,17 @@ def line(name, ms, base):
             f"= x{p50 / b50:5.2f} / x{p99 / b99:5.2f} of greedy (p50 {b50:.3f}, p99 {b99:.3f} ms)")
 
 
+def _record(key, what, ms, base, target_ms=None, readme=False):
+    """p50, p99 (each against greedy's, as :func:`line` prints them) and max of one controller."""
+    for q in (50, 99):
+        fig, b = np.percentile(ms, q), np.percentile(base, q)
+        target = "" if q != 99 or target_ms is None else f"p99 <= {target_ms:g} ms"
+        record(f"{key}_p{q}", f"{what}, p{q}", fig, "ms", baseline=b, baseline_what=f"greedy's p{q}, same states",
+               ratio=fig / b, ratio_what=f"greedy's p{q}", target=target,
+               met=bool(fig <= target_ms) if target else None, readme=readme and q == 99)
+    record(f"{key}_max", f"{what}, max; no same-run baseline", ms.max(), "ms")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -100,12 +112,14 @@ def main(argv=None) -> int:
         ms_lock, ms_greedy = timed([lock.act, greedy.act], states, rounds)
         print(f" n = {n}")
         print(line("lock:pretrained", ms_lock, ms_greedy))
+        _record(f"goal_lock_n{n}", f"lock:pretrained decision, goal task, n = {n}", ms_lock, ms_greedy,
+                target_ms=1.0 if n <= 10 else 5.0 if n in (12, 16) else None, readme=n in (10, 12, 16))
     print("tracking task (era energy's test episodes):")
     specs = [(n, "learned") for n in args.track_n]
     for item in args.track_artifact:
         n, _, path = item.partition("=")
         specs.append((int(n), path))
-    for n, spec in specs:
+    for j, (n, spec) in enumerate(specs):
         ctl = load_tracking_controller(spec, n=n)
         greedy = load_tracking_controller("greedy", n=n)
         states = track_states(load_tracking_controller(spec, n=n), count)
@@ -117,6 +131,8 @@ def main(argv=None) -> int:
         print(f" n = {n}")
         for name, ms in zip(names, out[:-1]):
             print(line(name, ms, out[-1]))
+            _record(f"track_{j}_{name.split()[0]}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
+                    readme=name == "learned" and n == 5)
     return 0
 
 
