@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchlib import record  # noqa: E402
 from era_sim.dds import prepare_process  # noqa: E402
 
 prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
@@ -91,6 +92,7 @@ def main(argv=None) -> int:
     n = args.n
     tmp = Path(tempfile.mkdtemp(prefix="era_bench_record_"))
     ok = True
+    recorder_rates = {}
     try:
         loop(n, 3)  # warm-up: imports, typestore, discovery
         base, _ = loop(n, episodes)
@@ -113,11 +115,27 @@ def main(argv=None) -> int:
                   f"recorded {chk['recorded_transitions']} (dropped {chk['dropped']}), "
                   f"unique {chk['unique']}, in order {chk['in_order']}, episodes "
                   f"{chk['episodes_recorded']}/{chk['episodes_run']}, middleware-lost {lost}")
-            ok &= (chk["dropped"] == 0 and chk["unique"] and chk["in_order"]
-                   and chk["episodes_recorded"] == episodes and lost == 0)
+            clean = (chk["dropped"] == 0 and chk["unique"] and chk["in_order"]
+                     and chk["episodes_recorded"] == episodes and lost == 0)
+            ok &= clean
+            record(f"loop_recording_{storage}", f"lockstep loop recording {storage}, greedy, n = {n}, one process",
+                   s["steps_per_s"], "steps/s", baseline=b["steps_per_s"], baseline_what="the loop without a recorder",
+                   ratio=s["steps_per_s"] / b["steps_per_s"], ratio_what="of the loop's rate without a recorder")
+            record(f"drops_{storage}", f"recorder drops at full lockstep speed ({storage}, n = {n})",
+                   chk["dropped"], "transitions", baseline=chk["published_transitions"],
+                   baseline_what="published", ratio=chk["recorded_transitions"] / max(1, chk["published_transitions"]),
+                   ratio_what="of the published transitions recorded",
+                   target="0 dropped, unique, in order, every episode, none lost", met=clean,
+                   readme=storage == "mcap")
+            recorder_rates[storage] = msgs / s["wall_s"]
         for storage, (mps, mbps, size) in writer_alone().items():
             print(f"  writer alone {storage:<8}: {mps:9.0f} msgs/s, {mbps:6.2f} MB/s "
                   f"({size} B Transition messages, n=5)")
+            record(f"recorder_msgs_{storage}", f"recorder throughput at the loop's speed ({storage}, all five topics)",
+                   recorder_rates[storage], "msgs/s", baseline=mps, baseline_what="the writer alone (no ROS)",
+                   ratio=recorder_rates[storage] / mps, ratio_what="of the writer alone's rate")
+            record(f"writer_alone_{storage}_mb", f"the writer alone ({storage}, {size} B Transition messages); "
+                   "no same-run baseline", mbps, "MB/s")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print("no message dropped" if ok else "MESSAGES DROPPED")
