@@ -16,6 +16,7 @@ import sys
 import tempfile
 import time
 
+from benchlib import record  # noqa: E402
 from era_sim.dds import prepare_process  # noqa: E402
 
 prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
@@ -70,6 +71,14 @@ def main() -> int:
     print(f"  arms: {(s1 - s0) / dt:8.0f} steps/s together")
     print(f"  trainer: {(r1 - r0) / dt:8.0f} transitions/s received, {(u1 - u0) / dt:6.1f} updates/s "
           f"(batch 32, 256-256 networks, all-action model backups)")
+    steps, received = (s1 - s0) / dt, (r1 - r0) / dt
+    record("arms_steps", "two arms with the trainer listening, n = 5, greedy, one process; no same-run baseline",
+           steps, "steps/s")
+    record("received", "trainer_node fed live by two arms (n = 5): transitions received", received, "transitions/s",
+           baseline=steps, baseline_what="the transitions the arms made", ratio=received / max(steps, 1e-9),
+           ratio_what="of the transitions the arms made", readme=True)
+    record("updates", "trainer's gradient updates (batch 32, 256-256 networks); no same-run baseline",
+           (u1 - u0) / dt, "updates/s")
     return 0
 
 
