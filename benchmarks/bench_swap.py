@@ -24,6 +24,7 @@ import subprocess
 import sys
 import time
 
+from benchlib import record  # noqa: E402
 from era_sim.dds import prepare_process  # noqa: E402
 
 prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
@@ -131,6 +132,14 @@ def main(argv=None) -> int:
     print(f"  GetParameters meanwhile: {len(gets)} answers, p50 {np.median(gets):.1f} ms, max {gets.max():.1f} ms")
     print(f"  loop during the loads {rate_busy:.0f} steps/s, between them {rate_idle:.0f} steps/s: "
           f"ratio {rate_busy / max(rate_idle, 1e-9):.2f}")
+    what = f"n = {a.n}, {len(answers)} loads of the shipped network (load_wait {pol_load_wait:g} s)"
+    record("loop_during_loads", f"lockstep loop while policy_node swaps in the shipped n = {a.n} network",
+           rate_busy, "steps/s", baseline=rate_idle, baseline_what="the loop between the loads",
+           ratio=rate_busy / max(rate_idle, 1e-9), ratio_what="of the loop's rate between the loads", readme=True)
+    for key, label, ms in (("set_answered", "the set answered", answers), ("param_reads", "the parameter read "
+                           "the new policy", running), ("get_parameters", "GetParameters answered meanwhile", gets)):
+        record(f"{key}_p50", f"{what}: {label}, p50; no same-run baseline", np.median(ms), "ms")
+        record(f"{key}_max", f"{what}: {label}, max; no same-run baseline", ms.max(), "ms")
     return 0
 
 
