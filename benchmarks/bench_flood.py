@@ -19,6 +19,7 @@ import subprocess
 import sys
 import time
 
+from benchlib import record  # noqa: E402
 from era_sim.dds import prepare_process  # noqa: E402
 
 prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
@@ -133,6 +134,14 @@ def main(argv=None) -> int:
           f"({flood['refused_by_reason']})")
     print(f"  resident memory of this process: {flood['rss_before_mb']:.1f} MB before the flood, "
           f"{flood['rss_after_mb']:.1f} MB after it")
+    ratio = flood["steps_per_s"] / max(base["steps_per_s"], 1e-9)
+    record("loop_under_flood", f"lockstep loop under {a.rate:,.0f}/s {kind}, greedy, n = {a.n}, one process",
+           flood["steps_per_s"], "steps/s", baseline=base["steps_per_s"], baseline_what="the loop without a flood",
+           ratio=ratio, ratio_what="of the loop's rate without a flood", target="ratio >= 0.50", met=ratio >= 0.5)
+    record("refused", f"bad commands sim_node refused under the flood (the flooder sent {flood.get('sent')}); "
+           "no same-run baseline", flood["refused_per_s"], "commands/s")
+    record("rss_after_flood", "resident memory of the loop's process after the flood", flood["rss_after_mb"], "MB",
+           baseline=flood["rss_before_mb"], baseline_what="before the flood")
     return 0
 
 
