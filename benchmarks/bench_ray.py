@@ -26,6 +26,7 @@ import sys
 import time
 
 import numpy as np
+from benchlib import record
 
 from era_controller.distributed import Pool
 from era_controller.learning.distill import labelled_rollout
@@ -64,6 +65,7 @@ def main(argv=None) -> int:
           f"(other processes take cores from the 2 workers); Ray local instance with 2 CPUs on 127.0.0.1")
     t_start, pool2 = timed(lambda: Pool("local", workers=2, quiet=True).__enter__())
     print(f"Ray start (ray.init, local): {t_start:.1f} s")
+    record("ray_start", "Ray start (ray.init, local instance); no same-run baseline", t_start, "s")
     try:
         with Pool("local", workers=1, quiet=True) as pool1:      # the same instance, 1 task at a time
             print(f"{'labels':<32} {'states':>6} {'plain/s':>8} {'ray1/s':>8} {'ray2/s':>8} "
@@ -88,6 +90,16 @@ def main(argv=None) -> int:
                 r0, r1, r2 = len(obs) / t0, len(obs) / t1, len(obs) / t2
                 print(f"{name:<32} {len(obs):>6} {r0:>8.2f} {r1:>8.2f} {r2:>8.2f} {r1 / r0:>10.2f} "
                       f"{r2 / r0:>10.2f} {r2 / r1:>9.2f}")
+                key = name.split()[0].strip(",").replace("=", "")
+                record(f"{key}_ray1", f"planner labels on Ray, 1 task in flight: {name}", r1, "labels/s",
+                       baseline=r0, baseline_what="the plain path in this process", ratio=r1 / r0,
+                       ratio_what="the plain path's rate")
+                record(f"{key}_ray2", f"planner labels on Ray, 2 workers: {name}", r2, "labels/s",
+                       baseline=r0, baseline_what="the plain path in this process", ratio=r2 / r0,
+                       ratio_what="the plain path's rate")
+                record(f"{key}_ray2_vs_ray1", f"planner labels, 2 Ray workers against 1: {name}", r2, "labels/s",
+                       baseline=r1, baseline_what="1 task in flight", ratio=r2 / r1,
+                       ratio_what="the 1-worker rate (ideal 2.00)")
                 if name.startswith("n=16"):
                     c16, eff = t0 / len(obs), r2 / (2 * r0)
                 elif name.startswith("n=12"):
@@ -97,6 +109,9 @@ def main(argv=None) -> int:
     print(f"load average after the run: {os.getloadavg()[0]:.2f}")
     print(f"\nper-label cost here, plain: n=12 {c12:.3f} s, n=16 {c16:.3f} s (x{c16 / c12:.1f} from n=12 to 16); "
           f"2-worker efficiency at n=16: {eff:.2f}")
+    record("label_cost_n16", "per-label cost of the n = 16 distillation's planner (width 32, horizon 16, "
+           "64 candidates), plain", c16, "s", baseline=c12, baseline_what="n = 12 with the same planner",
+           ratio=c16 / c12, ratio_what="the n = 12 cost")
     labels_s = N16_LABELS * c16
     serial = max(0.0, N16_WALL_S - labels_s)
     first = N16_LABEL_STEPS * c16     # iteration 0 follows the planner: <= 30 states a step, one round a step
