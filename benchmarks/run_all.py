@@ -240,7 +240,7 @@ def docs_markdown(meta: dict, sections: list[dict]) -> str:
            f"Written by `{meta['command']}` (`benchmarks/run_all.py`) from that one run; do not edit it by "
            "hand. Each figure stands beside a baseline measured in the same run, and the ratio is the figure "
            "to read: this machine's speed moves by about 5x from day to day. The README's performance table "
-           "is the rows marked there.", ""]
+           "is a few of these rows (those recorded with `readme=True`).", ""]
     for s in sections:
         out += [f"## {s['bench']}", "",
                 f"`{s['command']}`: {s['seconds']:.0f} s, load average {_load(s['load_before'])} before, "
