@@ -2,7 +2,8 @@
 
 Prints decision latency p50/p99 of a single observation (the noise-free numpy
 policy a checkpoint runs, and the torch agent's ``act``) at n=5 and n=10 for
-k = 1, 10% and 100% of 2^n, then training throughput: env steps/s and
+k = 1, 10% and 100% of 2^n, beside a greedy decision on the same observations
+(the same-run baseline), then training throughput: env steps/s and
 gradient updates/s of a short :func:`era_controller.learning.train.train` run.
 
     python benchmarks/bench_agent.py [--quick]
