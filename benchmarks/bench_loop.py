@@ -32,6 +32,7 @@ import subprocess
 import sys
 import time
 
+from benchlib import record  # noqa: E402
 from era_sim.dds import prepare_process  # noqa: E402
 
 prepare_process()  # DDS on loopback, no shared memory (era_sim/dds.py)
@@ -367,13 +368,26 @@ def publish_cost(samples: int = 1000) -> dict:
     return out
 
 
-def _print_step_parts(step_us: float, rtt_us: float, decision: "float | None") -> None:
+def _record_loop(key: str, what: str, rate: float, ceiling: float, where: str, policy: str,
+                 readme: bool = False) -> None:
+    """A lockstep rate against the same-run ping-pong; random's carries the issue's x0.50 target."""
+    ratio = rate / ceiling
+    record(key, what, rate, "steps/s", baseline=ceiling, baseline_what=f"UInt64 ping-pong, {where}",
+           ratio=ratio, ratio_what="the ping-pong", target=">= x0.50" if policy == "random" else "",
+           met=bool(ratio >= 0.5) if policy == "random" else None, readme=readme)
+
+
+def _print_step_parts(key: str, step_us: float, rtt_us: float, decision: "float | None") -> None:
     """The greedy target: a step costs at most the round trip plus the decision plus 25%."""
     if decision is None:
         return
     bound = rtt_us + decision
     print(f"        step {step_us:.0f} us = x{step_us / bound:.2f} of round trip {rtt_us:.1f} + decision "
           f"{decision:.1f} us (same run; target <= x1.25)")
+    record(f"{key}_step_parts", "its step against the round trip + greedy's decision (timed alone)", step_us,
+           "us", baseline=bound, baseline_what=f"round trip {rtt_us:.1f} us + decision {decision:.1f} us",
+           ratio=step_us / bound, ratio_what="the round trip + decision", target="<= x1.25",
+           met=bool(step_us / bound <= 1.25))
 
 
 def main() -> int:
@@ -407,6 +421,13 @@ def main() -> int:
     print(f"   the loop's own two messages as bytes, no work (its plumbing alone): one process "
           f"{floor[False]:8.0f} round trips/s (x{floor[False] / ceiling[False]:.2f} the UInt64 ping-pong), "
           f"two processes {floor[True]:8.0f} (x{floor[True] / ceiling[True]:.2f})")
+    for two in (False, True):
+        where = "two processes" if two else "one process"
+        record(f"pingpong_{'two' if two else 'one'}", f"rclpy ping-pong (UInt64), {where}", ceiling[two],
+               "round trips/s")
+        record(f"plumbing_{'two' if two else 'one'}", f"the loop's own messages as bytes, no work, {where}",
+               floor[two], "round trips/s", baseline=ceiling[two], baseline_what="UInt64 ping-pong",
+               ratio=floor[two] / ceiling[two], ratio_what="the UInt64 ping-pong")
     for policy in ("random", "greedy"):
         print(f"== lockstep, {policy} (train starts, seed 0); x = fraction of the same-run UInt64 ping-pong"
               + (" (target >= x0.50)" if policy == "random" else ""))
@@ -421,18 +442,27 @@ def main() -> int:
                       f"{r['cpu_us_per_step']:.0f} us CPU a step; latency p50 {r['latency']['p50_us']} us, "
                       f"p99 {r['latency']['p99_us']} us)")
                 if not typed:
-                    _print_step_parts(1e6 / r["steps_per_s"], rtt[False], dec)
+                    _record_loop(f"{policy}_n{n}_one", f"lockstep loop, {policy}, one process, n = {n}",
+                                 r["steps_per_s"], ceiling[False], "one process", policy, readme=n == 5)
+                    _print_step_parts(f"{policy}_n{n}_one", 1e6 / r["steps_per_s"], rtt[False], dec)
             os.environ["ERA_FAST_CDR"] = "1"
             parts = callback_parts(n, episodes, policy)
             print(f"        where a one-process step goes (a run of its own, {parts['step_us']:.0f} us a step): "
                   f"sim_node's callback {parts['sim_us']:.1f} us, policy_node's {parts['policy_us']:.1f} us, "
                   f"the executor and DDS {parts['step_us'] - parts['sim_us'] - parts['policy_us']:.1f} us")
+            for part in ("sim", "policy"):
+                record(f"{policy}_n{n}_{part}_callback", f"{policy}, n = {n}: {part}_node's callback a step",
+                       parts[f"{part}_us"], "us", baseline=parts["step_us"], baseline_what="the step (same run)",
+                       ratio=parts[f"{part}_us"] / parts["step_us"], ratio_what="of the step")
             for controller, what in (("", "controller bound"), ("any", "controller:=any")):
                 r = two_processes(n, episodes, controller, policy)
                 print(f"  n={n:2d} two processes ({what}): {r['steps_per_s']:8.0f} steps/s = "
                       f"x{r['steps_per_s'] / ceiling[True]:.2f}  ({r['steps']} steps in {r['wall_s']:.2f} s; "
                       f"latency p50 {r['latency']['p50_us']} us, p99 {r['latency']['p99_us']} us)")
-                _print_step_parts(1e6 / r["steps_per_s"], rtt[True], dec)
+                tag = f"{policy}_n{n}_two_{'bound' if controller == '' else 'any'}"
+                _record_loop(tag, f"lockstep loop, {policy}, two processes ({what}), n = {n}", r["steps_per_s"],
+                             ceiling[True], "two processes", policy, readme=n == 5 and controller == "")
+                _print_step_parts(tag, 1e6 / r["steps_per_s"], rtt[True], dec)
     print("== realtime, greedy, one process")
     for n in (5,):
         for rate in (20.0, 500.0):
@@ -440,6 +470,9 @@ def main() -> int:
             print(f"  n={n} {rate:5.0f} Hz: {r['ticks']} ticks  jitter p50 {r['jitter_p50_us']} us, "
                   f"p99 {r['jitter_p99_us']} us, max {r['jitter_max_us']} us; missed deadlines "
                   f"{r['missed_deadlines']}; held (no fresh command) {r['held']}")
+            record(f"realtime_{rate:.0f}hz_p99", f"realtime {rate:.0f} Hz, one process, greedy n = {n}: period "
+                   f"jitter p99 ({r['missed_deadlines']} missed deadlines in {r['ticks']} ticks)",
+                   r["jitter_p99_us"], "us")
     return 0
 
 
