@@ -57,7 +57,8 @@ from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
 from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
-from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS, choice_descriptor, diagnostic_array, spin_node_main
+from era_sim.rosutil import (COMMAND_QOS, STATE_LISTENER_QOS, RtParameters, choice_descriptor, diagnostic_array,
+                             spin_node_main)
 
 from .policies import POLICY_REGISTRY, known_specs, load_policy
 
@@ -216,6 +217,8 @@ class PolicyNode(Node):
             self.create_subscription(ActuatorState, "actuator_state",
                                      lambda m: self._on_state(cdr.view_of(m)), STATE_LISTENER_QOS)
         self.create_timer(1.0, self._publish_diagnostics)
+        # last: `freeze` should freeze the policy and the node
+        self.rt = RtParameters(self)
         self._constructed = True  # destroy_node's summary needs all of the above
         self.get_logger().info(f"policy {self.policy_label} for n={self.n}")
 
@@ -322,22 +325,29 @@ class PolicyNode(Node):
             self.pub_command.publish(cmd)
         self.counters["decisions"] += 1
         self.latency.add(time.perf_counter() - t0)
+        self.rt.gc.after_work()
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
+        rt = getattr(self, "rt", None)   # None while __init__ declares them
+        reason = rt.check(params) if rt is not None else None
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
         new = dict(self._spec)
         for prm in params:
             if prm.name in new:
                 new[prm.name] = prm.value
         names = {prm.name for prm in params}
         if not names & {"policy", "checkpoint", "k", "fallback"}:
+            if rt is not None:
+                rt.apply(params)
             return SetParametersResult(successful=True)
         # A checkpoint set on its own means "run this checkpoint".
         if "checkpoint" in names and "policy" not in names and new["checkpoint"]:
             new["policy"] = "checkpoint"
         if self._completing is not None:  # a background load finished: its own set
             (fallback, pol), self._completing = self._completing, None
-            return self._accept(names, new, fallback, pol)
+            return self._accept(names, new, fallback, pol, params)
         if self._syncing:  # `policy` catching up with an accepted checkpoint: nothing to load
             return SetParametersResult(successful=True)
         try:
@@ -361,9 +371,11 @@ class PolicyNode(Node):
             self.counters["swaps_rejected"] += 1
             self.get_logger().warning(f"parameter change rejected: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
-        return self._accept(names, new, fallback, pol)
+        return self._accept(names, new, fallback, pol, params)
 
-    def _accept(self, names, new, fallback, pol) -> SetParametersResult:
+    def _accept(self, names, new, fallback, pol, params) -> SetParametersResult:
+        if names & set(RtParameters.NAMES):
+            self.rt.apply(params)
         if "fallback" in names:
             self.fallback = fallback
         # a checkpoint set on its own: `policy` is made to read "checkpoint" too
@@ -465,7 +477,7 @@ class PolicyNode(Node):
         return self.latency.summary_us()
 
     def _publish_diagnostics(self) -> None:
-        values = {"policy": self.policy_label, **self.latency_summary(), **self.counters}
+        values = {"policy": self.policy_label, **self.latency_summary(), **self.counters, **self.rt.status()}
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def destroy_node(self):

@@ -252,3 +252,95 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
             restore_warnings()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+class RtParameters:
+    """The real-time parameters a node declares (era_sim.rt): ``rt_gc``
+    (``default`` | ``freeze`` | ``manual``), ``cpu_affinity`` ('' leaves it
+    alone; '0', '0,1', '0-1': every thread of the process on those cores) and
+    ``sched_fifo`` (0: off; 1..99: every thread at that SCHED_FIFO priority).
+    Each is checked (:meth:`check`, from the node's set-parameters callback:
+    a bad value is refused with its reason and nothing changes) and applied
+    at once. A refused SCHED_FIFO (no CAP_SYS_NICE) logs one warning and the
+    node carries on at the normal policy (``fifo_refused`` says why). All
+    three act on the whole process."""
+
+    NAMES = ("rt_gc", "cpu_affinity", "sched_fifo")
+
+    def __init__(self, node) -> None:
+        from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+
+        from . import rt
+
+        self._node = node
+        self.gc = rt.GcControl()
+        self.fifo_refused = ""
+        self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0}
+        node.declare_parameter("rt_gc", "default", choice_descriptor(
+            "garbage collection: default (automatic); freeze (collect, then gc.freeze() what is alive); "
+            "manual (freeze, automatic collection off, due collections run right after each tick's or "
+            "decision's work); process-wide", rt.GC_MODES, read_only=False))
+        node.declare_parameter("cpu_affinity", "", ParameterDescriptor(
+            description="cores for every thread of this process, e.g. '0', '0,1', '0-1' (an integer: one core); "
+                        "'': leave as started", dynamic_typing=True))
+        node.declare_parameter("sched_fifo", 0, ParameterDescriptor(
+            description="SCHED_FIFO priority for every thread of this process (1..99); 0: the normal policy. "
+                        "Refused without CAP_SYS_NICE: one warning, and the node carries on",
+            integer_range=[IntegerRange(from_value=0, to_value=rt.FIFO_MAX, step=1)]))
+        start = {name: node.get_parameter(name).value for name in self.NAMES}
+        reason = self.check_values(start)
+        if reason is not None:
+            raise ValueError(reason)
+        self.apply_values(start)
+
+    @staticmethod
+    def check_values(values: Mapping[str, object]) -> Optional[str]:
+        """None if every value in ``values`` (of the three names) is usable, else the reason."""
+        from . import rt
+
+        parse = {"rt_gc": rt.parse_gc_mode, "cpu_affinity": rt.parse_cpu_list,
+                 "sched_fifo": rt.parse_fifo_priority}
+        for name, value in values.items():
+            if name in parse:
+                try:
+                    parse[name](value)
+                except ValueError as exc:
+                    return str(exc)
+        return None
+
+    def check(self, params) -> Optional[str]:
+        """For a set-parameters callback: None, or the reason to refuse."""
+        return self.check_values({p.name: p.value for p in params})
+
+    def apply(self, params) -> None:
+        self.apply_values({p.name: p.value for p in params if p.name in self.NAMES})
+
+    def apply_values(self, values: Mapping[str, object]) -> None:
+        from . import rt
+
+        log = self._node.get_logger()
+        if "rt_gc" in values and (values["rt_gc"] != self._applied["rt_gc"] or values["rt_gc"] != "default"):
+            self.gc.apply(values["rt_gc"])
+            self._applied["rt_gc"] = values["rt_gc"]
+        if "cpu_affinity" in values:
+            cores = rt.parse_cpu_list(values["cpu_affinity"])
+            if cores is not None:
+                rt.set_affinity(cores)
+                log.info(f"cpu_affinity: every thread on core(s) {','.join(map(str, cores))}")
+            self._applied["cpu_affinity"] = str(values["cpu_affinity"])
+        if "sched_fifo" in values and (values["sched_fifo"] or self._applied["sched_fifo"]):
+            why = rt.set_fifo(int(values["sched_fifo"]))
+            if why is None:
+                self.fifo_refused = ""
+                self._applied["sched_fifo"] = int(values["sched_fifo"])
+                log.info(f"sched_fifo: priority {values['sched_fifo']}" if values["sched_fifo"]
+                         else "sched_fifo: off (SCHED_OTHER)")
+            else:
+                self.fifo_refused = why
+                log.warning(why)
+
+    def status(self) -> dict:
+        """For /diagnostics: what is in effect."""
+        return {"rt_gc": self.gc.mode, "cpu_affinity": self._applied["cpu_affinity"] or "as started",
+                "sched_fifo": self._applied["sched_fifo"],
+                **({"sched_fifo_refused": self.fifo_refused} if self.fifo_refused else {})}

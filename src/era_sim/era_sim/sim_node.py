@@ -100,12 +100,12 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from . import cdr, markers
+from . import cdr, markers, rt
 from .follow import CANCELED, EPISODE_ENDED, MAX_TRAJECTORY_S, REFUSED, REPLACED, SUCCEEDED, FollowProgress
 from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
-from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, choice_descriptor,
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, RtParameters, choice_descriptor,
                       diagnostic_array, spin_node_main)
 from .session import STARTS, TASKS, ArmSession, CommandRejected
 
@@ -162,6 +162,12 @@ class SimNode(Node):
             "whose clutch_command is obeyed: '' the first publisher to command, for as long as it keeps "
             "commanding; a node name; any: anyone", ["''", "a node name", ANYONE]))
 
+        p("rt_trace", 0, ParameterDescriptor(
+            description="realtime: record this many of the newest ticks (start, end, scheduled time, CPU, "
+                        "run-queue wait, command age), gc collections and other callbacks for tick_trace() "
+                        "(benchmarks/bench_realtime.py); 0: off", read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=10_000_000, step=1)]))
+
         gp = self.get_parameter
         self.mode = gp("mode").value
         if self.mode not in MODES:
@@ -205,11 +211,14 @@ class SimNode(Node):
             self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
         self._policy = ""
         self._last_state_time = time.monotonic()
-        self._latest: Optional[tuple] = None  # realtime: (received monotonic, action, policy, motor torque)
+        # realtime: (received monotonic, action, policy, motor torque, step it answers)
+        self._latest: Optional[tuple] = None
         self._warned_hold_episode = -1
         self._sim_steps_total = 0
         self._last_tick: Optional[float] = None
         self._tick_intervals: deque = deque(maxlen=100_000)  # realtime timer periods (s)
+        trace = int(gp("rt_trace").value)
+        self._trace: Optional[rt.TickTrace] = rt.TickTrace(trace) if trace and self.mode == "realtime" else None
 
         self.pub_joint = self.create_publisher(JointState, "joint_states", JOINT_QOS)
         self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
@@ -225,8 +234,8 @@ class SimNode(Node):
         self.binding = self.controller != ANYONE and message_info
         self.executor_kind = "single" if self.binding else None  # what spin_node_main spins it with
         if self.binding:
-            self.create_subscription(ClutchCommand, "clutch_command", self._on_identified_command, COMMAND_QOS,
-                                     raw=True)
+            self.create_subscription(ClutchCommand, "clutch_command", self._timed(self._on_identified_command, 2),
+                                     COMMAND_QOS, raw=True)
         else:
             if self.controller != ANYONE:
                 self.get_logger().info(f"controller {self.controller!r} not enforced: this SimNode gets no "
@@ -241,7 +250,7 @@ class SimNode(Node):
             self._action = ActionServer(self, FollowTrajectory, "follow_trajectory",
                                         execute_callback=self._execute_follow,
                                         cancel_callback=self._on_cancel_follow)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(1.0, self._timed(self._publish_diagnostics, 0))
         self._rt_timer = None
         if self.mode == "lockstep":
             self.create_timer(min(self.republish_period, 0.25), self._republish_if_waiting)
@@ -249,12 +258,41 @@ class SimNode(Node):
             self._rt_timer = self.create_timer(1.0 / self.control_rate, self._realtime_tick)
 
         self._start_episode(None, None)
+        # last: `freeze` should freeze what the node has built
+        self.rt = RtParameters(self)
+        if self._trace is not None:
+            self._trace.gc.watch_gc()
         self._constructed = True  # destroy_node's summary needs all of the above
         self.get_logger().info(
             f"ERA arm n={self.n} mode={self.mode} starts={starts} seed={seed} "
             f"episodes={self.session.episodes or 'forever'}")
 
     # ------------------------------------------------------------------ helpers
+    def _timed(self, callback, arity: int):
+        """``callback`` as is, or (rt_trace on) one that logs its time as an
+        "other callback" of the tick trace; ``arity``: its argument count
+        (rclpy reads a subscription's from its signature)."""
+        trace = self._trace
+        if trace is None:
+            return callback
+        log, clock = trace.other, time.monotonic_ns
+        if arity == 0:
+            def timed():
+                t = clock()
+                callback()
+                log.add(t, clock(), 0)
+        elif arity == 1:
+            def timed(data):
+                t = clock()
+                callback(data)
+                log.add(t, clock(), 1)
+        else:
+            def timed(data, info):
+                t = clock()
+                callback(data, info)
+                log.add(t, clock(), 1)
+        return timed
+
     @property
     def done(self) -> bool:
         """Every episode has run and every follow_trajectory goal has its answer."""
@@ -388,8 +426,8 @@ class SimNode(Node):
     def _subscribe_anyone(self) -> None:
         """controller '*': the plain subscription, on the node's executor."""
         if self._fast:
-            self.create_subscription(ClutchCommand, "clutch_command", self._on_command_bytes, COMMAND_QOS,
-                                     raw=True)
+            self.create_subscription(ClutchCommand, "clutch_command", self._timed(self._on_command_bytes, 1),
+                                     COMMAND_QOS, raw=True)
         else:
             self.create_subscription(ClutchCommand, "clutch_command",
                                      lambda m: self._on_command(cdr.view_of(m)), COMMAND_QOS)
@@ -513,10 +551,16 @@ class SimNode(Node):
         if self.mode == "lockstep":
             self._apply(msg.action, msg.policy, msg.motor_torque)
         else:
-            self._latest = (time.monotonic(), int(msg.action), msg.policy, float(msg.motor_torque))
+            self._latest = (time.monotonic(), int(msg.action), msg.policy, float(msg.motor_torque), int(msg.step))
         return True
 
     def _realtime_tick(self) -> None:
+        trace = self._trace
+        if trace is not None:
+            t0 = time.monotonic_ns()
+            until = self._rt_timer.time_until_next_call()
+            c0 = time.thread_time_ns()
+            rd = trace.run_delay.read()
         now = time.monotonic()
         if self._last_tick is not None:
             self._tick_intervals.append(now - self._last_tick)
@@ -524,17 +568,27 @@ class SimNode(Node):
         s = self.session
         if not s.running:
             return
-        if self._latest is not None and now - self._latest[0] <= self.command_timeout:
-            _, action, policy, motor = self._latest
+        latest = self._latest
+        if latest is not None and now - latest[0] <= self.command_timeout:
+            _, action, policy, motor, step = latest
+            held = 0
         else:
             action, policy, motor = s.clutch_mask, "hold", 0.0
+            held = 1
             self.counters["commands_held"] += 1
             if self._warned_hold_episode != s.episode:
                 self._warned_hold_episode = s.episode
                 self.get_logger().warning(
                     f"no clutch_command newer than {self.command_timeout:.3f} s: holding clutches "
                     f"{action:#x}, motor off (episode {s.episode}, step {s.step_index})")
+        if trace is not None:
+            age = int((now - latest[0]) * 1e9) if latest is not None else -1
+            lag = s.step_index - step if not held else -1
         self._apply(action, policy, motor)
+        if trace is not None:
+            trace.record(t0, time.monotonic_ns(), t0 + (until or 0) - self._rt_timer.timer_period_ns,
+                         time.thread_time_ns() - c0, rd, age, lag, held)
+        self.rt.gc.after_work()
 
     def _republish_if_waiting(self) -> None:
         if self.session.running and time.monotonic() - self._last_state_time >= self.republish_period:
@@ -749,9 +803,19 @@ class SimNode(Node):
         benchmark's warm-up)."""
         self._tick_intervals.clear()
         self._last_tick = None
+        if self._trace is not None:
+            self._trace.clear()
+
+    def tick_trace(self) -> Optional[dict]:
+        """rt_trace on: the recorded ticks, gc collections and other callbacks
+        (era_sim.rt.TickTrace.arrays); else None."""
+        return None if self._trace is None else self._trace.arrays()
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
+        reason = self.rt.check(params) if hasattr(self, "rt") else None
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
         for prm in params:
             if prm.name == "control_rate":
                 if not (isinstance(prm.value, float) and math.isfinite(prm.value) and prm.value > 0):
@@ -783,6 +847,8 @@ class SimNode(Node):
                 self.session.episodes = int(prm.value)
                 if not self.session.running and not self.session.done:
                     self._start_episode(None, None)
+        if hasattr(self, "rt"):
+            self.rt.apply(params)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ diagnostics
@@ -817,7 +883,7 @@ class SimNode(Node):
         if self.mode == "realtime":
             values.update(self.period_stats())
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index,
-                      controller=self.bound_controller())
+                      controller=self.bound_controller(), **self.rt.status())
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def wind_down(self) -> bool:
@@ -833,6 +899,9 @@ class SimNode(Node):
         if not getattr(self, "_constructed", False):  # __init__ refused its parameters
             return super().destroy_node()
         self.get_logger().info("sim_node counters: " + ", ".join(f"{k}={v}" for k, v in self.counters.items()))
+        if self._trace is not None:
+            self._trace.gc.unwatch_gc()
+            self._trace.run_delay.close()
         return super().destroy_node()
 
 
