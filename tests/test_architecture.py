@@ -18,7 +18,7 @@ PACKAGES = {"era_sim": os.path.join(ROOT, "src", "era_sim", "era_sim"),
             "era_controller": os.path.join(ROOT, "src", "era_controller", "era_controller")}
 #: the simulator core: no rclpy, no message packages, no controller, no torch
 CORE = ("era_sim.params", "era_sim.layout", "era_sim.model", "era_sim.rollout", "era_sim.env",
-        "era_sim.session", "era_sim.render", "era_sim.figures")
+        "era_sim.session", "era_sim.render", "era_sim.figures", "era_sim.rt")
 
 
 def _modules():

@@ -276,17 +276,20 @@ class RtParameters:
         self.gc = rt.GcControl()
         self.fifo_refused = ""
         self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0}
-        node.declare_parameter("rt_gc", "default", choice_descriptor(
+        # dynamic typing: a value of the wrong type gets this class's reason, not rclpy's type codes
+        gc_desc = choice_descriptor(
             "garbage collection: default (automatic); freeze (collect, then gc.freeze() what is alive); "
             "manual (freeze, automatic collection off, due collections run right after each tick's or "
-            "decision's work); process-wide", rt.GC_MODES, read_only=False))
+            "decision's work); process-wide", rt.GC_MODES, read_only=False)
+        gc_desc.dynamic_typing = True
+        node.declare_parameter("rt_gc", "default", gc_desc)
         node.declare_parameter("cpu_affinity", "", ParameterDescriptor(
             description="cores for every thread of this process, e.g. '0', '0,1', '0-1' (an integer: one core); "
                         "'': leave as started", dynamic_typing=True))
         node.declare_parameter("sched_fifo", 0, ParameterDescriptor(
             description="SCHED_FIFO priority for every thread of this process (1..99); 0: the normal policy. "
                         "Refused without CAP_SYS_NICE: one warning, and the node carries on",
-            integer_range=[IntegerRange(from_value=0, to_value=rt.FIFO_MAX, step=1)]))
+            integer_range=[IntegerRange(from_value=0, to_value=rt.FIFO_MAX, step=1)], dynamic_typing=True))
         start = {name: node.get_parameter(name).value for name in self.NAMES}
         reason = self.check_values(start)
         if reason is not None:
