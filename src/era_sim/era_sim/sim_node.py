@@ -73,11 +73,14 @@ late controller or a lost message cannot deadlock the loop.
 
 realtime: a timer at ``control_rate`` applies the newest valid command of the
 running episode; with none newer than ``command_timeout`` it holds the
-current clutches, counts it, and warns once per episode.
+current clutches, counts it, and warns at the first hold of an episode, at
+most once a second (a log line costs several hundred microseconds: at 1 kHz
+with 15-step episodes a warning per episode made ticks miss their deadline).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections import Counter, deque
@@ -214,9 +217,12 @@ class SimNode(Node):
         # realtime: (received monotonic, action, policy, motor torque, step it answers)
         self._latest: Optional[tuple] = None
         self._warned_hold_episode = -1
+        self._warned_hold_time = -math.inf
+        self._warned_hold_count = 0
         self._sim_steps_total = 0
         self._last_tick: Optional[float] = None
         self._tick_intervals: deque = deque(maxlen=100_000)  # realtime timer periods (s)
+        self._diag_ticks = 0  # steps at the last /diagnostics
         trace = int(gp("rt_trace").value)
         self._trace: Optional[rt.TickTrace] = rt.TickTrace(trace) if trace and self.mode == "realtime" else None
 
@@ -576,11 +582,15 @@ class SimNode(Node):
             action, policy, motor = s.clutch_mask, "hold", 0.0
             held = 1
             self.counters["commands_held"] += 1
-            if self._warned_hold_episode != s.episode:
+            if self._warned_hold_episode != s.episode and now - self._warned_hold_time >= 1.0:
                 self._warned_hold_episode = s.episode
+                self._warned_hold_time = now
+                held_since = self.counters["commands_held"] - self._warned_hold_count
+                self._warned_hold_count = self.counters["commands_held"]
                 self.get_logger().warning(
                     f"no clutch_command newer than {self.command_timeout:.3f} s: holding clutches "
-                    f"{action:#x}, motor off (episode {s.episode}, step {s.step_index})")
+                    f"{action:#x}, motor off (episode {s.episode}, step {s.step_index}; "
+                    f"{held_since} held tick(s) since the last such warning)")
         if trace is not None:
             age = int((now - latest[0]) * 1e9) if latest is not None else -1
             lag = s.step_index - step if not held else -1
@@ -852,17 +862,21 @@ class SimNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ diagnostics
-    def period_stats(self) -> dict:
+    def period_stats(self, last: Optional[int] = None) -> dict:
         """realtime: timer period jitter |period - 1/rate| (p50, p99, max, in us)
-        and missed deadlines (periods longer than 1.5 nominal), last 100k ticks."""
-        if not self._tick_intervals:
+        and missed deadlines (periods longer than 1.5 nominal), over the last
+        100k ticks, or the ``last`` ones."""
+        if not self._tick_intervals or last == 0:
             return {"ticks": 0}
         period = 1.0 / self.control_rate
-        iv = np.fromiter(self._tick_intervals, dtype=np.float64)
+        if last is None or last >= len(self._tick_intervals):
+            iv = np.fromiter(self._tick_intervals, dtype=np.float64)
+        else:
+            iv = np.fromiter(itertools.islice(reversed(self._tick_intervals), last), dtype=np.float64)
         jitter = np.abs(iv - period) * 1e6
-        return {"ticks": int(iv.size), "jitter_p50_us": round(float(np.percentile(jitter, 50)), 1),
-                "jitter_p99_us": round(float(np.percentile(jitter, 99)), 1),
-                "jitter_max_us": round(float(jitter.max()), 1),
+        p50, p99 = np.percentile(jitter, (50, 99))
+        return {"ticks": int(iv.size), "jitter_p50_us": round(float(p50), 1),
+                "jitter_p99_us": round(float(p99), 1), "jitter_max_us": round(float(jitter.max()), 1),
                 "missed_deadlines": int(np.count_nonzero(iv > 1.5 * period))}
 
     def _log_rejects(self) -> None:
@@ -881,7 +895,11 @@ class SimNode(Node):
         values = dict(self.counters)
         values.update({f"refused_{k}": v for k, v in sorted(self.rejects.items())})
         if self.mode == "realtime":
-            values.update(self.period_stats())
+            # the ticks since the last report: all 100k took 1 to 3 ms here, a missed
+            # deadline every second at 1 kHz (benchmarks/bench_realtime.py)
+            ticks = self.counters["steps"]
+            values.update(self.period_stats(last=ticks - self._diag_ticks))
+            self._diag_ticks = ticks
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index,
                       controller=self.bound_controller(), **self.rt.status())
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
