@@ -13,7 +13,10 @@ state out, command back):
   talking over DDS on loopback);
 - realtime at 20 Hz and 500 Hz: timer period jitter p50/p99/max and missed
   deadlines (periods over 1.5x nominal), with greedy answering every state.
-With ``--wake``, first the cost of one ``publish()`` to a reader in another
+With ``--realtime-khz [--seconds 60]``, instead: realtime at 1 kHz with
+sim_node and policy_node in two processes, beside a same-run bare-timer
+ceiling, with what missed each deadline (benchmarks/bench_realtime.py, which
+it runs). With ``--wake``, first the cost of one ``publish()`` to a reader in another
 process, with the reader's CPU busy (back to back) and idle (after a 2 ms
 pause): what a two-process lockstep hop pays for waking the other side.
 Figures, not assertions: the machine is shared and noisy.
@@ -275,6 +278,9 @@ def main() -> int:
                     help="first, publish() to another process with its CPU busy and idle")
     ap.add_argument("--random", action="store_true",
                     help="also the lockstep loop with the random policy (the loop's own plumbing)")
+    ap.add_argument("--realtime-khz", action="store_true",
+                    help="only realtime at 1 kHz, two processes (benchmarks/bench_realtime.py)")
+    ap.add_argument("--seconds", type=float, default=60.0, help="with --realtime-khz: each run's length (60)")
     ap.add_argument("--reader", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -282,6 +288,9 @@ def main() -> int:
         return _reader(args.reader)
     if args.pong is not None:
         return _pong_main(args.pong)
+    if args.realtime_khz:
+        return subprocess.call([sys.executable, os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                                             "bench_realtime.py"), "--seconds", str(args.seconds)])
     episodes = 60 if args.quick else 300
     seconds = 3.0 if args.quick else 10.0
     print(f"executor: {os.environ.get('ERA_EXECUTOR', 'events')}; cores: {os.cpu_count()}")

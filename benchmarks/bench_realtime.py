@@ -16,7 +16,8 @@ each variant for the same seconds, one after the other:
 - ``freeze`` / ``manual``: ``rt_gc`` on both nodes (era_sim.rt);
 - ``affinity``: sim_node on core 0, policy_node on core 1 (``cpu_affinity``);
 - ``fifo``: ``sched_fifo`` 20 on sim_node, 10 on policy_node;
-- ``events``: sim_node with ``controller:=any`` (the EventsExecutor, no binding).
+- ``events``: sim_node with ``controller:=any`` (the EventsExecutor, no binding);
+- ``fifo+events``: both.
 
 For each: ticks, period jitter |period - 1 ms| p50/p99/max, missed deadlines
 (periods over 1.5 ms, as SimNode.period_stats counts them), commands held (no
@@ -56,6 +57,7 @@ VARIANTS = {
     "affinity": ({"cpu_affinity": "'0'"}, {"cpu_affinity": "'1'"}),
     "fifo": ({"sched_fifo": "20"}, {"sched_fifo": "10"}),
     "events": ({"controller": "any"}, {}),
+    "fifo+events": ({"sched_fifo": "20", "controller": "any"}, {"sched_fifo": "10"}),
 }
 
 
@@ -112,6 +114,7 @@ def child_sim(seconds: float, out: str, params: list) -> int:
         _spin(ex, 1.0, stop)                     # warm-up
         node.reset_tick_stats()
         c0, held0, steal0 = time.process_time(), node.counters["commands_held"], _steal_s()
+        open(out + ".go", "w").close()           # the parent reads policy_node's CPU time from here
         w0 = time.monotonic()
         _spin(ex, seconds, stop)
         wall, cpu = time.monotonic() - w0, time.process_time() - c0
@@ -179,6 +182,16 @@ def _load(path: str) -> tuple:
         return json.loads(str(z["meta"])), {k: z[k] for k in z.files if k != "meta"}
 
 
+def _cpu_s(pid: int) -> float:
+    """A process's CPU time so far (s; /proc/<pid>/stat utime + stime)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _child(args: list, seconds: float) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, os.path.abspath(__file__), "--seconds", str(seconds)] + args)
 
@@ -209,8 +222,14 @@ def run_variant(name: str, seconds: float, tmp: str) -> dict:
         pol_args += ["-p", f"{k}:={v}"]
     pol = subprocess.Popen(pol_args)
     sim = _child(["--child", "sim", "--out", path] + [f"--param={k}:={v}" for k, v in sim_p.items()], seconds)
+    pol_cpu = [float("nan"), float("nan")]
     try:
+        t_end = time.monotonic() + 60
+        while not os.path.exists(path + ".go") and sim.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.1)
+        pol_cpu[0], w0 = _cpu_s(pol.pid), time.monotonic()
         sim.wait(timeout=seconds + 90)
+        pol_cpu[1], w1 = _cpu_s(pol.pid), time.monotonic()
     finally:
         pol.send_signal(signal.SIGINT)
         try:
@@ -224,7 +243,8 @@ def run_variant(name: str, seconds: float, tmp: str) -> dict:
     meta, tr = _load(path)
     r = dict(meta["stats"])
     r.update(held=meta["held"], rt=meta["rt"], executor=meta["executor"], steal_s=meta["steal_s"],
-             cpu_frac=meta["cpu_s"] / meta["wall_s"], manual=meta["manual_collections"])
+             cpu_frac=meta["cpu_s"] / meta["wall_s"], manual=meta["manual_collections"],
+             policy_cpu_frac=(pol_cpu[1] - pol_cpu[0]) / (w1 - w0))
     fresh = tr["held"] == 0
     if fresh.any():
         age = tr["age"][fresh] / 1e3
@@ -300,7 +320,8 @@ def main() -> int:
                   f"p50 {r['tick_cpu_p50_us']} us, p99 {r['tick_cpu_p99_us']} us); timer wake "
                   f"(start - scheduled) p50 {r['wake_p50_us']} us, p99 {r['wake_p99_us']} us; gc "
                   f"{r['gc_collections']} collections, {r['gc_ms_total']} ms in all, max {r['gc_ms_max']} ms; "
-                  f"sim CPU {r['cpu_frac']:.2f} of a core; VM steal {r['steal_s']:.2f} s; {r['executor']}")
+                  f"CPU sim {r['cpu_frac']:.2f}, policy {r['policy_cpu_frac']:.2f} of a core; "
+                  f"VM steal {r['steal_s']:.2f} s; {r['executor']}")
             a = r["attribution"]
             if a["late"]:
                 print(f"            {a['late']} missed deadlines; what overlapped them (>= 0.1 ms each):")
