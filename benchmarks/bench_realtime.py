@@ -260,6 +260,12 @@ def run_variant(name: str, seconds: float, tmp: str) -> dict:
              gc_collections=int(tr["gc_start"].size),
              gc_ms_total=round(float((tr["gc_end"] - tr["gc_start"]).sum()) / 1e6, 2),
              gc_ms_max=round(float((tr["gc_end"] - tr["gc_start"]).max()) / 1e6, 3) if tr["gc_start"].size else 0.0)
+    ended = tr["ended"] == 1
+    late = np.nonzero(np.diff(tr["start"]) > 1.5 * PERIOD_NS)[0] + 1
+    if ended.any() and (~ended).any():
+        r.update(ended_ticks=int(ended.sum()), ended_cpu_us=np.percentile(cpu[ended], (50, 99)).round(1).tolist(),
+                 other_cpu_us=np.percentile(cpu[~ended], (50, 99)).round(1).tolist(),
+                 late_after_end=int(ended[late - 1].sum()), late=int(late.size))
     wake = (tr["start"] - tr["scheduled"]) / 1e3
     r.update(wake_p50_us=round(float(np.percentile(wake, 50)), 1), wake_p99_us=round(float(np.percentile(wake, 99)), 1))
     r["attribution"] = rt.attribute(tr, PERIOD_NS)
@@ -274,7 +280,7 @@ def _fmt_jitter(r: dict) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="each run's length (60)")
-    ap.add_argument("--variants", default="default,freeze,manual,affinity,fifo,events",
+    ap.add_argument("--variants", default="default,freeze,manual,affinity,fifo,events,fifo+events",
                     help=f"comma-separated, in order, from {','.join(VARIANTS)}")
     ap.add_argument("--no-ceiling", action="store_true", help="skip the bare timer and sleep loop")
     ap.add_argument("--json", default="", help="also write the figures here")
@@ -322,6 +328,11 @@ def main() -> int:
                   f"{r['gc_collections']} collections, {r['gc_ms_total']} ms in all, max {r['gc_ms_max']} ms; "
                   f"CPU sim {r['cpu_frac']:.2f}, policy {r['policy_cpu_frac']:.2f} of a core; "
                   f"VM steal {r['steal_s']:.2f} s; {r['executor']}")
+            if "ended_ticks" in r:
+                print(f"            ticks that end an episode (summary, next start, its state): {r['ended_ticks']}, "
+                      f"CPU p50/p99 {r['ended_cpu_us'][0]}/{r['ended_cpu_us'][1]} us (other ticks "
+                      f"{r['other_cpu_us'][0]}/{r['other_cpu_us'][1]} us); {r['late_after_end']} of the {r['late']} "
+                      "missed deadlines come right after one")
             a = r["attribution"]
             if a["late"]:
                 print(f"            {a['late']} missed deadlines; what overlapped them (>= 0.1 ms each):")

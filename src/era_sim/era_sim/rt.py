@@ -228,7 +228,7 @@ class IntervalLog:
             gc.callbacks.remove(self.gc_callback)
 
 
-TICK_FIELDS = ("start", "end", "scheduled", "cpu", "run_delay", "age", "lag", "held")
+TICK_FIELDS = ("start", "end", "scheduled", "cpu", "run_delay", "age", "lag", "held", "ended")
 
 
 class TickTrace:
@@ -237,7 +237,8 @@ class TickTrace:
     (ns; from the timer's time until its next call), thread ``cpu`` ns spent
     in the callback, cumulative ``run_delay`` ns at its start
     (:class:`RunDelay`), and the command applied: its ``age`` since it
-    arrived (ns), its ``lag`` (states it is behind), ``held`` (no fresh one)."""
+    arrived (ns), its ``lag`` (states it is behind), ``held`` (no fresh one);
+    ``ended``: the tick ended an episode (and started the next)."""
 
     def __init__(self, capacity: int) -> None:
         self.capacity = int(capacity)
@@ -253,11 +254,12 @@ class TickTrace:
         self.other.count = 0
 
     def record(self, start: int, end: int, scheduled: int, cpu: int, run_delay: int, age: int, lag: int,
-               held: int) -> None:
+               held: int, ended: int = 0) -> None:
         i = self.count % self.capacity
         d = self.data
         d["start"][i], d["end"][i], d["scheduled"][i], d["cpu"][i] = start, end, scheduled, cpu
         d["run_delay"][i], d["age"][i], d["lag"][i], d["held"][i] = run_delay, age, lag, held
+        d["ended"][i] = ended
         self.count += 1
 
     def arrays(self) -> dict:

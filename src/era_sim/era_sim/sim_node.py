@@ -594,10 +594,11 @@ class SimNode(Node):
         if trace is not None:
             age = int((now - latest[0]) * 1e9) if latest is not None else -1
             lag = s.step_index - step if not held else -1
+            episodes = self.counters["episodes"]
         self._apply(action, policy, motor)
         if trace is not None:
             trace.record(t0, time.monotonic_ns(), t0 + (until or 0) - self._rt_timer.timer_period_ns,
-                         time.thread_time_ns() - c0, rd, age, lag, held)
+                         time.thread_time_ns() - c0, rd, age, lag, held, int(self.counters["episodes"] != episodes))
         self.rt.gc.after_work()
 
     def _republish_if_waiting(self) -> None:
