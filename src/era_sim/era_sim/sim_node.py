@@ -43,9 +43,12 @@ Parameters: ``n`` (5), ``params_file`` (''), ``mode`` (``lockstep`` |
 ``realtime``), ``control_rate`` (the YAML's, 20.0 Hz), ``seed`` (-1: none), ``episodes``
 (0: forever), ``max_episode_steps`` (the YAML's, 100), ``command_timeout`` (0.5 s),
 ``starts`` (``train`` | ``report``), ``republish_period`` (1.0 s),
-``exit_when_done`` (true), ``controller`` (''). ``n``, ``params_file``, ``mode``,
-``seed``, ``starts``, ``max_episode_steps`` and ``controller`` are read-only
-once running.
+``exit_when_done`` (true), ``controller`` (''), ``rt_trace`` (0: off; realtime:
+record that many ticks for :meth:`SimNode.tick_trace`), and the real-time
+options of era_sim.rosutil.RtParameters: ``rt_gc`` (``default``), ``cpu_affinity``
+(''), ``sched_fifo`` (0), process-wide (docs/performance.md has what each
+does at 1 kHz). ``n``, ``params_file``, ``mode``, ``seed``, ``starts``,
+``max_episode_steps``, ``controller`` and ``rt_trace`` are read-only once running.
 
 Only the controller steers. Each command comes with its publisher's GID (the
 subscription's MessageInfo), and ``controller`` says whose are obeyed: ''
