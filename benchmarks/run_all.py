@@ -65,6 +65,8 @@ BENCHMARKS = (
     Bench("bench_planner.py", quick=None),
     Bench("bench_msgs.py", quick=None),
     Bench("bench_loop.py"),
+    # 1 kHz, 60 s a run: the same-run bare timers, the default, the EventsExecutor and SCHED_FIFO
+    Bench("bench_realtime.py", ("--variants", "default,events,fifo"), quick=("--seconds", "10")),
     Bench("bench_record.py"),
     Bench("bench_trainer.py", quick=None),
     Bench("bench_swap.py", quick=None),
