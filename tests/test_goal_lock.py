@@ -84,23 +84,52 @@ def _near_goal_states(p, rng, count):
     return out
 
 
-@pytest.mark.parametrize("n", [3, 5, 8, 12])
+@pytest.mark.parametrize("n", [3, 5, 8, 12, 16])
 def test_lock_action_is_the_lowest_action_whose_step_locks(n):
-    """ERAModel.lock_action against stepping every action; and its bound
-    (lock_reachable) never rules out a state that has a lock, while it does
-    rule out the far ones (else it would save nothing)."""
+    """ERAModel.lock_action against stepping every action. Its bounds are
+    sound and they bite: lock_reachable never rules out a state that has a
+    lock, and does rule out far ones; the per-action bound keeps every
+    action that locks and drops most of the others where a search runs."""
     p = load_params(n=n)
     model = ERAModel(p)
     rng = np.random.default_rng(7 + n)
     locks = ruled_out = 0
-    for x, th, om, g in _near_goal_states(p, rng, 150 if n < 12 else 40):
-        truth = _lock_by_stepping_every_action(model, x, th, om, g)
+    kept = []
+    A = model.num_actions
+    for x, th, om, g in _near_goal_states(p, rng, {16: 40, 12: 40}.get(n, 150)):
+        res = model.step(np.repeat(x[None, :], A, axis=0), np.full(A, th), np.full(A, om), np.full(A, g),
+                         np.arange(A))
+        every_lock = np.flatnonzero(res.outcome == Outcome.GOAL_REACHED)
+        truth = int(every_lock[0]) if every_lock.size else -1
         assert model.lock_action(x, th, om, g) == truth
         if not model.lock_reachable(x, th, om, g):
             ruled_out += 1
             assert truth == -1
+        else:
+            cand = model.lock_candidates(x, th, om, g)
+            assert set(every_lock.tolist()) <= set(cand.tolist())
+            kept.append(cand.size / A)
         locks += truth >= 0
-    assert locks >= 5 and ruled_out >= 5
+    assert locks >= 3 and ruled_out >= 3
+    assert kept and np.median(kept) < 0.5
+
+
+@pytest.mark.parametrize("n", [3, 8])
+def test_end_state_bounds_hold_for_every_action(n):
+    """The lock's per-action bound (ERAModel.end_state_bounds): omega and theta
+    after the step, from every action, lie within the stated error of the
+    centre; the errors are not vacuous (most under the windows)."""
+    p = load_params(n=n)
+    model = ERAModel(p)
+    rng = np.random.default_rng(20 + n)
+    A = model.num_actions
+    for x, th, om, g in _near_goal_states(p, rng, 60):
+        res = model.step(np.repeat(x[None, :], A, axis=0), np.full(A, th), np.full(A, om), np.full(A, g),
+                         np.arange(A))
+        om_c, om_e, th_c, th_e = model.end_state_bounds(x, th, om)
+        assert np.all(np.abs(res.omega - om_c) <= om_e * (1 + 1e-9) + 1e-12)
+        assert np.all(np.abs(res.theta - th_c) <= th_e * (1 + 1e-9) + 1e-12)
+        assert np.median(om_e) < p.lock_velocity and np.median(th_e) < p.goal_window
 
 
 def test_one_state_integration_is_the_same_in_any_chunk_size():

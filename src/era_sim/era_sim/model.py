@@ -182,6 +182,7 @@ class ERAModel:
         # subset sums of r^2 k over engaged springs, in spring order (doubling)
         self.stiffness_table = subset_sums(self._kr2)     # (A,)
         self.stiffness_table.setflags(write=False)
+        self._stiffness_abs = subset_sums(np.abs(self._kr2))   # >= |stiffness_table| (lock bounds)
         self._gml = p.gravity * p.mass * p.length
         self._J = p.inertia
         self._dt = p.dt
@@ -522,50 +523,144 @@ class ERAModel:
             reward[a] = invalid
         return int(np.argmax(self.one_state_rewards(x, theta, omega, goal)[0]))
 
-    def lock_reachable(self, x, theta: float, omega: float, goal: float) -> bool:
-        """False only if no action can end this step locked at the goal.
+    #: rounding allowance of the lock bounds: relative, then absolute (rad, rad/s); far above
+    #: the rounding of a few substeps, far below any window
+    _LOCK_SLACK = (1e-6, 1e-9)
 
-        A sound bound, no search: with every spring torque at once
-        (``|T0| <= sum |r (k x + b)|``, ``0 <= K <= sum r^2 k``) and gravity
-        at its largest, the substeps cannot move theta by more than ``Sb`` or
-        omega by more than ``Wb``; a lock needs theta within the goal window
-        and ``|omega| < lock_velocity`` afterwards. The bounds are widened by
-        1e-6 relative and 1e-9 absolute, far above the rounding of 5 substeps.
-        """
-        p, c = self.params, self._scalar
+    def _reach_bounds(self, x, omega: float):
+        """Bounds over every action for one state: ``(w_b, d_b, t_max, k_max)``;
+        ``w_b``, ``d_b`` lists over substeps 0..N with ``|omega_s - omega| <=
+        w_b[s]`` and ``|S_s - s dt omega| <= d_b[s]`` (S_s the running sum of
+        ``dt omega``), from ``|T0| + gml <= t_max = sum |r (k x + b)| + gml``
+        and ``|K| <= k_max = sum |r^2 k|``."""
+        c = self._scalar
         t_max = self._gml
         for r, k, b, xi in zip(c["r"], c["k"], c["b"], x):
             t_max += abs(r * (k * float(xi) + b))
         k_max = sum(abs(v) for v in self._kr2.tolist())
         dt, J = self._dt, self._J
-        s_b = w_b = 0.0
+        w_b, d_b = [0.0], [0.0]
         for _ in range(self._steps):
-            tau_b = t_max + k_max * s_b
-            s_b, w_b = s_b + dt * (abs(omega) + w_b), w_b + dt * tau_b / J
-        slack = 1.0 + 1e-6
-        return (abs(goal - theta) < (p.goal_window + s_b) * slack + 1e-9
-                and abs(omega) < (p.lock_velocity + w_b) * slack + 1e-9)
+            s_b = abs(omega) * dt * (len(d_b) - 1) + d_b[-1]          # |S_s| <= s dt |omega| + d_b[s]
+            d_b.append(d_b[-1] + dt * w_b[-1])
+            w_b.append(w_b[-1] + dt * (t_max + k_max * s_b) / J)
+        return w_b, d_b, t_max, k_max
+
+    def lock_reachable(self, x, theta: float, omega: float, goal: float) -> bool:
+        """False only if no action can end this step locked at the goal.
+
+        A sound bound, no search (:meth:`_reach_bounds`): the substeps cannot
+        move theta by more than ``N dt |omega| + d_b[N]`` or omega by more
+        than ``w_b[N]``; a lock needs theta within the goal window and
+        ``|omega| < lock_velocity`` afterwards. Widened by ``_LOCK_SLACK``."""
+        return self._reachable(float(theta), float(omega), float(goal), self._reach_bounds(x, float(omega)))
+
+    def _reachable(self, theta: float, omega: float, goal: float, bounds) -> bool:
+        p = self.params
+        w_b, d_b, _, _ = bounds
+        rel, eps = 1.0 + self._LOCK_SLACK[0], self._LOCK_SLACK[1]
+        s_b = self._steps * self._dt * abs(omega) + d_b[-1]
+        return (abs(goal - theta) < (p.goal_window + s_b) * rel + eps
+                and abs(omega) < (p.lock_velocity + w_b[-1]) * rel + eps)
+
+    def lock_candidates(self, x, theta: float, omega: float, goal: float) -> np.ndarray:
+        """The actions that may end this step locked from one state: a sound
+        superset of those that do, in action order (:meth:`_candidates`)."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        theta, omega, goal = float(theta), float(omega), float(goal)
+        T0 = subset_sums(self._r * (self._k * x + self._b))
+        return self._candidates(T0, theta, omega, goal, self._reach_bounds(x, omega))
+
+    def _linear_end(self, theta: float, omega: float, bounds):
+        """After N Euler substeps, exactly,
+        ``omega_N = omega + dt/J sum_s tau_s`` and
+        ``theta_N = theta + N dt omega + dt^2/J sum_s (N-1-s) tau_s``, with
+        ``tau_s = T0 - K S_s - gml cos(theta_s)``, ``theta_s = theta + S_s``.
+        Putting ``S_s = s dt omega`` (exact for s = 0 and 1) makes both linear
+        in an action's (T0, K); the error of each tau_s is at most
+        ``(|K| + gml) d_b[s]`` (``|cos a - cos b| <= |a - b|``). Returns, for
+        omega_N and for theta_N, ``(v0, a, b, e, r)``: the centre
+        ``v0 + a T0 - b K``, its error at most ``e (|K| + gml)``, and ``r`` the
+        centre's own rounding (a few ulps of its largest terms). ``bounds``:
+        :meth:`_reach_bounds`'s."""
+        N, dt, J, gml = self._steps, self._dt, self._J, self._gml
+        _, d_b, t_max, k_max = bounds
+        s_c = [s * dt * omega for s in range(N)]                      # the centres of S_s
+        cos_c = [math.cos(theta + v) for v in s_c]
+        w = [N - 1 - s for s in range(N)]                             # theta_N's weight of tau_s
+        om = (omega - dt / J * gml * sum(cos_c), dt / J * N, dt / J * sum(s_c), dt / J * sum(d_b[:N]))
+        th = (theta + N * dt * omega - dt * dt / J * gml * sum(wi * ci for wi, ci in zip(w, cos_c)),
+              dt * dt / J * sum(w), dt * dt / J * sum(wi * si for wi, si in zip(w, s_c)),
+              dt * dt / J * sum(wi * di for wi, di in zip(w, d_b)))
+        return tuple((v0, a, b, e, 1e-12 * (abs(a) * t_max + abs(b) * k_max + abs(v0))) for v0, a, b, e in (om, th))
+
+    def end_state_bounds(self, x, theta: float, omega: float):
+        """Every action's omega and theta after the step, bounded without
+        integrating: ``(omega_c, omega_err, theta_c, theta_err)``, each (2^n,),
+        with ``|omega_N - omega_c| <= omega_err`` and likewise theta
+        (:meth:`_linear_end`; rounding not included)."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        theta, omega = float(theta), float(omega)
+        T0 = subset_sums(self._r * (self._k * x + self._b))
+        K, K_abs = self.stiffness_table, self._stiffness_abs
+        out = []
+        for v0, a, b, e, _ in self._linear_end(theta, omega, self._reach_bounds(x, omega)):
+            out += [v0 + a * T0 - b * K, e * (K_abs + self._gml)]
+        return tuple(out)
+
+    def _candidates(self, T0, theta: float, omega: float, goal: float, bounds) -> np.ndarray:
+        """The actions that may end this step locked (a sound superset), in
+        order: those whose omega_N and theta_N (:meth:`_linear_end`) may be
+        inside the lock's window, widened by ``_LOCK_SLACK``. Omega first, on
+        every action; theta on what is left."""
+        p = self.params
+        rel, eps = 1.0 + self._LOCK_SLACK[0], self._LOCK_SLACK[1]
+        K, K_abs, gml = self.stiffness_table, self._stiffness_abs, self._gml
+        (om0, a, b, e, r), th_lin = self._linear_end(theta, omega, bounds)
+        om = a * T0
+        om -= b * K
+        om += om0
+        np.abs(om, out=om)
+        lim = (e * rel) * K_abs
+        lim += (p.lock_velocity + e * gml) * rel + eps + r
+        idx = np.flatnonzero(om < lim)
+        if idx.size == 0:
+            return idx
+        th0, a, b, e, r = th_lin
+        th = a * T0[idx] - b * K[idx] + (th0 - goal)
+        lim = (e * rel) * K_abs[idx] + ((p.goal_window + e * gml) * rel + eps + r + 1e-12 * abs(goal))
+        return idx[np.abs(th) < lim]
 
     def lock_action(self, x, theta: float, omega: float, goal: float) -> int:
         """The lowest action whose :meth:`step` ends at ``GOAL_REACHED``, or -1.
 
         The goal lock's check (``reward_goal`` is the highest reward there is,
         so this is also the greedy action whenever it is not -1), at a
-        fraction of a greedy decision: :meth:`lock_reachable` first, then the
-        goal window on every action's theta and omega, and the angle and
-        spring ranges only for the actions inside it, in action order, with
-        the arithmetic of :meth:`step` (the env's own end check)."""
+        fraction of a greedy decision: :meth:`lock_reachable` rules out most
+        states far from the goal; :meth:`lock_candidates` most actions of
+        the rest, by a bound on their omega and theta. Only the actions left
+        are integrated, with the arithmetic of :meth:`step` (the env's own
+        end check), and their angle and spring ranges checked in order."""
         p = self.params
         x = np.asarray(x, dtype=np.float64).reshape(self.n)
         theta, omega, goal = float(theta), float(omega), float(goal)
-        if not self.lock_reachable(x, theta, omega, goal):
+        bounds = self._reach_bounds(x, omega)
+        if not self._reachable(theta, omega, goal, bounds):
             return -1
-        _, th, om, S = self._one_state_integrate(x, theta, omega)
-        angle_bad, goal_ok, _ = self._angle_and_goal(th, om, goal)
-        idx = np.flatnonzero(goal_ok & ~angle_bad)
+        T0 = subset_sums(self._r * (self._k * x + self._b))
+        idx = self._candidates(T0, theta, omega, goal, bounds)
         if idx.size == 0:
             return -1
-        x_new = x - self.engaged_radius[idx] * S[idx, None]
+        m = idx.size
+        th, om, S = np.empty(m), np.empty(m), np.empty(m)
+        self._integrate_chunk(T0[idx], self.stiffness_table[idx], theta, omega, th, om, S,
+                              (np.empty(m), np.empty(m), np.empty(m)))
+        angle_bad, goal_ok, _ = self._angle_and_goal(th, om, goal)
+        keep = goal_ok & ~angle_bad
+        idx, S = idx[keep], S[keep]
+        if idx.size == 0:
+            return -1
+        x_new = x - self.engaged_radius[idx] * S[:, None]
         ok = ~(np.any(x_new > p.x_max, axis=1) | np.any(x_new < p.x_min, axis=1))
         return int(idx[np.argmax(ok)]) if ok.any() else -1
 
