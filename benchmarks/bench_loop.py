@@ -226,8 +226,9 @@ def callback_parts(n: int, episodes: int, policy: str) -> dict:
 
 
 def decision_us(n: int, policy: str, states: int = 2000) -> float:
-    """p50 of one ``policy.act`` (us) on the states the loop meets (train
-    starts, seed 0, the policy's own actions): the decision alone."""
+    """The mean of one ``policy.act`` (us; the mean, as the step it is set
+    against is a mean) on the states the loop meets (train starts, seed 0,
+    the policy's own actions): the decision alone."""
     import numpy as np
 
     from era_controller.policies import load_policy
@@ -244,7 +245,7 @@ def decision_us(n: int, policy: str, states: int = 2000) -> float:
         if term or trunc:
             ep += 1
             obs, _ = env.reset(seed=ep)
-    return 1e6 * float(np.median(ts))
+    return 1e6 * float(np.mean(ts))
 
 
 def two_processes(n: int, episodes: int, controller: str = "", policy: str = "greedy") -> dict:
@@ -323,6 +324,32 @@ def realtime(n: int, rate: float, seconds: float) -> dict:
     return out
 
 
+def bare_timer(rate: float, seconds: float) -> dict:
+    """A timer at ``rate`` doing nothing but note when it ran, on the nodes'
+    executor in this process: the same-run ceiling of :func:`realtime`."""
+    import rclpy
+
+    from era_sim import rt
+    from era_sim.rosutil import make_executor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    ex = make_executor(ctx)
+    node = rclpy.create_node("bench_bare_timer", context=ctx)
+    starts = []
+    node.create_timer(1.0 / rate, lambda: starts.append(time.monotonic_ns()))
+    ex.add_node(node)
+    try:
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        node.destroy_node()
+        ex.shutdown()
+        rclpy.shutdown(context=ctx)
+    return rt.jitter_stats(starts[1:], 1.0 / rate)     # from the second: the first period starts at creation
+
+
 def _reader(seconds: float) -> int:
     """--reader: a subscriber in its own process, for publish_cost()."""
     from era_msgs.msg import ClutchCommand
@@ -386,7 +413,7 @@ def _print_step_parts(key: str, step_us: float, rtt_us: float, decision: "float 
         return
     bound = rtt_us + decision
     print(f"        step {step_us:.0f} us = x{step_us / bound:.2f} of round trip {rtt_us:.1f} + decision "
-          f"{decision:.1f} us (same run; target <= x1.25)")
+          f"{decision:.1f} us (means, same run; target <= x1.25)")
     record(f"{key}_step_parts", "its step against the round trip + greedy's decision (timed alone)", step_us,
            "us", baseline=bound, baseline_what=f"round trip {rtt_us:.1f} us + decision {decision:.1f} us",
            ratio=step_us / bound, ratio_what="the round trip + decision", target="<= x1.25",
@@ -472,16 +499,22 @@ def main() -> int:
                 _record_loop(tag, f"lockstep loop, {policy}, two processes ({what}), n = {n}", r["steps_per_s"],
                              ceiling[True], "two processes", policy, readme=n == 5 and controller == "")
                 _print_step_parts(tag, 1e6 / r["steps_per_s"], rtt[True], dec)
-    print("== realtime, greedy, one process")
+    print("== realtime, greedy, one process; beside each, a bare timer at the same rate (same executor, "
+          "this process, nothing else to do)")
     for n in (5,):
         for rate in (20.0, 500.0):
+            bare = bare_timer(rate, seconds)
             r = realtime(n, rate, seconds)
             print(f"  n={n} {rate:5.0f} Hz: {r['ticks']} ticks  jitter p50 {r['jitter_p50_us']} us, "
                   f"p99 {r['jitter_p99_us']} us, max {r['jitter_max_us']} us; missed deadlines "
                   f"{r['missed_deadlines']}; held (no fresh command) {r['held']}")
+            print(f"         bare timer: jitter p50 {bare['jitter_p50_us']} us, p99 {bare['jitter_p99_us']} us, "
+                  f"max {bare['jitter_max_us']} us; missed deadlines {bare['missed_deadlines']}")
             record(f"realtime_{rate:.0f}hz_p99", f"realtime {rate:.0f} Hz, one process, greedy n = {n}: period "
                    f"jitter p99 ({r['missed_deadlines']} missed deadlines in {r['ticks']} ticks)",
-                   r["jitter_p99_us"], "us")
+                   r["jitter_p99_us"], "us", baseline=bare["jitter_p99_us"],
+                   baseline_what=f"a bare timer's ({bare['missed_deadlines']} missed)",
+                   ratio=r["jitter_p99_us"] / bare["jitter_p99_us"], ratio_what="the bare timer's")
     return 0
 
 

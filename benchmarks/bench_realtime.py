@@ -263,7 +263,7 @@ def run_variant(name: str, seconds: float, tmp: str) -> dict:
              gc_ms_total=round(float((tr["gc_end"] - tr["gc_start"]).sum()) / 1e6, 2),
              gc_ms_max=round(float((tr["gc_end"] - tr["gc_start"]).max()) / 1e6, 3) if tr["gc_start"].size else 0.0)
     ended = tr["ended"] == 1
-    late = np.nonzero(np.diff(tr["start"]) > 1.5 * PERIOD_NS)[0] + 1
+    late = np.nonzero(np.diff(tr["start"]) > rt.MISSED_FACTOR * PERIOD_NS)[0] + 1
     if ended.any() and (~ended).any():
         r.update(ended_ticks=int(ended.sum()), ended_cpu_us=np.percentile(cpu[ended], (50, 99)).round(1).tolist(),
                  other_cpu_us=np.percentile(cpu[~ended], (50, 99)).round(1).tolist(),

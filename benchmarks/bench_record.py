@@ -139,7 +139,9 @@ def main(argv=None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print("no message dropped" if ok else "MESSAGES DROPPED")
-    return 0 if ok else 1
+    # a drop is a figure (recorded with its target not met), not a failed run: make bench
+    # must still write it to the README's table
+    return 0
 
 
 if __name__ == "__main__":

@@ -60,15 +60,6 @@ def test_bad_lock_specs_are_refused(spec):
         load_policy(spec, n=3)
 
 
-def _lock_by_stepping_every_action(model, x, th, om, g) -> int:
-    """Ground truth: ERAModel.step of every action, the lowest that locks (or -1)."""
-    A = model.num_actions
-    res = model.step(np.repeat(x[None, :], A, axis=0), np.full(A, th), np.full(A, om), np.full(A, g),
-                     np.arange(A))
-    hits = np.flatnonzero(res.outcome == Outcome.GOAL_REACHED)
-    return int(hits[0]) if hits.size else -1
-
-
 def _near_goal_states(p, rng, count):
     """States one step or so from the goal, springs near their limits in a third."""
     n = p.n

@@ -201,9 +201,11 @@ def _sim(ros, **params):
                                                                      for k, v in base.items()]))
 
 
+NO_CORE = max(os.sched_getaffinity(0)) + 1    # a core this process may not use, on any machine
 BAD = [("rt_gc", "bogus", "rt_gc must be one of"), ("rt_gc", 3, "rt_gc must be one of"),
        ("rt_gc", True, "rt_gc must be one of"),
-       ("cpu_affinity", "99", "core(s) [99] not available"), ("cpu_affinity", "-1", "not a core number"),
+       ("cpu_affinity", str(NO_CORE), f"core(s) [{NO_CORE}] not available"),
+       ("cpu_affinity", "-1", "not a core number"),
        ("cpu_affinity", "100000000000", "not available"), ("cpu_affinity", float("nan"), "must be a string"),
        ("cpu_affinity", 1.0, "must be a string"),
        ("sched_fifo", -1, "out of range"), ("sched_fifo", 1000, "out of range"),
@@ -267,7 +269,7 @@ def test_bad_rt_value_at_start_is_refused(ros, gc_restored):
     with pytest.raises(ValueError, match="rt_gc must be one of"):
         SimNode(context=ros.context, parameter_overrides=[Parameter("rt_gc", value="fast")])
     with pytest.raises(ValueError, match="not available"):
-        SimNode(context=ros.context, parameter_overrides=[Parameter("cpu_affinity", value="64")])
+        SimNode(context=ros.context, parameter_overrides=[Parameter("cpu_affinity", value=str(NO_CORE))])
     assert gc.isenabled() and gc.get_freeze_count() == 0
 
 
@@ -283,6 +285,37 @@ def test_refused_fifo_warns_and_carries_on(ros, monkeypatch):
     assert "refused" in sim.rt.status()["sched_fifo_refused"] and sim.rt.status()["sched_fifo"] == 0
     steps = sim.counters["steps"]
     ros.spin_until(lambda: sim.counters["steps"] > steps + 5, what="ticks after the refusal")
+
+
+def test_refused_fifo_is_forgotten_when_turned_off_and_gc_mode_ends_with_the_node(ros, monkeypatch, gc_restored):
+    from rclpy.parameter import Parameter
+
+    def refuse(tid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    sim = _sim(ros)
+    assert sim.set_parameters([Parameter("sched_fifo", value=10)])[0].successful
+    assert "sched_fifo_refused" in sim.rt.status()
+    assert sim.set_parameters([Parameter("sched_fifo", value=0)])[0].successful
+    assert "sched_fifo_refused" not in sim.rt.status()
+    assert sim.set_parameters([Parameter("rt_gc", value="manual")])[0].successful and not gc.isenabled()
+    ros.remove(sim)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_cpu_affinity_back_to_as_started(ros):
+    from rclpy.parameter import Parameter
+
+    affinity = os.sched_getaffinity(0)
+    sim = _sim(ros)
+    try:
+        one = min(affinity)
+        assert sim.set_parameters([Parameter("cpu_affinity", value=str(one))])[0].successful
+        assert os.sched_getaffinity(0) == {one}
+        assert sim.set_parameters([Parameter("cpu_affinity", value="")])[0].successful
+        assert os.sched_getaffinity(0) == affinity and sim.rt.status()["cpu_affinity"] == "as started"
+    finally:
+        rt.set_affinity(affinity)
 
 
 def test_cpu_affinity_as_it_is_is_accepted(ros):

@@ -492,6 +492,7 @@ class PolicyNode(Node):
         self.get_logger().info(
             f"policy {self.policy_label}: {s['decisions']} decisions, latency p50 {s['p50_us']} us, "
             f"p99 {s['p99_us']} us, max {s['max_us']} us")
+        self.rt.release()
         return super().destroy_node()
 
 

@@ -394,7 +394,7 @@ class ERAModel:
         same bits), in place, ``INTEGRATE_CHUNK`` actions at a time. theta and
         omega start as Python floats and become arrays once the actions'
         torques differ (omega after substep 1, theta after 2)."""
-        T0 = subset_sums(self._r * (self._k * x + self._b))     # (A,)
+        T0 = subset_sums(self.spring_forces_torque(x))     # (A,)
         A = T0.shape[0]
         out_th, out_om, out_S = np.empty(A), np.empty(A), np.empty(A)
         ch = min(A, self.INTEGRATE_CHUNK)
@@ -533,11 +533,9 @@ class ERAModel:
         w_b[s]`` and ``|S_s - s dt omega| <= d_b[s]`` (S_s the running sum of
         ``dt omega``), from ``|T0| + gml <= t_max = sum |r (k x + b)| + gml``
         and ``|K| <= k_max = sum |r^2 k|``."""
-        c = self._scalar
-        t_max = self._gml
-        for r, k, b, xi in zip(c["r"], c["k"], c["b"], x):
-            t_max += abs(r * (k * float(xi) + b))
-        k_max = sum(abs(v) for v in self._kr2.tolist())
+        c0 = self.spring_forces_torque(np.asarray(x, dtype=np.float64).reshape(self.n))
+        t_max = self._gml + float(np.abs(c0).sum())
+        k_max = float(self._stiffness_abs[-1])                        # every spring engaged
         dt, J = self._dt, self._J
         w_b, d_b = [0.0], [0.0]
         for _ in range(self._steps):
@@ -568,7 +566,7 @@ class ERAModel:
         superset of those that do, in action order (:meth:`_candidates`)."""
         x = np.asarray(x, dtype=np.float64).reshape(self.n)
         theta, omega, goal = float(theta), float(omega), float(goal)
-        T0 = subset_sums(self._r * (self._k * x + self._b))
+        T0 = subset_sums(self.spring_forces_torque(x))
         return self._candidates(T0, theta, omega, goal, self._reach_bounds(x, omega))
 
     def _linear_end(self, theta: float, omega: float, bounds):
@@ -601,7 +599,7 @@ class ERAModel:
         (:meth:`_linear_end`; rounding not included)."""
         x = np.asarray(x, dtype=np.float64).reshape(self.n)
         theta, omega = float(theta), float(omega)
-        T0 = subset_sums(self._r * (self._k * x + self._b))
+        T0 = subset_sums(self.spring_forces_torque(x))
         K, K_abs = self.stiffness_table, self._stiffness_abs
         out = []
         for v0, a, b, e, _ in self._linear_end(theta, omega, self._reach_bounds(x, omega)):
@@ -647,7 +645,7 @@ class ERAModel:
         bounds = self._reach_bounds(x, omega)
         if not self._reachable(theta, omega, goal, bounds):
             return -1
-        T0 = subset_sums(self._r * (self._k * x + self._b))
+        T0 = subset_sums(self.spring_forces_torque(x))
         idx = self._candidates(T0, theta, omega, goal, bounds)
         if idx.size == 0:
             return -1

@@ -276,6 +276,8 @@ class RtParameters:
         self.gc = rt.GcControl()
         self.fifo_refused = ""
         self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0}
+        self._started_on = os.sched_getaffinity(0)   # where cpu_affinity '' puts the threads back
+        self.affinity_refused = ""
         # dynamic typing: a value of the wrong type gets this class's reason, not rclpy's type codes
         gc_desc = choice_descriptor(
             "garbage collection: default (automatic); freeze (collect, then gc.freeze() what is alive); "
@@ -325,12 +327,19 @@ class RtParameters:
         if "rt_gc" in values and (values["rt_gc"] != self._applied["rt_gc"] or values["rt_gc"] != "default"):
             self.gc.apply(values["rt_gc"])
             self._applied["rt_gc"] = values["rt_gc"]
-        if "cpu_affinity" in values:
+        if "cpu_affinity" in values and str(values["cpu_affinity"]) != self._applied["cpu_affinity"]:
             cores = rt.parse_cpu_list(values["cpu_affinity"])
-            if cores is not None:
-                rt.set_affinity(cores)
-                log.info(f"cpu_affinity: every thread on core(s) {','.join(map(str, cores))}")
-            self._applied["cpu_affinity"] = str(values["cpu_affinity"])
+            why = rt.set_affinity(sorted(self._started_on) if cores is None else cores)
+            if why is None:
+                self.affinity_refused = ""
+                self._applied["cpu_affinity"] = str(values["cpu_affinity"])
+                log.info("cpu_affinity: as started" if cores is None else
+                         f"cpu_affinity: every thread on core(s) {','.join(map(str, cores))}")
+            else:
+                self.affinity_refused = why
+                log.warning(why)
+        if "sched_fifo" in values and not values["sched_fifo"]:
+            self.fifo_refused = ""                     # off: nothing refused any more
         if "sched_fifo" in values and (values["sched_fifo"] or self._applied["sched_fifo"]):
             why = rt.set_fifo(int(values["sched_fifo"]))
             if why is None:
@@ -346,4 +355,13 @@ class RtParameters:
         """For /diagnostics: what is in effect."""
         return {"rt_gc": self.gc.mode, "cpu_affinity": self._applied["cpu_affinity"] or "as started",
                 "sched_fifo": self._applied["sched_fifo"],
-                **({"sched_fifo_refused": self.fifo_refused} if self.fifo_refused else {})}
+                **({"sched_fifo_refused": self.fifo_refused} if self.fifo_refused else {}),
+                **({"cpu_affinity_refused": self.affinity_refused} if self.affinity_refused else {})}
+
+    def release(self) -> None:
+        """At the node's end: garbage collection back to automatic (``manual``
+        and ``freeze`` act on the whole process, which goes on without the
+        node); affinity and scheduling stay, as a process setting."""
+        if self.gc.mode != "default":
+            self.gc.apply("default")
+            self._applied["rt_gc"] = "default"

@@ -35,6 +35,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 GC_MODES = ("default", "freeze", "manual")
+#: a timer period longer than this many nominal periods is a missed deadline
+MISSED_FACTOR = 1.5
 FIFO_MAX = 99
 
 
@@ -96,13 +98,25 @@ def _threads() -> list:
         return [0]
 
 
-def set_affinity(cores: Sequence[int]) -> None:
-    """Every thread of this process (and those they start later) on ``cores``."""
+def set_affinity(cores: Sequence[int]) -> Optional[str]:
+    """Every thread of this process (and those they start later) on ``cores``.
+    None when done, else why it was refused (every thread back where it was)."""
+    done = []
     for tid in _threads():
         try:
+            old = os.sched_getaffinity(tid)
             os.sched_setaffinity(tid, cores)
+            done.append((tid, old))
         except ProcessLookupError:  # a thread that ended meanwhile
             pass
+        except OSError as exc:
+            for t, prev in done:  # all or nothing
+                try:
+                    os.sched_setaffinity(t, prev)
+                except OSError:
+                    pass
+            return f"cpu_affinity {list(cores)} refused ({exc.strerror or exc}); left as it was"
+    return None
 
 
 def set_fifo(priority: int) -> Optional[str]:
@@ -120,7 +134,7 @@ def set_fifo(priority: int) -> Optional[str]:
             done.append((tid, old))
         except ProcessLookupError:
             pass
-        except PermissionError as exc:
+        except OSError as exc:     # PermissionError (no CAP_SYS_NICE) and any other refusal
             for t, (p, prm) in done:  # all or nothing
                 try:
                     os.sched_setscheduler(t, p, prm)
@@ -306,7 +320,7 @@ class _Intervals:
 CAUSES = ("gc", "tick callback", "other callbacks", "scheduler (run queue)", "executor wake", "unexplained")
 
 
-def attribute(trace: dict, period_ns: float, late_factor: float = 1.5, min_frac: float = 0.1) -> dict:
+def attribute(trace: dict, period_ns: float, late_factor: Optional[float] = None, min_frac: float = 0.1) -> dict:
     """Name what overlapped each late tick: a period over ``late_factor`` x nominal
     (a missed deadline, as SimNode.period_stats counts them).
 
@@ -337,6 +351,7 @@ def attribute(trace: dict, period_ns: float, late_factor: float = 1.5, min_frac:
     end = np.asarray(trace["end"], dtype=np.int64)
     sched = np.asarray(trace["scheduled"], dtype=np.int64)
     rdel = np.asarray(trace["run_delay"], dtype=np.int64)
+    late_factor = MISSED_FACTOR if late_factor is None else late_factor
     late = np.nonzero(np.diff(start) > late_factor * period_ns)[0] + 1      # indices k of late ticks
     out["late"] = int(late.size)
     empty = np.zeros(0, dtype=np.int64)
@@ -366,13 +381,19 @@ def attribute(trace: dict, period_ns: float, late_factor: float = 1.5, min_frac:
 
 
 def jitter_stats(start_ns: np.ndarray, period_s: float) -> dict:
+    """:func:`interval_stats` of tick start times (ns)."""
+    return interval_stats(np.diff(np.asarray(start_ns, dtype=np.float64)) / 1e9, period_s)
+
+
+def interval_stats(iv: np.ndarray, period_s: float) -> dict:
     """|period - nominal| p50 / p99 / max (us) and missed deadlines (periods
-    over 1.5x nominal) of tick start times (ns): SimNode.period_stats' figures."""
-    iv = np.diff(np.asarray(start_ns, dtype=np.float64)) / 1e9
+    over ``MISSED_FACTOR`` x nominal) of timer periods ``iv`` (s): the figures
+    of SimNode.period_stats and of the benchmarks."""
+    iv = np.asarray(iv, dtype=np.float64)
     if iv.size == 0:
         return {"ticks": 0}
     jitter = np.abs(iv - period_s) * 1e6
     return {"ticks": int(iv.size), "jitter_p50_us": round(float(np.percentile(jitter, 50)), 1),
             "jitter_p99_us": round(float(np.percentile(jitter, 99)), 1),
             "jitter_max_us": round(float(jitter.max()), 1),
-            "missed_deadlines": int(np.count_nonzero(iv > 1.5 * period_s))}
+            "missed_deadlines": int(np.count_nonzero(iv > MISSED_FACTOR * period_s))}

@@ -172,7 +172,7 @@ class SimNode(Node):
             description="realtime: record this many of the newest ticks (start, end, scheduled time, CPU, "
                         "run-queue wait, command age), gc collections and other callbacks for tick_trace() "
                         "(benchmarks/bench_realtime.py); 0: off", read_only=True,
-            integer_range=[IntegerRange(from_value=0, to_value=10_000_000, step=1)]))
+            integer_range=[IntegerRange(from_value=0, to_value=1_000_000, step=1)]))
 
         gp = self.get_parameter
         self.mode = gp("mode").value
@@ -226,6 +226,7 @@ class SimNode(Node):
         self._last_tick: Optional[float] = None
         self._tick_intervals: deque = deque(maxlen=100_000)  # realtime timer periods (s)
         self._diag_ticks = 0  # steps at the last /diagnostics
+        self._rt_next_due = None   # rt_trace: when the next realtime tick is due (monotonic ns)
         trace = int(gp("rt_trace").value)
         self._trace: Optional[rt.TickTrace] = rt.TickTrace(trace) if trace and self.mode == "realtime" else None
 
@@ -568,6 +569,11 @@ class SimNode(Node):
         if trace is not None:
             t0 = time.monotonic_ns()
             until = self._rt_timer.time_until_next_call()
+            # this tick was due when the last one said the next would be; past a
+            # missed period rcl skips ahead, so next_call - period would read too late
+            due = self._rt_next_due if self._rt_next_due is not None else (
+                t0 + (until or 0) - self._rt_timer.timer_period_ns)
+            self._rt_next_due = t0 + (until or 0)
             c0 = time.thread_time_ns()
             rd = trace.run_delay.read()
         now = time.monotonic()
@@ -600,7 +606,7 @@ class SimNode(Node):
             episodes = self.counters["episodes"]
         self._apply(action, policy, motor)
         if trace is not None:
-            trace.record(t0, time.monotonic_ns(), t0 + (until or 0) - self._rt_timer.timer_period_ns,
+            trace.record(t0, time.monotonic_ns(), due,
                          time.thread_time_ns() - c0, rd, age, lag, held, int(self.counters["episodes"] != episodes))
         self.rt.gc.after_work()
 
@@ -851,6 +857,7 @@ class SimNode(Node):
                     self._rt_timer.cancel()
                     self.destroy_timer(self._rt_timer)
                     self._rt_timer = self.create_timer(1.0 / self.control_rate, self._realtime_tick)
+                    self._rt_next_due = None
             elif prm.name == "command_timeout":
                 self.command_timeout = float(prm.value)
             elif prm.name == "republish_period":
@@ -868,20 +875,15 @@ class SimNode(Node):
     # ------------------------------------------------------------------ diagnostics
     def period_stats(self, last: Optional[int] = None) -> dict:
         """realtime: timer period jitter |period - 1/rate| (p50, p99, max, in us)
-        and missed deadlines (periods longer than 1.5 nominal), over the last
+        and missed deadlines (periods longer than ``rt.MISSED_FACTOR`` nominal), over the last
         100k ticks, or the ``last`` ones."""
         if not self._tick_intervals or last == 0:
             return {"ticks": 0}
-        period = 1.0 / self.control_rate
         if last is None or last >= len(self._tick_intervals):
             iv = np.fromiter(self._tick_intervals, dtype=np.float64)
         else:
             iv = np.fromiter(itertools.islice(reversed(self._tick_intervals), last), dtype=np.float64)
-        jitter = np.abs(iv - period) * 1e6
-        p50, p99 = np.percentile(jitter, (50, 99))
-        return {"ticks": int(iv.size), "jitter_p50_us": round(float(p50), 1),
-                "jitter_p99_us": round(float(p99), 1), "jitter_max_us": round(float(jitter.max()), 1),
-                "missed_deadlines": int(np.count_nonzero(iv > 1.5 * period))}
+        return rt.interval_stats(iv, 1.0 / self.control_rate)
 
     def _log_rejects(self) -> None:
         """One log line a second for the commands refused since the last one."""
@@ -921,6 +923,7 @@ class SimNode(Node):
         if not getattr(self, "_constructed", False):  # __init__ refused its parameters
             return super().destroy_node()
         self.get_logger().info("sim_node counters: " + ", ".join(f"{k}={v}" for k, v in self.counters.items()))
+        self.rt.release()
         if self._trace is not None:
             self._trace.gc.unwatch_gc()
             self._trace.run_delay.close()

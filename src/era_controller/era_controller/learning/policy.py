@@ -109,7 +109,10 @@ class WolpertingerPolicy(Policy):
         array did not, and a fresh array a decision cost more than the
         arithmetic. So one policy object is for one thread at a time, as in
         policy_node. When k = 2^n, every action is scored in its own order
-        (no gather) and read back in the rows' order."""
+        (no gather) and read back in the rows' order. The chunks give the same
+        bits as one product as long as the BLAS computes each row's dot
+        product alike whatever the number of rows (true of this build: the
+        shipped networks reproduce their recorded scores exactly)."""
         L = self.critic_layers
         W0, b0 = L[0]
         W1, b1 = L[1]

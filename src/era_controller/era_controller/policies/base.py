@@ -35,21 +35,21 @@ class Policy:
                              f"n={self.n}, got {obs.shape}")
         return obs
 
-    def act(self, obs) -> int:
-        """Action number for one observation (era_sim.layout)."""
+    def _check_one(self, obs) -> np.ndarray:
+        """One observation as a float64 (obs_dim,) array, or ValueError naming the shape."""
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape != (self.obs_dim,):
             raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
                              f"n={self.n}, got {obs.shape}")
-        return int(self.act_batch(obs[None, :])[0])
+        return obs
+
+    def act(self, obs) -> int:
+        """Action number for one observation (era_sim.layout)."""
+        return int(self.act_batch(self._check_one(obs)[None, :])[0])
 
     def _one(self, obs):
         """(x, theta, omega, goal) of one observation, shape-checked."""
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.shape != (self.obs_dim,):
-            raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
-                             f"n={self.n}, got {obs.shape}")
-        f = self.model.layout.split(obs[None, :])
+        f = self.model.layout.split(self._check_one(obs)[None, :])
         return f.spring_displacement[0], float(f.angle[0]), float(f.velocity[0]), float(f.goal[0])
 
     def act_batch(self, obs) -> np.ndarray:  # pragma: no cover - abstract

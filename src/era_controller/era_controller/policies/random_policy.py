@@ -20,10 +20,7 @@ class RandomPolicy(Policy):
         the same generator, tested), without building a batch: in a control
         loop this policy is the cost-free decision the loop's plumbing is
         measured with."""
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.shape != (self.obs_dim,):
-            raise ValueError(f"{self.name}: observation must have shape ({self.obs_dim},) for "
-                             f"n={self.n}, got {obs.shape}")
+        self._check_one(obs)
         return int(self.rng.integers(0, 1 << self.n, dtype=np.int64))
 
     def act_batch(self, obs) -> np.ndarray:
