@@ -148,6 +148,60 @@ def tracking_vs_goal(n, vstep, rng, acts):
                ratio_what="of the goal env's step")
 
 
+def euler_floor(m, x, a, th, om):
+    """An operation-count floor of ERAModel.step on the same arrays, not the
+    physics: each of step's terms as one in-place numpy pass (each cos and sin
+    once), nothing allocated: the action's bits and stiffness gathered, the
+    springs' torque (B, n) and its sum, the substeps over (B,), the new
+    displacements and their two range checks (B, n), the outcome's
+    comparisons and the three energies."""
+    B, n = x.shape
+    tau, tmp, S, work, t, o, T0, K = (np.empty(B) for _ in range(8))
+    c0, u, xn = np.empty((B, n)), np.empty((B, n)), np.empty((B, n))
+    bad = np.empty((B, n), dtype=bool)
+    np.take(m.action_bits, a, axis=0, out=u)
+    np.take(m.stiffness_table, a, out=K)
+    np.multiply(x, 2.0, out=c0)                             # r (k x + b): three passes
+    c0 += 1.0
+    c0 *= 0.5
+    c0 *= u
+    T0[:] = 0.0
+    for i in range(n):
+        T0 += c0[:, i]
+    t[:], o[:], S[:], work[:] = th, om, 0.0, 0.0
+    for _ in range(m.params.substeps):
+        np.multiply(K, S, out=tau)
+        np.subtract(T0, tau, out=tau)                       # spring torque
+        np.cos(t, out=tmp)
+        tmp *= 3.0
+        np.subtract(tau, tmp, out=tmp)                      # minus gravity
+        np.multiply(o, 0.01, out=S)                         # dth (into S: a pass, not the sum)
+        work += S
+        t += S
+        tmp *= 0.5
+        o += tmp
+    np.multiply(u, 0.5, out=xn)                             # x - u r S: three passes
+    xn *= S[:, None]
+    np.subtract(x, xn, out=xn)
+    np.greater(xn, 0.1, out=bad)
+    bad.any(axis=1)
+    np.less(xn, -0.1, out=bad)
+    bad.any(axis=1)
+    np.less(t, 0.2, out=bad[:, 0])                          # angle, goal window, velocity: four comparisons
+    np.greater(t, -0.2, out=bad[:, 0])
+    np.less(o, 0.05, out=bad[:, 0])
+    np.greater(o, -0.05, out=bad[:, 0])
+    np.multiply(xn, 0.5, out=c0)                            # elastic: three passes and the row sum
+    c0 += 1.0
+    c0 *= xn
+    tau[:] = 0.0
+    for i in range(n):
+        tau += c0[:, i]
+    np.sin(t, out=tmp)                                      # gravitational
+    np.multiply(o, o, out=tmp)                              # kinetic
+    return t
+
+
 def states(p, B, rng):
     theta = rng.uniform(0.4 * p.angle_min, 0.4 * p.angle_max, B)
     return (-p.r[None, :] * theta[:, None], theta, rng.uniform(-0.1, 0.1, B),
@@ -183,6 +237,13 @@ def main():
             rate = B / t
             print(f"  n={n:2d} B={B:5d}: {rate / 1e6:6.2f} M control-steps/s ({t * 1e3:.3f} ms/batch)"
                   f" | reference_step loop: {1 / t_ref:,.0f} steps/s | ratio x{rate * t_ref:,.0f}")
+            t_floor = timeit(lambda: euler_floor(m, x[:B], a, th[:B], om[:B]))
+            print(f"           against an op-count floor on the same arrays (euler_floor: in-place passes only): "
+                  f"{t_floor * 1e3:.3f} ms/batch, the step x{t / t_floor:.2f} of it")
+            record(f"batched_n{n}_b{B}_floor", f"batched control steps, n = {n}, {B:,} arms, against an op-count "
+                   "floor on the same arrays", t * 1e3, "ms/batch", baseline=t_floor * 1e3,
+                   baseline_what="euler_floor (in-place passes only)", ratio=t / t_floor,
+                   ratio_what="the floor's time")
             record(f"batched_n{n}_b{B}", f"batched control steps (ERAModel.step), n = {n}, {B:,} arms",
                    rate / 1e6, "M control-steps/s", baseline=1 / t_ref / 1e6,
                    baseline_what="per-arm Python loop (reference_step)", ratio=rate * t_ref,
