@@ -15,9 +15,21 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import numpy as np
 from benchlib import record
+
+
+def decision_times(pol, obs, reps: int) -> list:
+    """Seconds of each of ``reps`` ``pol.act`` calls over ``obs`` in turn, after one warm-up call."""
+    pol.act(obs[0])
+    ts = []
+    for i in range(reps):
+        t = time.perf_counter()
+        pol.act(obs[i % len(obs)])
+        ts.append(time.perf_counter() - t)
+    return ts
 
 
 def main() -> int:
@@ -27,7 +39,6 @@ def main() -> int:
     ap.add_argument("--candidates", type=int, default=0, help="actions expanded per state (0: all 2^n)")
     ap.add_argument("--score-episodes", type=int, default=0, help="also evaluate on this many test starts")
     args = ap.parse_args()
-    import time
 
     from era_controller.policies import load_policy
     from era_sim.model import ERAModel, report_test_starts
@@ -37,22 +48,11 @@ def main() -> int:
         p = pol.params
         th, om, g = report_test_starts(100, 0, p)
         obs = ERAModel(p).observation(np.zeros((100, n)), -np.asarray(p.r)[None, :] * th[:, None], th, om, g)
-        pol.act(obs[0])  # warm-up
-        ts = []
-        for i in range(args.reps):
-            t = time.perf_counter()
-            pol.act(obs[i % 100])
-            ts.append(time.perf_counter() - t)
+        ts = decision_times(pol, obs, args.reps)
         print(f"planner n={n:2d}: decision p50 {1e3 * np.median(ts):8.1f} ms, max {1e3 * max(ts):8.1f} ms "
               f"({args.reps} decisions, width {pol.width}, horizon {pol.horizon}, "
               f"candidates {pol.candidates or 'all'})", flush=True)
-        greedy = load_policy("greedy", n=n)
-        greedy.act(obs[0])
-        tg = []
-        for i in range(args.reps):
-            t = time.perf_counter()
-            greedy.act(obs[i % 100])
-            tg.append(time.perf_counter() - t)
+        tg = decision_times(load_policy("greedy", n=n), obs, args.reps)
         print(f"  same states, greedy (the same-run baseline): p50 {1e3 * np.median(tg):.3f} ms; "
               f"the planner x{np.median(ts) / np.median(tg):,.0f} of it", flush=True)
         record(f"planner_n{n}_p50", f"planner decision, n = {n} (width {pol.width}, horizon {pol.horizon}, "

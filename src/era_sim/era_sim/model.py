@@ -527,13 +527,20 @@ class ERAModel:
     #: the rounding of a few substeps, far below any window
     _LOCK_SLACK = (1e-6, 1e-9)
 
-    def _reach_bounds(self, x, omega: float):
-        """Bounds over every action for one state: ``(w_b, d_b, t_max, k_max)``;
+    def _one_state(self, x, theta, omega, goal=0.0):
+        """One state for the lock's methods: ``(x, theta, omega, goal, c0, bounds)``,
+        ``c0`` each spring's torque ``r (k x + b)``, ``bounds`` :meth:`_reach_bounds`'s."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n)
+        c0 = self.spring_forces_torque(x)
+        return x, float(theta), float(omega), float(goal), c0, self._reach_bounds(c0, float(omega))
+
+    def _reach_bounds(self, c0, omega: float):
+        """Bounds over every action for one state (``c0``: each spring's torque
+        ``r (k x + b)``): ``(w_b, d_b, t_max, k_max)``;
         ``w_b``, ``d_b`` lists over substeps 0..N with ``|omega_s - omega| <=
         w_b[s]`` and ``|S_s - s dt omega| <= d_b[s]`` (S_s the running sum of
         ``dt omega``), from ``|T0| + gml <= t_max = sum |r (k x + b)| + gml``
         and ``|K| <= k_max = sum |r^2 k|``."""
-        c0 = self.spring_forces_torque(np.asarray(x, dtype=np.float64).reshape(self.n))
         t_max = self._gml + float(np.abs(c0).sum())
         k_max = float(self._stiffness_abs[-1])                        # every spring engaged
         dt, J = self._dt, self._J
@@ -551,7 +558,8 @@ class ERAModel:
         move theta by more than ``N dt |omega| + d_b[N]`` or omega by more
         than ``w_b[N]``; a lock needs theta within the goal window and
         ``|omega| < lock_velocity`` afterwards. Widened by ``_LOCK_SLACK``."""
-        return self._reachable(float(theta), float(omega), float(goal), self._reach_bounds(x, float(omega)))
+        _, theta, omega, goal, _, bounds = self._one_state(x, theta, omega, goal)
+        return self._reachable(theta, omega, goal, bounds)
 
     def _reachable(self, theta: float, omega: float, goal: float, bounds) -> bool:
         p = self.params
@@ -564,10 +572,8 @@ class ERAModel:
     def lock_candidates(self, x, theta: float, omega: float, goal: float) -> np.ndarray:
         """The actions that may end this step locked from one state: a sound
         superset of those that do, in action order (:meth:`_candidates`)."""
-        x = np.asarray(x, dtype=np.float64).reshape(self.n)
-        theta, omega, goal = float(theta), float(omega), float(goal)
-        T0 = subset_sums(self.spring_forces_torque(x))
-        return self._candidates(T0, theta, omega, goal, self._reach_bounds(x, omega))
+        _, theta, omega, goal, c0, bounds = self._one_state(x, theta, omega, goal)
+        return self._candidates(subset_sums(c0), theta, omega, goal, bounds)
 
     def _linear_end(self, theta: float, omega: float, bounds):
         """After N Euler substeps, exactly,
@@ -597,12 +603,11 @@ class ERAModel:
         integrating: ``(omega_c, omega_err, theta_c, theta_err)``, each (2^n,),
         with ``|omega_N - omega_c| <= omega_err`` and likewise theta
         (:meth:`_linear_end`; rounding not included)."""
-        x = np.asarray(x, dtype=np.float64).reshape(self.n)
-        theta, omega = float(theta), float(omega)
-        T0 = subset_sums(self.spring_forces_torque(x))
+        _, theta, omega, _, c0, bounds = self._one_state(x, theta, omega)
+        T0 = subset_sums(c0)
         K, K_abs = self.stiffness_table, self._stiffness_abs
         out = []
-        for v0, a, b, e, _ in self._linear_end(theta, omega, self._reach_bounds(x, omega)):
+        for v0, a, b, e, _ in self._linear_end(theta, omega, bounds):
             out += [v0 + a * T0 - b * K, e * (K_abs + self._gml)]
         return tuple(out)
 
@@ -640,12 +645,10 @@ class ERAModel:
         are integrated, with the arithmetic of :meth:`step` (the env's own
         end check), and their angle and spring ranges checked in order."""
         p = self.params
-        x = np.asarray(x, dtype=np.float64).reshape(self.n)
-        theta, omega, goal = float(theta), float(omega), float(goal)
-        bounds = self._reach_bounds(x, omega)
+        x, theta, omega, goal, c0, bounds = self._one_state(x, theta, omega, goal)
         if not self._reachable(theta, omega, goal, bounds):
             return -1
-        T0 = subset_sums(self.spring_forces_torque(x))
+        T0 = subset_sums(c0)
         idx = self._candidates(T0, theta, omega, goal, bounds)
         if idx.size == 0:
             return -1
