@@ -137,3 +137,14 @@ def test_one_state_integration_is_the_same_in_any_chunk_size():
         th_b, om_b, S_b = b._one_state_integrate(x, th, om)[1:]
         assert np.array_equal(th_b, r["theta"][0]) and np.array_equal(om_b, r["omega"][0])
         assert np.array_equal(S_b, r["S"][0])
+
+
+@pytest.mark.parametrize("x", [np.zeros(4), np.zeros(6), np.zeros((2, 5)), [], ["a"] * 5])
+def test_lock_methods_refuse_displacements_of_another_length(x):
+    """A short x would drop springs from the bound and make it unsound: refused, one error."""
+    model = ERAModel(load_params(n=5))
+    for f in (model.lock_reachable, model.lock_action, model.lock_candidates):
+        with pytest.raises(ValueError):
+            f(x, 0.0, 0.0, 0.1)
+    with pytest.raises(ValueError):
+        model.end_state_bounds(x, 0.0, 0.0)
