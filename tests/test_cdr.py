@@ -14,7 +14,7 @@ from fuzzing import examples  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
-from era_msgs.msg import ActuatorState, ClutchCommand  # noqa: E402
+from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary  # noqa: E402
 from era_sim import cdr  # noqa: E402
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -162,6 +162,30 @@ def test_junk_bytes_raise_cdr_error(junk):
             decode(junk)
         except cdr.CdrError:
             pass
+
+
+@settings(max_examples=examples(300))
+@given(st.fixed_dictionaries(dict(sec=i32, nanosec=u32, frame_id=text, episode=u64, steps=u32,
+                                  episode_return=floats, outcome=st.integers(0, 255), policy=text,
+                                  floats=st.lists(floats, min_size=16, max_size=16))))
+def test_encode_summary_is_what_rclpy_reads(f):
+    m = deserialize_message(cdr.encode_summary(**f), EpisodeSummary)
+    got = dict(sec=m.header.stamp.sec, nanosec=m.header.stamp.nanosec, frame_id=m.header.frame_id,
+               episode=m.episode, steps=m.steps, episode_return=m.episode_return, outcome=m.outcome,
+               policy=m.policy, floats=[getattr(m, k) for k in cdr.SUMMARY_FLOATS])
+    assert same([got[k] for k in f], list(f.values()))
+    # SUMMARY_FLOATS is every float64 field after policy, in the message's order
+    fields = list(EpisodeSummary.get_fields_and_field_types())
+    assert tuple(fields[fields.index("policy") + 1:]) == cdr.SUMMARY_FLOATS
+
+
+def test_self_check_refuses_a_summary_codec_that_drifted(monkeypatch):
+    """A summary packed one byte off (the padding before its floats) is caught,
+    and the nodes then fall back to rclpy's messages."""
+    import struct
+
+    monkeypatch.setattr(cdr, "_SUMMARY_HEAD", struct.Struct("<QI4xdB2xI"))
+    assert "EpisodeSummary" in cdr.self_check(5)
 
 
 def test_self_check_and_the_switch(monkeypatch):

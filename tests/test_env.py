@@ -304,3 +304,30 @@ def test_vector_env_disabled_autoreset_and_masked_reset_infos():
     assert rinfo["_outcome"].tolist() == mask.tolist() and rinfo["steps"][2] == 0
     _, _, _, _, info3 = venv.step(np.array([3, 3, 7]))
     assert info3["steps"].tolist() == [info2["steps"][0] + 1, info2["steps"][1] + 1, 1]
+
+
+@pytest.mark.parametrize("n", [3, 10])
+def test_begin_and_advance_are_reset_and_step_without_their_arrays(n):
+    """What ArmSession steps with: the same states, observations (as tuples of
+    floats), rewards, flags and outcomes as reset/step, episode after episode."""
+    a, b = ERAEnv(n=n, max_episode_steps=15), ERAEnv(n=n, max_episode_steps=15)
+    rng = np.random.default_rng(n)
+    seen_ends = 0
+    for episode in range(6):
+        seed = 100 + episode if episode % 2 == 0 else None
+        obs, _ = a.reset(seed=seed)
+        values = b.begin(seed=seed)
+        assert type(values) is tuple and np.array_equal(np.array(values), obs)
+        done = False
+        while not done:
+            act = int(rng.integers(0, 1 << n))
+            obs, reward, term, trunc, info = a.step(act)
+            adv = b.advance(act)
+            assert type(adv.observation) is tuple and np.array_equal(np.array(adv.observation), obs)
+            assert (adv.result.reward, adv.terminated, adv.truncated, adv.outcome) == \
+                (reward, term, trunc, info["outcome"])
+            sa, sb = a.state, b.state
+            assert np.array_equal(sa.pop("spring_displacement"), sb.pop("spring_displacement")) and sa == sb
+            done = term or trunc
+        seen_ends += 1
+    assert seen_ends == 6

@@ -25,6 +25,9 @@ def test_layout_is_clutches_springs_angle_velocity_goal(n):
     assert np.array_equal(f.clutches, c) and np.array_equal(f.spring_displacement, x)
     assert np.array_equal(f.angle, th) and np.array_equal(f.velocity, om) and np.array_equal(f.goal, g)
     assert np.array_equal(lay.row(c[1], x[1], th[1], om[1], g[1]), obs[1])
+    # the per-step tuple of floats is the same row, column for column
+    values = lay.values(c[1].tolist(), x[1].tolist(), float(th[1]), float(om[1]), float(g[1]))
+    assert type(values) is tuple and np.array_equal(np.array(values), obs[1])
     with pytest.raises(ValueError, match=f"shape \\(B, {lay.width}\\)"):
         lay.split(obs[:, :-1])
 

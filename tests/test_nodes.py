@@ -452,6 +452,15 @@ def test_the_tracking_task_runs_over_ros_with_motor_torque_and_energy_on_the_mes
     assert ep.electrical_energy == pytest.approx(e["motor_electrical"] + e["clutch_electrical"])
     assert ep.rms_tracking_error == pytest.approx(r.ended.rms_tracking_error) and ep.rms_tracking_error > 0
     assert abs(ep.energy_residual) < 1e-4 and ep.dissipated_viscous > 0
+    # every field of the summary, each from the episode's record (written out here, once)
+    end = r.ended
+    assert (ep.policy, ep.episode, ep.steps, ep.outcome) == (end.policy, end.episode, end.steps, end.outcome)
+    want = dict(goal=end.goal,
+                start_angle=end.start_angle, start_velocity=end.start_velocity, motor_energy=e["motor_electrical"],
+                clutch_energy=e["clutch_electrical"], load_work=e["load_work"], stored_change=end.stored_change,
+                energy_residual=e["residual"], **{f"dissipated_{k}": e[k] for k in (
+                    "hysteresis", "viscous", "coulomb", "copper", "braking", "clutch")})
+    assert {k: getattr(ep, k) for k in want} == pytest.approx(want, rel=1e-9, abs=1e-12)
     states = [x for x in rec.states if x.episode == 0]
     assert all(len(x.reference_ahead) == load_params(n).plant.tracking.lookahead for x in states)
     assert any(x.motor_torque != 0.0 for x in states) and states[-1].electrical_energy > 0
@@ -568,3 +577,67 @@ def test_a_stamped_trajectory_starts_at_its_stamp_sampled_at_its_own_time(ros):
     client = rec.node.create_client(ResetEpisode, "/reset_episode")
     resp = reset_to(ros, client, 0.0, 0.0, 0.0)
     assert not resp.success and "randomize" in resp.message
+
+
+@pytest.mark.parametrize("events", [True, False])
+def test_a_listened_stream_follows_its_subscribers_from_matched_events_or_by_asking(ros, monkeypatch, events):
+    """joint_states, markers and /clock ask the middleware nothing a step: the
+    count comes from the publisher's matched events, up when a subscriber
+    appears and down when it leaves; an rmw without matched events is asked
+    each time instead."""
+    from rclpy.event_handler import PublisherEventCallbacks, UnsupportedEventTypeError
+    from std_msgs.msg import UInt64
+
+    from era_sim.rosutil import ListenedPublisher
+
+    if not events:
+        real_handlers = PublisherEventCallbacks.create_event_handlers
+
+        def unsupported(self, *args, **kwargs):   # as rclpy raises for an rmw without the event
+            if self.matched:
+                raise UnsupportedEventTypeError("no matched events here")
+            return real_handlers(self, *args, **kwargs)
+        monkeypatch.setattr(PublisherEventCallbacks, "create_event_handlers", unsupported)
+    node = ros.node("streams")
+    stream = ListenedPublisher(node, UInt64, "/listened", 10)
+    asked = []
+    real = stream.publisher.get_subscription_count
+    monkeypatch.setattr(stream.publisher, "get_subscription_count", lambda: asked.append(1) or real())
+    assert (stream._ask, stream.listened()) == (not events, False)
+    listener = ros.node("listener")
+    sub = listener.create_subscription(UInt64, "/listened", lambda m: None, 10)
+    ros.spin_until(stream.listened, what="the subscriber counted")
+    assert (stream.count == 1) == events
+    listener.destroy_subscription(sub)
+    ros.spin_until(lambda: not stream.listened(), what="the subscriber gone")
+    # with events, nothing was asked of the middleware; without, every time
+    assert (len(asked) == 0) == events
+    assert len(node.get_publishers_info_by_topic("/listened")) == 1    # no half-made publisher left behind
+
+
+def test_the_packed_messages_and_rclpys_typed_ones_carry_the_same_loop(ros, monkeypatch):
+    """The same seeded episodes through the hand-packed bytes (era_sim.cdr) and
+    through rclpy's typed messages (ERA_FAST_CDR=0): every summary, transition,
+    command and state alike, field for field."""
+    def run(ns, fast):
+        if not fast:
+            monkeypatch.setenv("ERA_FAST_CDR", "0")
+        rec = Recorder(ros, ns)
+        pol = make_policy(ros, ns, n=3, policy="greedy")
+        sim = make_sim(ros, ns, n=3, episodes=3, seed=4, starts="report")
+        monkeypatch.delenv("ERA_FAST_CDR", raising=False)
+        assert sim._fast == pol._fast == fast
+        ros.spin_until(lambda: len(rec.episodes) == 3 and sim.done, what=f"three episodes ({ns})")
+        ros.spin_until(lambda: len(rec.transitions) == sum(e.steps for e in rec.episodes), what="transitions")
+
+        def plain(msgs):   # every field; the header as its stamp and frame
+            return [{k: ((v.stamp.sec, v.stamp.nanosec, v.frame_id) if k == "header" else
+                         v if isinstance(v, (int, float, str, bool)) else list(v))
+                     for k in m.get_fields_and_field_types() for v in [getattr(m, k)]}
+                    for m in msgs]
+        return [plain(x) for x in (rec.episodes, rec.transitions, rec.commands, rec.states)]
+
+    fast, typed = run("fast", True), run("typed", False)
+    assert len(fast[0]) == 3 and len(fast[1]) > 10
+    for got, want in zip(fast, typed):
+        assert got == want

@@ -31,7 +31,7 @@ def test_report_starts_follow_the_protocol_and_match_the_env():
         s = sess.start()
         assert (s.episode, s.step) == (i, 0)
         assert (s.angle, s.velocity, s.goal) == (theta[i], omega[i], goal[i])
-        assert not s.clutches.any()
+        assert not any(s.clutches)
         np.testing.assert_array_equal(s.spring_displacement, -sess.params.r * theta[i])
         # the same episode in the plain env gives the same return
         env = ERAEnv(n=3)
@@ -93,3 +93,29 @@ def test_same_seed_same_training_starts():
         sa, sb = a.start(), b.start()
         np.testing.assert_array_equal(sa.observation, sb.observation)
         a.abort(), b.abort()
+
+
+@pytest.mark.parametrize("task", ["goal", "track"])
+def test_snapshots_are_tuples_of_the_state_and_the_transition_shares_them(task):
+    """The per-step snapshot in Python floats: tuples (never changed under a
+    reader), spring forces bits * (k x + b) exactly, the torque their sum
+    against gravity, and each transition's observations the snapshots'."""
+    sess = ArmSession(n=4, seed=3, task=task)
+    p = sess.params
+    prev = sess.start()
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        if not sess.running:
+            prev = sess.start()
+        rec = sess.apply(int(rng.integers(0, 16)), "t")
+        st = rec.state
+        for f in (st.spring_displacement, st.spring_force, st.clutches, st.observation):
+            assert type(f) is tuple
+        bits = np.array(st.clutches)
+        x = np.array(st.spring_displacement)
+        assert np.array_equal(np.array(st.spring_force), bits * (p.k * x + p.b))
+        gml = p.gravity * p.mass * p.length
+        spring = float(np.dot(p.r, np.array(st.spring_force)))
+        assert st.torque - st.motor_torque == pytest.approx(spring - gml * np.cos(st.angle), rel=1e-12, abs=1e-12)
+        assert rec.transition.observation is prev.observation and rec.transition.next_observation is st.observation
+        prev = st

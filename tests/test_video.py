@@ -25,8 +25,8 @@ def _session_bag(tmp_path, policy_spec="greedy", n=3, episodes=3):
 
     def put(s):
         w.write("/actuator_state", cdr.encode_state(0, 0, "era_joint", s.episode, s.step, s.angle, s.velocity,
-                                                    s.goal, s.torque, s.spring_displacement.tolist(),
-                                                    s.spring_force.tolist(), s.clutches.tolist(), s.reward,
+                                                    s.goal, s.torque, s.spring_displacement,
+                                                    s.spring_force, s.clutches, s.reward,
                                                     s.outcome))
     while not sess.done:
         s = sess.start()

@@ -259,7 +259,8 @@ class PolicyNode(Node):
         if self.task == "track":
             self._decide_tracking(msg, clutches, t0)
             return
-        obs = self._layout.row(clutches, msg.spring_displacement, msg.angle, msg.velocity, msg.goal)
+        obs = np.array(self._layout.values(clutches, msg.spring_displacement, msg.angle, msg.velocity, msg.goal),
+                       dtype=np.float64)
         label = self.policy_label
         # the observation's numbers, checked as Python floats (a third of np.isfinite's cost)
         if not (isfinite(msg.angle) and isfinite(msg.velocity) and isfinite(msg.goal)

@@ -40,8 +40,9 @@ from .layout import action_of_bools
 #: bigger message is refused before it is decoded
 MAX_COMMAND_BYTES = 4096
 
-__all__ = ["MAX_COMMAND_BYTES", "CdrError", "StateView", "CommandView", "encode_state", "decode_state",
-           "encode_command", "decode_command", "view_of", "problem", "self_check"]
+__all__ = ["MAX_COMMAND_BYTES", "SUMMARY_FLOATS", "CdrError", "StateView", "CommandView", "encode_state",
+           "decode_state", "encode_command", "decode_command", "encode_summary", "view_of", "problem",
+           "self_check"]
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"
 _HEAD = struct.Struct("<iII")        # stamp.sec, stamp.nanosec, len(frame_id) with NUL
@@ -61,9 +62,10 @@ class StateView:
                  "reference", "motor_torque", "electrical_energy", "dissipated_energy", "energy_residual",
                  "reference_ahead")
 
-    # every field by keyword, assigned one by one: 3x as fast as a loop of
-    # setattr over __slots__, and one is built for every state a controller reads
-    def __init__(self, *, sec, nanosec, frame_id, episode, step, angle, velocity, goal, torque,
+    # every field assigned one by one: 3x as fast as a loop of setattr over
+    # __slots__, and one is built for every state a controller reads (the
+    # decoder passes them by position, in this order)
+    def __init__(self, sec, nanosec, frame_id, episode, step, angle, velocity, goal, torque,
                  spring_displacement, spring_force, clutches, reward, outcome, reference, motor_torque,
                  electrical_energy, dissipated_energy, energy_residual, reference_ahead):
         self.sec, self.nanosec, self.frame_id, self.episode, self.step = sec, nanosec, frame_id, episode, step
@@ -80,7 +82,7 @@ class CommandView:
     __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "action", "clutches", "policy",
                  "motor_torque")
 
-    def __init__(self, *, sec, nanosec, frame_id, episode, step, action, clutches, policy, motor_torque):
+    def __init__(self, sec, nanosec, frame_id, episode, step, action, clutches, policy, motor_torque):
         self.sec, self.nanosec, self.frame_id, self.episode, self.step = sec, nanosec, frame_id, episode, step
         self.action, self.clutches, self.policy, self.motor_torque = action, clutches, policy, motor_torque
 
@@ -166,13 +168,13 @@ def decode_state(data, n: Optional[int] = None):
                     frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
                 except UnicodeDecodeError as exc:
                     raise CdrError(f"frame_id is not UTF-8: {exc}") from None
-                return StateView(sec=sec, nanosec=nanosec, frame_id=frame_id, episode=v[0], step=v[1],
-                                 angle=v[2], velocity=v[3], goal=v[4], torque=v[5],
-                                 spring_displacement=v[7:7 + n], spring_force=v[8 + n:8 + 2 * n],
-                                 clutches=v[9 + 2 * n:9 + 3 * n], reward=v[9 + 3 * n],
-                                 outcome=v[10 + 3 * n], reference=v[11 + 3 * n], motor_torque=v[12 + 3 * n],
-                                 electrical_energy=v[13 + 3 * n], dissipated_energy=v[14 + 3 * n],
-                                 energy_residual=v[15 + 3 * n], reference_ahead=ahead)
+                # by position (StateView's order): sec, nanosec, frame_id, episode, step,
+                # angle, velocity, goal, torque, spring_displacement, spring_force, clutches,
+                # reward, outcome, reference, motor_torque, the three energies, reference_ahead
+                return StateView(sec, nanosec, frame_id, v[0], v[1], v[2], v[3], v[4], v[5],
+                                 v[7:7 + n], v[8 + n:8 + 2 * n], v[9 + 2 * n:9 + 3 * n], v[9 + 3 * n],
+                                 v[10 + 3 * n], v[11 + 3 * n], v[12 + 3 * n], v[13 + 3 * n], v[14 + 3 * n],
+                                 v[15 + 3 * n], ahead)
     return _slow("ActuatorState", data)
 
 
@@ -180,15 +182,19 @@ def decode_state(data, n: Optional[int] = None):
 # After the header: Q episode, I step, I action, I count, n bool, pad to 4,
 # I len(policy) + NUL, bytes, pad to 8, d motor_torque.
 _F64 = struct.Struct("<d")
+_command_heads: dict = {}   # n -> (the fixed fields' Struct, the padding after the bools)
 
 
 def encode_command(sec: int, nanosec: int, frame_id: str, episode: int, step: int, action: int,
                    clutches: Sequence[bool], policy: str, motor_torque: float = 0.0) -> bytes:
     """Serialised ``era_msgs/ClutchCommand``."""
     n = len(clutches)
+    head = _command_heads.get(n)
+    if head is None:
+        head = _command_heads[n] = (struct.Struct(f"<QIII{n}?"), _PAD[-(20 + n) % 4])
+    fixed, pad = head
     pb = policy.encode("utf-8") + b"\x00"
-    body = struct.pack(f"<QIII{n}?", episode, step, action, n, *clutches)
-    body += _PAD[-(20 + n) % 4] + _U32.pack(len(pb)) + pb
+    body = fixed.pack(episode, step, action, n, *clutches) + pad + _U32.pack(len(pb)) + pb
     body += _PAD[-len(body) % 8] + _F64.pack(motor_torque)      # the header is 8-aligned
     return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
 
@@ -221,10 +227,33 @@ def decode_command(data):
                     except UnicodeDecodeError as exc:
                         raise CdrError(f"string is not UTF-8: {exc}") from None
                     (motor,) = _F64.unpack_from(data, q)
-                    return CommandView(sec=sec, nanosec=nanosec, frame_id=frame_id, episode=episode,
-                                       step=step, action=action, clutches=clutches, policy=policy,
-                                       motor_torque=motor)
+                    return CommandView(sec, nanosec, frame_id, episode, step, action, clutches, policy, motor)
     return _slow("ClutchCommand", data)
+
+
+# ---------------------------------------------------------------- EpisodeSummary
+# After the header: Q episode, I steps, pad4, d episode_return, B outcome,
+# pad to 4, I len(policy) + NUL, bytes, pad to 8, then the float64 fields of
+# SUMMARY_FLOATS. Sent once an episode; packed here because rclpy's typed
+# path (a message object and its serialisation, ~60 us) is a fifth of an
+# episode-ending step's time at 1 kHz.
+#: the float64 fields of ``era_msgs/EpisodeSummary`` after ``policy``, in the message's order
+SUMMARY_FLOATS = ("goal", "start_angle", "start_velocity", "rms_tracking_error", "electrical_energy",
+                  "motor_energy", "clutch_energy", "load_work", "stored_change", "energy_residual",
+                  "dissipated_hysteresis", "dissipated_viscous", "dissipated_coulomb", "dissipated_copper",
+                  "dissipated_braking", "dissipated_clutch")
+_SUMMARY_HEAD = struct.Struct("<QI4xdB3xI")
+_SUMMARY_TAIL = struct.Struct(f"<{len(SUMMARY_FLOATS)}d")
+
+
+def encode_summary(sec: int, nanosec: int, frame_id: str, episode: int, steps: int, episode_return: float,
+                   outcome: int, policy: str, floats: Sequence[float]) -> bytes:
+    """Serialised ``era_msgs/EpisodeSummary``; ``floats``: the values of
+    :data:`SUMMARY_FLOATS`, in that order."""
+    pb = policy.encode("utf-8") + b"\x00"
+    body = _SUMMARY_HEAD.pack(episode, steps, episode_return, outcome, len(pb)) + pb
+    body += _PAD[-len(body) % 8] + _SUMMARY_TAIL.pack(*floats)     # the header is 8-aligned
+    return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
 
 
 # ---------------------------------------------------------------- fallback, check
@@ -282,7 +311,7 @@ def self_check(n: int) -> Optional[str]:
     try:
         from rclpy.serialization import deserialize_message, serialize_message
 
-        from era_msgs.msg import ActuatorState, ClutchCommand
+        from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary
 
         bits: List[bool] = [bool(i % 2) for i in range(n)]
         xs = [0.001 * (i + 1) for i in range(n)]
@@ -321,6 +350,15 @@ def self_check(n: int) -> Optional[str]:
                                               v.motor_torque) != (c.episode, c.step, c.action, bits, "greedy",
                                                                   -0.75):
             return "ClutchCommand: decode_command differs from rclpy's serialisation"
+        floats = [0.5 * (i + 1) * (-1) ** i for i in range(len(SUMMARY_FLOATS))]
+        for policy in ("greedy", "lock:pretrained", ""):   # each length of padding before the floats
+            e = deserialize_message(encode_summary(7, 123, "era_joint", 2**40 + 3, 99, -12.5, 3, policy, floats),
+                                    EpisodeSummary)
+            if ((e.header.stamp.sec, e.header.stamp.nanosec, e.header.frame_id, e.episode, e.steps,
+                 e.episode_return, e.outcome, e.policy, [getattr(e, f) for f in SUMMARY_FLOATS])
+                    != (7, 123, "era_joint", 2**40 + 3, 99, -12.5, 3, policy, floats)
+                    or len(e.get_fields_and_field_types()) != 6 + len(SUMMARY_FLOATS)):
+                return "EpisodeSummary: encode_summary differs from rclpy's deserialisation"
     except Exception as exc:  # noqa: BLE001 - any failure means: do not use the codec
         return f"{type(exc).__name__}: {exc}"
     return None

@@ -59,7 +59,7 @@ Info
 """
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Mapping, NamedTuple, Optional, Sequence
 
 import numpy as np
 import gymnasium as gym
@@ -74,10 +74,10 @@ except ImportError:  # pragma: no cover
     from gymnasium.vector.vector_env import AutoresetMode
 
 from .layout import bits_to_action, observation_layout
-from .model import ERAModel, Outcome, report_test_starts, start_from_uniforms
+from .model import ERAModel, OneStep, Outcome, report_test_starts, start_from_uniforms
 from .params import ActuatorParams, load_params
 
-__all__ = ["ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS", "STARTS"]
+__all__ = ["Advance", "ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS", "STARTS"]
 
 ENV_ID = "era_sim/ERA-v0"
 INFO_KEYS = ("outcome", "steps", "torque", "elastic_energy", "gravitational_energy",
@@ -120,6 +120,19 @@ def _clutch_mask(value: Any, n: int, B: Optional[int] = None) -> np.ndarray:
 
 
 _OUTCOMES = {int(o): o for o in Outcome}   # Outcome(code) without the enum call
+_RUNNING = int(Outcome.RUNNING)
+
+
+class Advance(NamedTuple):
+    """:meth:`ERAEnv.advance`: the model's step (``OneStep``, Python floats),
+    the env's outcome code (``TIMEOUT`` when it truncates), the two flags,
+    and the next observation as a tuple of floats (``ObservationLayout.values``)."""
+
+    result: OneStep
+    outcome: int
+    terminated: bool
+    truncated: bool
+    observation: tuple
 
 
 def _action_int(action: Any, n: int) -> int:
@@ -330,14 +343,45 @@ class ERAEnv(_StateMixin, gym.Env):
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(1 << self.n)
         self.observation_space = _observation_space(self.params)
-        self._clutches = np.zeros(1, dtype=np.int64)
-        self._x = -self.params.r[None, :] * 0.0
-        self._theta = np.zeros(1)
-        self._omega = np.zeros(1)
-        self._goal = np.zeros(1)
+        # The one arm's state as Python numbers (what advance steps with);
+        # the (1, ...) arrays the shared state methods read are built from it.
+        self._c = 0
+        self._xs = (-self.params.r * 0.0).tolist()
+        self._th = self._om = self._goal_f = 0.0
         self._steps = 0
         self._outcome = Outcome.RUNNING
+        self._num_actions = 1 << self.n
         self._bits_list = self.model.action_bits.tolist()
+        self._layout = observation_layout(self.n)
+        self._refresh_episode_constants()
+
+    def _refresh_episode_constants(self) -> None:
+        """What :meth:`advance` reads every step and only a reset changes: the
+        truncation rule (``spec`` is set by ``gymnasium.make`` after
+        construction, so a reset reads it again)."""
+        self._truncates = self.truncates_itself
+        self._max_steps = self.max_episode_steps
+
+    # the state as the (1, ...) arrays of the methods shared with the vector env
+    @property
+    def _clutches(self) -> np.ndarray:
+        return np.array([self._c], dtype=np.int64)
+
+    @property
+    def _x(self) -> np.ndarray:
+        return np.array([self._xs], dtype=np.float64)
+
+    @property
+    def _theta(self) -> np.ndarray:
+        return np.array([self._th])
+
+    @property
+    def _omega(self) -> np.ndarray:
+        return np.array([self._om])
+
+    @property
+    def _goal(self) -> np.ndarray:
+        return np.array([self._goal_f])
 
     def action_masks(self) -> np.ndarray:
         """(2^n,) bool: the actions that do not end the episode by leaving the
@@ -365,14 +409,14 @@ class ERAEnv(_StateMixin, gym.Env):
     @property
     def clutch_mask(self) -> int:
         """The clutches as an action number (bit i = spring i engaged)."""
-        return int(self._clutches[0])
+        return self._c
 
     @property
     def state(self) -> dict:
         """Current state: clutches (int mask), spring_displacement, angle, velocity, goal, steps."""
-        return {"clutches": int(self._clutches[0]), "spring_displacement": self._x[0].copy(),
-                "angle": float(self._theta[0]), "velocity": float(self._omega[0]),
-                "goal": float(self._goal[0]), "steps": self._steps, "outcome": int(self._outcome)}
+        return {"clutches": self._c, "spring_displacement": np.array(self._xs, dtype=np.float64),
+                "angle": self._th, "velocity": self._om,
+                "goal": self._goal_f, "steps": self._steps, "outcome": int(self._outcome)}
 
     def _obs(self) -> np.ndarray:
         return self.model.observation(self.model.action_bits[self._clutches], self._x,
@@ -383,6 +427,14 @@ class ERAEnv(_StateMixin, gym.Env):
         return {k: (int(v[0]) if v.dtype.kind in "iu" else float(v[0])) for k, v in info.items()}
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        values = self.begin(seed=seed, options=options)
+        info = self._scalar_info(self._state_info(self._clutches, self._x, self._theta, self._omega))
+        return np.array(values), info
+
+    def begin(self, *, seed: Optional[int] = None, options: Optional[dict] = None) -> tuple:
+        """:meth:`reset`'s change of state, without the info dict: the first
+        observation as a tuple of floats (``ObservationLayout.values``), for
+        the caller :meth:`advance` is for."""
         self.check_options(options)   # refused before the generator or the state moves
         super().reset(seed=seed)
         start = self._draw_starts([self.np_random])
@@ -390,41 +442,45 @@ class ERAEnv(_StateMixin, gym.Env):
             self._restart_report(seed)
             start = self._take_report_starts(start, 1)
         start = self._apply_options(start, options, None)
-        self._clutches = np.asarray(start["clutches"], dtype=np.int64).reshape(1)
-        self._x = np.asarray(start["x"], dtype=np.float64).reshape(1, self.n).copy()
-        self._theta = np.asarray(start["angle"], dtype=np.float64).reshape(1).copy()
-        self._omega = np.asarray(start["velocity"], dtype=np.float64).reshape(1).copy()
-        self._goal = np.asarray(start["goal"], dtype=np.float64).reshape(1).copy()
+        self._c = int(np.asarray(start["clutches"], dtype=np.int64).reshape(1)[0])
+        self._xs = np.asarray(start["x"], dtype=np.float64).reshape(1, self.n)[0].tolist()
+        self._th = float(np.asarray(start["angle"], dtype=np.float64).reshape(1)[0])
+        self._om = float(np.asarray(start["velocity"], dtype=np.float64).reshape(1)[0])
+        self._goal_f = float(np.asarray(start["goal"], dtype=np.float64).reshape(1)[0])
         self._steps = 0
         self._outcome = Outcome.RUNNING
-        info = self._scalar_info(self._state_info(self._clutches, self._x, self._theta, self._omega))
-        return self._obs(), info
+        self._refresh_episode_constants()
+        return self._layout.values(self._bits_list[self._c], self._xs, self._th, self._om, self._goal_f)
 
-    def step(self, action):
-        act = _action_int(action, self.n)
+    def advance(self, action) -> "Advance":
+        """:meth:`step`'s change of state, without the observation array and
+        the info dict it builds from it: for a caller that steps one arm many
+        times a second and reads Python floats (``ArmSession``)."""
+        act = action if type(action) is int and 0 <= action < self._num_actions else _action_int(action, self.n)
+        goal = self._goal_f
         # One arm: the scalar path (bit-identical to ERAModel.step, ~20x faster).
-        res = self.model.step_one(self._x[0], float(self._theta[0]), float(self._omega[0]),
-                                  float(self._goal[0]), act)
-        self._x[0, :] = res.x
-        self._theta[0], self._omega[0] = res.theta, res.omega
-        self._clutches[0] = act
+        res = self.model.step_one(self._xs, self._th, self._om, goal, act)
+        self._xs, self._th, self._om, self._c = res.x, res.theta, res.omega, act
         self._steps += 1
-        terminated = res.outcome != Outcome.RUNNING
-        truncated = (not terminated) and self.truncates_itself and self._steps >= self.max_episode_steps
+        terminated = res.outcome != _RUNNING
+        truncated = (not terminated) and self._truncates and self._steps >= self._max_steps
         outcome = int(Outcome.TIMEOUT) if truncated else res.outcome
         self._outcome = _OUTCOMES[outcome]
+        return Advance(res, outcome, terminated, truncated,
+                       self._layout.values(self._bits_list[act], res.x, res.theta, res.omega, goal))
+
+    def step(self, action):
+        res, outcome, terminated, truncated, values = self.advance(action)
         info = {"outcome": outcome, "steps": self._steps, "torque": res.torque,
                 "elastic_energy": res.elastic_energy, "gravitational_energy": res.gravitational_energy,
                 "kinetic_energy": res.kinetic_energy, "spring_work": res.spring_work}
-        obs = np.array(self._bits_list[act] + res.x + [res.theta, res.omega, float(self._goal[0])])
-        return obs, res.reward, terminated, truncated, info
+        return np.array(values), res.reward, terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
         from .render import render_rgb
-        return render_rgb(self.params, int(self._clutches[0]), self._x[0], float(self._theta[0]),
-                          float(self._goal[0]))
+        return render_rgb(self.params, self._c, np.array(self._xs), self._th, self._goal_f)
 
 
 class ERAVectorEnv(_StateMixin, VectorEnv):

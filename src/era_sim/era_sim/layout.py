@@ -133,6 +133,13 @@ class ObservationLayout:
         obs[i["angle"]], obs[i["velocity"]], obs[i["goal"]] = angle, velocity, goal
         return obs
 
+    def values(self, clutches, spring_displacement, angle: float, velocity: float, goal: float) -> tuple:
+        """One arm's observation as a tuple of Python floats, for sequences of
+        floats: what a per-step path builds when no numpy array is needed
+        (the columns of :meth:`row`, in the order of ``_FIELDS``; a test holds
+        the two to one layout)."""
+        return (*clutches, *spring_displacement, angle, velocity, goal)
+
     def check(self, obs: np.ndarray, what: str = "observation") -> np.ndarray:
         """``obs`` as a float64 (B, width) array, or ValueError naming the width."""
         obs = np.asarray(obs, dtype=np.float64)

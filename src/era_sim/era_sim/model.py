@@ -309,8 +309,9 @@ class ERAModel:
         c = self._scalar
         k, b, r, ur, half_k = c["k"], c["b"], c["r"], c["ur"][action], c["half_k"]
         n = self.n
-        xs = (x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1 and x.dtype == np.float64
-              else [float(v) for v in x])
+        # a list is read as it is (never written: x_new is a new list)
+        xs = (x if type(x) is list else x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1
+              and x.dtype == np.float64 else [float(v) for v in x])
         T0 = 0.0
         for i in range(n):
             if ur[i] != 0.0:  # u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0

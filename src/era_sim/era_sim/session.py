@@ -19,6 +19,7 @@ Start distributions (``starts``):
 from __future__ import annotations
 
 import math
+from operator import mul
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -31,6 +32,8 @@ from .model import Outcome, report_test_starts
 from .params import ActuatorParams, load_params
 
 
+
+_RUNNING = int(Outcome.RUNNING)
 
 #: what an arm session runs: the report's goal task (ERAEnv) or the tracking task (ERATrackEnv)
 TASKS = ("goal", "track")
@@ -48,9 +51,15 @@ class CommandRejected(ValueError):
         self.reason = reason
 
 
-@dataclass
+@dataclass(slots=True)
 class StateSnapshot:
-    """Everything an ActuatorState / JointState message carries."""
+    """Everything an ActuatorState / JointState message carries.
+
+    The sequences are tuples of Python floats (``clutches``: of bools), in
+    the order of their message fields; ``observation`` is the layout's
+    (``era_sim.layout``). Tuples, so a snapshot can be shared (by the
+    transition that ends in it) and never changes under its reader.
+    """
 
     episode: int
     step: int
@@ -58,12 +67,12 @@ class StateSnapshot:
     velocity: float
     goal: float
     torque: float
-    spring_displacement: np.ndarray
-    spring_force: np.ndarray
-    clutches: np.ndarray  # bool, length n
+    spring_displacement: tuple
+    spring_force: tuple
+    clutches: tuple  # bool, length n
     reward: float
     outcome: int
-    observation: np.ndarray
+    observation: tuple
     # the tracking task (the goal task: reference = goal, the rest 0 / empty)
     reference: float = 0.0
     motor_torque: float = 0.0
@@ -73,14 +82,16 @@ class StateSnapshot:
     reference_ahead: tuple = ()
 
 
-@dataclass
+@dataclass(slots=True)
 class TransitionRecord:
+    """One step: the observations are tuples of floats (the layout's order)."""
+
     episode: int
     step: int
-    observation: np.ndarray
+    observation: tuple
     action: int
     reward: float
-    next_observation: np.ndarray
+    next_observation: tuple
     terminated: bool
     truncated: bool
 
@@ -101,7 +112,7 @@ class EpisodeRecord:
     stored_change: float = 0.0
 
 
-@dataclass
+@dataclass(slots=True)
 class StepRecord:
     transition: TransitionRecord
     state: StateSnapshot
@@ -175,6 +186,13 @@ class ArmSession:
         self._obs = None
         self._state: Optional[StateSnapshot] = None
         self._bits: dict = {}   # check_command: each action's clutch bits, built once (a dict: 2^16 at n = 16)
+        lay = self._layout
+        self._columns = (lay.slices["clutches"], lay.slices["spring_displacement"], lay.index["angle"],
+                         lay.index["velocity"])
+        p = self.params
+        self._k, self._b, self._r = p.k.tolist(), p.b.tolist(), p.r.tolist()
+        #: check_command: the largest |motor_torque| (the goal task has no motor)
+        self._motor_limit = p.plant.motor.torque_limit if task == "track" else 0.0
 
     # ------------------------------------------------------------------ state
     @property
@@ -184,7 +202,8 @@ class ArmSession:
 
     @property
     def running(self) -> bool:
-        return self._episode is not None and self._episode.outcome == Outcome.RUNNING
+        ep = self._episode
+        return ep is not None and ep.outcome == _RUNNING
 
     @property
     def state(self) -> StateSnapshot:
@@ -205,33 +224,31 @@ class ArmSession:
         return self.env.clutch_mask
 
     def _snapshot(self, reward: float, outcome: int, motor_torque: float = 0.0) -> StateSnapshot:
-        # Everything from the observation [bits, x, theta, omega, goal]: it
-        # is the env's state, and reading it costs no dict or copy per field.
+        # Everything from the observation (a tuple of floats: the env's
+        # state), in Python floats: a per-step path, where numpy on n numbers
+        # costs more in calls than in arithmetic.
         obs = self._obs
-        p = self.params
-        sl, ix = self._layout.slices, self._layout.index
-        bits = obs[sl["clutches"]] != 0.0
-        x = obs[sl["spring_displacement"]].copy()
-        angle = float(obs[ix["angle"]])
-        force = bits * (p.k * x + p.b)
-        torque = float(np.dot(p.r, force) - self._gml * math.cos(angle))
+        c_sl, x_sl, i_angle, i_velocity = self._columns
+        bits, x, angle = obs[c_sl], obs[x_sl], obs[i_angle]
+        # engaged springs push k x + b; a free one 0 (bits * (k x + b), as numpy multiplied it)
+        force = tuple([c * (k * xi + b) for c, k, xi, b in zip(bits, self._k, x, self._b)])
+        torque = sum(map(mul, self._r, force)) - self._gml * math.cos(angle)
+        clutches = tuple([c != 0.0 for c in bits])
+        velocity = obs[i_velocity]
         if self.task == "goal":
-            goal = float(obs[ix["goal"]])
-            return StateSnapshot(
-                episode=self._episode.number, step=self.step_index, angle=angle,
-                velocity=float(obs[ix["velocity"]]), goal=goal, torque=torque,
-                spring_displacement=x, spring_force=force, clutches=bits, reward=reward,
-                outcome=int(outcome), observation=obs.copy(), reference=goal)
-        ref = obs[sl["reference"]]
+            goal = obs[self._layout.index["goal"]]
+            return StateSnapshot(self._episode.number, self.env.steps, angle, velocity, goal, torque, x, force,
+                                 clutches, reward, int(outcome), obs, goal)
+        ref = obs[self._layout.slices["reference"]]
         e = self._episode.energy
         return StateSnapshot(
             episode=self._episode.number, step=self.step_index, angle=angle,
-            velocity=float(obs[ix["velocity"]]), goal=float(ref[0]), torque=torque + motor_torque,
-            spring_displacement=x, spring_force=force, clutches=bits, reward=reward,
-            outcome=int(outcome), observation=obs.copy(), reference=float(ref[0]), motor_torque=motor_torque,
+            velocity=velocity, goal=ref[0], torque=torque + motor_torque,
+            spring_displacement=x, spring_force=force, clutches=clutches, reward=reward,
+            outcome=int(outcome), observation=obs, reference=ref[0], motor_torque=motor_torque,
             electrical_energy=e.get("motor_electrical", 0.0) + e.get("clutch_electrical", 0.0),
             dissipated_energy=sum(e.get(k, 0.0) for k in DISSIPATION_KEYS),
-            energy_residual=e.get("residual", 0.0), reference_ahead=tuple(ref[1:].tolist()))
+            energy_residual=e.get("residual", 0.0), reference_ahead=ref[1:])
 
     # ------------------------------------------------------------------ episodes
     def replace_reference(self, angles, from_step: Optional[int] = None) -> int:
@@ -244,7 +261,7 @@ class ArmSession:
         if not self.running:
             raise ValueError("no episode is running")
         start = self.env.replace_reference(angles, from_step)
-        self._obs = self.env.observation()           # the look-ahead it now sees
+        self._obs = tuple(self.env.observation().tolist())           # the look-ahead it now sees
         st = self._state
         self._state = self._snapshot(st.reward, st.outcome, st.motor_torque)
         return start
@@ -275,11 +292,16 @@ class ArmSession:
             seed, self._first_reset_seed = self._first_reset_seed, None
         # ERAEnv.reset validates options before touching its state, so a bad
         # request leaves the previous (ended) episode as it was.
-        obs, info = self.env.reset(seed=seed, options=options)
-        self._obs = obs
+        if self.task == "goal":
+            # nothing stored is booked in the goal task (no energy books), so no info to build
+            self._obs = self.env.begin(seed=seed, options=options)
+            stored = 0.0
+        else:
+            obs, info = self.env.reset(seed=seed, options=options)
+            self._obs = tuple(obs.tolist())
+            stored = sum(float(info.get(k, 0.0)) for k in ("elastic", "kinetic", "gravitational"))
         s = self.env.state
         self._next_number = number + 1
-        stored = sum(float(info.get(k, 0.0)) for k in ("elastic", "kinetic", "gravitational"))
         self._episode = _Episode(number=number, goal=s.get("goal", s.get("reference", 0.0)), start_angle=s["angle"],
                                  start_velocity=s["velocity"], stored_start=stored, stored_now=stored)
         self._state = self._snapshot(0.0, Outcome.RUNNING)
@@ -312,9 +334,10 @@ class ArmSession:
         ``motor_torque`` (N m) must be 0 for the goal task (it has no motor)
         and within the motor's limit for the tracking task.
         """
-        if not self.running:
+        ep = self._episode
+        if ep is None or ep.outcome != _RUNNING:
             raise CommandRejected("not_running", "no episode is running")
-        limit = self.params.plant.motor.torque_limit if self.task == "track" else 0.0
+        limit = self._motor_limit
         if not (isinstance(motor_torque, (int, float)) and math.isfinite(motor_torque)
                 and abs(motor_torque) <= limit):
             what = "the goal task has no motor: motor_torque must be 0" if self.task == "goal" else (
@@ -331,26 +354,30 @@ class ArmSession:
         if not (type(clutches) is list and clutches == bits) and [bool(c) for c in clutches] != bits:
             raise CommandRejected("bits_disagree", f"clutches {[int(bool(c)) for c in clutches]} disagree with "
                                                    f"action {action} (bits {[int(b) for b in bits]})")
-        if episode != self._episode.number or step != self.step_index:
+        if episode != ep.number or step != self.env.steps:
             raise CommandRejected("stale", f"stale command for episode {episode} step {step}; current is "
                                            f"episode {self._episode.number} step {self.step_index}")
 
     def apply(self, action: int, policy: str = "", motor_torque: float = 0.0) -> StepRecord:
         """Step the running episode under ``action`` (and, for the tracking task,
         ``motor_torque`` N m), both already validated."""
-        if not self.running:
+        ep = self._episode
+        if ep is None or ep.outcome != _RUNNING:
             raise RuntimeError("no episode is running")
         obs = self._obs
-        step = self.step_index
+        step = self.env.steps
         if self.task == "goal":
-            next_obs, reward, terminated, truncated, info = self.env.step(int(action))
+            res, outcome, terminated, truncated, next_obs = self.env.advance(action)
+            reward = res.reward
+            info = None
         else:
             limit = self.params.plant.motor.torque_limit
             frac = motor_torque / limit if limit else 0.0
             next_obs, reward, terminated, truncated, info = self.env.step(
                 (int(action), np.array([frac], dtype=np.float64)))
+            next_obs = tuple(next_obs.tolist())
+            outcome = int(info["outcome"])
         self._obs = next_obs
-        ep = self._episode
         if self.task == "track":
             for k in ENERGY_KEYS:
                 if k not in ("elastic", "kinetic", "gravitational"):
@@ -359,14 +386,13 @@ class ArmSession:
             ep.stored_now = float(info["elastic"] + info["kinetic"] + info["gravitational"])
         ep.episode_return += reward
         ep.last_policy = policy
-        outcome = int(info["outcome"])
         ended = None
         if terminated or truncated:
             ep.outcome = outcome
         self._state = self._snapshot(reward, outcome, motor_torque if self.task == "track" else 0.0)
         if terminated or truncated:
             ended = self._finish(policy)
-        transition = TransitionRecord(episode=ep.number, step=step, observation=obs, action=int(action),
-                                      reward=float(reward), next_observation=next_obs.copy(),
-                                      terminated=bool(terminated), truncated=bool(truncated))
-        return StepRecord(transition=transition, state=self._state, ended=ended)
+        # positional: built every step (the order of TransitionRecord's fields)
+        transition = TransitionRecord(ep.number, step, obs, int(action), float(reward), next_obs,
+                                      bool(terminated), bool(truncated))
+        return StepRecord(transition, self._state, ended)

@@ -93,6 +93,7 @@ import numpy as np
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -111,8 +112,8 @@ from .follow import CANCELED, EPISODE_ENDED, MAX_TRAJECTORY_S, REFUSED, REPLACED
 from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
-from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, RtParameters, choice_descriptor,
-                      diagnostic_array, spin_node_main)
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, ListenedPublisher, RtParameters,
+                      choice_descriptor, diagnostic_array, spin_node_main)
 from .session import STARTS, TASKS, ArmSession, CommandRejected
 
 MODES = ("lockstep", "realtime")
@@ -230,15 +231,19 @@ class SimNode(Node):
         trace = int(gp("rt_trace").value)
         self._trace: Optional[rt.TickTrace] = rt.TickTrace(trace) if trace and self.mode == "realtime" else None
 
-        self.pub_joint = self.create_publisher(JointState, "joint_states", JOINT_QOS)
+        # joint_states, markers and /clock go out only while someone listens (ListenedPublisher)
+        self._joint_stream = ListenedPublisher(self, JointState, "joint_states", JOINT_QOS)
+        self.pub_joint = self._joint_stream.publisher
         self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
         self.pub_transition = self.create_publisher(Transition, "transitions", STREAM_QOS)
         self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
         # relative like every other name: the root namespace's is /clock (what
         # use_sim_time nodes read); two namespaced arms publish /arm0/clock and
         # /arm1/clock, not two conflicting /clocks (remap `clock:=/clock` for one)
-        self.pub_clock = self.create_publisher(Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
-        self.pub_markers = self.create_publisher(MarkerArray, "markers", JOINT_QOS)
+        self._clock_stream = ListenedPublisher(self, Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
+        self.pub_clock = self._clock_stream.publisher if self._clock_stream is not None else None
+        self._marker_stream = ListenedPublisher(self, MarkerArray, "markers", JOINT_QOS)
+        self.pub_markers = self._marker_stream.publisher
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # binding needs each command's MessageInfo: only a SingleThreadedExecutor gives it
         self.binding = self.controller != ANYONE and message_info
@@ -327,13 +332,13 @@ class SimNode(Node):
             sec, nanosec = self._sim_time()
             self.pub_state.publish(cdr.encode_state(
                 sec, nanosec, JOINT_NAME, snap.episode, snap.step, snap.angle, snap.velocity, snap.goal,
-                snap.torque, snap.spring_displacement.tolist(), snap.spring_force.tolist(),
-                snap.clutches.tolist(), snap.reward, snap.outcome, snap.reference, snap.motor_torque,
+                snap.torque, snap.spring_displacement, snap.spring_force,
+                snap.clutches, snap.reward, snap.outcome, snap.reference, snap.motor_torque,
                 snap.electrical_energy, snap.dissipated_energy, snap.energy_residual, snap.reference_ahead))
         else:
             self.pub_state.publish(self._state_msg(snap))
         # The other streams are built only when someone listens.
-        if self.pub_joint.get_subscription_count():
+        if self._joint_stream.listened():
             js = JointState()
             self._stamp(js.header)
             js.name = [JOINT_NAME]
@@ -341,7 +346,7 @@ class SimNode(Node):
             js.velocity = [snap.velocity]
             js.effort = [snap.torque]
             self.pub_joint.publish(js)
-        if self.pub_markers.get_subscription_count():
+        if self._marker_stream.listened():
             self.pub_markers.publish(self._marker_array(snap))
         self._last_state_time = time.monotonic()
 
@@ -367,36 +372,38 @@ class SimNode(Node):
         return out
 
     def _publish_clock(self) -> None:
-        if self.pub_clock is not None and self.pub_clock.get_subscription_count():
+        if self._clock_stream is not None and self._clock_stream.listened():
             c = Clock()
             c.clock.sec, c.clock.nanosec = self._sim_time()
             self.pub_clock.publish(c)
 
+    @staticmethod
+    def _summary_floats(rec) -> list:
+        """The float64 fields of the EpisodeSummary of ``rec``, in ``cdr.SUMMARY_FLOATS`` order."""
+        e = rec.energy
+        motor, clutch = e.get("motor_electrical", 0.0), e.get("clutch_electrical", 0.0)
+        return [rec.goal, rec.start_angle, rec.start_velocity, rec.rms_tracking_error, motor + clutch, motor,
+                clutch, e.get("load_work", 0.0), rec.stored_change, e.get("residual", 0.0),
+                *(e.get(k, 0.0) for k in ("hysteresis", "viscous", "coulomb", "copper", "braking", "clutch"))]
+
     def _publish_summary(self, rec) -> None:
         self.counters["episodes"] += 1
-        msg = EpisodeSummary()
-        self._stamp(msg.header)
-        msg.episode = rec.episode
-        msg.steps = rec.steps
-        msg.episode_return = rec.episode_return
-        msg.outcome = rec.outcome
-        msg.policy = rec.policy
-        msg.goal = rec.goal
-        msg.start_angle = rec.start_angle
-        msg.start_velocity = rec.start_velocity
-        e = rec.energy
-        msg.rms_tracking_error = rec.rms_tracking_error
-        msg.motor_energy = e.get("motor_electrical", 0.0)
-        msg.clutch_energy = e.get("clutch_electrical", 0.0)
-        msg.electrical_energy = msg.motor_energy + msg.clutch_energy
-        msg.load_work = e.get("load_work", 0.0)
-        msg.stored_change = rec.stored_change
-        msg.energy_residual = e.get("residual", 0.0)
-        for k in ("hysteresis", "viscous", "coulomb", "copper", "braking", "clutch"):
-            setattr(msg, f"dissipated_{k}", e.get(k, 0.0))
-        self.pub_episode.publish(msg)
-        self.get_logger().debug(f"episode {rec.episode}: {Outcome(rec.outcome).name} "
-                                f"after {rec.steps} steps, return {rec.episode_return:.3f}")
+        sec, nanosec = self._sim_time()
+        floats = self._summary_floats(rec)
+        if self._fast:
+            self.pub_episode.publish(cdr.encode_summary(sec, nanosec, JOINT_NAME, rec.episode, rec.steps,
+                                                        rec.episode_return, rec.outcome, rec.policy, floats))
+        else:
+            msg = EpisodeSummary(episode=rec.episode, steps=rec.steps, episode_return=rec.episode_return,
+                                 outcome=rec.outcome, policy=rec.policy,
+                                 **dict(zip(cdr.SUMMARY_FLOATS, floats)))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            msg.header.frame_id = JOINT_NAME
+            self.pub_episode.publish(msg)
+        logger = self.get_logger()
+        if logger.is_enabled_for(LoggingSeverity.DEBUG):    # the f-string costs more than the check
+            logger.debug(f"episode {rec.episode}: {Outcome(rec.outcome).name} "
+                         f"after {rec.steps} steps, return {rec.episode_return:.3f}")
 
     def _start_episode(self, options, seed):
         """Start the next episode (unless all have run) and publish its state."""
@@ -419,10 +426,10 @@ class SimNode(Node):
             self._stamp(msg.header)
             msg.episode = t.episode
             msg.step = t.step
-            msg.observation = t.observation.tolist()
+            msg.observation = t.observation
             msg.action = t.action
             msg.reward = t.reward
-            msg.next_observation = t.next_observation.tolist()
+            msg.next_observation = t.next_observation
             msg.terminated = t.terminated
             msg.truncated = t.truncated
             self.pub_transition.publish(msg)
@@ -523,7 +530,7 @@ class SimNode(Node):
         return True
 
     def _on_command_bytes(self, data: bytes) -> bool:
-        if self._refuse_oversized(data):
+        if len(data) > cdr.MAX_COMMAND_BYTES and self._refuse_oversized(data):
             return False
         try:
             msg = cdr.decode_command(data)
@@ -658,9 +665,9 @@ class SimNode(Node):
         self._stamp(msg.header)
         msg.episode, msg.step = snap.episode, snap.step
         msg.angle, msg.velocity, msg.goal, msg.torque = snap.angle, snap.velocity, snap.goal, snap.torque
-        msg.spring_displacement = snap.spring_displacement.tolist()
-        msg.spring_force = snap.spring_force.tolist()
-        msg.clutches = snap.clutches.tolist()
+        msg.spring_displacement = snap.spring_displacement
+        msg.spring_force = snap.spring_force
+        msg.clutches = list(snap.clutches)
         msg.reward, msg.outcome = snap.reward, snap.outcome
         msg.reference, msg.motor_torque = snap.reference, snap.motor_torque
         msg.electrical_energy, msg.dissipated_energy = snap.electrical_energy, snap.dissipated_energy
