@@ -5,7 +5,10 @@
 Prints, first, the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
 both ways, the nodes' executor and QoS) in one process and across two, round
 trips/s; beside it the same ping-pong with the loop's own two messages as
-bytes and no work (the loop's plumbing alone). Then, for ``random`` (whose
+bytes and no work (the loop's plumbing alone), and with the least work any
+lockstep step does (decode, one model step, encode on one side; decode, the
+observation array, a random draw, encode on the other): the floor of a
+Python loop, without the nodes' checks and books. Then, for ``random`` (whose
 decision costs next to nothing: the figure is the loop's own plumbing) and
 greedy at n = 5 and 10, each lockstep figure as a fraction of the same-run
 ping-pong (one lockstep step is one round trip: state out, command back):
@@ -54,16 +57,66 @@ def _messages():
     return state, cdr.encode_command(0, 0, "era_joint", 0, 0, 5, bit_list(5, 5), "random", 0.0)
 
 
-def _ponger(node, raw: bool = False):
+def _least_controller(n: int = 5):
+    """The least any lockstep controller does with a state's bytes: decode
+    them, build the observation array a policy takes, draw a random action
+    (as ``random`` does), pack the command. Returns ``bytes -> bytes``."""
+    import numpy as np
+
+    from era_sim import cdr
+    from era_sim.layout import bit_list, observation_layout
+    lay, rng = observation_layout(n), np.random.default_rng(0)
+    bits = [bit_list(a, n) for a in range(1 << n)]
+
+    def answer(data):
+        v = cdr.decode_state(data, n)
+        np.array(lay.values(v.clutches, v.spring_displacement, v.angle, v.velocity, v.goal), dtype=np.float64)
+        a = int(rng.integers(0, 1 << n, dtype=np.int64))
+        return cdr.encode_command(v.sec, v.nanosec, v.frame_id, v.episode, v.step, a, bits[a], "random", 0.0)
+    return answer
+
+
+def _least_simulator(n: int = 5):
+    """The least any lockstep simulator does with a command's bytes: decode
+    them, step the arm once (``ERAModel.step_one``, a new start when it
+    ends), pack the next state (its spring_force field carries the
+    displacements: the same bytes, no force computed). Returns ``bytes -> bytes``."""
+    from era_sim import cdr
+    from era_sim.model import ERAModel, Outcome
+    from era_sim.params import load_params
+    p = load_params(n)
+    model = ERAModel(p)
+    start = ((-p.r * 0.1).tolist(), 0.1, 0.0, 0.5)
+    arm = {"state": start, "step": 0, "bools": [[bool(b) for b in row] for row in model.action_bits.tolist()]}
+
+    def answer(data):
+        c = cdr.decode_command(data)
+        x, th, om, goal = arm["state"]
+        r = model.step_one(x, th, om, goal, c.action)
+        ended = r.outcome != Outcome.RUNNING
+        arm["state"] = start if ended else (r.x, r.theta, r.omega, goal)
+        arm["step"] = 0 if ended else arm["step"] + 1
+        return cdr.encode_state(0, 0, "era_joint", c.episode, arm["step"], r.theta, r.omega, goal, r.torque, r.x,
+                                r.x, arm["bools"][c.action], r.reward, r.outcome)
+    return answer
+
+
+def _ponger(node, raw: bool = False, work: bool = False):
     """Answer every ping on the pong topic, with the nodes' QoS (the ping as
     the state topic: STATE_QOS out, STATE_LISTENER_QOS in; the pong as the
     command topic): the same UInt64 (typed), or a ClutchCommand's bytes
-    (``raw``, as the nodes publish)."""
+    (``raw``, as the nodes publish; ``work``: the command
+    :func:`_least_controller` makes of the state)."""
     from std_msgs.msg import UInt64
 
     from era_msgs.msg import ActuatorState, ClutchCommand
     from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS
-    if raw:
+    if work:
+        answer = _least_controller()
+        pub = node.create_publisher(ClutchCommand, PONG_TOPIC, COMMAND_QOS)
+        node.create_subscription(ActuatorState, PING_TOPIC, lambda data: pub.publish(answer(data)),
+                                 STATE_LISTENER_QOS, raw=True)
+    elif raw:
         command = _messages()[1]
         pub = node.create_publisher(ClutchCommand, PONG_TOPIC, COMMAND_QOS)
         node.create_subscription(ActuatorState, PING_TOPIC, lambda data: pub.publish(command),
@@ -74,9 +127,9 @@ def _ponger(node, raw: bool = False):
     return pub
 
 
-def _pong_main(seconds: float, raw: bool) -> int:
-    """--pong / --pong-raw: the other process of ping_pong(two=True)."""
-    return _serve("bench_pong", lambda node: _ponger(node, raw), seconds)
+def _pong_main(seconds: float, raw: bool, work: bool = False) -> int:
+    """--pong / --pong-raw / --pong-work: the other process of ping_pong(two=True)."""
+    return _serve("bench_pong", lambda node: _ponger(node, raw, work), seconds)
 
 
 def _serve(name: str, setup, seconds: float) -> int:
@@ -99,14 +152,16 @@ def _serve(name: str, setup, seconds: float) -> int:
     return 0
 
 
-def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False) -> dict:
+def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool = False) -> dict:
     """Round trips/s of ping -> pong -> ping, the next ping sent from the
     pong's callback (as the lockstep loop sends the next state from the
     command's), with the nodes' executor and QoS: in one process (both nodes
     on one executor) or with the pong in a subprocess. ``raw``: the loop's
     own two messages as bytes (an ActuatorState out, a ClutchCommand back)
     instead of ``std_msgs/UInt64``: the loop's plumbing with no work at all.
-    Best of three runs."""
+    ``work`` (with ``raw``): each side does the least a lockstep loop must
+    (:func:`_least_simulator`, :func:`_least_controller`): the loop's floor
+    in Python, without the nodes' checks and bookkeeping. Best of three runs."""
     import rclpy
     from std_msgs.msg import UInt64
 
@@ -120,6 +175,7 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False) -> dict:
     if raw:
         ping_bytes = _messages()[0]
         pub = node.create_publisher(ActuatorState, PING_TOPIC, STATE_QOS)
+        simulate = _least_simulator() if work else None
 
         def send(k):
             pub.publish(ping_bytes)
@@ -127,7 +183,7 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False) -> dict:
         def on_pong(data):
             state["k"] += 1
             if state["k"] < state["target"]:
-                send(state["k"])
+                pub.publish(simulate(data) if work else ping_bytes)
         sub = node.create_subscription(ClutchCommand, PONG_TOPIC, on_pong, COMMAND_QOS, raw=True)
     else:
         pub = node.create_publisher(UInt64, PING_TOPIC, STATE_QOS)
@@ -144,10 +200,10 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False) -> dict:
     other = None
     if two:
         other = subprocess.Popen([sys.executable, os.path.abspath(__file__),
-                                  "--pong-raw" if raw else "--pong", "120"])
+                                  "--pong-work" if work else "--pong-raw" if raw else "--pong", "120"])
     else:
         pong_node = rclpy.create_node("bench_pong")
-        _ponger(pong_node, raw)
+        _ponger(pong_node, raw, work)
         ex.add_node(pong_node)
     best = 0.0
     try:
@@ -433,9 +489,12 @@ def main() -> int:
     ap.add_argument("--reader", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong-raw", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--pong-work", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.reader is not None:
         return _reader(args.reader)
+    if args.pong_work is not None:
+        return _pong_main(args.pong_work, raw=True, work=True)
     if args.pong is not None or args.pong_raw is not None:
         return _pong_main(args.pong if args.pong is not None else args.pong_raw, raw=args.pong is None)
     if args.realtime_khz:
@@ -450,6 +509,7 @@ def main() -> int:
               f"idle (after a 2 ms pause) {r['idle']} us")
     ceiling = {two: ping_pong(two)["round_trips_per_s"] for two in (False, True)}
     floor = {two: ping_pong(two, raw=True)["round_trips_per_s"] for two in (False, True)}
+    least = {two: ping_pong(two, raw=True, work=True)["round_trips_per_s"] for two in (False, True)}
     rtt = {two: 1e6 / ceiling[two] for two in (False, True)}
     print(f"== ceiling: rclpy ping-pong (UInt64 typed, the nodes' executor and QoS): one process "
           f"{ceiling[False]:8.0f} round trips/s ({rtt[False]:.1f} us), two processes {ceiling[True]:8.0f} "
@@ -457,10 +517,18 @@ def main() -> int:
     print(f"   the loop's own two messages as bytes, no work (its plumbing alone): one process "
           f"{floor[False]:8.0f} round trips/s (x{floor[False] / ceiling[False]:.2f} the UInt64 ping-pong), "
           f"two processes {floor[True]:8.0f} (x{floor[True] / ceiling[True]:.2f})")
+    print(f"   the least a lockstep step does (decode, one model step, encode; decode, observation array, "
+          f"random draw, encode), none of the nodes' checks and books: one process {least[False]:8.0f} "
+          f"round trips/s (x{least[False] / ceiling[False]:.2f}), two processes {least[True]:8.0f} "
+          f"(x{least[True] / ceiling[True]:.2f})")
     for two in (False, True):
         where = "two processes" if two else "one process"
         record(f"pingpong_{'two' if two else 'one'}", f"rclpy ping-pong (UInt64), {where}", ceiling[two],
                "round trips/s")
+        record(f"least_step_{'two' if two else 'one'}",
+               f"the least a lockstep step does (codec, one model step, random draw), no checks or books, {where}",
+               least[two], "round trips/s", baseline=ceiling[two], baseline_what="UInt64 ping-pong",
+               ratio=least[two] / ceiling[two], ratio_what="the UInt64 ping-pong", readme=not two)
         record(f"plumbing_{'two' if two else 'one'}", f"the loop's own messages as bytes, no work, {where}",
                floor[two], "round trips/s", baseline=ceiling[two], baseline_what="UInt64 ping-pong",
                ratio=floor[two] / ceiling[two], ratio_what="the UInt64 ping-pong")
@@ -480,6 +548,14 @@ def main() -> int:
                 if not typed:
                     _record_loop(f"{policy}_n{n}_one", f"lockstep loop, {policy}, one process, n = {n}",
                                  r["steps_per_s"], ceiling[False], "one process", policy, readme=n == 5)
+                    if policy == "random" and n == 5:   # the floor is n = 5's
+                        extra = 1e6 / r["steps_per_s"] - 1e6 / least[False]
+                        print(f"        the nodes' checks and books beyond the least step: {extra:.1f} us a step "
+                              f"(x0.50 leaves them {max(0.0, 2 * rtt[False] - 1e6 / least[False]):.1f} us)")
+                        record("random_n5_one_beyond_least", "random, n = 5, one process: the step beyond the "
+                               "least a lockstep step does", extra, "us", baseline=rtt[False],
+                               baseline_what="the UInt64 round trip", ratio=extra / rtt[False],
+                               ratio_what="round trips")
                     _print_step_parts(f"{policy}_n{n}_one", 1e6 / r["steps_per_s"], rtt[False], dec)
             os.environ["ERA_FAST_CDR"] = "1"
             parts = callback_parts(n, episodes, policy)

@@ -318,7 +318,7 @@ class ArmSession:
     def _finish(self, policy: str) -> EpisodeRecord:
         ep = self._episode
         self.completed += 1
-        steps = self.env.state["steps"]
+        steps = self.env.steps
         return EpisodeRecord(episode=ep.number, steps=steps,
                              episode_return=ep.episode_return, outcome=ep.outcome, policy=policy,
                              goal=ep.goal, start_angle=ep.start_angle,
