@@ -231,8 +231,10 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
 
 
 def one_process(n: int, episodes: int, policy: str = "greedy") -> dict:
-    """Best of three runs; also the process CPU time per step (all threads),
-    which a busy machine inflates less than the wall time."""
+    """Best of three runs, each its rate between the first and the last
+    summary (as the two-process figure: without the start and discovery);
+    also the process CPU time per step (all threads, the whole run), which a
+    busy machine inflates less than the wall time."""
     from era_controller.loop import run_loop
 
     run_loop(n=n, episodes=3, seed=1, policy=policy)  # warm-up (imports, discovery)
@@ -241,7 +243,8 @@ def one_process(n: int, episodes: int, policy: str = "greedy") -> dict:
         c0 = time.process_time()
         res = run_loop(n=n, episodes=episodes, seed=0, starts="train", policy=policy)
         cpu = time.process_time() - c0
-        r = res.summary() | {"latency": res.latency[0], "cpu_us_per_step": 1e6 * cpu / res.steps}
+        r = res.summary() | {"latency": res.latency[0], "cpu_us_per_step": 1e6 * cpu / res.steps,
+                             "steps_per_s": res.steady_steps_per_s()}
         if best is None or r["steps_per_s"] > best["steps_per_s"]:
             best = r
     return best
@@ -276,7 +279,7 @@ def callback_parts(n: int, episodes: int, policy: str) -> dict:
     finally:
         for (cls, name, _), f in zip(wrapped, originals):
             setattr(cls, name, f)
-    step = res.wall_s / res.steps
+    step = 1.0 / res.steady_steps_per_s()    # as one_process times it
     return {"step_us": 1e6 * step, "sim_us": 1e6 * spent["sim"] / res.steps,
             "policy_us": 1e6 * spent["policy"] / res.steps}
 
@@ -518,7 +521,7 @@ def main() -> int:
           f"{floor[False]:8.0f} round trips/s (x{floor[False] / ceiling[False]:.2f} the UInt64 ping-pong), "
           f"two processes {floor[True]:8.0f} (x{floor[True] / ceiling[True]:.2f})")
     print(f"   the least a lockstep step does (decode, one model step, encode; decode, observation array, "
-          f"random draw, encode), none of the nodes' checks and books: one process {least[False]:8.0f} "
+          f"random draw, encode), no checks, books or episode ends: one process {least[False]:8.0f} "
           f"round trips/s (x{least[False] / ceiling[False]:.2f}), two processes {least[True]:8.0f} "
           f"(x{least[True] / ceiling[True]:.2f})")
     for two in (False, True):
@@ -526,7 +529,8 @@ def main() -> int:
         record(f"pingpong_{'two' if two else 'one'}", f"rclpy ping-pong (UInt64), {where}", ceiling[two],
                "round trips/s")
         record(f"least_step_{'two' if two else 'one'}",
-               f"the least a lockstep step does (codec, one model step, random draw), no checks or books, {where}",
+               f"the least a lockstep step does (codec, one model step, random draw; no checks, books or "
+               f"episode ends), {where}",
                least[two], "round trips/s", baseline=ceiling[two], baseline_what="UInt64 ping-pong",
                ratio=least[two] / ceiling[two], ratio_what="the UInt64 ping-pong", readme=not two)
         record(f"plumbing_{'two' if two else 'one'}", f"the loop's own messages as bytes, no work, {where}",
@@ -540,21 +544,28 @@ def main() -> int:
             for typed in ((False, True) if args.typed else (False,)):
                 # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
                 os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
+                if policy == "random" and n == 5 and not typed:
+                    least_now = ping_pong(False, raw=True, work=True)["round_trips_per_s"]
                 r = one_process(n, episodes, policy)
                 print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s "
-                      f"= x{r['steps_per_s'] / ceiling[False]:.2f}  ({r['steps']} steps in {r['wall_s']:.2f} s, "
+                      f"= x{r['steps_per_s'] / ceiling[False]:.2f}  ({r['steps']} steps, {r['wall_s']:.2f} s with the "
+                      f"start; the rate from the first summary to the last, "
                       f"{r['cpu_us_per_step']:.0f} us CPU a step; latency p50 {r['latency']['p50_us']} us, "
                       f"p99 {r['latency']['p99_us']} us)")
                 if not typed:
                     _record_loop(f"{policy}_n{n}_one", f"lockstep loop, {policy}, one process, n = {n}",
                                  r["steps_per_s"], ceiling[False], "one process", policy, readme=n == 5)
-                    if policy == "random" and n == 5:   # the floor is n = 5's
-                        extra = 1e6 / r["steps_per_s"] - 1e6 / least[False]
-                        print(f"        the nodes' checks and books beyond the least step: {extra:.1f} us a step "
-                              f"(x0.50 leaves them {max(0.0, 2 * rtt[False] - 1e6 / least[False]):.1f} us)")
+                    if policy == "random" and n == 5:   # the floor is n = 5's, measured again just before
+                        extra = 1e6 / r["steps_per_s"] - 1e6 / least_now
+                        left = 2 * rtt[False] - 1e6 / least_now
+                        print(f"        beyond the least step (measured just before: "
+                              f"x{least_now / ceiling[False]:.2f}): {extra:.1f} us a step for all the nodes do "
+                              f"besides (checks, books, episode ends, the loop's listener); x0.50 leaves them "
+                              f"{left:.1f} us"
+                              + (" (the floor itself is below x0.50 in this run)" if left < 0 else ""))
                         record("random_n5_one_beyond_least", "random, n = 5, one process: the step beyond the "
-                               "least a lockstep step does", extra, "us", baseline=rtt[False],
-                               baseline_what="the UInt64 round trip", ratio=extra / rtt[False],
+                               "least a lockstep step does (checks, books, episode ends, the listener)", extra, "us",
+                               baseline=rtt[False], baseline_what="the UInt64 round trip", ratio=extra / rtt[False],
                                ratio_what="round trips")
                     _print_step_parts(f"{policy}_n{n}_one", 1e6 / r["steps_per_s"], rtt[False], dec)
             os.environ["ERA_FAST_CDR"] = "1"

@@ -180,12 +180,23 @@ def test_encode_summary_is_what_rclpy_reads(f):
 
 
 def test_self_check_refuses_a_summary_codec_that_drifted(monkeypatch):
-    """A summary packed one byte off (the padding before its floats) is caught,
-    and the nodes then fall back to rclpy's messages."""
-    import struct
+    """A summary whose bytes rclpy still reads, but with two fields swapped,
+    is caught by the comparison; one rclpy cannot read is named by its type;
+    either way the nodes fall back to rclpy's messages."""
+    real = cdr.encode_summary
 
-    monkeypatch.setattr(cdr, "_SUMMARY_HEAD", struct.Struct("<QI4xdB2xI"))
-    assert "EpisodeSummary" in cdr.self_check(5)
+    def swapped(sec, nanosec, frame_id, episode, steps, episode_return, outcome, policy, floats):
+        floats = list(floats)
+        floats[0], floats[1] = floats[1], floats[0]
+        return real(sec, nanosec, frame_id, episode, steps, episode_return, outcome, policy, floats)
+    monkeypatch.setattr(cdr, "encode_summary", swapped)
+    assert cdr.self_check(5) == "EpisodeSummary: encode_summary differs from rclpy's deserialisation"
+    monkeypatch.setattr(cdr, "encode_summary", lambda *a: real(*a)[:-8])   # one float short
+    assert cdr.self_check(5).startswith("EpisodeSummary: ")
+    monkeypatch.setattr(cdr, "encode_summary", real)
+    assert cdr.self_check(5) is None
+    with pytest.raises(ValueError, match="16 floats"):
+        real(0, 0, "", 0, 0, 0.0, 0, "", [0.0] * 15)
 
 
 def test_self_check_and_the_switch(monkeypatch):

@@ -307,27 +307,46 @@ def test_vector_env_disabled_autoreset_and_masked_reset_infos():
 
 
 @pytest.mark.parametrize("n", [3, 10])
-def test_begin_and_advance_are_reset_and_step_without_their_arrays(n):
-    """What ArmSession steps with: the same states, observations (as tuples of
-    floats), rewards, flags and outcomes as reset/step, episode after episode."""
-    a, b = ERAEnv(n=n, max_episode_steps=15), ERAEnv(n=n, max_episode_steps=15)
-    rng = np.random.default_rng(n)
-    seen_ends = 0
-    for episode in range(6):
-        seed = 100 + episode if episode % 2 == 0 else None
-        obs, _ = a.reset(seed=seed)
-        values = b.begin(seed=seed)
-        assert type(values) is tuple and np.array_equal(np.array(values), obs)
-        done = False
-        while not done:
-            act = int(rng.integers(0, 1 << n))
-            obs, reward, term, trunc, info = a.step(act)
-            adv = b.advance(act)
-            assert type(adv.observation) is tuple and np.array_equal(np.array(adv.observation), obs)
-            assert (adv.result.reward, adv.terminated, adv.truncated, adv.outcome) == \
-                (reward, term, trunc, info["outcome"])
-            sa, sb = a.state, b.state
-            assert np.array_equal(sa.pop("spring_displacement"), sb.pop("spring_displacement")) and sa == sb
-            done = term or trunc
-        seen_ends += 1
-    assert seen_ends == 6
+def test_the_one_arm_in_python_floats_steps_as_the_batched_model_bit_for_bit(n):
+    """ERAEnv's arm lives in Python floats (begin/advance, what ArmSession
+    steps with; reset/step are built on them): each observation, reward and
+    outcome is the batched ERAModel.step's on the same state, byte for byte
+    (the sign of a zero included), episode after episode, gymnasium.make's
+    env (its TimeLimit truncating) as the plain one."""
+    for env in (ERAEnv(n=n, max_episode_steps=15), gym.make("era_sim/ERA-v0", n=n, max_episode_steps=15)):
+        e = env.unwrapped
+        m = e.model
+        rng = np.random.default_rng(n)
+        ends = truncations = 0
+        for episode in range(8):
+            obs, _ = env.reset(seed=100 + episode if episode % 2 == 0 else None)
+            s = e.state
+            x, th, om, g = (np.array([s["spring_displacement"]]), np.array([s["angle"]]),
+                            np.array([s["velocity"]]), np.array([s["goal"]]))
+            assert obs.tobytes() == m.observation(m.action_bits[[s["clutches"]]], x, th, om, g)[0].tobytes()
+            done = False
+            while not done:
+                act = int(rng.integers(0, 1 << n))
+                obs, reward, term, trunc, info = env.step(act)
+                ref = m.step(x, th, om, g, np.array([act]))
+                x, th, om = ref.x, ref.theta, ref.omega
+                want = m.observation(m.action_bits[[act]], x, th, om, g)[0]
+                assert obs.tobytes() == want.tobytes() and np.float64(reward).tobytes() == ref.reward[0].tobytes()
+                assert term == bool(ref.outcome[0] != Outcome.RUNNING)
+                assert e.state["spring_displacement"].tobytes() == x[0].tobytes()
+                done = term or trunc
+                truncations += trunc
+            ends += 1
+        assert ends == 8 and truncations > 0
+
+
+def test_advance_hands_its_state_as_a_tuple_and_begin_as_reset():
+    """begin/advance return the observation reset/step would, as a tuple of floats."""
+    a, b = ERAEnv(n=4), ERAEnv(n=4)
+    obs, _ = a.reset(seed=3)
+    values = b.begin(seed=3)
+    assert type(values) is tuple and np.array(values).tobytes() == obs.tobytes()
+    adv = b.advance(5)
+    obs, reward, term, trunc, info = a.step(5)
+    assert type(adv.observation) is tuple and np.array(adv.observation).tobytes() == obs.tobytes()
+    assert (adv.result.reward, adv.terminated, adv.truncated, adv.outcome) == (reward, term, trunc, info["outcome"])

@@ -280,3 +280,21 @@ def test_step_one_is_bit_identical_to_the_batched_step(n):
         assert np.array_equal(np.array(one.x), bat.x[0])
     with pytest.raises(ValueError):
         m.step_one(np.zeros(n), 0.0, 0.0, 0.0, 1 << n)
+
+
+def test_step_one_reads_a_list_of_floats_as_an_array_and_leaves_it_alone():
+    """The list path (what ERAEnv steps with) gives the ndarray path's numbers,
+    bit for bit, and never writes the list it was given."""
+    p = load_params(5)
+    m = ERAModel(p)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        x = rng.uniform(1.2 * p.x_min, 1.2 * p.x_max, 5)
+        x[rng.integers(0, 5)] = -0.0
+        xs = x.tolist()
+        before = list(xs)
+        th, om, g = (float(v) for v in rng.uniform([-1, -2, -1], [1, 2, 1]))
+        a = int(rng.integers(0, 32))
+        one, ref = m.step_one(xs, th, om, g, a), m.step_one(x, th, om, g, a)
+        assert np.array(one.x).tobytes() == np.array(ref.x).tobytes() and one[1:] == ref[1:]
+        assert np.array(xs).tobytes() == np.array(before).tobytes() and one.x is not xs

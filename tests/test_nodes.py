@@ -603,7 +603,7 @@ def test_a_listened_stream_follows_its_subscribers_from_matched_events_or_by_ask
     asked = []
     real = stream.publisher.get_subscription_count
     monkeypatch.setattr(stream.publisher, "get_subscription_count", lambda: asked.append(1) or real())
-    assert (stream._ask, stream.listened()) == (not events, False)
+    assert (stream.asks_each_time, stream.listened()) == (not events, False)
     listener = ros.node("listener")
     sub = listener.create_subscription(UInt64, "/listened", lambda m: None, 10)
     ros.spin_until(stream.listened, what="the subscriber counted")
@@ -620,13 +620,12 @@ def test_the_packed_messages_and_rclpys_typed_ones_carry_the_same_loop(ros, monk
     through rclpy's typed messages (ERA_FAST_CDR=0): every summary, transition,
     command and state alike, field for field."""
     def run(ns, fast):
-        if not fast:
-            monkeypatch.setenv("ERA_FAST_CDR", "0")
+        monkeypatch.setenv("ERA_FAST_CDR", "1" if fast else "0")
         rec = Recorder(ros, ns)
         pol = make_policy(ros, ns, n=3, policy="greedy")
-        sim = make_sim(ros, ns, n=3, episodes=3, seed=4, starts="report")
-        monkeypatch.delenv("ERA_FAST_CDR", raising=False)
-        assert sim._fast == pol._fast == fast
+        # no republished state (a slow first match on a busy machine) to make one run longer
+        sim = make_sim(ros, ns, n=3, episodes=3, seed=4, starts="report", republish_period=600.0)
+        assert sim.packed_messages == pol.packed_messages == fast
         ros.spin_until(lambda: len(rec.episodes) == 3 and sim.done, what=f"three episodes ({ns})")
         ros.spin_until(lambda: len(rec.transitions) == sum(e.steps for e in rec.episodes), what="transitions")
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import shutil
 import signal
 import subprocess
@@ -148,6 +150,19 @@ def test_two_arms_of_closed_loop_get_different_starts():
     assert starts[0] != starts[1]
     again = run_loop(n=3, episodes=3, seed=0, starts="train", arms=1)
     assert [(e["start_angle"], e["goal"]) for e in sorted(again.episodes, key=lambda e: e["episode"])] == starts[0]
+
+
+def test_the_loops_steady_rate_counts_the_episodes_after_the_first_over_their_time():
+    """LoopResult.steady_steps_per_s: the steps of episodes 2..N over the time
+    from the first summary to the last (the start left out); NaN without two."""
+    from era_controller.loop import LoopResult, run_loop
+
+    r = LoopResult(episodes=[{"steps": 7}, {"steps": 10}, {"steps": 30}], summary_times=[5.0, 6.0, 9.0], steps=47)
+    assert r.steady_steps_per_s() == 10.0
+    assert math.isnan(LoopResult(episodes=[{"steps": 3}], summary_times=[1.0]).steady_steps_per_s())
+    res = run_loop(n=3, episodes=4, seed=0, starts="train")
+    assert len(res.summary_times) == 4 and res.summary_times == sorted(res.summary_times)
+    assert 0 < res.steady_steps_per_s() < float("inf")
 
 
 def test_the_demo_launch_file_ends_when_sim_node_exits():

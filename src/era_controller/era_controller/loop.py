@@ -39,6 +39,16 @@ class LoopResult:
     steps: int = 0
     latency: List[dict] = field(default_factory=list)
     interrupted: bool = False    # stopped (Ctrl-C) before every episode had run
+    #: when each summary arrived (perf_counter s), in the order of ``episodes``
+    summary_times: List[float] = field(default_factory=list)
+
+    def steady_steps_per_s(self) -> float:
+        """Steps/s between the first and the last summary (the episodes after
+        the first one, over the time they took): the loop's own rate, without
+        the start (discovery, the first state) that ``wall_s`` includes."""
+        if len(self.summary_times) < 2 or self.summary_times[-1] <= self.summary_times[0]:
+            return float("nan")
+        return sum(e["steps"] for e in self.episodes[1:]) / (self.summary_times[-1] - self.summary_times[0])
 
     @property
     def returns(self) -> np.ndarray:
@@ -137,6 +147,7 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
                        "return": msg.episode_return, "outcome": Outcome(msg.outcome).name,
                        "policy": msg.policy}
                 result.episodes.append(rec)
+                result.summary_times.append(time.perf_counter())
                 if on_episode is not None:
                     on_episode(rec)
                 if len(result.episodes) >= expected and not all_done.done():

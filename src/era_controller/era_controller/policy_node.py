@@ -225,6 +225,12 @@ class PolicyNode(Node):
         self._constructed = True  # destroy_node's summary needs all of the above
         self.get_logger().info(f"policy {self.policy_label} for n={self.n}")
 
+    @property
+    def packed_messages(self) -> bool:
+        """Whether actuator_state and clutch_command go as era_sim.cdr's bytes
+        (else rclpy's typed messages: ERA_FAST_CDR=0, or its self-check failed)."""
+        return self._fast
+
     # ------------------------------------------------------------------ decisions
     def _on_state_bytes(self, data: bytes) -> None:
         t0 = time.perf_counter()

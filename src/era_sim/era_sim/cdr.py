@@ -250,6 +250,9 @@ def encode_summary(sec: int, nanosec: int, frame_id: str, episode: int, steps: i
                    outcome: int, policy: str, floats: Sequence[float]) -> bytes:
     """Serialised ``era_msgs/EpisodeSummary``; ``floats``: the values of
     :data:`SUMMARY_FLOATS`, in that order."""
+    if len(floats) != len(SUMMARY_FLOATS):
+        raise ValueError(f"encode_summary: {len(SUMMARY_FLOATS)} floats ({', '.join(SUMMARY_FLOATS)}), "
+                         f"got {len(floats)}")
     pb = policy.encode("utf-8") + b"\x00"
     body = _SUMMARY_HEAD.pack(episode, steps, episode_return, outcome, len(pb)) + pb
     body += _PAD[-len(body) % 8] + _SUMMARY_TAIL.pack(*floats)     # the header is 8-aligned
@@ -308,11 +311,13 @@ def self_check(n: int) -> Optional[str]:
     Returns None when they agree, else the reason (the caller falls back to
     rclpy's typed path).
     """
+    what = "rclpy"      # which message's check failed, for an exception's reason
     try:
         from rclpy.serialization import deserialize_message, serialize_message
 
         from era_msgs.msg import ActuatorState, ClutchCommand, EpisodeSummary
 
+        what = "ActuatorState"
         bits: List[bool] = [bool(i % 2) for i in range(n)]
         xs = [0.001 * (i + 1) for i in range(n)]
         fs = [-1.5 * (i + 1) for i in range(n)]
@@ -339,6 +344,7 @@ def self_check(n: int) -> Optional[str]:
                                             v.motor_torque, v.energy_residual, list(v.reference_ahead)) != (
                 2**40 + 3, 17, xs, bits, -0.0625, 4, 0.5, -1.25, -1e-6, [0.5, 0.25]):
             return "ActuatorState: decode_state differs from rclpy's serialisation"
+        what = "ClutchCommand"
         raw = encode_command(7, 123, "era_joint", 5, 9, action_of_bools(bits), bits,
                              "greedy", -0.75)
         c = deserialize_message(raw, ClutchCommand)
@@ -350,6 +356,7 @@ def self_check(n: int) -> Optional[str]:
                                               v.motor_torque) != (c.episode, c.step, c.action, bits, "greedy",
                                                                   -0.75):
             return "ClutchCommand: decode_command differs from rclpy's serialisation"
+        what = "EpisodeSummary"
         floats = [0.5 * (i + 1) * (-1) ** i for i in range(len(SUMMARY_FLOATS))]
         for policy in ("greedy", "lock:pretrained", ""):   # each length of padding before the floats
             e = deserialize_message(encode_summary(7, 123, "era_joint", 2**40 + 3, 99, -12.5, 3, policy, floats),
@@ -357,8 +364,9 @@ def self_check(n: int) -> Optional[str]:
             if ((e.header.stamp.sec, e.header.stamp.nanosec, e.header.frame_id, e.episode, e.steps,
                  e.episode_return, e.outcome, e.policy, [getattr(e, f) for f in SUMMARY_FLOATS])
                     != (7, 123, "era_joint", 2**40 + 3, 99, -12.5, 3, policy, floats)
-                    or len(e.get_fields_and_field_types()) != 6 + len(SUMMARY_FLOATS)):
+                    or list(e.get_fields_and_field_types())[-len(SUMMARY_FLOATS) - 1:]
+                    != ["policy", *SUMMARY_FLOATS]):
                 return "EpisodeSummary: encode_summary differs from rclpy's deserialisation"
     except Exception as exc:  # noqa: BLE001 - any failure means: do not use the codec
-        return f"{type(exc).__name__}: {exc}"
+        return f"{what}: {type(exc).__name__}: {exc}"
     return None

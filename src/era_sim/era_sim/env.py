@@ -358,7 +358,8 @@ class ERAEnv(_StateMixin, gym.Env):
     def _refresh_episode_constants(self) -> None:
         """What :meth:`advance` reads every step and only a reset changes: the
         truncation rule (``spec`` is set by ``gymnasium.make`` after
-        construction, so a reset reads it again)."""
+        construction, so a reset reads it again; a change mid-episode
+        applies from the next reset)."""
         self._truncates = self.truncates_itself
         self._max_steps = self.max_episode_steps
 
@@ -418,10 +419,6 @@ class ERAEnv(_StateMixin, gym.Env):
                 "angle": self._th, "velocity": self._om,
                 "goal": self._goal_f, "steps": self._steps, "outcome": int(self._outcome)}
 
-    def _obs(self) -> np.ndarray:
-        return self.model.observation(self.model.action_bits[self._clutches], self._x,
-                                      self._theta, self._omega, self._goal)[0]
-
     @staticmethod
     def _scalar_info(info: dict) -> dict:
         return {k: (int(v[0]) if v.dtype.kind in "iu" else float(v[0])) for k, v in info.items()}
@@ -455,7 +452,9 @@ class ERAEnv(_StateMixin, gym.Env):
     def advance(self, action) -> "Advance":
         """:meth:`step`'s change of state, without the observation array and
         the info dict it builds from it: for a caller that steps one arm many
-        times a second and reads Python floats (``ArmSession``)."""
+        times a second and reads Python floats (``ArmSession``). The
+        result's ``x`` list is the env's own state from then on: read it,
+        never write it (the observation tuple is the copy to keep)."""
         act = action if type(action) is int and 0 <= action < self._num_actions else _action_int(action, self.n)
         goal = self._goal_f
         # One arm: the scalar path (bit-identical to ERAModel.step, ~20x faster).

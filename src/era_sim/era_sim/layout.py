@@ -134,10 +134,11 @@ class ObservationLayout:
         return obs
 
     def values(self, clutches, spring_displacement, angle: float, velocity: float, goal: float) -> tuple:
-        """One arm's observation as a tuple of Python floats, for sequences of
-        floats: what a per-step path builds when no numpy array is needed
-        (the columns of :meth:`row`, in the order of ``_FIELDS``; a test holds
-        the two to one layout)."""
+        """One arm's observation as a tuple (of Python floats, given sequences
+        of floats of length n): what a per-step path builds when no numpy
+        array is needed. The columns of :meth:`row`, written out in the order
+        of ``_FIELDS`` (a test holds the two to one layout); the lengths are
+        the caller's to get right (:meth:`row` checks them)."""
         return (*clutches, *spring_displacement, angle, velocity, goal)
 
     def check(self, obs: np.ndarray, what: str = "observation") -> np.ndarray:

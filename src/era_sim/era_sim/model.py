@@ -302,14 +302,15 @@ class ERAModel:
         (about 100 us a step); this path does the same floating-point
         operations in the same order on Python floats, so its results are
         bit-identical to :meth:`step` (tested), in about a tenth of the time.
-        ``x`` is a sequence of n floats; returns a :class:`OneStep`.
+        ``x`` is a sequence of n floats (a ``list`` of Python floats is read
+        as it is, never written); returns a :class:`OneStep`.
         """
         if not 0 <= action < self.num_actions:
             raise ValueError(f"action out of range [0, {self.num_actions})")
         c = self._scalar
         k, b, r, ur, half_k = c["k"], c["b"], c["r"], c["ur"][action], c["half_k"]
         n = self.n
-        # a list is read as it is (never written: x_new is a new list)
+        # a list (of Python floats) is read as it is, never written: x_new is a new list
         xs = (x if type(x) is list else x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1
               and x.dtype == np.float64 else [float(v) for v in x])
         T0 = 0.0

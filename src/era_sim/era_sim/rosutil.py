@@ -86,6 +86,11 @@ class ListenedPublisher:
     def _on_matched(self, info) -> None:
         self.count = info.current_count
 
+    @property
+    def asks_each_time(self) -> bool:
+        """True where the rmw has no matched events (``listened`` asks it)."""
+        return self._ask
+
     def listened(self) -> bool:
         return self.publisher.get_subscription_count() > 0 if self._ask else self.count > 0
 

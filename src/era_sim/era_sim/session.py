@@ -19,8 +19,7 @@ Start distributions (``starts``):
 from __future__ import annotations
 
 import math
-from operator import mul
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -58,7 +57,8 @@ class StateSnapshot:
     The sequences are tuples of Python floats (``clutches``: of bools), in
     the order of their message fields; ``observation`` is the layout's
     (``era_sim.layout``). Tuples, so a snapshot can be shared (by the
-    transition that ends in it) and never changes under its reader.
+    transition that ends in it); the session never changes one it has
+    handed out (an abort makes a new one).
     """
 
     episode: int
@@ -232,7 +232,12 @@ class ArmSession:
         bits, x, angle = obs[c_sl], obs[x_sl], obs[i_angle]
         # engaged springs push k x + b; a free one 0 (bits * (k x + b), as numpy multiplied it)
         force = tuple([c * (k * xi + b) for c, k, xi, b in zip(bits, self._k, x, self._b)])
-        torque = sum(map(mul, self._r, force)) - self._gml * math.cos(angle)
+        # a plain sequential sum: sum() of floats is compensated from Python 3.12 on
+        # (the Docker image's), which would give other last bits than 3.11's
+        spring = 0.0
+        for r, f in zip(self._r, force):
+            spring = spring + r * f
+        torque = spring - self._gml * math.cos(angle)
         clutches = tuple([c != 0.0 for c in bits])
         velocity = obs[i_velocity]
         if self.task == "goal":
@@ -312,7 +317,7 @@ class ArmSession:
         if not self.running:
             return None
         self._episode.outcome = int(Outcome.ABORTED)
-        self._state.outcome = int(Outcome.ABORTED)
+        self._state = replace(self._state, outcome=int(Outcome.ABORTED))   # a new one: readers keep theirs
         return self._finish(policy or self._episode.last_policy)
 
     def _finish(self, policy: str) -> EpisodeRecord:
@@ -367,7 +372,7 @@ class ArmSession:
         obs = self._obs
         step = self.env.steps
         if self.task == "goal":
-            res, outcome, terminated, truncated, next_obs = self.env.advance(action)
+            res, outcome, terminated, truncated, next_obs = self.env.advance(int(action))
             reward = res.reward
             info = None
         else:

@@ -9,14 +9,15 @@ Topics (all relative, so a namespace gives one arm per namespace):
 =================  ===============================  =====================================
 name               type                             when
 =================  ===============================  =====================================
-``joint_states``   sensor_msgs/JointState           every state (position, velocity,
-                                                    effort = net torque)
+``joint_states``   sensor_msgs/JointState           every state, while subscribed (*) (position,
+                                                    velocity, effort = net torque)
 ``actuator_state`` era_msgs/ActuatorState           every state; latched (transient local)
-``transitions``    era_msgs/Transition              after every step
+``transitions``    era_msgs/Transition              after every step, while subscribed (asked
+                                                    of the middleware each step: none lost)
 ``episodes``       era_msgs/EpisodeSummary          at every episode end
-``clock``          rosgraph_msgs/Clock              lockstep: simulated time, every step
-                                                    (/clock in the root namespace)
-``markers``        visualization_msgs/MarkerArray   every state, while subscribed: the arm,
+``clock``          rosgraph_msgs/Clock              lockstep: simulated time, every step, while
+                                                    subscribed (*) (/clock in the root namespace)
+``markers``        visualization_msgs/MarkerArray   every state, while subscribed (*): the arm,
                                                     goal, springs (era_sim.markers; RViz
                                                     fixed frame ``era_base``)
 ``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
@@ -28,6 +29,9 @@ name               type                             when
                                                     the control rate (linear between points)
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
 =================  ===============================  =====================================
+
+(*) counted from the publisher's matched events (``rosutil.ListenedPublisher``):
+a new subscriber is served from the step after the node hears of it.
 
 Action ``follow_trajectory`` (era_msgs/action/FollowTrajectory), task:=track:
 the goal's trajectory replaces the reference as one on ``reference`` does;
@@ -114,6 +118,7 @@ from .model import Outcome
 from .params import LIMITS, load_params
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, ListenedPublisher, RtParameters,
                       choice_descriptor, diagnostic_array, spin_node_main)
+from .plant import DISSIPATION_KEYS
 from .session import STARTS, TASKS, ArmSession, CommandRejected
 
 MODES = ("lockstep", "realtime")
@@ -309,6 +314,12 @@ class SimNode(Node):
         return timed
 
     @property
+    def packed_messages(self) -> bool:
+        """Whether actuator_state, clutch_command and episodes go as era_sim.cdr's
+        bytes (else rclpy's typed messages: ERA_FAST_CDR=0, or its self-check failed)."""
+        return self._fast
+
+    @property
     def done(self) -> bool:
         """Every episode has run and every follow_trajectory goal has its answer."""
         return self.session.done and self._open_goals == 0
@@ -379,12 +390,15 @@ class SimNode(Node):
 
     @staticmethod
     def _summary_floats(rec) -> list:
-        """The float64 fields of the EpisodeSummary of ``rec``, in ``cdr.SUMMARY_FLOATS`` order."""
+        """The float64 fields of the EpisodeSummary of ``rec``, by name, in ``cdr.SUMMARY_FLOATS`` order."""
         e = rec.energy
         motor, clutch = e.get("motor_electrical", 0.0), e.get("clutch_electrical", 0.0)
-        return [rec.goal, rec.start_angle, rec.start_velocity, rec.rms_tracking_error, motor + clutch, motor,
-                clutch, e.get("load_work", 0.0), rec.stored_change, e.get("residual", 0.0),
-                *(e.get(k, 0.0) for k in ("hysteresis", "viscous", "coulomb", "copper", "braking", "clutch"))]
+        fields = {"goal": rec.goal, "start_angle": rec.start_angle, "start_velocity": rec.start_velocity,
+                  "rms_tracking_error": rec.rms_tracking_error, "electrical_energy": motor + clutch,
+                  "motor_energy": motor, "clutch_energy": clutch, "load_work": e.get("load_work", 0.0),
+                  "stored_change": rec.stored_change, "energy_residual": e.get("residual", 0.0),
+                  **{f"dissipated_{k}": e.get(k, 0.0) for k in DISSIPATION_KEYS}}
+        return [fields[k] for k in cdr.SUMMARY_FLOATS]
 
     def _publish_summary(self, rec) -> None:
         self.counters["episodes"] += 1
