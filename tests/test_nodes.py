@@ -579,42 +579,6 @@ def test_a_stamped_trajectory_starts_at_its_stamp_sampled_at_its_own_time(ros):
     assert not resp.success and "randomize" in resp.message
 
 
-@pytest.mark.parametrize("events", [True, False])
-def test_a_listened_stream_follows_its_subscribers_from_matched_events_or_by_asking(ros, monkeypatch, events):
-    """joint_states, markers and /clock ask the middleware nothing a step: the
-    count comes from the publisher's matched events, up when a subscriber
-    appears and down when it leaves; an rmw without matched events is asked
-    each time instead."""
-    from rclpy.event_handler import PublisherEventCallbacks, UnsupportedEventTypeError
-    from std_msgs.msg import UInt64
-
-    from era_sim.rosutil import ListenedPublisher
-
-    if not events:
-        real_handlers = PublisherEventCallbacks.create_event_handlers
-
-        def unsupported(self, *args, **kwargs):   # as rclpy raises for an rmw without the event
-            if self.matched:
-                raise UnsupportedEventTypeError("no matched events here")
-            return real_handlers(self, *args, **kwargs)
-        monkeypatch.setattr(PublisherEventCallbacks, "create_event_handlers", unsupported)
-    node = ros.node("streams")
-    stream = ListenedPublisher(node, UInt64, "/listened", 10)
-    asked = []
-    real = stream.publisher.get_subscription_count
-    monkeypatch.setattr(stream.publisher, "get_subscription_count", lambda: asked.append(1) or real())
-    assert (stream.asks_each_time, stream.listened()) == (not events, False)
-    listener = ros.node("listener")
-    sub = listener.create_subscription(UInt64, "/listened", lambda m: None, 10)
-    ros.spin_until(stream.listened, what="the subscriber counted")
-    assert (stream.count == 1) == events
-    listener.destroy_subscription(sub)
-    ros.spin_until(lambda: not stream.listened(), what="the subscriber gone")
-    # with events, nothing was asked of the middleware; without, every time
-    assert (len(asked) == 0) == events
-    assert len(node.get_publishers_info_by_topic("/listened")) == 1    # no half-made publisher left behind
-
-
 def test_the_packed_messages_and_rclpys_typed_ones_carry_the_same_loop(ros, monkeypatch):
     """The same seeded episodes through the hand-packed bytes (era_sim.cdr) and
     through rclpy's typed messages (ERA_FAST_CDR=0): every summary, transition,

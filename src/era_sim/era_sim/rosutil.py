@@ -59,42 +59,6 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.VOLATILE)
 
 
-class ListenedPublisher:
-    """A publisher for a stream sent only while someone listens, where a step
-    late is harmless (joint_states, markers, /clock): whether anyone listens
-    is kept from the publisher's matched events, so a step asks the
-    middleware nothing. The count moves when the executor runs the event,
-    the moment this node hears of the subscriber. A stream that must lose
-    nothing (transitions) asks the middleware before each message instead.
-    Where the rmw has no matched events, ``listened()`` asks it each time.
-    """
-
-    __slots__ = ("publisher", "count", "_ask")
-
-    def __init__(self, node, msg_type, topic: str, qos) -> None:
-        from rclpy.event_handler import PublisherEventCallbacks, UnsupportedEventTypeError
-
-        self.count = 0
-        self._ask = False
-        try:
-            self.publisher = node.create_publisher(
-                msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
-        except UnsupportedEventTypeError:   # rclpy destroyed the half-made publisher
-            self._ask = True
-            self.publisher = node.create_publisher(msg_type, topic, qos)
-
-    def _on_matched(self, info) -> None:
-        self.count = info.current_count
-
-    @property
-    def asks_each_time(self) -> bool:
-        """True where the rmw has no matched events (``listened`` asks it)."""
-        return self._ask
-
-    def listened(self) -> bool:
-        return self.publisher.get_subscription_count() > 0 if self._ask else self.count > 0
-
-
 def choice_descriptor(description: str, choices, read_only: bool = True):
     """A string parameter's descriptor whose allowed values ``ros2 param
     describe`` shows (as its constraints)."""

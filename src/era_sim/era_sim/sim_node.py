@@ -9,15 +9,15 @@ Topics (all relative, so a namespace gives one arm per namespace):
 =================  ===============================  =====================================
 name               type                             when
 =================  ===============================  =====================================
-``joint_states``   sensor_msgs/JointState           every state, while subscribed (*) (position,
+``joint_states``   sensor_msgs/JointState           every state, while subscribed (position,
                                                     velocity, effort = net torque)
 ``actuator_state`` era_msgs/ActuatorState           every state; latched (transient local)
 ``transitions``    era_msgs/Transition              after every step, while subscribed (asked
                                                     of the middleware each step: none lost)
 ``episodes``       era_msgs/EpisodeSummary          at every episode end
 ``clock``          rosgraph_msgs/Clock              lockstep: simulated time, every step, while
-                                                    subscribed (*) (/clock in the root namespace)
-``markers``        visualization_msgs/MarkerArray   every state, while subscribed (*): the arm,
+                                                    subscribed (/clock in the root namespace)
+``markers``        visualization_msgs/MarkerArray   every state, while subscribed: the arm,
                                                     goal, springs (era_sim.markers; RViz
                                                     fixed frame ``era_base``)
 ``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
@@ -30,8 +30,6 @@ name               type                             when
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
 =================  ===============================  =====================================
 
-(*) counted from the publisher's matched events (``rosutil.ListenedPublisher``):
-a new subscriber is served from the step after the node hears of it.
 
 Action ``follow_trajectory`` (era_msgs/action/FollowTrajectory), task:=track:
 the goal's trajectory replaces the reference as one on ``reference`` does;
@@ -116,8 +114,8 @@ from .follow import CANCELED, EPISODE_ENDED, MAX_TRAJECTORY_S, REFUSED, REPLACED
 from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
-from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, ListenedPublisher, RtParameters,
-                      choice_descriptor, diagnostic_array, spin_node_main)
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, RtParameters, choice_descriptor,
+                      diagnostic_array, spin_node_main)
 from .plant import DISSIPATION_KEYS
 from .session import STARTS, TASKS, ArmSession, CommandRejected
 
@@ -236,19 +234,15 @@ class SimNode(Node):
         trace = int(gp("rt_trace").value)
         self._trace: Optional[rt.TickTrace] = rt.TickTrace(trace) if trace and self.mode == "realtime" else None
 
-        # joint_states, markers and /clock go out only while someone listens (ListenedPublisher)
-        self._joint_stream = ListenedPublisher(self, JointState, "joint_states", JOINT_QOS)
-        self.pub_joint = self._joint_stream.publisher
+        self.pub_joint = self.create_publisher(JointState, "joint_states", JOINT_QOS)
         self.pub_state = self.create_publisher(ActuatorState, "actuator_state", STATE_QOS)
         self.pub_transition = self.create_publisher(Transition, "transitions", STREAM_QOS)
         self.pub_episode = self.create_publisher(EpisodeSummary, "episodes", STREAM_QOS)
         # relative like every other name: the root namespace's is /clock (what
         # use_sim_time nodes read); two namespaced arms publish /arm0/clock and
         # /arm1/clock, not two conflicting /clocks (remap `clock:=/clock` for one)
-        self._clock_stream = ListenedPublisher(self, Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
-        self.pub_clock = self._clock_stream.publisher if self._clock_stream is not None else None
-        self._marker_stream = ListenedPublisher(self, MarkerArray, "markers", JOINT_QOS)
-        self.pub_markers = self._marker_stream.publisher
+        self.pub_clock = self.create_publisher(Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
+        self.pub_markers = self.create_publisher(MarkerArray, "markers", JOINT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # binding needs each command's MessageInfo: only a SingleThreadedExecutor gives it
         self.binding = self.controller != ANYONE and message_info
@@ -349,7 +343,7 @@ class SimNode(Node):
         else:
             self.pub_state.publish(self._state_msg(snap))
         # The other streams are built only when someone listens.
-        if self._joint_stream.listened():
+        if self.pub_joint.get_subscription_count():
             js = JointState()
             self._stamp(js.header)
             js.name = [JOINT_NAME]
@@ -357,7 +351,7 @@ class SimNode(Node):
             js.velocity = [snap.velocity]
             js.effort = [snap.torque]
             self.pub_joint.publish(js)
-        if self._marker_stream.listened():
+        if self.pub_markers.get_subscription_count():
             self.pub_markers.publish(self._marker_array(snap))
         self._last_state_time = time.monotonic()
 
@@ -383,7 +377,7 @@ class SimNode(Node):
         return out
 
     def _publish_clock(self) -> None:
-        if self._clock_stream is not None and self._clock_stream.listened():
+        if self.pub_clock is not None and self.pub_clock.get_subscription_count():
             c = Clock()
             c.clock.sec, c.clock.nanosec = self._sim_time()
             self.pub_clock.publish(c)
