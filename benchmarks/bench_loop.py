@@ -245,7 +245,8 @@ def one_process(n: int, episodes: int, policy: str = "greedy") -> dict:
         cpu = time.process_time() - c0
         r = res.summary() | {"latency": res.latency[0], "cpu_us_per_step": 1e6 * cpu / res.steps,
                              "steps_per_s": res.steady_steps_per_s()}
-        if best is None or r["steps_per_s"] > best["steps_per_s"]:
+        b = None if best is None else best["steps_per_s"]
+        if b is None or b != b or r["steps_per_s"] > b:   # a NaN best (one summary) is replaced
             best = r
     return best
 

@@ -181,7 +181,7 @@ def test_encode_summary_is_what_rclpy_reads(f):
 
 def test_self_check_refuses_a_summary_codec_that_drifted(monkeypatch):
     """A summary whose bytes rclpy still reads, but with two fields swapped,
-    is caught by the comparison; one rclpy cannot read is named by its type;
+    is caught by the comparison; an exception is named by its message type;
     either way the nodes fall back to rclpy's messages."""
     real = cdr.encode_summary
 
@@ -191,8 +191,10 @@ def test_self_check_refuses_a_summary_codec_that_drifted(monkeypatch):
         return real(sec, nanosec, frame_id, episode, steps, episode_return, outcome, policy, floats)
     monkeypatch.setattr(cdr, "encode_summary", swapped)
     assert cdr.self_check(5) == "EpisodeSummary: encode_summary differs from rclpy's deserialisation"
-    monkeypatch.setattr(cdr, "encode_summary", lambda *a: real(*a)[:-8])   # one float short
-    assert cdr.self_check(5).startswith("EpisodeSummary: ")
+    def raises(*args):
+        raise ValueError("boom")
+    monkeypatch.setattr(cdr, "encode_summary", raises)
+    assert cdr.self_check(5) == "EpisodeSummary: ValueError: boom"
     monkeypatch.setattr(cdr, "encode_summary", real)
     assert cdr.self_check(5) is None
     with pytest.raises(ValueError, match="16 floats"):

@@ -333,6 +333,8 @@ def test_the_one_arm_in_python_floats_steps_as_the_batched_model_bit_for_bit(n):
                 want = m.observation(m.action_bits[[act]], x, th, om, g)[0]
                 assert obs.tobytes() == want.tobytes() and np.float64(reward).tobytes() == ref.reward[0].tobytes()
                 assert term == bool(ref.outcome[0] != Outcome.RUNNING)
+                if not trunc:
+                    assert info["outcome"] == int(ref.outcome[0])
                 assert e.state["spring_displacement"].tobytes() == x[0].tobytes()
                 done = term or trunc
                 truncations += trunc

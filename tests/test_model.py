@@ -296,5 +296,6 @@ def test_step_one_reads_a_list_of_floats_as_an_array_and_leaves_it_alone():
         th, om, g = (float(v) for v in rng.uniform([-1, -2, -1], [1, 2, 1]))
         a = int(rng.integers(0, 32))
         one, ref = m.step_one(xs, th, om, g, a), m.step_one(x, th, om, g, a)
-        assert np.array(one.x).tobytes() == np.array(ref.x).tobytes() and one[1:] == ref[1:]
+        assert np.array(one.x).tobytes() == np.array(ref.x).tobytes()
+        assert np.array(one[1:], dtype=np.float64).tobytes() == np.array(ref[1:], dtype=np.float64).tobytes()
         assert np.array(xs).tobytes() == np.array(before).tobytes() and one.x is not xs

@@ -587,17 +587,22 @@ def test_the_packed_messages_and_rclpys_typed_ones_carry_the_same_loop(ros, monk
         monkeypatch.setenv("ERA_FAST_CDR", "1" if fast else "0")
         rec = Recorder(ros, ns)
         pol = make_policy(ros, ns, n=3, policy="greedy")
-        # no republished state (a slow first match on a busy machine) to make one run longer
-        sim = make_sim(ros, ns, n=3, episodes=3, seed=4, starts="report", republish_period=600.0)
+        sim = make_sim(ros, ns, n=3, episodes=3, seed=4, starts="report")
         assert sim.packed_messages == pol.packed_messages == fast
         ros.spin_until(lambda: len(rec.episodes) == 3 and sim.done, what=f"three episodes ({ns})")
         ros.spin_until(lambda: len(rec.transitions) == sum(e.steps for e in rec.episodes), what="transitions")
 
         def plain(msgs):   # every field; the header as its stamp and frame
-            return [{k: ((v.stamp.sec, v.stamp.nanosec, v.frame_id) if k == "header" else
-                         v if isinstance(v, (int, float, str, bool)) else list(v))
-                     for k in m.get_fields_and_field_types() for v in [getattr(m, k)]}
-                    for m in msgs]
+            out, seen = [], set()
+            for m in msgs:
+                key = (m.episode, getattr(m, "step", getattr(m, "steps", None)))
+                if key in seen:    # a state republished on a busy machine, and its second answer
+                    continue
+                seen.add(key)
+                out.append({k: ((v.stamp.sec, v.stamp.nanosec, v.frame_id) if k == "header" else
+                                v if isinstance(v, (int, float, str, bool)) else list(v))
+                            for k in m.get_fields_and_field_types() for v in [getattr(m, k)]})
+            return out
         return [plain(x) for x in (rec.episodes, rec.transitions, rec.commands, rec.states)]
 
     fast, typed = run("fast", True), run("typed", False)

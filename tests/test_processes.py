@@ -159,6 +159,10 @@ def test_the_loops_steady_rate_counts_the_episodes_after_the_first_over_their_ti
 
     r = LoopResult(episodes=[{"steps": 7}, {"steps": 10}, {"steps": 30}], summary_times=[5.0, 6.0, 9.0], steps=47)
     assert r.steady_steps_per_s() == 10.0
+    # two arms: each its own first summary left out, the rates summed
+    two = LoopResult(episodes=[{"arm": 0, "steps": 5}, {"arm": 1, "steps": 9}, {"arm": 0, "steps": 20},
+                               {"arm": 1, "steps": 40}], summary_times=[1.0, 2.0, 3.0, 6.0])
+    assert two.steady_steps_per_s() == 20 / 2 + 40 / 4
     assert math.isnan(LoopResult(episodes=[{"steps": 3}], summary_times=[1.0]).steady_steps_per_s())
     res = run_loop(n=3, episodes=4, seed=0, starts="train")
     assert len(res.summary_times) == 4 and res.summary_times == sorted(res.summary_times)

@@ -118,4 +118,16 @@ def test_snapshots_are_tuples_of_the_state_and_the_transition_shares_them(task):
         spring = float(np.dot(p.r, np.array(st.spring_force)))
         assert st.torque - st.motor_torque == pytest.approx(spring - gml * np.cos(st.angle), rel=1e-12, abs=1e-12)
         assert rec.transition.observation is prev.observation and rec.transition.next_observation is st.observation
+        if task == "goal":   # the spring torque in step_one's order (a compensated sum() would differ)
+            spring = sess.env.model.step_one(list(st.spring_displacement), st.angle, st.velocity, st.goal,
+                                             rec.transition.action).spring_torque
+            assert st.torque == spring - gml * np.cos(st.angle)
         prev = st
+
+
+def test_an_abort_leaves_the_snapshot_already_handed_out_as_it_was():
+    sess = ArmSession(n=3, seed=0)
+    held = sess.start()
+    rec = sess.abort("t")
+    assert rec.outcome == Outcome.ABORTED and sess.state.outcome == Outcome.ABORTED
+    assert held.outcome == Outcome.RUNNING and held is not sess.state

@@ -43,12 +43,19 @@ class LoopResult:
     summary_times: List[float] = field(default_factory=list)
 
     def steady_steps_per_s(self) -> float:
-        """Steps/s between the first and the last summary (the episodes after
-        the first one, over the time they took): the loop's own rate, without
-        the start (discovery, the first state) that ``wall_s`` includes."""
-        if len(self.summary_times) < 2 or self.summary_times[-1] <= self.summary_times[0]:
-            return float("nan")
-        return sum(e["steps"] for e in self.episodes[1:]) / (self.summary_times[-1] - self.summary_times[0])
+        """Steps/s between each arm's first and last summary (its episodes
+        after the first, over the time they took), summed over the arms: the
+        loop's own rate, without the start (discovery, the first state) that
+        ``wall_s`` includes. NaN unless every arm has two summaries."""
+        by_arm: dict = {}
+        for e, t in zip(self.episodes, self.summary_times):
+            by_arm.setdefault(e.get("arm", 0), []).append((t, e["steps"]))
+        rate = 0.0
+        for runs in by_arm.values():
+            if len(runs) < 2 or runs[-1][0] <= runs[0][0]:
+                return float("nan")
+            rate += sum(steps for _, steps in runs[1:]) / (runs[-1][0] - runs[0][0])
+        return rate if by_arm else float("nan")
 
     @property
     def returns(self) -> np.ndarray:

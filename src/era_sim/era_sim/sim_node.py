@@ -12,8 +12,8 @@ name               type                             when
 ``joint_states``   sensor_msgs/JointState           every state, while subscribed (position,
                                                     velocity, effort = net torque)
 ``actuator_state`` era_msgs/ActuatorState           every state; latched (transient local)
-``transitions``    era_msgs/Transition              after every step, while subscribed (asked
-                                                    of the middleware each step: none lost)
+``transitions``    era_msgs/Transition              after every step, once a subscriber has
+                                                    matched (none lost after that)
 ``episodes``       era_msgs/EpisodeSummary          at every episode end
 ``clock``          rosgraph_msgs/Clock              lockstep: simulated time, every step, while
                                                     subscribed (/clock in the root namespace)
@@ -29,7 +29,6 @@ name               type                             when
                                                     the control rate (linear between points)
 ``reset_episode``  era_msgs/srv/ResetEpisode        served
 =================  ===============================  =====================================
-
 
 Action ``follow_trajectory`` (era_msgs/action/FollowTrajectory), task:=track:
 the goal's trajectory replaces the reference as one on ``reference`` does;
