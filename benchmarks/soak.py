@@ -107,8 +107,9 @@ def soak(seconds: float = 600.0, min_steps: int = 100_000, n: int = 5, warmup: f
                                    stdout=logs["record"], stderr=subprocess.STDOUT),
     }
     time.sleep(2.0)  # controller and recorder up before the first state
+    # the recorder was there first: the sim waits for it before its first state
     procs["sim"] = subprocess.Popen([_exe("sim_node"), "--ros-args", "-p", f"n:={n}", "-p", "seed:=0",
-                                     "-p", "starts:=train", "-p", "episodes:=0"],
+                                     "-p", "starts:=train", "-p", "episodes:=0", "-p", "wait_for_recorders:=1"],
                                     stdout=logs["sim"], stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node("soak_watch")

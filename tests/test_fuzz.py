@@ -298,7 +298,7 @@ param_values = st.one_of(st.booleans(), st.integers(min_value=-2**63, max_value=
                          st.text(max_size=12), st.lists(st.integers(-3, 3), max_size=3))
 SIM_PARAMS = ["n", "params_file", "mode", "control_rate", "seed", "episodes", "max_episode_steps",
               "command_timeout", "starts", "republish_period", "exit_when_done", "controller",
-              "controller_timeout"]
+              "controller_timeout", "wait_for_recorders"]
 POLICY_PARAMS = ["n", "params_file", "policy", "checkpoint", "k", "fallback", "load_wait", "load_timeout"]
 
 
@@ -319,7 +319,8 @@ def test_sim_node_parameters_fuzzed(ros, sim_alone, name, value):
     sim, pub, _ = sim_alone
     state = sim.session.state
     ok = _set_and_check(sim, name, value)
-    if name in ("n", "params_file", "mode", "seed", "max_episode_steps", "starts", "controller"):
+    if name in ("n", "params_file", "mode", "seed", "max_episode_steps", "starts", "controller",
+                "wait_for_recorders"):
         assert not ok  # read-only while running
     assert sim.session.n == N and sim.mode == "lockstep"
     assert sim.control_rate > 0 and math.isfinite(sim.control_rate)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-
+import time
 
 import numpy as np
 import pytest
@@ -609,3 +609,44 @@ def test_the_packed_messages_and_rclpys_typed_ones_carry_the_same_loop(ros, monk
     assert len(fast[0]) == 3 and len(fast[1]) > 10
     for got, want in zip(fast, typed):
         assert got == want
+
+
+def test_wait_for_recorders_holds_the_first_state_until_a_transitions_subscriber_listens(ros):
+    """A recorder started first gets every step from step 0: with
+    wait_for_recorders:=1 the sim sends nothing (and the controller has
+    nothing to answer) until a transitions subscriber has matched; then
+    episode 0 starts and each of its steps is recorded."""
+    from era_msgs.msg import ActuatorState as State
+
+    states = []
+    ros.node("watcher").create_subscription(State, "/actuator_state", states.append, 100)
+    make_policy(ros, n=3)
+    sim = make_sim(ros, n=3, episodes=2, seed=0, wait_for_recorders=1)
+    deadline = time.monotonic() + 0.5
+    while time.monotonic() < deadline:        # half a second of a graph with no recorder
+        ros.executor.spin_once(timeout_sec=0.02)
+    assert sim.waiting_for_recorders and sim.session.episode == -1
+    assert sim.counters["steps"] == 0 and states == []
+    rec = Recorder(ros)
+    ros.spin_until(lambda: sim.done and len(rec.episodes) == 2, what="two episodes once recorded")
+    ros.spin_until(lambda: len(rec.transitions) == sum(e.steps for e in rec.episodes), what="every transition")
+    first = [(t.episode, t.step) for t in rec.transitions if t.episode == 0]
+    assert first == [(0, i) for i in range(rec.episode(0).steps)]
+    assert sim.wait_for_recorders == 1
+
+
+def test_wait_for_recorders_gives_way_to_a_reset_and_is_read_only(ros):
+    """A reset_episode request starts at once (the wait then ends), and the
+    parameter cannot change at runtime."""
+    from era_msgs.srv import ResetEpisode
+
+    sim = make_sim(ros, n=3, episodes=0, seed=0, wait_for_recorders=5)
+    client = ros.node("resetter").create_client(ResetEpisode, "/reset_episode")
+    ros.spin_until(lambda: client.service_is_ready(), what="the reset service")
+    future = client.call_async(ResetEpisode.Request(randomize=True, seed=3))
+    ros.spin_until(future.done, what="the reset answered")
+    assert future.result().success and sim.session.episode == 0
+    ros.spin_until(lambda: not sim.waiting_for_recorders, what="the wait given up")
+    assert sim.session.episode == 0                 # the timer started no second episode
+    (result,) = sim.set_parameters([P("wait_for_recorders", 0)])
+    assert not result.successful and sim.wait_for_recorders == 5

@@ -44,12 +44,14 @@ Parameters: ``n`` (5), ``params_file`` (''), ``mode`` (``lockstep`` |
 ``realtime``), ``control_rate`` (the YAML's, 20.0 Hz), ``seed`` (-1: none), ``episodes``
 (0: forever), ``max_episode_steps`` (the YAML's, 100), ``command_timeout`` (0.5 s),
 ``starts`` (``train`` | ``report``), ``republish_period`` (1.0 s),
-``exit_when_done`` (true), ``controller`` (''), ``rt_trace`` (0: off; realtime:
+``exit_when_done`` (true), ``controller`` (''), ``wait_for_recorders`` (0; lockstep:
+the first state waits for that many ``transitions`` subscribers, so a
+recorder started first records from step 0), ``rt_trace`` (0: off; realtime:
 record that many ticks for :meth:`SimNode.tick_trace`), and the real-time
 options of era_sim.rosutil.RtParameters: ``rt_gc`` (``default``), ``cpu_affinity``
 (''), ``sched_fifo`` (0), process-wide (docs/performance.md has what each
 does at 1 kHz). ``n``, ``params_file``, ``mode``, ``seed``, ``starts``,
-``max_episode_steps``, ``controller`` and ``rt_trace`` are read-only once running.
+``max_episode_steps``, ``controller``, ``wait_for_recorders`` and ``rt_trace`` are read-only once running.
 
 Only the controller steers. Each command comes with its publisher's GID (the
 subscription's MessageInfo), and ``controller`` says whose are obeyed: ''
@@ -171,6 +173,11 @@ class SimNode(Node):
             "whose clutch_command is obeyed: '' the first publisher to command, for as long as it keeps "
             "commanding; a node name; any: anyone", ["''", "a node name", ANYONE]))
 
+        p("wait_for_recorders", 0, ParameterDescriptor(
+            description="lockstep: send the first state only once this many subscribers listen on "
+                        "`transitions` (a recorder or trainer started first then gets every step from step 0; "
+                        "a reset_episode request starts at once); 0: start at once", read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)]))
         p("rt_trace", 0, ParameterDescriptor(
             description="realtime: record this many of the newest ticks (start, end, scheduled time, CPU, "
                         "run-queue wait, command age), gc collections and other callbacks for tick_trace() "
@@ -270,7 +277,14 @@ class SimNode(Node):
         else:
             self._rt_timer = self.create_timer(1.0 / self.control_rate, self._realtime_tick)
 
-        self._start_episode(None, None)
+        self._wait_timer = None
+        self.wait_for_recorders = int(gp("wait_for_recorders").value) if self.mode == "lockstep" else 0
+        if self.wait_for_recorders:
+            self.get_logger().info(f"waiting for {self.wait_for_recorders} transitions subscriber(s) before "
+                                   "the first state")
+            self._wait_timer = self.create_timer(0.01, self._start_once_recorded)
+        else:
+            self._start_episode(None, None)
         # last: `freeze` should freeze what the node has built
         self.rt = RtParameters(self)
         if self._trace is not None:
@@ -305,6 +319,11 @@ class SimNode(Node):
                 callback(data, info)
                 log.add(t, clock(), 1)
         return timed
+
+    @property
+    def waiting_for_recorders(self) -> bool:
+        """wait_for_recorders: the first state is still held for them."""
+        return self._wait_timer is not None
 
     @property
     def packed_messages(self) -> bool:
@@ -411,6 +430,16 @@ class SimNode(Node):
         if logger.is_enabled_for(LoggingSeverity.DEBUG):    # the f-string costs more than the check
             logger.debug(f"episode {rec.episode}: {Outcome(rec.outcome).name} "
                          f"after {rec.steps} steps, return {rec.episode_return:.3f}")
+
+    def _start_once_recorded(self) -> None:
+        """wait_for_recorders: the first episode, once enough listen on transitions
+        (or nothing, if a reset_episode request has started one already)."""
+        if self.session.episode < 0 and self.pub_transition.get_subscription_count() < self.wait_for_recorders:
+            return
+        self.destroy_timer(self._wait_timer)
+        self._wait_timer = None
+        if self.session.episode < 0:
+            self._start_episode(None, None)
 
     def _start_episode(self, options, seed):
         """Start the next episode (unless all have run) and publish its state."""
@@ -880,7 +909,7 @@ class SimNode(Node):
                 self.controller_timeout = float(prm.value)
             elif prm.name == "episodes":
                 self.session.episodes = int(prm.value)
-                if not self.session.running and not self.session.done:
+                if not self.session.running and not self.session.done and self._wait_timer is None:
                     self._start_episode(None, None)
         if hasattr(self, "rt"):
             self.rt.apply(params)
@@ -921,6 +950,7 @@ class SimNode(Node):
             values.update(self.period_stats(last=ticks - self._diag_ticks))
             self._diag_ticks = ticks
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index,
+                      waiting_for_recorders=self.waiting_for_recorders,
                       controller=self.bound_controller(), **self.rt.status())
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
