@@ -57,6 +57,12 @@ def _messages():
     return state, cdr.encode_command(0, 0, "era_joint", 0, 0, 5, bit_list(5, 5), "random", 0.0)
 
 
+def _clutch_bits(n: int) -> list:
+    """Each action's clutches as the codec packs them (era_sim.layout's bits)."""
+    from era_sim.layout import bit_list
+    return [bit_list(a, n) for a in range(1 << n)]
+
+
 def _least_controller(n: int = 5):
     """The least any lockstep controller does with a state's bytes: decode
     them, build the observation array a policy takes, draw a random action
@@ -64,9 +70,8 @@ def _least_controller(n: int = 5):
     import numpy as np
 
     from era_sim import cdr
-    from era_sim.layout import bit_list, observation_layout
-    lay, rng = observation_layout(n), np.random.default_rng(0)
-    bits = [bit_list(a, n) for a in range(1 << n)]
+    from era_sim.layout import observation_layout
+    lay, rng, bits = observation_layout(n), np.random.default_rng(0), _clutch_bits(n)
 
     def answer(data):
         v = cdr.decode_state(data, n)
@@ -87,7 +92,8 @@ def _least_simulator(n: int = 5):
     p = load_params(n)
     model = ERAModel(p)
     start = ((-p.r * 0.1).tolist(), 0.1, 0.0, 0.5)
-    arm = {"state": start, "step": 0, "bools": [[bool(b) for b in row] for row in model.action_bits.tolist()]}
+    arm = {"state": start, "step": 0}
+    bits = _clutch_bits(n)
 
     def answer(data):
         c = cdr.decode_command(data)
@@ -97,7 +103,7 @@ def _least_simulator(n: int = 5):
         arm["state"] = start if ended else (r.x, r.theta, r.omega, goal)
         arm["step"] = 0 if ended else arm["step"] + 1
         return cdr.encode_state(0, 0, "era_joint", c.episode, arm["step"], r.theta, r.omega, goal, r.torque, r.x,
-                                r.x, arm["bools"][c.action], r.reward, r.outcome)
+                                r.x, bits[c.action], r.reward, r.outcome)
     return answer
 
 

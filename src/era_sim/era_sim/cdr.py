@@ -235,8 +235,8 @@ def decode_command(data):
 # After the header: Q episode, I steps, pad4, d episode_return, B outcome,
 # pad to 4, I len(policy) + NUL, bytes, pad to 8, then the float64 fields of
 # SUMMARY_FLOATS. Sent once an episode; packed here because rclpy's typed
-# path (a message object and its serialisation, ~60 us) is a fifth of an
-# episode-ending step's time at 1 kHz.
+# path (a message object and its serialisation: about 65 us a summary in a
+# one-off timing) is a large part of an episode-ending tick at 1 kHz.
 #: the float64 fields of ``era_msgs/EpisodeSummary`` after ``policy``, in the message's order
 SUMMARY_FLOATS = ("goal", "start_angle", "start_velocity", "rms_tracking_error", "electrical_energy",
                   "motor_energy", "clutch_energy", "load_work", "stored_change", "energy_residual",
@@ -358,7 +358,7 @@ def self_check(n: int) -> Optional[str]:
             return "ClutchCommand: decode_command differs from rclpy's serialisation"
         what = "EpisodeSummary"
         floats = [0.5 * (i + 1) * (-1) ** i for i in range(len(SUMMARY_FLOATS))]
-        for policy in ("greedy", "lock:pretrained", ""):   # each length of padding before the floats
+        for policy in ("greedy", "lock:pretrained", ""):   # three lengths of padding before the floats
             e = deserialize_message(encode_summary(7, 123, "era_joint", 2**40 + 3, 99, -12.5, 3, policy, floats),
                                     EpisodeSummary)
             if ((e.header.stamp.sec, e.header.stamp.nanosec, e.header.frame_id, e.episode, e.steps,

@@ -247,7 +247,7 @@ class ArmSession:
         ref = obs[self._layout.slices["reference"]]
         e = self._episode.energy
         return StateSnapshot(
-            episode=self._episode.number, step=self.step_index, angle=angle,
+            episode=self._episode.number, step=self.env.steps, angle=angle,
             velocity=velocity, goal=ref[0], torque=torque + motor_torque,
             spring_displacement=x, spring_force=force, clutches=clutches, reward=reward,
             outcome=int(outcome), observation=obs, reference=ref[0], motor_torque=motor_torque,
@@ -374,7 +374,6 @@ class ArmSession:
         if self.task == "goal":
             res, outcome, terminated, truncated, next_obs = self.env.advance(int(action))
             reward = res.reward
-            info = None
         else:
             limit = self.params.plant.motor.torque_limit
             frac = motor_torque / limit if limit else 0.0

@@ -566,7 +566,7 @@ class SimNode(Node):
         return True
 
     def _on_command_bytes(self, data: bytes) -> bool:
-        if len(data) > cdr.MAX_COMMAND_BYTES and self._refuse_oversized(data):
+        if self._refuse_oversized(data):
             return False
         try:
             msg = cdr.decode_command(data)
