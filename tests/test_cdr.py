@@ -8,7 +8,7 @@ import math
 import pytest
 
 pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import example, given, settings, strategies as st  # noqa: E402
 
 from fuzzing import examples  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -111,6 +111,93 @@ def test_command_codec_both_ways(f):
     assert got == f
     v = cdr.decode_command(serialize_message(typed_command(f)))
     assert isinstance(v, cdr.CommandView) and view_fields(v, f) == f
+
+
+@settings(max_examples=examples(200))
+@given(states())
+def test_a_state_starts_with_its_head_and_its_view_keeps_it(f):
+    """head + encode_state_after is encode_state; the view of a state, packed
+    or rclpy's, carries that head: what a command answering it starts with."""
+    h = cdr.head(f["sec"], f["nanosec"], f["frame_id"])
+    rest = {k: v for k, v in f.items() if k not in ("sec", "nanosec", "frame_id")}
+    raw = cdr.encode_state(**f)
+    assert cdr.encode_state_after(h, **rest) == raw and raw.startswith(h) and (len(h) - 4) % 8 == 0
+    n = len(f["clutches"])
+    assert cdr.decode_state(raw, n).head == h
+    assert cdr.view_of(typed_state(f)).head == h
+    # rclpy's bytes: its own head, which may differ from ours only in the padding it leaves unset
+    theirs = serialize_message(typed_state(f))
+    got = cdr.decode_state(theirs, n).head
+    unpadded = 16 + len(f["frame_id"].encode()) + 1      # encapsulation, stamp, length, frame_id and its NUL
+    assert got == theirs[:len(h)] and len(got) == len(h) and got[:unpadded] == h[:unpadded]
+
+
+@settings(max_examples=examples(200))
+@given(commands(), st.integers(1, 16))
+def test_the_command_packer_packs_what_encode_command_does(f, n):
+    """CommandPacker: encode_command's bytes, its parts kept per (action,
+    label) and forgotten when full; the clutches those of the action."""
+    from era_sim.layout import bit_list
+
+    packer = cdr.CommandPacker(n, capacity=3)
+    action = f["action"] % (1 << n)
+    h = cdr.head(f["sec"], f["nanosec"], f["frame_id"])
+    for label in (f["policy"], "greedy", f["policy"], "hold", "random", f["policy"]):
+        want = cdr.encode_command(f["sec"], f["nanosec"], f["frame_id"], f["episode"], f["step"], action,
+                                  bit_list(action, n), label, 0.0)
+        assert packer.pack(h, f["episode"], f["step"], action, label) == want
+        assert len(packer._parts) <= 3
+
+
+@settings(max_examples=examples(300))
+@given(commands(), st.data())
+@example(dict(sec=0, nanosec=0, frame_id="era_joint", episode=3, step=4, action=5, clutches=[True, False, True],
+              policy="random"), None)
+def test_the_command_matcher_knows_only_what_decoding_would_accept_the_same(f, data):
+    """CommandMatcher keeps only a command's canonical bytes; whatever it
+    matches later (another episode and step, or any change to the bytes)
+    decodes to the same action, clutches, label and motor torque, with the
+    episode and step it reports: judging it as the one learnt is what
+    decoding it would judge."""
+    m = cdr.CommandMatcher(capacity=2)
+    raw = cdr.encode_command(**f)
+    cmd = cdr.decode_command(raw)
+    assert m.learn(raw, cmd) and len(m) == 1
+    h = cdr.head(f["sec"], f["nanosec"], f["frame_id"])
+    assert m.match(raw, h) == (f["episode"], f["step"], f["action"], f["policy"], 0.0)
+    other = cdr.encode_command(**dict(f, episode=(f["episode"] + 1) % 2**64, step=(f["step"] + 7) % 2**32))
+    assert m.match(other, h)[:2] == ((f["episode"] + 1) % 2**64, (f["step"] + 7) % 2**32)
+    assert m.match(raw, cdr.head(f["sec"] ^ 1, f["nanosec"], f["frame_id"])) is None     # another state's head
+    assert m.match(raw[len(h):], b"") is None and m.match(raw, raw[:4]) is None          # no head: nothing
+    # not canonical: not learnt (a clutch byte of 2, a byte more)
+    m2 = cdr.CommandMatcher()
+    assert not m2.learn(raw + b"\x00", cdr.decode_command(raw + b"\x00")) and len(m2) == 0
+    if f["clutches"]:
+        odd = bytearray(raw)
+        odd[len(h) + 20] = 2
+        assert not m2.learn(bytes(odd), cdr.decode_command(bytes(odd))) and len(m2) == 0
+    if data is None:
+        return
+    mutated = bytearray(raw)
+    for _ in range(data.draw(st.integers(1, 3))):
+        what = data.draw(st.sampled_from(["flip", "cut", "grow"]))
+        if what == "flip" and mutated:
+            i = data.draw(st.integers(0, len(mutated) - 1))
+            mutated[i] ^= data.draw(st.integers(1, 255))
+        elif what == "cut":
+            del mutated[data.draw(st.integers(0, len(mutated))):]
+        else:
+            mutated += data.draw(st.binary(min_size=1, max_size=8))
+    got = m.match(bytes(mutated), h)
+    if got is not None:
+        v = cdr.decode_command(bytes(mutated))
+        assert (v.episode, v.step, v.action, v.policy, v.motor_torque) == got
+        assert v.clutches == cmd.clutches and v.frame_id == cmd.frame_id
+    # full: all forgotten, then the new one kept
+    for k in range(3):
+        g = dict(f, action=(f["action"] + k + 1) % 2**32)
+        assert m.learn(cdr.encode_command(**g), cdr.decode_command(cdr.encode_command(**g)))
+        assert 1 <= len(m) <= 2
 
 
 @settings(max_examples=examples(200))

@@ -650,3 +650,82 @@ def test_wait_for_recorders_gives_way_to_a_reset_and_is_read_only(ros):
     assert sim.session.episode == 0                 # the timer started no second episode
     (result,) = sim.set_parameters([P("wait_for_recorders", 0)])
     assert not result.successful and sim.wait_for_recorders == 5
+
+
+def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, monkeypatch):
+    """sim_node's short path (cdr.CommandMatcher: a command accepted before,
+    answering the state just sent) against the long one (decode and judge
+    every command): the same commands (valid ones, repeats, stale ones,
+    disagreeing bits, a motor torque, junk, non-canonical but valid bytes)
+    to two sims, one with the short path off: every answer, state, summary,
+    counter and reject reason alike, and the short path taken."""
+    from era_sim import cdr
+    from era_sim.layout import bit_list
+
+    class Sent:
+        def __init__(self):
+            self.items = []
+
+        def publish(self, data):
+            self.items.append(data)
+
+    sims = [make_sim(ros, ns, n=3, episodes=0, seed=2) for ns in ("short", "long")]
+    sims[1]._matcher = None
+    outs = []
+    for sim in sims:
+        states, summaries = [], Sent()
+        sim._send_state, sim.pub_episode = states.append, summaries
+        outs.append((states, summaries.items))
+    decoded = [0, 0]
+    real_decode = cdr.decode_command
+
+    def counting(data, _which=[0]):
+        decoded[_which[0]] += 1
+        return real_decode(data)
+    monkeypatch.setattr(cdr, "decode_command", counting)
+    # the first state was sent before the capture: send it again, as a republish would
+    for sim in sims:
+        sim._publish_state(sim.session.state)
+    rng = np.random.default_rng(5)
+    packer = cdr.CommandPacker(3)
+    last = b""
+    kinds = ["ok"] * 12 + ["again", "odd", "bits", "episode", "head", "trailing", "junk", "motor", "short"]
+    for i in range(600):
+        a_sim = sims[0]
+        head, ep, step = a_sim._state_head, a_sim.session.episode, a_sim.session.step_index
+        action, label = int(rng.integers(0, 8)), ("random", "greedy")[int(rng.integers(0, 2))]
+        kind = kinds[int(rng.integers(0, len(kinds)))]
+        data = packer.pack(head, ep, step, action, label)
+        if kind == "again":
+            data = last or data
+        elif kind == "odd":                      # a clutch byte of 2: true, as bools go, but not canonical
+            raw = bytearray(data)
+            raw[len(head) + 20] = 2 if raw[len(head) + 20] else 0
+            data = bytes(raw)
+        elif kind == "bits":
+            data = cdr.encode_command(0, 0, "era_joint", ep, step, action, bit_list(action ^ 1, 3), label)
+        elif kind == "episode":
+            data = packer.pack(head, ep + 1, step, action, label)
+        elif kind == "head":                     # another stamp: decoded, accepted
+            data = cdr.encode_command(7, 8, "elsewhere", ep, step, action, bit_list(action, 3), label)
+        elif kind == "trailing":
+            data = data + b"\x00"
+        elif kind == "junk":
+            data = bytes(rng.integers(0, 256, size=int(rng.integers(0, 60)), dtype=np.uint8))
+        elif kind == "motor":
+            data = cdr.encode_command(0, 0, "era_joint", ep, step, action, bit_list(action, 3), label, 0.5)
+        elif kind == "short":
+            data = data[:len(head) + 14]
+        answers = []
+        for which, sim in enumerate(sims):
+            counting.__defaults__[0][0] = which
+            answers.append(sim._on_command_bytes(data))
+        assert answers[0] == answers[1] and sims[0]._policy == sims[1]._policy, (i, kind)
+        last = data
+    a, b = sims
+    assert outs[0][0] == outs[1][0] and len(outs[0][0]) > 300          # every state, byte for byte
+    assert outs[0][1] == outs[1][1] and len(outs[0][1]) >= 5           # every summary
+    assert a.counters == b.counters and a.rejects == b.rejects and a._last_reject == b._last_reject
+    assert a.session.state == b.session.state and a._policy == b._policy
+    assert set(a.rejects) >= {"stale", "bits_disagree", "out_of_range", "malformed"}
+    assert decoded[0] < decoded[1] / 2 and len(a._matcher) > 0       # the short path did most of the work

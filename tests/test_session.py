@@ -66,6 +66,29 @@ def test_commands_that_do_not_answer_the_current_step_are_refused():
     assert sess.state.step == 0 and sess.state.angle == s.angle
 
 
+def test_expects_is_check_commands_episode_and_step_part():
+    """expects(episode, step): True exactly when check_command would not call
+    a well-formed command for them stale or not_running."""
+    sess = ArmSession(n=3, seed=0, episodes=1)
+    assert not sess.expects(-1, 0) and not sess.expects(0, 0)        # nothing started
+    s = sess.start()
+
+    def judged(episode, step):
+        try:
+            sess.check_command(episode, step, 5, [True, False, True])
+        except CommandRejected as exc:
+            assert exc.reason in ("stale", "not_running")
+            return False
+        return True
+    while True:
+        for e in (s.episode - 1, s.episode, s.episode + 1):
+            for k in (sess.step_index - 1, sess.step_index, sess.step_index + 1):
+                assert sess.expects(e, k) == judged(e, k), (e, k)
+        if sess.apply(5, "test").ended is not None:
+            break
+    assert not sess.expects(s.episode, sess.step_index) and not judged(s.episode, sess.step_index)
+
+
 def test_abort_ends_the_episode_once_and_counts_it():
     sess = ArmSession(n=2, seed=0, episodes=2)
     sess.start()

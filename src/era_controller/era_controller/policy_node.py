@@ -61,7 +61,7 @@ from era_sim import cdr
 from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
 from era_sim.rosutil import (COMMAND_QOS, STATE_LISTENER_QOS, RtParameters, choice_descriptor, diagnostic_array,
-                             spin_node_main)
+                             handle_calls, spin_node_main)
 
 from .policies import POLICY_REGISTRY, known_specs, load_policy
 
@@ -210,8 +210,10 @@ class PolicyNode(Node):
         self._fast = problem is None
         if problem is not None:
             self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
-        self._bit_lists: dict = {}  # action -> [bool] * n
+        # the goal task's commands (no motor torque), their bytes after the episode and step packed once
+        self._packer = cdr.CommandPacker(self.n) if self._fast and self.task == "goal" else None
         self.pub_command = self.create_publisher(ClutchCommand, "clutch_command", COMMAND_QOS)
+        self._send_command = handle_calls(self.pub_command)[0]   # the per-step publish (rosutil.handle_calls)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self._fast:
             self.create_subscription(ActuatorState, "actuator_state", self._on_state_bytes,
@@ -320,18 +322,18 @@ class PolicyNode(Node):
         self._send(msg, int(action), label, motor, t0)
 
     def _send(self, msg, action: int, label: str, motor: float, t0: float) -> None:
-        bits = self._bit_lists.get(action)
-        if bits is None:
-            bits = self._bit_lists[action] = bit_list(action, self.n)
-        if self._fast:
-            self.pub_command.publish(cdr.encode_command(msg.sec, msg.nanosec, msg.frame_id, msg.episode,
-                                                        msg.step, action, bits, label, motor))
+        packer = self._packer
+        if packer is not None:
+            self._send_command(packer.pack(msg.head, msg.episode, msg.step, action, label))
+        elif self._fast:
+            self._send_command(cdr.encode_command(msg.sec, msg.nanosec, msg.frame_id, msg.episode, msg.step,
+                                                  action, bit_list(action, self.n), label, motor))
         else:
             cmd = ClutchCommand()
             cmd.header.stamp.sec, cmd.header.stamp.nanosec = msg.sec, msg.nanosec
             cmd.header.frame_id = msg.frame_id
             cmd.episode, cmd.step, cmd.action = msg.episode, msg.step, action
-            cmd.clutches = bits
+            cmd.clutches = bit_list(action, self.n)
             cmd.policy = label
             cmd.motor_torque = motor
             self.pub_command.publish(cmd)

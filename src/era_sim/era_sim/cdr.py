@@ -33,16 +33,16 @@ import os
 import struct
 from typing import List, Optional, Sequence
 
-from .layout import action_of_bools
+from .layout import action_of_bools, bit_list
 
 #: the largest ClutchCommand any ERA controller sends (n <= 16 clutches,
 #: frame_id and policy label a few dozen bytes each), with room to spare: a
 #: bigger message is refused before it is decoded
 MAX_COMMAND_BYTES = 4096
 
-__all__ = ["MAX_COMMAND_BYTES", "SUMMARY_FLOATS", "CdrError", "StateView", "CommandView", "encode_state",
-           "decode_state", "encode_command", "decode_command", "encode_summary", "view_of", "problem",
-           "self_check"]
+__all__ = ["MAX_COMMAND_BYTES", "SUMMARY_FLOATS", "CdrError", "StateView", "CommandView", "CommandMatcher",
+           "CommandPacker", "head", "encode_state", "encode_state_after", "decode_state", "encode_command",
+           "decode_command", "encode_summary", "view_of", "problem", "self_check"]
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"
 _HEAD = struct.Struct("<iII")        # stamp.sec, stamp.nanosec, len(frame_id) with NUL
@@ -60,20 +60,23 @@ class StateView:
     __slots__ = ("sec", "nanosec", "frame_id", "episode", "step", "angle", "velocity", "goal",
                  "torque", "spring_displacement", "spring_force", "clutches", "reward", "outcome",
                  "reference", "motor_torque", "electrical_energy", "dissipated_energy", "energy_residual",
-                 "reference_ahead")
+                 "reference_ahead", "head")
 
     # every field assigned one by one: 3x as fast as a loop of setattr over
     # __slots__, and one is built for every state a controller reads (the
     # decoder passes them by position, in this order)
     def __init__(self, sec, nanosec, frame_id, episode, step, angle, velocity, goal, torque,
                  spring_displacement, spring_force, clutches, reward, outcome, reference, motor_torque,
-                 electrical_energy, dissipated_energy, energy_residual, reference_ahead):
+                 electrical_energy, dissipated_energy, energy_residual, reference_ahead, head):
         self.sec, self.nanosec, self.frame_id, self.episode, self.step = sec, nanosec, frame_id, episode, step
         self.angle, self.velocity, self.goal, self.torque = angle, velocity, goal, torque
         self.spring_displacement, self.spring_force, self.clutches = spring_displacement, spring_force, clutches
         self.reward, self.outcome, self.reference, self.motor_torque = reward, outcome, reference, motor_torque
         self.electrical_energy, self.dissipated_energy = electrical_energy, dissipated_energy
         self.energy_residual, self.reference_ahead = energy_residual, reference_ahead
+        # bytes: what a command answering this state starts with (cdr.head: the state's own
+        # bytes up to the first field after its Header, the padding as its sender left it)
+        self.head = head
 
 
 class CommandView:
@@ -91,6 +94,14 @@ def _header(sec: int, nanosec: int, frame_id: str) -> bytes:
     fb = frame_id.encode("utf-8") + b"\x00"
     head = _HEAD.pack(sec, nanosec, len(fb)) + fb
     return head + _PAD[-len(head) % 8]      # the next field (uint64 episode) is 8-aligned
+
+
+def head(sec: int, nanosec: int, frame_id: str) -> bytes:
+    """The bytes every message of ours starts with: the encapsulation and
+    the Header (its stamp and frame_id), padded to the 8-aligned field after
+    it. :func:`encode_state_after` takes it; a controller that answers a
+    state copies its stamp and frame_id, so its command starts the same."""
+    return _ENCAPSULATION + _header(sec, nanosec, frame_id)
 
 
 def _skip_header(data, size: int) -> int:
@@ -133,6 +144,17 @@ def encode_state(sec: int, nanosec: int, frame_id: str, episode: int, step: int,
                  energy_residual: float = 0.0, reference_ahead: Sequence[float] = ()) -> bytes:
     """Serialised ``era_msgs/ActuatorState`` (the three sequences of one length n;
     ``reference`` defaults to the goal, as the goal task sends it)."""
+    return encode_state_after(head(sec, nanosec, frame_id), episode, step, angle, velocity, goal, torque,
+                              spring_displacement, spring_force, clutches, reward, outcome, reference,
+                              motor_torque, electrical_energy, dissipated_energy, energy_residual, reference_ahead)
+
+
+def encode_state_after(head_bytes: bytes, episode: int, step: int, angle: float, velocity: float, goal: float,
+                       torque: float, spring_displacement: Sequence[float], spring_force: Sequence[float],
+                       clutches: Sequence[bool], reward: float, outcome: int, reference: Optional[float] = None,
+                       motor_torque: float = 0.0, electrical_energy: float = 0.0, dissipated_energy: float = 0.0,
+                       energy_residual: float = 0.0, reference_ahead: Sequence[float] = ()) -> bytes:
+    """:func:`encode_state` after a :func:`head` already packed (the caller keeps it)."""
     n = len(spring_displacement)
     if n < 1 or len(spring_force) != n or len(clutches) != n:
         raise ValueError("spring_displacement, spring_force and clutches must have one length >= 1")
@@ -143,7 +165,7 @@ def encode_state(sec: int, nanosec: int, frame_id: str, episode: int, step: int,
     h = len(reference_ahead)
     # an empty sequence is its count alone (no padding before elements it has not got)
     body += struct.pack(f"<I4x{h}d", h, *reference_ahead) if h else _U32.pack(0)
-    return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
+    return head_bytes + body
 
 
 def decode_state(data, n: Optional[int] = None):
@@ -174,7 +196,7 @@ def decode_state(data, n: Optional[int] = None):
                 return StateView(sec, nanosec, frame_id, v[0], v[1], v[2], v[3], v[4], v[5],
                                  v[7:7 + n], v[8 + n:8 + 2 * n], v[9 + 2 * n:9 + 3 * n], v[9 + 3 * n],
                                  v[10 + 3 * n], v[11 + 3 * n], v[12 + 3 * n], v[13 + 3 * n], v[14 + 3 * n],
-                                 v[15 + 3 * n], ahead)
+                                 v[15 + 3 * n], ahead, bytes(data[:off]))
     return _slow("ActuatorState", data)
 
 
@@ -188,15 +210,48 @@ _command_heads: dict = {}   # n -> (the fixed fields' Struct, the padding after 
 def encode_command(sec: int, nanosec: int, frame_id: str, episode: int, step: int, action: int,
                    clutches: Sequence[bool], policy: str, motor_torque: float = 0.0) -> bytes:
     """Serialised ``era_msgs/ClutchCommand``."""
+    return (head(sec, nanosec, frame_id) + _EPISODE_STEP.pack(episode, step)
+            + _command_part(action, clutches, policy, motor_torque))
+
+
+_EPISODE_STEP = struct.Struct("<QI")
+
+
+def _command_part(action: int, clutches: Sequence[bool], policy: str, motor_torque: float) -> bytes:
+    """A ClutchCommand's bytes from ``action`` on (they follow the head, the
+    episode and the step: 8-aligned + 12, so they do not depend on either)."""
     n = len(clutches)
-    head = _command_heads.get(n)
-    if head is None:
-        head = _command_heads[n] = (struct.Struct(f"<QIII{n}?"), _PAD[-(20 + n) % 4])
-    fixed, pad = head
+    fmt = _command_heads.get(n)
+    if fmt is None:
+        fmt = _command_heads[n] = (struct.Struct(f"<II{n}?"), _PAD[-(20 + n) % 4])
+    fixed, pad = fmt
     pb = policy.encode("utf-8") + b"\x00"
-    body = fixed.pack(episode, step, action, n, *clutches) + pad + _U32.pack(len(pb)) + pb
-    body += _PAD[-len(body) % 8] + _F64.pack(motor_torque)      # the header is 8-aligned
-    return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
+    body = fixed.pack(action, n, *clutches) + pad + _U32.pack(len(pb)) + pb
+    return body + _PAD[-(len(body) + 4) % 8] + _F64.pack(motor_torque)
+
+
+class CommandPacker:
+    """:func:`encode_command` for a controller without a motor torque (the
+    goal task's, 0.0), its clutches those of ``action``: the bytes from the
+    action on are packed once per (action, policy label) and kept (at most
+    ``capacity``; all are forgotten when it fills)."""
+
+    __slots__ = ("n", "capacity", "_parts")
+
+    def __init__(self, n: int, capacity: int = 4096) -> None:
+        self.n = int(n)
+        self.capacity = int(capacity)
+        self._parts: dict = {}
+
+    def pack(self, head_bytes: bytes, episode: int, step: int, action: int, policy: str) -> bytes:
+        """The command answering the state whose :func:`head` is ``head_bytes``."""
+        key = (action, policy)
+        part = self._parts.get(key)
+        if part is None:
+            if len(self._parts) >= self.capacity:
+                self._parts.clear()
+            part = self._parts[key] = _command_part(action, bit_list(action, self.n), policy, 0.0)
+        return head_bytes + _EPISODE_STEP.pack(episode, step) + part
 
 
 _CMD_FIXED = struct.Struct("<QIII")
@@ -229,6 +284,59 @@ def decode_command(data):
                     (motor,) = _F64.unpack_from(data, q)
                     return CommandView(sec, nanosec, frame_id, episode, step, action, clutches, policy, motor)
     return _slow("ClutchCommand", data)
+
+
+class CommandMatcher:
+    """Knows again, by their bytes, commands a node has accepted before.
+
+    A lockstep controller answers state after state with the same few
+    commands: the state's own :func:`head` (its stamp and frame_id copied),
+    then the episode and step, then the action, the clutches, the policy
+    label and the motor torque, which repeat. :meth:`learn` keeps that last
+    part (from the action on) of a command the node decoded and accepted,
+    when its bytes are exactly what :func:`encode_command` packs for it;
+    :meth:`match` then reads a command that starts with the given head and
+    ends with a known part as that command again, for its episode and step,
+    without decoding it. Anything else is left to :func:`decode_command`.
+    At most ``capacity`` parts are kept (all are forgotten when it fills).
+    """
+
+    __slots__ = ("_parts", "capacity")
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._parts: dict = {}
+        self.capacity = int(capacity)
+
+    def __len__(self) -> int:
+        return len(self._parts)
+
+    def learn(self, data, cmd: "CommandView") -> bool:
+        """Keep ``cmd`` (what ``data`` decoded to, accepted) if ``data`` is its
+        canonical packing; whether it was kept."""
+        if encode_command(cmd.sec, cmd.nanosec, cmd.frame_id, cmd.episode, cmd.step, cmd.action, cmd.clutches,
+                          cmd.policy, cmd.motor_torque) != data:
+            return False
+        parts = self._parts
+        if len(parts) >= self.capacity:
+            parts.clear()
+        h = len(head(cmd.sec, cmd.nanosec, cmd.frame_id)) + 12      # the head, the episode and the step
+        parts[bytes(data[h:])] = (cmd.action, cmd.policy, cmd.motor_torque)
+        return True
+
+    def match(self, data, head_bytes: bytes) -> Optional[tuple]:
+        """``(episode, step, action, policy, motor_torque)`` if ``data`` is
+        ``head_bytes`` (a :func:`head`: no shorter than an empty frame_id's,
+        20 bytes) + an episode and step + a part learnt before: the canonical
+        bytes of that command, whatever the 12 bytes of the episode and step
+        are. Else None."""
+        h = len(head_bytes)
+        if h < 20 or data[:h] != head_bytes:
+            return None
+        known = self._parts.get(data[h + 12:])     # never empty: shorter bytes find nothing
+        if known is None:
+            return None
+        episode, step = _EPISODE_STEP.unpack_from(data, h)
+        return (episode, step) + known
 
 
 # ---------------------------------------------------------------- EpisodeSummary
@@ -280,7 +388,8 @@ def view_of(msg):
                   step=msg.step, clutches=list(msg.clutches))
     if hasattr(msg, "action"):
         return CommandView(action=msg.action, policy=msg.policy, motor_torque=msg.motor_torque, **common)
-    return StateView(angle=msg.angle, velocity=msg.velocity, goal=msg.goal, torque=msg.torque,
+    return StateView(head=head(h.stamp.sec, h.stamp.nanosec, h.frame_id),
+                     angle=msg.angle, velocity=msg.velocity, goal=msg.goal, torque=msg.torque,
                      spring_displacement=tuple(msg.spring_displacement),
                      spring_force=tuple(msg.spring_force), reward=msg.reward, outcome=msg.outcome,
                      reference=msg.reference, motor_torque=msg.motor_torque,

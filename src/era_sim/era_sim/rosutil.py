@@ -81,6 +81,24 @@ def diagnostic_array(node, name: str, values: Mapping[str, object], message: str
     return arr
 
 
+def handle_calls(publisher) -> tuple:
+    """``(publish_raw, subscription_count)``: the two per-step calls of
+    ``publisher``, bound to its rclpy handle (``Publisher.handle``), for a
+    node's own per-step path (bytes it packs itself, the count it checks
+    before building a stream nobody reads).
+
+    ``Publisher.publish`` and ``Publisher.get_subscription_count`` wrap the
+    same calls in a type dispatch and a ``with handle`` use count that
+    defers a destruction from another thread; here that is 1.6 us of a
+    2.4 us publish and 0.54 us of a 0.67 us count (a one-off timing). The
+    ERA nodes call them only from their executor's thread and destroy their
+    publishers only after it stops spinning; on a destroyed publisher both
+    raise ``RCLError`` (tests/test_rosutil.py), as the wrappers would raise an error.
+    """
+    h = publisher.handle
+    return h.publish_raw, h.get_subscription_count
+
+
 def make_executor(context=None, kind: Optional[str] = None):
     """The EventsExecutor (about 7x the round trips of SingleThreadedExecutor
     here), or rclpy's SingleThreadedExecutor for ``kind="single"`` or

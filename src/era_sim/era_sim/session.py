@@ -332,6 +332,12 @@ class ArmSession:
                              energy=dict(ep.energy), stored_change=ep.stored_now - ep.stored_start)
 
     # ------------------------------------------------------------------ commands
+    def expects(self, episode: int, step: int) -> bool:
+        """Whether an episode is running and ``(episode, step)`` is its current
+        step: the part of :meth:`check_command` that changes from step to step."""
+        ep = self._episode
+        return ep is not None and ep.outcome == _RUNNING and episode == ep.number and step == self.env.steps
+
     def check_command(self, episode: int, step: int, action: int, clutches, motor_torque: float = 0.0) -> None:
         """Raise :class:`CommandRejected` unless the command answers the current step.
 

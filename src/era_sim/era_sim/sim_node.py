@@ -116,7 +116,7 @@ from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
 from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, RtParameters, choice_descriptor,
-                      diagnostic_array, spin_node_main)
+                      diagnostic_array, handle_calls, spin_node_main)
 from .plant import DISSIPATION_KEYS
 from .session import STARTS, TASKS, ArmSession, CommandRejected
 
@@ -223,6 +223,9 @@ class SimNode(Node):
         # rclpy's typed cost), unless its check against rclpy fails.
         problem = cdr.problem(self.n)
         self._fast = problem is None
+        # lockstep: the commands already accepted once, known again by their bytes (cdr.CommandMatcher)
+        self._matcher = cdr.CommandMatcher() if self._fast and self.mode == "lockstep" else None
+        self._state_head = b""        # the head of the last state sent (cdr.head), what a command repeats
         if problem is not None:
             self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
         self._policy = ""
@@ -250,6 +253,12 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "clock", CLOCK_QOS) if self.mode == "lockstep" else None
         self.pub_markers = self.create_publisher(MarkerArray, "markers", JOINT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        # the per-step calls, on the publishers' handles (rosutil.handle_calls)
+        self._send_state = handle_calls(self.pub_state)[0]
+        self._joint_listeners = handle_calls(self.pub_joint)[1]
+        self._marker_listeners = handle_calls(self.pub_markers)[1]
+        self._transition_listeners = handle_calls(self.pub_transition)[1]
+        self._clock_listeners = handle_calls(self.pub_clock)[1] if self.pub_clock is not None else None
         # binding needs each command's MessageInfo: only a SingleThreadedExecutor gives it
         self.binding = self.controller != ANYONE and message_info
         self.executor_kind = "single" if self.binding else None  # what spin_node_main spins it with
@@ -353,15 +362,16 @@ class SimNode(Node):
         # Always published (latched): a controller that joins later needs it.
         if self._fast:
             sec, nanosec = self._sim_time()
-            self.pub_state.publish(cdr.encode_state(
-                sec, nanosec, JOINT_NAME, snap.episode, snap.step, snap.angle, snap.velocity, snap.goal,
+            self._state_head = head = cdr.head(sec, nanosec, JOINT_NAME)
+            self._send_state(cdr.encode_state_after(
+                head, snap.episode, snap.step, snap.angle, snap.velocity, snap.goal,
                 snap.torque, snap.spring_displacement, snap.spring_force,
                 snap.clutches, snap.reward, snap.outcome, snap.reference, snap.motor_torque,
                 snap.electrical_energy, snap.dissipated_energy, snap.energy_residual, snap.reference_ahead))
         else:
             self.pub_state.publish(self._state_msg(snap))
         # The other streams are built only when someone listens.
-        if self.pub_joint.get_subscription_count():
+        if self._joint_listeners():
             js = JointState()
             self._stamp(js.header)
             js.name = [JOINT_NAME]
@@ -369,7 +379,7 @@ class SimNode(Node):
             js.velocity = [snap.velocity]
             js.effort = [snap.torque]
             self.pub_joint.publish(js)
-        if self.pub_markers.get_subscription_count():
+        if self._marker_listeners():
             self.pub_markers.publish(self._marker_array(snap))
         self._last_state_time = time.monotonic()
 
@@ -395,7 +405,7 @@ class SimNode(Node):
         return out
 
     def _publish_clock(self) -> None:
-        if self.pub_clock is not None and self.pub_clock.get_subscription_count():
+        if self._clock_listeners is not None and self._clock_listeners():
             c = Clock()
             c.clock.sec, c.clock.nanosec = self._sim_time()
             self.pub_clock.publish(c)
@@ -457,7 +467,7 @@ class SimNode(Node):
         self.counters["steps"] += 1
         self._publish_clock()
         t = rec.transition
-        if self.pub_transition.get_subscription_count():
+        if self._transition_listeners():
             msg = Transition()
             self._stamp(msg.header)
             msg.episode = t.episode
@@ -566,6 +576,15 @@ class SimNode(Node):
         return True
 
     def _on_command_bytes(self, data: bytes) -> bool:
+        matcher = self._matcher
+        if matcher is not None:
+            # a command accepted before, for the state just sent (its head): judged as that one was
+            known = matcher.match(data, self._state_head)
+            if known is not None and self.session.expects(known[0], known[1]):
+                self.counters["commands_accepted"] += 1
+                self._policy = known[3]
+                self._apply(known[2], known[3], known[4])
+                return True
         if self._refuse_oversized(data):
             return False
         try:
@@ -575,7 +594,10 @@ class SimNode(Node):
             self.rejects["malformed"] += 1
             self._last_reject = ("?", f"malformed: {exc}")
             return False
-        return self._on_command(msg)
+        accepted = self._on_command(msg)
+        if accepted and matcher is not None:
+            matcher.learn(data, msg)
+        return accepted
 
     def _on_command(self, msg: cdr.CommandView) -> bool:
         """Judge one command and apply it if valid; whether it was accepted."""
