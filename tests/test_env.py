@@ -352,3 +352,16 @@ def test_advance_hands_its_state_as_a_tuple_and_begin_as_reset():
     obs, reward, term, trunc, info = a.step(5)
     assert type(adv.observation) is tuple and np.array(adv.observation).tobytes() == obs.tobytes()
     assert (adv.result.reward, adv.terminated, adv.truncated, adv.outcome) == (reward, term, trunc, info["outcome"])
+
+
+def test_a_plain_training_reset_is_the_general_one():
+    """begin without options (the scalar start) and with options that change
+    nothing (the general path through _draw_starts): the same start, the same
+    generator after, reset for reset."""
+    a, b = ERAEnv(n=5), ERAEnv(n=5)
+    for k in range(40):
+        seed = 7 if k == 0 else None
+        assert a.begin(seed=seed) == b.begin(seed=seed, options={"goal": None})
+        assert (a._c, a._xs, a._th, a._om, a._goal_f) == (b._c, b._xs, b._th, b._om, b._goal_f)
+        assert type(a._c) is int and all(type(v) is float for v in a._xs)
+    assert a.np_random.random() == b.np_random.random()

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from era_sim.layout import action_bits, action_to_bits
-from era_sim.model import ERAModel, Outcome, reference_step, report_test_starts, training_start
+from era_sim.model import (ERAModel, Outcome, reference_step, report_test_starts, start_from_uniforms, start_one,
+                           training_start)
 from era_sim.params import load_params, params_from_dict
 
 from _era_helpers import constants, raw_yaml
@@ -299,3 +300,22 @@ def test_step_one_reads_a_list_of_floats_as_an_array_and_leaves_it_alone():
         assert np.array(one.x).tobytes() == np.array(ref.x).tobytes()
         assert np.array(one[1:], dtype=np.float64).tobytes() == np.array(ref[1:], dtype=np.float64).tobytes()
         assert np.array(xs).tobytes() == np.array(before).tobytes() and one.x is not xs
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 8, 12, 16])
+def test_one_start_on_python_floats_is_the_batched_start_bit_for_bit(n):
+    """start_one against start_from_uniforms on the same uniforms: the mask,
+    every x, theta, omega and goal by their bytes (signs of zero included),
+    on random draws and on the edges (0, just below and at 0.5, 1 - eps)."""
+    p = load_params(n)
+    rng = np.random.default_rng(n)
+    edges = np.array([0.0, np.nextafter(0.5, 0.0), 0.5, np.nextafter(1.0, 0.0)])
+    u = np.concatenate([rng.random((300, n + 3)), rng.choice(edges, size=(60, n + 3))])
+    batch = start_from_uniforms(p, u)
+    for i in range(len(u)):
+        mask, x, theta, omega, goal = start_one(p, u[i])
+        assert mask == sum(int(b) << j for j, b in enumerate(batch.clutches[i]))
+        assert np.array(x).tobytes() == batch.spring_displacement[i].tobytes()
+        assert np.array([theta, omega, goal]).tobytes() == np.array(
+            [batch.angle[i], batch.velocity[i], batch.goal[i]]).tobytes()
+        assert all(type(v) is float for v in (*x, theta, omega, goal)) and type(mask) is int

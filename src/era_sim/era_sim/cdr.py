@@ -47,6 +47,7 @@ __all__ = ["MAX_COMMAND_BYTES", "SUMMARY_FLOATS", "CdrError", "StateView", "Comm
 _ENCAPSULATION = b"\x00\x01\x00\x00"
 _HEAD = struct.Struct("<iII")        # stamp.sec, stamp.nanosec, len(frame_id) with NUL
 _U32 = struct.Struct("<I")
+_NO_ELEMENTS = _U32.pack(0)          # an empty sequence
 _PAD = (b"", b"\x00", b"\x00" * 2, b"\x00" * 3, b"\x00" * 4, b"\x00" * 5, b"\x00" * 6, b"\x00" * 7)
 
 
@@ -96,12 +97,22 @@ def _header(sec: int, nanosec: int, frame_id: str) -> bytes:
     return head + _PAD[-len(head) % 8]      # the next field (uint64 episode) is 8-aligned
 
 
+_STAMP = struct.Struct("<iI")
+_frames: dict = {}      # frame_id -> its bytes in a Header after the stamp (length, text, NUL, padding)
+
+
 def head(sec: int, nanosec: int, frame_id: str) -> bytes:
     """The bytes every message of ours starts with: the encapsulation and
     the Header (its stamp and frame_id), padded to the 8-aligned field after
-    it. :func:`encode_state_after` takes it; a controller that answers a
-    state copies its stamp and frame_id, so its command starts the same."""
-    return _ENCAPSULATION + _header(sec, nanosec, frame_id)
+    it (:func:`_header`'s bytes). :func:`encode_state_after` takes it; a
+    controller that answers a state copies its stamp and frame_id, so its
+    command starts the same."""
+    frame = _frames.get(frame_id)
+    if frame is None:
+        frame = _header(0, 0, frame_id)[8:]
+        if len(_frames) < 64:          # a node has one or two; anything else is packed each time
+            _frames[frame_id] = frame
+    return _ENCAPSULATION + _STAMP.pack(sec, nanosec) + frame
 
 
 def _skip_header(data, size: int) -> int:
@@ -164,8 +175,7 @@ def encode_state_after(head_bytes: bytes, episode: int, step: int, angle: float,
                                  dissipated_energy, energy_residual)
     h = len(reference_ahead)
     # an empty sequence is its count alone (no padding before elements it has not got)
-    body += struct.pack(f"<I4x{h}d", h, *reference_ahead) if h else _U32.pack(0)
-    return head_bytes + body
+    return head_bytes + body + (struct.pack(f"<I4x{h}d", h, *reference_ahead) if h else _NO_ELEMENTS)
 
 
 def decode_state(data, n: Optional[int] = None):
@@ -177,6 +187,7 @@ def decode_state(data, n: Optional[int] = None):
     """
     size = len(data)
     if n is not None and n >= 1 and size >= 16 and data[:4] == _ENCAPSULATION:
+        sec, nanosec, flen = _HEAD.unpack_from(data, 4)
         off = 4 + _skip_header(data, size)
         st = _state_struct(n)
         end = off + st.size
@@ -185,7 +196,6 @@ def decode_state(data, n: Optional[int] = None):
             (h,) = _U32.unpack_from(data, end)
             if v[6] == n and v[7 + n] == n and v[8 + 2 * n] == n and end + 4 + (4 + 8 * h if h else 0) <= size:
                 ahead = struct.unpack_from(f"<{h}d", data, end + 8) if h else ()
-                sec, nanosec, flen = _HEAD.unpack_from(data, 4)
                 try:
                     frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
                 except UnicodeDecodeError as exc:

@@ -74,7 +74,7 @@ except ImportError:  # pragma: no cover
     from gymnasium.vector.vector_env import AutoresetMode
 
 from .layout import bits_to_action, observation_layout
-from .model import ERAModel, OneStep, Outcome, report_test_starts, start_from_uniforms
+from .model import ERAModel, OneStep, Outcome, report_test_starts, start_from_uniforms, start_one
 from .params import ActuatorParams, load_params
 
 __all__ = ["Advance", "ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS", "STARTS"]
@@ -434,16 +434,21 @@ class ERAEnv(_StateMixin, gym.Env):
         the caller :meth:`advance` is for."""
         self.check_options(options)   # refused before the generator or the state moves
         super().reset(seed=seed)
-        start = self._draw_starts([self.np_random])
-        if self.starts == "report":
-            self._restart_report(seed)
-            start = self._take_report_starts(start, 1)
-        start = self._apply_options(start, options, None)
-        self._c = int(np.asarray(start["clutches"], dtype=np.int64).reshape(1)[0])
-        self._xs = np.asarray(start["x"], dtype=np.float64).reshape(1, self.n)[0].tolist()
-        self._th = float(np.asarray(start["angle"], dtype=np.float64).reshape(1)[0])
-        self._om = float(np.asarray(start["velocity"], dtype=np.float64).reshape(1)[0])
-        self._goal_f = float(np.asarray(start["goal"], dtype=np.float64).reshape(1)[0])
+        if not options and self.starts == "train":
+            # a training draw alone: _draw_starts's uniforms, turned into the start on Python floats
+            self._c, self._xs, self._th, self._om, self._goal_f = start_one(
+                self.params, self.np_random.random(self.n + 3))
+        else:
+            start = self._draw_starts([self.np_random])
+            if self.starts == "report":
+                self._restart_report(seed)
+                start = self._take_report_starts(start, 1)
+            start = self._apply_options(start, options, None)
+            self._c = int(np.asarray(start["clutches"], dtype=np.int64).reshape(1)[0])
+            self._xs = np.asarray(start["x"], dtype=np.float64).reshape(1, self.n)[0].tolist()
+            self._th = float(np.asarray(start["angle"], dtype=np.float64).reshape(1)[0])
+            self._om = float(np.asarray(start["velocity"], dtype=np.float64).reshape(1)[0])
+            self._goal_f = float(np.asarray(start["goal"], dtype=np.float64).reshape(1)[0])
         self._steps = 0
         self._outcome = Outcome.RUNNING
         self._refresh_episode_constants()

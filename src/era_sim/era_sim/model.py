@@ -82,6 +82,7 @@ __all__ = [
     "reference_step",
     "training_start",
     "start_from_uniforms",
+    "start_one",
     "report_test_starts",
 ]
 
@@ -822,6 +823,26 @@ def start_from_uniforms(params: ActuatorParams, u: np.ndarray) -> Start:
     goal = glo + (ghi - glo) * u[..., n + 2]
     x = -np.asarray(p.r) * np.asarray(theta)[..., None]
     return Start(clutches, x, theta, omega, goal)
+
+
+def start_one(params: ActuatorParams, u) -> Tuple[int, list, float, float, float]:
+    """:func:`start_from_uniforms` of ONE start, on Python floats: ``u`` the
+    n + 3 uniforms; returns ``(clutch mask, x list, theta, omega, goal)``.
+    The same operations in the same order, so bit-identical to it (tested);
+    about a fifth of its time for one start (numpy's per-call overhead)."""
+    p = params
+    n = p.n
+    u = [float(v) for v in u]
+    mask = 0
+    for i in range(n):
+        if u[i] < 0.5:
+            mask |= 1 << i
+    omega = p.omega_low + (p.omega_high - p.omega_low) * u[n]
+    tlo, thi = p.theta_fraction * p.angle_min, p.theta_fraction * p.angle_max
+    glo, ghi = p.goal_fraction * p.angle_min, p.goal_fraction * p.angle_max
+    theta = tlo + (thi - tlo) * u[n + 1]
+    goal = glo + (ghi - glo) * u[n + 2]
+    return mask, [-r * theta for r in np.asarray(p.r, dtype=np.float64).tolist()], theta, omega, goal
 
 
 def training_start(rng: np.random.Generator, params: ActuatorParams,

@@ -189,6 +189,7 @@ class ArmSession:
         lay = self._layout
         self._columns = (lay.slices["clutches"], lay.slices["spring_displacement"], lay.index["angle"],
                          lay.index["velocity"])
+        self._i_goal = lay.index["goal"] if task == "goal" else None
         p = self.params
         self._k, self._b, self._r = p.k.tolist(), p.b.tolist(), p.r.tolist()
         #: check_command: the largest |motor_torque| (the goal task has no motor)
@@ -240,8 +241,8 @@ class ArmSession:
         torque = spring - self._gml * math.cos(angle)
         clutches = tuple([c != 0.0 for c in bits])
         velocity = obs[i_velocity]
-        if self.task == "goal":
-            goal = obs[self._layout.index["goal"]]
+        if self._i_goal is not None:       # the goal task
+            goal = obs[self._i_goal]
             return StateSnapshot(self._episode.number, self.env.steps, angle, velocity, goal, torque, x, force,
                                  clutches, reward, int(outcome), obs, goal)
         ref = obs[self._layout.slices["reference"]]
@@ -305,10 +306,16 @@ class ArmSession:
             obs, info = self.env.reset(seed=seed, options=options)
             self._obs = tuple(obs.tolist())
             stored = sum(float(info.get(k, 0.0)) for k in ("elastic", "kinetic", "gravitational"))
-        s = self.env.state
+        if self.task == "goal":     # the start, read from the observation (env.state builds a dict and an array)
+            _, _, i_angle, i_velocity = self._columns
+            obs = self._obs
+            goal, angle, velocity = obs[self._i_goal], obs[i_angle], obs[i_velocity]
+        else:
+            s = self.env.state
+            goal, angle, velocity = s.get("reference", 0.0), s["angle"], s["velocity"]
         self._next_number = number + 1
-        self._episode = _Episode(number=number, goal=s.get("goal", s.get("reference", 0.0)), start_angle=s["angle"],
-                                 start_velocity=s["velocity"], stored_start=stored, stored_now=stored)
+        self._episode = _Episode(number=number, goal=goal, start_angle=angle, start_velocity=velocity,
+                                 stored_start=stored, stored_now=stored)
         self._state = self._snapshot(0.0, Outcome.RUNNING)
         return self._state
 
