@@ -330,14 +330,19 @@ class ERAModel:
             th = th + dth
             S = S + dth
             om = om + dt * (tau / J)
-        x_new = [xs[i] - ur[i] * S for i in range(n)]
         p = self.params
         x_max, x_min = p.x_max, p.x_min
+        # the springs after the step, their range and their energy in one pass
+        # (each sum in the order of the springs, as the batched step adds them)
         spring_bad = False
-        for v in x_new:
+        x_new = []
+        elastic = 0.0
+        for xi, ui, hk, bi in zip(xs, ur, half_k, b):
+            v = xi - ui * S
+            x_new.append(v)
             if v > x_max or v < x_min:
                 spring_bad = True
-                break
+            elastic = elastic + (hk * v + bi) * v
         angle_bad = th < p.angle_min or th > p.angle_max
         goal_ok = (goal - p.goal_window < th) and (th < goal + p.goal_window) and abs(om) < p.lock_velocity
         if angle_bad:
@@ -349,9 +354,6 @@ class ERAModel:
         else:
             d = goal - th
             reward, outcome = -(d * d), int(Outcome.RUNNING)
-        elastic = 0.0
-        for i in range(n):
-            elastic = elastic + (half_k[i] * x_new[i] + b[i]) * x_new[i]
         # positional (x, theta, omega, reward, outcome, torque, spring_torque, elastic,
         # gravitational, kinetic, spring_work): a keyword NamedTuple call costs 2x
         return OneStep(x_new, th, om, float(reward), outcome, T0 - gml * cos(float(theta)), T0,

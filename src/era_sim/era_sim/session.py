@@ -186,6 +186,7 @@ class ArmSession:
         self._obs = None
         self._state: Optional[StateSnapshot] = None
         self._bits: dict = {}   # check_command: each action's clutch bits, built once (a dict: 2^16 at n = 16)
+        self._clutch_tuples: dict = {}    # _snapshot: a clutch mask's tuple of bools
         lay = self._layout
         self._columns = (lay.slices["clutches"], lay.slices["spring_displacement"], lay.index["angle"],
                          lay.index["velocity"])
@@ -231,15 +232,23 @@ class ArmSession:
         obs = self._obs
         c_sl, x_sl, i_angle, i_velocity = self._columns
         bits, x, angle = obs[c_sl], obs[x_sl], obs[i_angle]
-        # engaged springs push k x + b; a free one 0 (bits * (k x + b), as numpy multiplied it)
-        force = tuple([c * (k * xi + b) for c, k, xi, b in zip(bits, self._k, x, self._b)])
-        # a plain sequential sum: sum() of floats is compensated from Python 3.12 on
+        # engaged springs push k x + b; a free one 0 (bits * (k x + b), as numpy multiplied it),
+        # summed in a plain sequential sum: sum() of floats is compensated from Python 3.12 on
         # (the Docker image's), which would give other last bits than 3.11's
+        force = []
         spring = 0.0
-        for r, f in zip(self._r, force):
+        for c, k, xi, b, r in zip(bits, self._k, x, self._b, self._r):
+            f = c * (k * xi + b)
+            force.append(f)
             spring = spring + r * f
+        force = tuple(force)
         torque = spring - self._gml * math.cos(angle)
-        clutches = tuple([c != 0.0 for c in bits])
+        mask = self.env.clutch_mask
+        clutches = self._clutch_tuples.get(mask)
+        if clutches is None:
+            clutches = tuple([c != 0.0 for c in bits])
+            if len(self._clutch_tuples) < 4096:      # each action's once (2^16 at n = 16: not all)
+                self._clutch_tuples[mask] = clutches
         velocity = obs[i_velocity]
         if self._i_goal is not None:       # the goal task
             goal = obs[self._i_goal]
