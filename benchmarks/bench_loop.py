@@ -63,20 +63,25 @@ def _clutch_bits(n: int) -> list:
     return [bit_list(a, n) for a in range(1 << n)]
 
 
-def _least_controller(n: int = 5):
+def _least_controller(n: int = 5, policy: str = "random"):
     """The least any lockstep controller does with a state's bytes: decode
-    them, build the observation array a policy takes, draw a random action
-    (as ``random`` does), pack the command. Returns ``bytes -> bytes``."""
+    them, build the observation array a policy takes, decide (``random``: a
+    draw as that policy makes it; otherwise ``policy.act``, the node's
+    decision), pack the command. Returns ``bytes -> bytes``."""
     import numpy as np
 
     from era_sim import cdr
     from era_sim.layout import observation_layout
     lay, rng, bits = observation_layout(n), np.random.default_rng(0), _clutch_bits(n)
+    decide = None
+    if policy != "random":
+        from era_controller.policies import load_policy
+        decide = load_policy(policy, n=n).act
 
     def answer(data):
         v = cdr.decode_state(data, n)
-        np.array(lay.values(v.clutches, v.spring_displacement, v.angle, v.velocity, v.goal), dtype=np.float64)
-        a = int(rng.integers(0, 1 << n, dtype=np.int64))
+        obs = np.array(lay.values(v.clutches, v.spring_displacement, v.angle, v.velocity, v.goal), dtype=np.float64)
+        a = int(rng.integers(0, 1 << n, dtype=np.int64)) if decide is None else int(decide(obs))
         return cdr.encode_command(v.sec, v.nanosec, v.frame_id, v.episode, v.step, a, bits[a], "random", 0.0)
     return answer
 
@@ -107,7 +112,16 @@ def _least_simulator(n: int = 5):
     return answer
 
 
-def _ponger(node, raw: bool = False, work: bool = False):
+def _first_state(n: int) -> bytes:
+    """An ActuatorState for n springs (the least simulator's start) as the codec packs it."""
+    from era_sim import cdr
+    from era_sim.params import load_params
+    p = load_params(n)
+    x = (-p.r * 0.1).tolist()
+    return cdr.encode_state(0, 0, "era_joint", 0, 0, 0.1, 0.0, 0.5, 0.0, x, x, [False] * n, 0.0, 0)
+
+
+def _ponger(node, raw: bool = False, work: bool = False, n: int = 5, policy: str = "random"):
     """Answer every ping on the pong topic, with the nodes' QoS (the ping as
     the state topic: STATE_QOS out, STATE_LISTENER_QOS in; the pong as the
     command topic): the same UInt64 (typed), or a ClutchCommand's bytes
@@ -118,7 +132,7 @@ def _ponger(node, raw: bool = False, work: bool = False):
     from era_msgs.msg import ActuatorState, ClutchCommand
     from era_sim.rosutil import COMMAND_QOS, STATE_LISTENER_QOS
     if work:
-        answer = _least_controller()
+        answer = _least_controller(n, policy)
         pub = node.create_publisher(ClutchCommand, PONG_TOPIC, COMMAND_QOS)
         node.create_subscription(ActuatorState, PING_TOPIC, lambda data: pub.publish(answer(data)),
                                  STATE_LISTENER_QOS, raw=True)
@@ -133,9 +147,9 @@ def _ponger(node, raw: bool = False, work: bool = False):
     return pub
 
 
-def _pong_main(seconds: float, raw: bool, work: bool = False) -> int:
-    """--pong / --pong-raw / --pong-work: the other process of ping_pong(two=True)."""
-    return _serve("bench_pong", lambda node: _ponger(node, raw, work), seconds)
+def _pong_main(seconds: float, raw: bool, work: bool = False, n: int = 5, policy: str = "random") -> int:
+    """--pong / --pong-raw / --pong-work (with --pong-n, --pong-policy): the other process of ping_pong(two=True)."""
+    return _serve("bench_pong", lambda node: _ponger(node, raw, work, n, policy), seconds)
 
 
 def _serve(name: str, setup, seconds: float) -> int:
@@ -158,7 +172,8 @@ def _serve(name: str, setup, seconds: float) -> int:
     return 0
 
 
-def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool = False) -> dict:
+def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool = False, n: int = 5,
+              policy: str = "random") -> dict:
     """Round trips/s of ping -> pong -> ping, the next ping sent from the
     pong's callback (as the lockstep loop sends the next state from the
     command's), with the nodes' executor and QoS: in one process (both nodes
@@ -167,7 +182,8 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
     instead of ``std_msgs/UInt64``: the loop's plumbing with no work at all.
     ``work`` (with ``raw``): each side does the least a lockstep loop must
     (:func:`_least_simulator`, :func:`_least_controller`): the loop's floor
-    in Python, without the nodes' checks and bookkeeping. Best of three runs."""
+    in Python, without the nodes' checks and bookkeeping, for ``n`` springs,
+    deciding as ``policy`` does (``random``: its draw). Best of three runs."""
     import rclpy
     from std_msgs.msg import UInt64
 
@@ -179,9 +195,9 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
     node = rclpy.create_node("bench_ping")
     state = {"k": 0, "target": 0}
     if raw:
-        ping_bytes = _messages()[0]
+        ping_bytes = _first_state(n) if work else _messages()[0]
         pub = node.create_publisher(ActuatorState, PING_TOPIC, STATE_QOS)
-        simulate = _least_simulator() if work else None
+        simulate = _least_simulator(n) if work else None
 
         def send(k):
             pub.publish(ping_bytes)
@@ -206,10 +222,11 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
     other = None
     if two:
         other = subprocess.Popen([sys.executable, os.path.abspath(__file__),
-                                  "--pong-work" if work else "--pong-raw" if raw else "--pong", "120"])
+                                  "--pong-work" if work else "--pong-raw" if raw else "--pong", "120",
+                                  "--pong-n", str(n), "--pong-policy", policy])
     else:
         pong_node = rclpy.create_node("bench_pong")
-        _ponger(pong_node, raw, work)
+        _ponger(pong_node, raw, work, n, policy)
         ex.add_node(pong_node)
     best = 0.0
     try:
@@ -486,6 +503,23 @@ def _print_step_parts(key: str, step_us: float, rtt_us: float, decision: "float 
            met=bool(step_us / bound <= 1.25))
 
 
+def _least_greedy(n: int, decision: float, rtt: dict) -> None:
+    """The floor of the greedy target: the least a lockstep step does with
+    greedy's decision (the codec, one model step, the observation array,
+    ``policy.act``; no checks, books or episode ends), against the round
+    trip plus the decision, in one and in two processes."""
+    for two in (False, True):
+        rate = ping_pong(two, round_trips=2000, raw=True, work=True, n=n, policy="greedy")["round_trips_per_s"]
+        where = "two processes" if two else "one process"
+        bound = rtt[two] + decision
+        print(f"        the least greedy step, n = {n}, {where}: {1e6 / rate:.0f} us = x{1e6 / rate / bound:.2f} of "
+              f"round trip {rtt[two]:.1f} + decision {decision:.1f} us (the floor under the x1.25 target)")
+        record(f"least_greedy_n{n}_{'two' if two else 'one'}", f"the least a lockstep step does with greedy's "
+               f"decision (no checks, books or episode ends), n = {n}, {where}", 1e6 / rate, "us", baseline=bound,
+               baseline_what=f"round trip {rtt[two]:.1f} us + decision {decision:.1f} us", ratio=1e6 / rate / bound,
+               ratio_what="the round trip + decision")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer episodes, shorter realtime runs")
@@ -500,11 +534,13 @@ def main() -> int:
     ap.add_argument("--pong", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong-raw", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong-work", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--pong-n", type=int, default=5, help=argparse.SUPPRESS)
+    ap.add_argument("--pong-policy", default="random", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.reader is not None:
         return _reader(args.reader)
     if args.pong_work is not None:
-        return _pong_main(args.pong_work, raw=True, work=True)
+        return _pong_main(args.pong_work, raw=True, work=True, n=args.pong_n, policy=args.pong_policy)
     if args.pong is not None or args.pong_raw is not None:
         return _pong_main(args.pong if args.pong is not None else args.pong_raw, raw=args.pong is None)
     if args.realtime_khz:
@@ -548,11 +584,13 @@ def main() -> int:
               + (" (target >= x0.50)" if policy == "random" else ""))
         for n in (5, 10):
             dec = decision_us(n, policy) if policy == "greedy" else None
+            if dec is not None:
+                _least_greedy(n, dec, rtt)
             for typed in ((False, True) if args.typed else (False,)):
                 # typed: rclpy's message objects instead of era_sim.cdr's bytes (the ratio)
                 os.environ["ERA_FAST_CDR"] = "0" if typed else "1"
-                if policy == "random" and n == 5 and not typed:
-                    least_now = ping_pong(False, raw=True, work=True)["round_trips_per_s"]
+                if policy == "random" and not typed:   # the floor for this n, measured just before
+                    least_now = ping_pong(False, raw=True, work=True, n=n)["round_trips_per_s"]
                 r = one_process(n, episodes, policy)
                 print(f"  n={n:2d} one process{' (typed msgs)' if typed else ''}: {r['steps_per_s']:8.0f} steps/s "
                       f"= x{r['steps_per_s'] / ceiling[False]:.2f}  ({r['steps']} steps, {r['wall_s']:.2f} s with the "
@@ -562,18 +600,22 @@ def main() -> int:
                 if not typed:
                     _record_loop(f"{policy}_n{n}_one", f"lockstep loop, {policy}, one process, n = {n}",
                                  r["steps_per_s"], ceiling[False], "one process", policy, readme=n == 5)
-                    if policy == "random" and n == 5:   # the floor is n = 5's, measured again just before
+                    if policy == "random":
                         extra = 1e6 / r["steps_per_s"] - 1e6 / least_now
                         left = 2 * rtt[False] - 1e6 / least_now
-                        print(f"        beyond the least step (measured just before: "
+                        print(f"        beyond the least step for n = {n} (measured just before: "
                               f"x{least_now / ceiling[False]:.2f}): {extra:.1f} us a step for all the nodes do "
                               f"besides (checks, books, episode ends, the loop's listener); x0.50 leaves them "
                               f"{left:.1f} us"
                               + (" (the floor itself is below x0.50 in this run)" if left < 0 else ""))
-                        record("random_n5_one_beyond_least", "random, n = 5, one process: the step beyond the "
-                               "least a lockstep step does (checks, books, episode ends, the listener)", extra, "us",
-                               baseline=rtt[False], baseline_what="the UInt64 round trip", ratio=extra / rtt[False],
-                               ratio_what="round trips")
+                        record(f"random_n{n}_one_beyond_least", f"random, n = {n}, one process: the step beyond "
+                               "the least a lockstep step does (checks, books, episode ends, the listener)", extra,
+                               "us", baseline=rtt[False], baseline_what="the UInt64 round trip",
+                               ratio=extra / rtt[False], ratio_what="round trips")
+                        record(f"least_step_n{n}_one_now", f"the least a lockstep step does, n = {n}, one "
+                               "process, just before the loop", least_now, "round trips/s", baseline=ceiling[False],
+                               baseline_what="UInt64 ping-pong", ratio=least_now / ceiling[False],
+                               ratio_what="the UInt64 ping-pong")
                     _print_step_parts(f"{policy}_n{n}_one", 1e6 / r["steps_per_s"], rtt[False], dec)
             os.environ["ERA_FAST_CDR"] = "1"
             parts = callback_parts(n, episodes, policy)
