@@ -6,9 +6,13 @@ Prints, first, the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
 both ways, the nodes' executor and QoS) in one process and across two, round
 trips/s; beside it the same ping-pong with the loop's own two messages as
 bytes and no work (the loop's plumbing alone), and with the least work any
-lockstep step does (decode, one model step, encode on one side; decode, the
-observation array, a random draw, encode on the other): the floor of a
-Python loop, without the nodes' checks and books. Then, for ``random`` (whose
+lockstep step does (read the command as the nodes do, one model step, pack
+the state on one side; decode, the observation array, a random draw, pack
+the command as the nodes do on the other): the floor of a Python loop,
+without the nodes' checks and books. It is measured again for n = 5 and 10
+just before each one-process random run (the nodes' step beyond it is
+printed), and with greedy's own decision in one and in two processes (the
+floor under greedy's x1.25 target). Then, for ``random`` (whose
 decision costs next to nothing: the figure is the loop's own plumbing) and
 greedy at n = 5 and 10, each lockstep figure as a fraction of the same-run
 ping-pong (one lockstep step is one round trip: state out, command back):
@@ -67,12 +71,13 @@ def _least_controller(n: int = 5, policy: str = "random"):
     """The least any lockstep controller does with a state's bytes: decode
     them, build the observation array a policy takes, decide (``random``: a
     draw as that policy makes it; otherwise ``policy.act``, the node's
-    decision), pack the command. Returns ``bytes -> bytes``."""
+    decision), pack the command (the nodes' way: ``cdr.CommandPacker``
+    after the state's head). Returns ``bytes -> bytes``."""
     import numpy as np
 
     from era_sim import cdr
     from era_sim.layout import observation_layout
-    lay, rng, bits = observation_layout(n), np.random.default_rng(0), _clutch_bits(n)
+    lay, rng, packer = observation_layout(n), np.random.default_rng(0), cdr.CommandPacker(n)
     decide = None
     if policy != "random":
         from era_controller.policies import load_policy
@@ -82,15 +87,17 @@ def _least_controller(n: int = 5, policy: str = "random"):
         v = cdr.decode_state(data, n)
         obs = np.array(lay.values(v.clutches, v.spring_displacement, v.angle, v.velocity, v.goal), dtype=np.float64)
         a = int(rng.integers(0, 1 << n, dtype=np.int64)) if decide is None else int(decide(obs))
-        return cdr.encode_command(v.sec, v.nanosec, v.frame_id, v.episode, v.step, a, bits[a], "random", 0.0)
+        return packer.pack(v.head, v.episode, v.step, a, policy)
     return answer
 
 
 def _least_simulator(n: int = 5):
-    """The least any lockstep simulator does with a command's bytes: decode
-    them, step the arm once (``ERAModel.step_one``, a new start when it
-    ends), pack the next state (its spring_force field carries the
-    displacements: the same bytes, no force computed). Returns ``bytes -> bytes``."""
+    """The least any lockstep simulator does with a command's bytes: read
+    them (the nodes' way: ``cdr.CommandMatcher`` on the head it sent, a
+    decode when that does not know them), step the arm once
+    (``ERAModel.step_one``, a new start when it ends), pack the next state
+    after its head (its spring_force field carries the displacements: the
+    same bytes, no force computed). No checks. Returns ``bytes -> bytes``."""
     from era_sim import cdr
     from era_sim.model import ERAModel, Outcome
     from era_sim.params import load_params
@@ -99,16 +106,23 @@ def _least_simulator(n: int = 5):
     start = ((-p.r * 0.1).tolist(), 0.1, 0.0, 0.5)
     arm = {"state": start, "step": 0}
     bits = _clutch_bits(n)
+    matcher, head = cdr.CommandMatcher(), cdr.head(0, 0, "era_joint")    # every state's head: one stamp
 
     def answer(data):
-        c = cdr.decode_command(data)
+        known = matcher.match(data, head)
+        if known is None:
+            c = cdr.decode_command(data)
+            matcher.learn(data, c)
+            episode, action = c.episode, c.action
+        else:
+            episode, action = known[0], known[2]
         x, th, om, goal = arm["state"]
-        r = model.step_one(x, th, om, goal, c.action)
+        r = model.step_one(x, th, om, goal, action)
         ended = r.outcome != Outcome.RUNNING
         arm["state"] = start if ended else (r.x, r.theta, r.omega, goal)
         arm["step"] = 0 if ended else arm["step"] + 1
-        return cdr.encode_state(0, 0, "era_joint", c.episode, arm["step"], r.theta, r.omega, goal, r.torque, r.x,
-                                r.x, bits[c.action], r.reward, r.outcome)
+        return cdr.encode_state_after(head, episode, arm["step"], r.theta, r.omega, goal, r.torque, r.x, r.x,
+                                      bits[action], r.reward, r.outcome)
     return answer
 
 

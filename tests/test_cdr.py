@@ -125,11 +125,11 @@ def test_a_state_starts_with_its_head_and_its_view_keeps_it(f):
     n = len(f["clutches"])
     assert cdr.decode_state(raw, n).head == h
     assert cdr.view_of(typed_state(f)).head == h
-    # rclpy's bytes: its own head, which may differ from ours only in the padding it leaves unset
-    theirs = serialize_message(typed_state(f))
-    got = cdr.decode_state(theirs, n).head
+    # rclpy's bytes may carry other bytes in the padding it leaves unset: the view's head is ours all the same
+    theirs = bytearray(serialize_message(typed_state(f)))
     unpadded = 16 + len(f["frame_id"].encode()) + 1      # encapsulation, stamp, length, frame_id and its NUL
-    assert got == theirs[:len(h)] and len(got) == len(h) and got[:unpadded] == h[:unpadded]
+    theirs[unpadded:len(h)] = b"\xa5" * (len(h) - unpadded)
+    assert cdr.decode_state(bytes(theirs), n).head == h
 
 
 @settings(max_examples=examples(200))
@@ -150,21 +150,28 @@ def test_the_command_packer_packs_what_encode_command_does(f, n):
 
 
 @settings(max_examples=examples(300))
-@given(commands(), st.data())
+@given(commands(), floats, st.data())
 @example(dict(sec=0, nanosec=0, frame_id="era_joint", episode=3, step=4, action=5, clutches=[True, False, True],
-              policy="random"), None)
-def test_the_command_matcher_knows_only_what_decoding_would_accept_the_same(f, data):
+              policy="random"), 0.0, None)
+@example(dict(sec=0, nanosec=0, frame_id="", episode=3, step=4, action=5, clutches=[True, False, True],
+              policy="random"), -0.0, None)
+@example(dict(sec=0, nanosec=0, frame_id="a", episode=3, step=4, action=5, clutches=[], policy=""),
+         math.nan, None)
+def test_the_command_matcher_knows_only_what_decoding_would_accept_the_same(f, motor, data):
     """CommandMatcher keeps only a command's canonical bytes; whatever it
     matches later (another episode and step, or any change to the bytes)
-    decodes to the same action, clutches, label and motor torque, with the
-    episode and step it reports: judging it as the one learnt is what
-    decoding it would judge."""
+    decodes to the same action, clutches, label and motor torque (its sign
+    of zero and NaN included), with the episode and step it reports:
+    judging it as the one learnt is what decoding it would judge."""
+    f = dict(f, motor_torque=motor)
     m = cdr.CommandMatcher(capacity=2)
     raw = cdr.encode_command(**f)
     cmd = cdr.decode_command(raw)
     assert m.learn(raw, cmd) and len(m) == 1
     h = cdr.head(f["sec"], f["nanosec"], f["frame_id"])
-    assert m.match(raw, h) == (f["episode"], f["step"], f["action"], f["policy"], 0.0)
+    got = m.match(raw, h)
+    assert same(list(got), [f["episode"], f["step"], f["action"], f["policy"], motor])
+    assert math.copysign(1.0, got[4]) == math.copysign(1.0, motor)
     other = cdr.encode_command(**dict(f, episode=(f["episode"] + 1) % 2**64, step=(f["step"] + 7) % 2**32))
     assert m.match(other, h)[:2] == ((f["episode"] + 1) % 2**64, (f["step"] + 7) % 2**32)
     assert m.match(raw, cdr.head(f["sec"] ^ 1, f["nanosec"], f["frame_id"])) is None     # another state's head
@@ -191,8 +198,10 @@ def test_the_command_matcher_knows_only_what_decoding_would_accept_the_same(f, d
     got = m.match(bytes(mutated), h)
     if got is not None:
         v = cdr.decode_command(bytes(mutated))
-        assert (v.episode, v.step, v.action, v.policy, v.motor_torque) == got
+        assert same([v.episode, v.step, v.action, v.policy, v.motor_torque], list(got))
         assert v.clutches == cmd.clutches and v.frame_id == cmd.frame_id
+        assert cdr.encode_command(v.sec, v.nanosec, v.frame_id, v.episode, v.step, v.action, v.clutches, v.policy,
+                                  v.motor_torque) == bytes(mutated)       # the canonical bytes of what it decodes to
     # full: all forgotten, then the new one kept
     for k in range(3):
         g = dict(f, action=(f["action"] + k + 1) % 2**32)
@@ -326,3 +335,32 @@ def test_nodes_drop_malformed_bytes_and_keep_running(ros):
     before = sim.counters["steps"]
     ros.spin_until(lambda: sim.counters["steps"] > before + 20, what="the loop to go on")
     assert sim.counters["commands_rejected"] == 0
+
+
+def test_the_matcher_tries_a_sender_that_is_never_canonical_only_now_and_then():
+    """After `patience` non-canonical commands in a row, learn packs only one
+    in `patience` to compare (the rest are refused unread); a canonical one
+    tried then is kept and the count starts again."""
+    m = cdr.CommandMatcher(patience=4)
+    good = cdr.encode_command(0, 0, "era_joint", 1, 2, 5, [True, False, True], "random")
+    odd = good + b"\x00"                                    # valid, not canonical
+    packed = []
+    real = cdr.encode_command
+
+    def counting(*a, **k):
+        packed.append(1)
+        return real(*a, **k)
+    try:
+        cdr.encode_command = counting
+        for _ in range(4):
+            assert not m.learn(odd, cdr.decode_command(odd))
+        assert len(packed) == 4
+        assert m.learn(good, cdr.decode_command(good)) and len(packed) == 5    # the 4th miss's turn: tried
+    finally:
+        cdr.encode_command = real
+    assert len(m) == 1 and m._misses == 0
+    for _ in range(9):
+        m.learn(odd, cdr.decode_command(odd))
+    assert m._misses == 9
+    skipped = [m.learn(good, cdr.decode_command(good)) for _ in range(4)]     # misses 9..11 skipped, 12 tried
+    assert skipped == [False, False, False, True] and m._misses == 0

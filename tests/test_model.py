@@ -319,3 +319,10 @@ def test_one_start_on_python_floats_is_the_batched_start_bit_for_bit(n):
         assert np.array([theta, omega, goal]).tobytes() == np.array(
             [batch.angle[i], batch.velocity[i], batch.goal[i]]).tobytes()
         assert all(type(v) is float for v in (*x, theta, omega, goal)) and type(mask) is int
+
+
+def test_step_one_refuses_an_x_of_another_length():
+    m = ERAModel(load_params(3))
+    for x in ([0.0, 0.0], [0.0] * 4, []):
+        with pytest.raises(ValueError, match="n = 3 springs"):
+            m.step_one(x, 0.0, 0.0, 0.1, 0)

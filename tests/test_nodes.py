@@ -652,15 +652,23 @@ def test_wait_for_recorders_gives_way_to_a_reset_and_is_read_only(ros):
     assert not result.successful and sim.wait_for_recorders == 5
 
 
-def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, monkeypatch):
+@pytest.mark.parametrize("via", ["bytes", "identified"])
+def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, monkeypatch, via):
     """sim_node's short path (cdr.CommandMatcher: a command accepted before,
     answering the state just sent) against the long one (decode and judge
     every command): the same commands (valid ones, repeats, stale ones,
-    disagreeing bits, a motor torque, junk, non-canonical but valid bytes)
-    to two sims, one with the short path off: every answer, state, summary,
-    counter and reject reason alike, and the short path taken."""
+    disagreeing bits, a motor torque, junk, oversized, non-canonical but
+    valid bytes, another frame_id; ``identified``: through the binding
+    path, with a foreign publisher now and then) to two sims, one with the
+    short path off: every answer, state, summary, counter and reject reason
+    alike, and the short path taken."""
     from era_sim import cdr
     from era_sim.layout import bit_list
+
+    monkeypatch.setenv("ERA_FAST_CDR", "1")
+    # no graph queries (the fake publishers are in no graph): a foreign command is refused and never
+    # rebinds, whenever either sim would have asked
+    monkeypatch.setattr(SimNode, "_graph_due", lambda self: False)
 
     class Sent:
         def __init__(self):
@@ -669,8 +677,13 @@ def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, mo
         def publish(self, data):
             self.items.append(data)
 
-    sims = [make_sim(ros, ns, n=3, episodes=0, seed=2) for ns in ("short", "long")]
+    sims = [ros.add(SimNode(namespace=ns, context=ros.context, message_info=via == "identified",
+                            parameter_overrides=[P("n", 3), P("episodes", 0), P("seed", 2)]))
+            for ns in ("short", "long")]
+    assert sims[0].packed_messages and sims[0]._matcher is not None
+    assert sims[0].binding == (via == "identified")
     sims[1]._matcher = None
+    ours, theirs = {"publisher_gid": {"data": list(range(16))}}, {"publisher_gid": {"data": [7] * 16}}
     outs = []
     for sim in sims:
         states, summaries = [], Sent()
@@ -689,7 +702,12 @@ def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, mo
     rng = np.random.default_rng(5)
     packer = cdr.CommandPacker(3)
     last = b""
-    kinds = ["ok"] * 12 + ["again", "odd", "bits", "episode", "head", "trailing", "junk", "motor", "short"]
+    kinds = ["ok"] * 12 + ["again", "odd", "bits", "episode", "head", "trailing", "junk", "motor", "short",
+                           "oversized", "frame", "edge"] + (["foreign"] if via == "identified" else [])
+    # "edge": a command of nearly MAX_COMMAND_BYTES with an empty frame_id (accepted, learnt), then its
+    # part after the sim's longer head: over the limit, refused by both paths
+    edge_label = next("y" * k for k in range(cdr.MAX_COMMAND_BYTES, 0, -1)
+                      if len(cdr.encode_command(0, 0, "", 0, 0, 0, [False] * 3, "y" * k)) <= cdr.MAX_COMMAND_BYTES)
     for i in range(600):
         a_sim = sims[0]
         head, ep, step = a_sim._state_head, a_sim.session.episode, a_sim.session.step_index
@@ -716,16 +734,38 @@ def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, mo
             data = cdr.encode_command(0, 0, "era_joint", ep, step, action, bit_list(action, 3), label, 0.5)
         elif kind == "short":
             data = data[:len(head) + 14]
-        answers = []
-        for which, sim in enumerate(sims):
-            counting.__defaults__[0][0] = which
-            answers.append(sim._on_command_bytes(data))
-        assert answers[0] == answers[1] and sims[0]._policy == sims[1]._policy, (i, kind)
-        last = data
+        elif kind == "oversized":            # valid but for its size: refused before it is read, both ways
+            data = cdr.encode_command(0, 0, "", ep, step, action, bit_list(action, 3), "x" * cdr.MAX_COMMAND_BYTES)
+        elif kind == "frame":                # another frame_id's length: decoded, accepted, learnt
+            data = cdr.encode_command(1, 2, "a_much_longer_frame_id", ep, step, action, bit_list(action, 3), label)
+        sends = [data]
+        if kind == "edge":
+            first = cdr.encode_command(0, 0, "", ep, step, action, bit_list(action, 3), edge_label)
+            assert len(first) <= cdr.MAX_COMMAND_BYTES < len(first) + 8     # the sim's head is 8 bytes longer
+            sends = [first, None]        # None: the same part after the head of the state that follows
+        for data in sends:
+            if data is None:
+                h2, e2, s2 = a_sim._state_head, a_sim.session.episode, a_sim.session.step_index
+                data = h2 + cdr.encode_command(0, 0, "", e2, s2, action, bit_list(action, 3),
+                                               edge_label)[len(cdr.head(0, 0, "")):]
+                assert len(data) > cdr.MAX_COMMAND_BYTES
+            answers = []
+            for which, sim in enumerate(sims):
+                counting.__defaults__[0][0] = which
+                if via == "identified":
+                    before = sim.counters["commands_accepted"]
+                    sim._on_identified_command(data, theirs if kind == "foreign" else ours)
+                    answers.append(sim.counters["commands_accepted"] > before)
+                else:
+                    answers.append(sim._on_command_bytes(data))
+            assert answers[0] == answers[1] and sims[0]._policy == sims[1]._policy, (i, kind)
+            last = data
     a, b = sims
     assert outs[0][0] == outs[1][0] and len(outs[0][0]) > 300          # every state, byte for byte
     assert outs[0][1] == outs[1][1] and len(outs[0][1]) >= 5           # every summary
     assert a.counters == b.counters and a.rejects == b.rejects and a._last_reject == b._last_reject
     assert a.session.state == b.session.state and a._policy == b._policy
-    assert set(a.rejects) >= {"stale", "bits_disagree", "out_of_range", "malformed"}
+    assert set(a.rejects) >= {"stale", "bits_disagree", "out_of_range", "malformed", "oversized"}
+    assert (a._bound is not None and a._bound[0] == bytes(range(16))) if via == "identified" else a._bound is None
+    assert a.rejects["foreign"] > 0 if via == "identified" else "foreign" not in a.rejects
     assert decoded[0] < decoded[1] / 2 and len(a._matcher) > 0       # the short path did most of the work

@@ -7,7 +7,19 @@ ActuatorState alone takes ~20 us here (a Header, a Time, two array.arrays, a
 list and a dozen property setters), about as much as the whole DDS round
 trip of a small message. The nodes therefore publish these two messages as
 bytes they pack themselves (``Publisher.publish(bytes)``) and take them with
-``raw=True`` subscriptions, decoding only the fields they use.
+``raw=True`` subscriptions, decoding only the fields they use. Two shortcuts
+on top, for the goal task's lockstep loop, where the same few commands come
+back state after state:
+
+* :class:`CommandPacker` (the controller): a command is the state's
+  :func:`head` (its stamp and frame_id, copied), the episode and step, and
+  a part from the action on that is packed once per (action, label);
+* :class:`CommandMatcher` (the simulator): a command whose bytes are the
+  head of the state just sent, 12 bytes of episode and step, and a part
+  learnt from a command decoded and accepted before, is exactly that
+  command's canonical packing for its episode and step, so it is taken as
+  that command without decoding it (the episode and step are then judged,
+  the rest was judged when it was learnt).
 
 The wire format is plain little-endian CDR (XCDR1, encapsulation
 ``00 01 00 00``), what rmw_fastrtps and rmw_cyclonedds write for these
@@ -75,9 +87,7 @@ class StateView:
         self.reward, self.outcome, self.reference, self.motor_torque = reward, outcome, reference, motor_torque
         self.electrical_energy, self.dissipated_energy = electrical_energy, dissipated_energy
         self.energy_residual, self.reference_ahead = energy_residual, reference_ahead
-        # bytes: what a command answering this state starts with (cdr.head: the state's own
-        # bytes up to the first field after its Header, the padding as its sender left it)
-        self.head = head
+        self.head = head     # bytes: what a command answering this state starts with (cdr.head)
 
 
 class CommandView:
@@ -203,10 +213,12 @@ def decode_state(data, n: Optional[int] = None):
                 # by position (StateView's order): sec, nanosec, frame_id, episode, step,
                 # angle, velocity, goal, torque, spring_displacement, spring_force, clutches,
                 # reward, outcome, reference, motor_torque, the three energies, reference_ahead
+                # the head: the state's own bytes up to its frame_id's NUL, then zeros (what
+                # head() packs; another encoder may leave other bytes in the padding)
                 return StateView(sec, nanosec, frame_id, v[0], v[1], v[2], v[3], v[4], v[5],
                                  v[7:7 + n], v[8 + n:8 + 2 * n], v[9 + 2 * n:9 + 3 * n], v[9 + 3 * n],
                                  v[10 + 3 * n], v[11 + 3 * n], v[12 + 3 * n], v[13 + 3 * n], v[14 + 3 * n],
-                                 v[15 + 3 * n], ahead, bytes(data[:off]))
+                                 v[15 + 3 * n], ahead, bytes(data[:16 + flen]) + _PAD[off - 16 - flen])
     return _slow("ActuatorState", data)
 
 
@@ -241,10 +253,11 @@ def _command_part(action: int, clutches: Sequence[bool], policy: str, motor_torq
 
 
 class CommandPacker:
-    """:func:`encode_command` for a controller without a motor torque (the
-    goal task's, 0.0), its clutches those of ``action``: the bytes from the
-    action on are packed once per (action, policy label) and kept (at most
-    ``capacity``; all are forgotten when it fills)."""
+    """:func:`encode_command`'s bytes for a controller without a motor torque
+    (the goal task's, 0.0), its clutches those of ``action``, after a
+    :func:`head` (a :class:`StateView`'s): the bytes from the action on are
+    packed once per (action, policy label) and kept (at most ``capacity``;
+    all are forgotten when it fills)."""
 
     __slots__ = ("n", "capacity", "_parts")
 
@@ -309,13 +322,18 @@ class CommandMatcher:
     ends with a known part as that command again, for its episode and step,
     without decoding it. Anything else is left to :func:`decode_command`.
     At most ``capacity`` parts are kept (all are forgotten when it fills).
+    A sender whose bytes are never canonical (another encoder's padding) is
+    not packed again for each command: after ``patience`` such commands in
+    a row, :meth:`learn` tries only one in ``patience``.
     """
 
-    __slots__ = ("_parts", "capacity")
+    __slots__ = ("_parts", "capacity", "patience", "_misses")
 
-    def __init__(self, capacity: int = 4096) -> None:
+    def __init__(self, capacity: int = 4096, patience: int = 16) -> None:
         self._parts: dict = {}
         self.capacity = int(capacity)
+        self.patience = int(patience)
+        self._misses = 0       # non-canonical commands in a row
 
     def __len__(self) -> int:
         return len(self._parts)
@@ -323,14 +341,20 @@ class CommandMatcher:
     def learn(self, data, cmd: "CommandView") -> bool:
         """Keep ``cmd`` (what ``data`` decoded to, accepted) if ``data`` is its
         canonical packing; whether it was kept."""
+        misses = self._misses
+        if misses >= self.patience and misses % self.patience:
+            self._misses = misses + 1            # a sender that is not canonical: tried now and then
+            return False
         if encode_command(cmd.sec, cmd.nanosec, cmd.frame_id, cmd.episode, cmd.step, cmd.action, cmd.clutches,
                           cmd.policy, cmd.motor_torque) != data:
+            self._misses = misses + 1
             return False
+        self._misses = 0
         parts = self._parts
-        if len(parts) >= self.capacity:
+        key = bytes(data[len(head(cmd.sec, cmd.nanosec, cmd.frame_id)) + 12:])   # after the head, episode, step
+        if key not in parts and len(parts) >= self.capacity:
             parts.clear()
-        h = len(head(cmd.sec, cmd.nanosec, cmd.frame_id)) + 12      # the head, the episode and the step
-        parts[bytes(data[h:])] = (cmd.action, cmd.policy, cmd.motor_torque)
+        parts[key] = (cmd.action, cmd.policy, cmd.motor_torque)
         return True
 
     def match(self, data, head_bytes: bytes) -> Optional[tuple]:

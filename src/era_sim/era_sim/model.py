@@ -314,6 +314,8 @@ class ERAModel:
         # a list (of Python floats) is read as it is, never written: x_new is a new list
         xs = (x if type(x) is list else x.tolist() if isinstance(x, np.ndarray) and x.ndim == 1
               and x.dtype == np.float64 else [float(v) for v in x])
+        if len(xs) != n:
+            raise ValueError(f"x must have n = {n} springs, got {len(xs)}")
         T0 = 0.0
         for i in range(n):
             if ur[i] != 0.0:  # u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0
@@ -813,6 +815,8 @@ def start_from_uniforms(params: ActuatorParams, u: np.ndarray) -> Start:
     ``u[..., :n] < 0.5`` -> clutch bits; ``u[..., n]`` -> omega ~ U(omega_low, omega_high);
     ``u[..., n+1]`` -> theta ~ U(f_t angle_min, f_t angle_max);
     ``u[..., n+2]`` -> goal ~ U(f_g angle_min, f_g angle_max); ``x = -r * theta``.
+    :func:`start_one` is the same for one start on Python floats: a change here is a change there
+    (``tests/test_model.py`` holds them equal bit for bit).
     """
     p = params
     n = p.n

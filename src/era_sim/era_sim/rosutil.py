@@ -93,7 +93,8 @@ def handle_calls(publisher) -> tuple:
     2.4 us publish and 0.54 us of a 0.67 us count (a one-off timing). The
     ERA nodes call them only from their executor's thread and destroy their
     publishers only after it stops spinning; on a destroyed publisher both
-    raise ``RCLError`` (tests/test_rosutil.py), as the wrappers would raise an error.
+    raise rcl's ``RCLError`` (tests/test_rosutil.py), where the wrappers
+    raise ``InvalidHandle``: an error either way, never a crash.
     """
     h = publisher.handle
     return h.publish_raw, h.get_subscription_count

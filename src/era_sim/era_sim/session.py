@@ -186,7 +186,7 @@ class ArmSession:
         self._obs = None
         self._state: Optional[StateSnapshot] = None
         self._bits: dict = {}   # check_command: each action's clutch bits, built once (a dict: 2^16 at n = 16)
-        self._clutch_tuples: dict = {}    # _snapshot: a clutch mask's tuple of bools
+        self._clutch_tuples: dict = {}    # _snapshot: the observation's clutch bits -> a tuple of bools
         lay = self._layout
         self._columns = (lay.slices["clutches"], lay.slices["spring_displacement"], lay.index["angle"],
                          lay.index["velocity"])
@@ -243,12 +243,11 @@ class ArmSession:
             spring = spring + r * f
         force = tuple(force)
         torque = spring - self._gml * math.cos(angle)
-        mask = self.env.clutch_mask
-        clutches = self._clutch_tuples.get(mask)
+        clutches = self._clutch_tuples.get(bits)
         if clutches is None:
             clutches = tuple([c != 0.0 for c in bits])
             if len(self._clutch_tuples) < 4096:      # each action's once (2^16 at n = 16: not all)
-                self._clutch_tuples[mask] = clutches
+                self._clutch_tuples[bits] = clutches
         velocity = obs[i_velocity]
         if self._i_goal is not None:       # the goal task
             goal = obs[self._i_goal]
@@ -350,7 +349,7 @@ class ArmSession:
     # ------------------------------------------------------------------ commands
     def expects(self, episode: int, step: int) -> bool:
         """Whether an episode is running and ``(episode, step)`` is its current
-        step: the part of :meth:`check_command` that changes from step to step."""
+        step: :meth:`check_command` less :meth:`check_static`."""
         ep = self._episode
         return ep is not None and ep.outcome == _RUNNING and episode == ep.number and step == self.env.steps
 
@@ -359,11 +358,23 @@ class ArmSession:
 
         ``clutches`` must have length n and agree with ``action`` bit for bit;
         ``motor_torque`` (N m) must be 0 for the goal task (it has no motor)
-        and within the motor's limit for the tracking task.
+        and within the motor's limit for the tracking task. It is
+        :meth:`expects` and :meth:`check_static`, nothing else (sim_node's
+        short path, ``cdr.CommandMatcher``, relies on that: a check that
+        depends on the state belongs in :meth:`expects`).
         """
         ep = self._episode
         if ep is None or ep.outcome != _RUNNING:
             raise CommandRejected("not_running", "no episode is running")
+        self.check_static(action, clutches, motor_torque)
+        if episode != ep.number or step != self.env.steps:
+            raise CommandRejected("stale", f"stale command for episode {episode} step {step}; current is "
+                                           f"episode {self._episode.number} step {self.step_index}")
+
+    def check_static(self, action: int, clutches, motor_torque: float = 0.0) -> None:
+        """The part of :meth:`check_command` that depends on the command alone
+        (its action, clutches and motor torque against this actuator), never
+        on the episode or the step: a command that passes once passes again."""
         limit = self._motor_limit
         if not (isinstance(motor_torque, (int, float)) and math.isfinite(motor_torque)
                 and abs(motor_torque) <= limit):
@@ -381,9 +392,6 @@ class ArmSession:
         if not (type(clutches) is list and clutches == bits) and [bool(c) for c in clutches] != bits:
             raise CommandRejected("bits_disagree", f"clutches {[int(bool(c)) for c in clutches]} disagree with "
                                                    f"action {action} (bits {[int(b) for b in bits]})")
-        if episode != ep.number or step != self.env.steps:
-            raise CommandRejected("stale", f"stale command for episode {episode} step {step}; current is "
-                                           f"episode {self._episode.number} step {self.step_index}")
 
     def apply(self, action: int, policy: str = "", motor_torque: float = 0.0) -> StepRecord:
         """Step the running episode under ``action`` (and, for the tracking task,

@@ -223,8 +223,10 @@ class SimNode(Node):
         # rclpy's typed cost), unless its check against rclpy fails.
         problem = cdr.problem(self.n)
         self._fast = problem is None
-        # lockstep: the commands already accepted once, known again by their bytes (cdr.CommandMatcher)
-        self._matcher = cdr.CommandMatcher() if self._fast and self.mode == "lockstep" else None
+        # lockstep, the goal task: the commands already accepted once, known again by their bytes
+        # (cdr.CommandMatcher; the tracking task's motor torques would rarely repeat)
+        self._matcher = (cdr.CommandMatcher() if self._fast and self.mode == "lockstep" and self.task == "goal"
+                         else None)
         self._state_head = b""        # the head of the last state sent (cdr.head), what a command repeats
         if problem is not None:
             self.get_logger().warning(f"fast CDR codec disabled ({problem}); using rclpy messages")
@@ -576,17 +578,16 @@ class SimNode(Node):
         return True
 
     def _on_command_bytes(self, data: bytes) -> bool:
-        matcher = self._matcher
-        if matcher is not None:
-            # a command accepted before, for the state just sent (its head): judged as that one was
-            known = matcher.match(data, self._state_head)
-            if known is not None and self.session.expects(known[0], known[1]):
-                self.counters["commands_accepted"] += 1
-                self._policy = known[3]
-                self._apply(known[2], known[3], known[4])
-                return True
         if self._refuse_oversized(data):
             return False
+        matcher = self._matcher
+        if matcher is not None:
+            # a command accepted before, for the state just sent (its head): its action, clutches and
+            # motor torque were judged then (ArmSession.check_static), its episode and step are judged now
+            known = matcher.match(data, self._state_head)
+            if known is not None and self.session.expects(known[0], known[1]):
+                self._accept(known[2], known[3], known[4], known[1])
+                return True
         try:
             msg = cdr.decode_command(data)
         except cdr.CdrError as exc:
@@ -621,13 +622,17 @@ class SimNode(Node):
                 self._last_reject = (msg.policy, str(exc))
             self.rejects[exc.reason] += 1
             return False
-        self.counters["commands_accepted"] += 1
-        self._policy = msg.policy
-        if self.mode == "lockstep":
-            self._apply(msg.action, msg.policy, msg.motor_torque)
-        else:
-            self._latest = (time.monotonic(), int(msg.action), msg.policy, float(msg.motor_torque), int(msg.step))
+        self._accept(msg.action, msg.policy, msg.motor_torque, msg.step)
         return True
+
+    def _accept(self, action: int, policy: str, motor_torque: float, step: int) -> None:
+        """A command judged valid: lockstep steps with it, realtime keeps it for the next tick."""
+        self.counters["commands_accepted"] += 1
+        self._policy = policy
+        if self.mode == "lockstep":
+            self._apply(action, policy, motor_torque)
+        else:
+            self._latest = (time.monotonic(), int(action), policy, float(motor_torque), int(step))
 
     def _realtime_tick(self) -> None:
         trace = self._trace
