@@ -577,8 +577,9 @@ def main() -> int:
     print(f"   the loop's own two messages as bytes, no work (its plumbing alone): one process "
           f"{floor[False]:8.0f} round trips/s (x{floor[False] / ceiling[False]:.2f} the UInt64 ping-pong), "
           f"two processes {floor[True]:8.0f} (x{floor[True] / ceiling[True]:.2f})")
-    print(f"   the least a lockstep step does (decode, one model step, encode; decode, observation array, "
-          f"random draw, encode), no checks, books or episode ends: one process {least[False]:8.0f} "
+    print(f"   the least a lockstep step does (read the command, one model step, pack the state; decode the "
+          f"state, observation array, random draw, pack the command; the nodes' codec), no checks, books or "
+          f"episode ends: one process {least[False]:8.0f} "
           f"round trips/s (x{least[False] / ceiling[False]:.2f}), two processes {least[True]:8.0f} "
           f"(x{least[True] / ceiling[True]:.2f})")
     for two in (False, True):
