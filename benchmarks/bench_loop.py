@@ -587,7 +587,7 @@ def main() -> int:
         record(f"pingpong_{'two' if two else 'one'}", f"rclpy ping-pong (UInt64), {where}", ceiling[two],
                "round trips/s")
         record(f"least_step_{'two' if two else 'one'}",
-               f"the least a lockstep step does (codec, one model step, random draw; no checks, books or "
+               f"the least a lockstep step does (the nodes' codec, one model step, random draw; no checks, books or "
                f"episode ends), {where}",
                least[two], "round trips/s", baseline=ceiling[two], baseline_what="UInt64 ping-pong",
                ratio=least[two] / ceiling[two], ratio_what="the UInt64 ping-pong", readme=not two)

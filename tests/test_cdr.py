@@ -202,11 +202,19 @@ def test_the_command_matcher_knows_only_what_decoding_would_accept_the_same(f, m
         assert v.clutches == cmd.clutches and v.frame_id == cmd.frame_id
         assert cdr.encode_command(v.sec, v.nanosec, v.frame_id, v.episode, v.step, v.action, v.clutches, v.policy,
                                   v.motor_torque) == bytes(mutated)       # the canonical bytes of what it decodes to
-    # full: all forgotten, then the new one kept
-    for k in range(3):
-        g = dict(f, action=(f["action"] + k + 1) % 2**32)
+    # full: a part known already is kept again without forgetting the other; a new one forgets all first
+    g = dict(f, action=(f["action"] + 1) % 2**32)
+    g_raw = cdr.encode_command(**g)
+    assert m.learn(g_raw, cdr.decode_command(g_raw)) and len(m) == 2
+    assert m.learn(raw, cmd) and len(m) == 2 and m.match(g_raw, h) is not None
+    for k in range(2, 5):
+        g = dict(f, action=(f["action"] + k) % 2**32)
         assert m.learn(cdr.encode_command(**g), cdr.decode_command(cdr.encode_command(**g)))
         assert 1 <= len(m) <= 2
+    with pytest.raises(ValueError):
+        cdr.CommandMatcher(patience=0)
+    with pytest.raises(ValueError):
+        cdr.CommandMatcher(capacity=0)
 
 
 @settings(max_examples=examples(200))

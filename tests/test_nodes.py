@@ -678,7 +678,8 @@ def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, mo
             self.items.append(data)
 
     sims = [ros.add(SimNode(namespace=ns, context=ros.context, message_info=via == "identified",
-                            parameter_overrides=[P("n", 3), P("episodes", 0), P("seed", 2)]))
+                            parameter_overrides=[P("n", 3), P("episodes", 0), P("seed", 2),
+                                                 P("controller_timeout", 3600.0)]))     # no rebinding by time
             for ns in ("short", "long")]
     assert sims[0].packed_messages and sims[0]._matcher is not None
     assert sims[0].binding == (via == "identified")
@@ -758,7 +759,10 @@ def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, mo
                     answers.append(sim.counters["commands_accepted"] > before)
                 else:
                     answers.append(sim._on_command_bytes(data))
-            assert answers[0] == answers[1] and sims[0]._policy == sims[1]._policy, (i, kind)
+            a, b = sims
+            assert answers[0] == answers[1] and a._policy == b._policy, (i, kind)
+            assert a.counters == b.counters and a.rejects == b.rejects and a._last_reject == b._last_reject, (i, kind)
+            assert (a._bound is None) == (b._bound is None) and (a._bound is None or a._bound[0] == b._bound[0])
             last = data
     a, b = sims
     assert outs[0][0] == outs[1][0] and len(outs[0][0]) > 300          # every state, byte for byte

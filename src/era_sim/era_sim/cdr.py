@@ -8,8 +8,8 @@ list and a dozen property setters), about as much as the whole DDS round
 trip of a small message. The nodes therefore publish these two messages as
 bytes they pack themselves (``Publisher.publish(bytes)``) and take them with
 ``raw=True`` subscriptions, decoding only the fields they use. Two shortcuts
-on top, for the goal task's lockstep loop, where the same few commands come
-back state after state:
+on top, for the goal task (the matcher: in lockstep only), where the same
+few commands come back state after state:
 
 * :class:`CommandPacker` (the controller): a command is the state's
   :func:`head` (its stamp and frame_id, copied), the episode and step, and
@@ -330,6 +330,8 @@ class CommandMatcher:
     __slots__ = ("_parts", "capacity", "patience", "_misses")
 
     def __init__(self, capacity: int = 4096, patience: int = 16) -> None:
+        if capacity < 1 or patience < 1:
+            raise ValueError(f"capacity and patience must be >= 1, got {capacity} and {patience}")
         self._parts: dict = {}
         self.capacity = int(capacity)
         self.patience = int(patience)

@@ -89,8 +89,8 @@ def handle_calls(publisher) -> tuple:
 
     ``Publisher.publish`` and ``Publisher.get_subscription_count`` wrap the
     same calls in a type dispatch and a ``with handle`` use count that
-    defers a destruction from another thread; here that is 1.6 us of a
-    2.4 us publish and 0.54 us of a 0.67 us count (a one-off timing). The
+    defers a destruction from another thread; here that is 0.8 us of a
+    2.45 us publish and 0.54 us of a 0.67 us count (a one-off timing). The
     ERA nodes call them only from their executor's thread and destroy their
     publishers only after it stops spinning; on a destroyed publisher both
     raise rcl's ``RCLError`` (tests/test_rosutil.py), where the wrappers

@@ -185,7 +185,7 @@ class ArmSession:
         self._next_number = 0
         self._obs = None
         self._state: Optional[StateSnapshot] = None
-        self._bits: dict = {}   # check_command: each action's clutch bits, built once (a dict: 2^16 at n = 16)
+        self._bits: dict = {}   # check_static: each action's clutch bits, built once (a dict: 2^16 at n = 16)
         self._clutch_tuples: dict = {}    # _snapshot: the observation's clutch bits -> a tuple of bools
         lay = self._layout
         self._columns = (lay.slices["clutches"], lay.slices["spring_displacement"], lay.index["angle"],
