@@ -91,6 +91,11 @@ def _least_controller(n: int = 5, policy: str = "random"):
     return answer
 
 
+def _least_start(p) -> tuple:
+    """The least simulator's start (x, theta, omega, goal), for actuator ``p``."""
+    return (-p.r * 0.1).tolist(), 0.1, 0.0, 0.5
+
+
 def _least_simulator(n: int = 5):
     """The least any lockstep simulator does with a command's bytes: read
     them (the nodes' way: ``cdr.CommandMatcher`` on the head it sent, a
@@ -103,7 +108,7 @@ def _least_simulator(n: int = 5):
     from era_sim.params import load_params
     p = load_params(n)
     model = ERAModel(p)
-    start = ((-p.r * 0.1).tolist(), 0.1, 0.0, 0.5)
+    start = _least_start(p)
     arm = {"state": start, "step": 0}
     bits = _clutch_bits(n)
     matcher, head = cdr.CommandMatcher(), cdr.head(0, 0, "era_joint")    # every state's head: one stamp
@@ -130,9 +135,8 @@ def _first_state(n: int) -> bytes:
     """An ActuatorState for n springs (the least simulator's start) as the codec packs it."""
     from era_sim import cdr
     from era_sim.params import load_params
-    p = load_params(n)
-    x = (-p.r * 0.1).tolist()
-    return cdr.encode_state(0, 0, "era_joint", 0, 0, 0.1, 0.0, 0.5, 0.0, x, x, [False] * n, 0.0, 0)
+    x, theta, omega, goal = _least_start(load_params(n))
+    return cdr.encode_state(0, 0, "era_joint", 0, 0, theta, omega, goal, 0.0, x, x, [False] * n, 0.0, 0)
 
 
 def _ponger(node, raw: bool = False, work: bool = False, n: int = 5, policy: str = "random"):

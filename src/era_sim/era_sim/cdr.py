@@ -400,7 +400,7 @@ def encode_summary(sec: int, nanosec: int, frame_id: str, episode: int, steps: i
     pb = policy.encode("utf-8") + b"\x00"
     body = _SUMMARY_HEAD.pack(episode, steps, episode_return, outcome, len(pb)) + pb
     body += _PAD[-len(body) % 8] + _SUMMARY_TAIL.pack(*floats)     # the header is 8-aligned
-    return _ENCAPSULATION + _header(sec, nanosec, frame_id) + body
+    return head(sec, nanosec, frame_id) + body
 
 
 # ---------------------------------------------------------------- fallback, check

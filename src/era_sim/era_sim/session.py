@@ -307,18 +307,16 @@ class ArmSession:
         # ERAEnv.reset validates options before touching its state, so a bad
         # request leaves the previous (ended) episode as it was.
         if self.task == "goal":
-            # nothing stored is booked in the goal task (no energy books), so no info to build
-            self._obs = self.env.begin(seed=seed, options=options)
+            # nothing stored is booked in the goal task (no energy books), so no info to build; the
+            # start is read from the observation (env.state builds a dict and an array)
+            self._obs = obs = self.env.begin(seed=seed, options=options)
             stored = 0.0
+            _, _, i_angle, i_velocity = self._columns
+            goal, angle, velocity = obs[self._i_goal], obs[i_angle], obs[i_velocity]
         else:
             obs, info = self.env.reset(seed=seed, options=options)
             self._obs = tuple(obs.tolist())
             stored = sum(float(info.get(k, 0.0)) for k in ("elastic", "kinetic", "gravitational"))
-        if self.task == "goal":     # the start, read from the observation (env.state builds a dict and an array)
-            _, _, i_angle, i_velocity = self._columns
-            obs = self._obs
-            goal, angle, velocity = obs[self._i_goal], obs[i_angle], obs[i_velocity]
-        else:
             s = self.env.state
             goal, angle, velocity = s.get("reference", 0.0), s["angle"], s["velocity"]
         self._next_number = number + 1

@@ -446,7 +446,7 @@ class SimNode(Node):
     def _start_once_recorded(self) -> None:
         """wait_for_recorders: the first episode, once enough listen on transitions
         (or nothing, if a reset_episode request has started one already)."""
-        if self.session.episode < 0 and self.pub_transition.get_subscription_count() < self.wait_for_recorders:
+        if self.session.episode < 0 and self._transition_listeners() < self.wait_for_recorders:
             return
         self.destroy_timer(self._wait_timer)
         self._wait_timer = None
