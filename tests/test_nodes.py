@@ -470,8 +470,9 @@ def test_the_tracking_task_runs_over_ros_with_motor_torque_and_energy_on_the_mes
 
 def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_refuses_a_bad_one(ros):
     """task:=track: the shipped learned controller (an era-hybrid artifact) takes
-    over from greedy through the policy parameter; a goal-task artifact or a
-    missing path is refused with its reason and the running controller goes on."""
+    over from greedy through the policy parameter, then the same with rollouts;
+    a goal-task artifact, a missing path or a rollout of a planner is refused
+    with its reason and the running controller goes on."""
     from era_controller.artifacts import pretrained_path
 
     n = 5
@@ -491,6 +492,15 @@ def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_ref
     assert pol.policy_label == "learned" and pol.counters["swaps_rejected"] == 2
     accepted = sim.counters["commands_accepted"]
     ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control going on")
+    ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", "rollout:learned")
+    assert ok, reason
+    ros.spin_until(lambda: pol.counters["swaps"] == 2, what="the rollouts taking over")
+    accepted = sim.counters["commands_accepted"]
+    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control under rollout:learned")
+    assert pol.policy_label == "rollout:learned" and type(pol.policy).__name__ == "TrackRollout"
+    ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", "rollout:beam")
+    assert not ok and "rollout:beam" in reason, reason
+    assert pol.policy_label == "rollout:learned" and pol.counters["swaps_rejected"] == 3
     assert sim.counters["commands_rejected"] == 0
 
 

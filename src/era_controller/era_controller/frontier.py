@@ -3,11 +3,12 @@
     era frontier --task sine --n 5 --episodes 8 --seed 1000 --out docs/frontier_sine.png [--json]
 
 The ERA's controller (``--controller``: ``beam``, the default, the
-receding-horizon search over clutches x motor levels, or the one-step
-``greedy``; both minimise ``error^2 + energy_weight * electrical J``) is run
-at each ``--weights`` value of the YAML's ``tracking.energy_weight``; the motor-only
-baseline (springs locked, the YAML's ``motor_only`` motor, computed torque)
-at each ``--bandwidths`` value (rad/s). Every point is a row of
+receding-horizon search over clutches x motor levels, the one-step
+``greedy``, or the learned ``rollout:learned`` / ``learned``, which run only
+at the weight their networks were trained for; all minimise ``error^2 +
+energy_weight * electrical J``) is run at each ``--weights`` value of the
+YAML's ``tracking.energy_weight``; the motor-only baseline (springs locked,
+the YAML's ``motor_only`` motor, computed torque) at each ``--bandwidths`` value (rad/s). Every point is a row of
 :func:`era_controller.energy.run_energy` on the same episodes (generator
 seeds ``seed + i``); ``motor-ideal`` (zero error, inverse dynamics) is the
 floor no motor-only controller beats.
@@ -175,8 +176,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap = subparsers.add_parser("frontier", help="tracking error against electrical power: ERA vs motor only")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--tasks", nargs="+", default=["sine"], choices=list(TASKS))
-    ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch"],
-                    help="the ERA's controller (era_controller.tracking)")
+    ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch", "learned",
+                                                             "rollout:learned"],
+                    help="the ERA's controller (era_controller.tracking); the learned ones only at the energy "
+                         "weight they were trained for (the YAML's)")
     ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=list(WEIGHTS),
                     help="tracking.energy_weight values for the ERA's controller")
     ap.add_argument("--bandwidths", nargs="+", type=checked_float(0.1, 200.0), default=list(BANDWIDTHS),

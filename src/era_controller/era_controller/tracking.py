@@ -33,6 +33,11 @@ the clutch action and the motor command in [-1, 1].
                    (``era_controller/pretrained/track_n<N>``, an ``era-hybrid``
                    artifact: :mod:`era_controller.learning.hybrid`); any path
                    of such an artifact works the same way
+``rollout:NAME``   NAME (``learned`` or an artifact path) improved by
+                   rollouts on the plant model: each of its k candidates
+                   taken, its networks steering 3 steps more, the cheapest
+                   rollout's first action
+                   (:class:`TrackRollout`)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
                    computed torque: ``J (a_ref + wn^2 e + 2 wn de) + m g L
@@ -51,12 +56,13 @@ from typing import Callable, Dict, Tuple
 
 import numpy as np
 
-from era_sim.layout import bits_to_action, tracking_layout
+from era_sim.layout import action_bits, bits_to_action, tracking_layout
 from era_sim.params import ActuatorParams, load_params
 from era_sim.plant import Plant
 
-__all__ = ["TrackingController", "LoadObserver", "TrackGreedy", "TrackBeam", "TrackHold", "TrackMotorOnly",
-           "tracking_spec", "is_tracking_spec", "load_tracking_controller", "TRACKING_CONTROLLERS", "LEARNED"]
+__all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
+           "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
+           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT"]
 
 
 class TrackingController:
@@ -131,6 +137,16 @@ class TrackGreedy(TrackingController):
         cost = np.where(res.outcome != 0, cost + 1e6, cost).reshape(B, C)
         best = np.argmin(cost, axis=1)
         return self._cand_a[best], self._cand_m[best]
+
+
+def spring_margin(params: ActuatorParams, x) -> np.ndarray:
+    """(B,) terminal cost of springs near their limits, ``x`` (B, n):
+    ``sum max(0, |x - mid| / half - 0.5)^2`` (0 within half the travel of
+    the middle; the look-ahead controllers' guard against filling the
+    springs until they hit their limits)."""
+    mid, half = 0.5 * (params.x_max + params.x_min), 0.5 * (params.x_max - params.x_min)
+    u = np.maximum(np.abs(x - mid) / half - 0.5, 0.0)
+    return np.sum(u * u, axis=1)
 
 
 class LoadObserver:
@@ -229,13 +245,6 @@ class TrackBeam(TrackingController):
         lv = np.linspace(-1.0, 1.0, int(levels)) if levels > 1 and params.plant.motor.torque_limit else np.zeros(1)
         self._cand_a = np.repeat(np.arange(A, dtype=np.int64), len(lv))
         self._cand_m = np.tile(lv, A)
-        self._mid = 0.5 * (params.x_max + params.x_min)
-        self._half = 0.5 * (params.x_max - params.x_min)
-
-    def _margin(self, x) -> np.ndarray:
-        """Terminal cost of springs near their limits: sum of max(0, |x - mid| / half - 0.5)^2."""
-        u = np.maximum(np.abs(x - self._mid) / self._half - 0.5, 0.0)
-        return np.sum(u * u, axis=1)
 
     def reset(self) -> None:
         """Forget the load estimate (a new batch of episodes)."""
@@ -283,7 +292,8 @@ class TrackBeam(TrackingController):
             c = np.where(res.outcome != 0, np.inf, c)
             total = c
             if d == self.horizon - 1:
-                total = c + self.margin_weight * self._margin(res.x) + self.store_weight * res.energy["elastic"]
+                total = (c + self.margin_weight * spring_margin(self.params, res.x)
+                         + self.store_weight * res.energy["elastic"])
             # keep the W best of each arm's k * C children
             per = total.reshape(B, k * C)
             keep = min(W, k * C)
@@ -302,6 +312,126 @@ class TrackBeam(TrackingController):
             first_a, first_m = first_a[rows], first_m[rows]
             arm = np.repeat(np.arange(B), keep)
         raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _rollout_weight(name: str, value) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and 0.0 <= v <= 1e6):
+        raise ValueError(f"{name} must be within [0, 1e6], got {value!r}")
+    return v
+
+
+class TrackRollout(TrackingController):
+    """A proposing controller's decisions improved by rollouts on the plant model.
+
+    ``rollout:learned`` (or ``rollout:<an era-hybrid artifact>``) is one step of
+    policy improvement by rollout (Bertsekas, *Rollout, Policy Iteration, and
+    Distributed Reinforcement Learning*, 2020, ch. 2) with the learned
+    controller of :mod:`era_controller.learning.hybrid` as the base policy
+    (any ``base`` with its ``propose(obs, load, k) -> (inputs, motor,
+    candidates)`` and a :class:`LoadObserver` as ``load_observer``):
+
+    1. the base's ``k`` candidate clutch actions (the neighbours of the actor's
+       proto-action), each with the actor's motor command, are taken on the
+       plant model;
+    2. from each resulting state the base's networks steer for ``depth - 1``
+       more steps (the clutch action nearest their proto-action, their motor
+       command);
+    3. each rollout is charged the task's own step cost, ``(reference[+d] -
+       theta)^2 + energy_weight * electrical J``, summed, plus at its end
+       ``margin_weight *`` :func:`spring_margin` and
+       ``store_weight *`` the stored elastic energy (J); a rollout that leaves
+       the range is out;
+    4. the first action of the cheapest rollout is taken (every rollout out:
+       the cheapest first step, one that stays in range if any does).
+
+    The model is the base's own safety check's: the plant with one RK4 step a
+    control step, and the external load the base's
+    :class:`era_controller.tracking.LoadObserver` estimates, held over the
+    rollout. The cost reads the reference at ``+1 .. +depth`` (``depth`` is at
+    most the observation's look-ahead); the networks' inputs past the look-ahead
+    hold its last sample. A decision costs ``k * depth`` plant steps and ``depth
+    - 1`` actor passes over ``k`` rows, independent of ``2^n`` beyond the
+    neighbour lookup.
+
+    The defaults (``depth`` 4, ``margin_weight`` 0.3, ``store_weight`` 0) were
+    chosen at n = 5 on the validation episodes of distill-track (seed 500, 8 per
+    task), never on the test seeds ``era energy`` quotes (1000 on); the trials
+    are in docs/energy.md. It has state, like its base: one instance per stream
+    of consecutive states, ``reset()`` between batches; a state republished
+    unchanged gets the same answer.
+    """
+
+    name = "rollout"
+
+    def __init__(self, base: TrackingController, depth: int = 4, margin_weight: float = 0.3,
+                 store_weight: float = 0.0) -> None:
+        if not callable(getattr(base, "propose", None)) or not isinstance(getattr(base, "load_observer", None),
+                                                                          LoadObserver):
+            raise ValueError(f"rollout needs a learned tracking controller (an era-hybrid artifact) as its base, "
+                             f"got {type(base).__name__}")
+        super().__init__(base.params)
+        look = self.layout.lookahead
+        if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or not 1 <= depth <= look:
+            raise ValueError(f"rollout depth must be an integer within [1, lookahead = {look}], got {depth!r}")
+        self.base, self.depth = base, int(depth)
+        self.margin_weight = _rollout_weight("margin_weight", margin_weight)
+        self.store_weight = _rollout_weight("store_weight", store_weight)
+        self._bits = action_bits(self.n).astype(np.float64)
+        self.reset()
+
+    @property
+    def load_observer(self):
+        """The base's load estimate, which the rollouts use and this controller keeps."""
+        return self.base.load_observer
+
+    def reset(self) -> None:
+        """Forget the load estimate (a new batch of episodes)."""
+        self.base.reset()
+
+    def act_batch(self, obs):
+        obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        observer = self.base.load_observer
+        again = observer.recall(obs2)
+        if again is not None:
+            return again
+        f = self._split(obs2)
+        load = observer.observe(f)
+        _, motor, cand = self.base.propose(obs2, load)
+        B, C = cand.shape
+        rep = lambda v: np.repeat(v, C, axis=0)  # noqa: E731 - each state once per candidate
+        x, th, om, ref, held = (rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(f.reference),
+                                rep(load))
+        prev = rep(bits_to_action(f.clutches > 0.5))
+        a, m = cand.ravel(), rep(motor)
+        first_a, first_m = a, m
+        weight = self.params.plant.tracking.energy_weight
+        plant = observer.plant
+        cost = np.zeros(B * C)
+        for d in range(self.depth):
+            res = plant.step(x, th, om, prev, a, m, held)
+            err = ref[:, d + 1] - res.theta
+            cost = cost + err * err + weight * res.electrical
+            if d == 0:
+                predicted = (res.theta, res.omega, res.x)
+                fallback = np.argmin((cost + np.where(res.outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
+            cost = np.where(res.outcome != 0, np.inf, cost)
+            x, th, om, prev = res.x, res.theta, res.omega, a
+            if d == self.depth - 1:
+                cost = cost + self.margin_weight * spring_margin(self.params, x) \
+                    + self.store_weight * res.energy["elastic"]
+                break
+            window = np.concatenate([ref[:, d + 1:], np.repeat(ref[:, -1:], d + 1, axis=1)], axis=1)
+            o = self.layout.build(self._bits[prev], x, th, om, window)
+            _, m, near = self.base.propose(o, held, 1)
+            a = near[:, 0]
+        per = cost.reshape(B, C)
+        best = np.argmin(per, axis=1)
+        best = np.where(np.isfinite(per[np.arange(B), best]), best, fallback)
+        row = np.arange(B) * C + best
+        actions, motors = first_a[row], first_m[row]
+        observer.expect(f, actions, motors, load, obs=obs2, predicted=tuple(v[row] for v in predicted))
+        return actions, motors
 
 
 class TrackMotorOnly(TrackingController):
@@ -352,11 +482,18 @@ TRACKING_CONTROLLERS: Dict[str, Callable[[ActuatorParams], TrackingController]] 
 
 #: the spec of the shipped learned controller (``pretrained/track_n<N>``)
 LEARNED = "learned"
+#: ``rollout:learned`` / ``rollout:<artifact>``: that learned controller improved by rollouts
+#: (:class:`TrackRollout`)
+ROLLOUT = "rollout:"
 
 
 def is_tracking_spec(text: str) -> bool:
-    """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path)."""
+    """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path,
+    or ``rollout:`` and one of the last two)."""
     from .artifacts import looks_like_artifact
+    if text.startswith(ROLLOUT):
+        inner = text[len(ROLLOUT):]
+        return inner == LEARNED or looks_like_artifact(inner)
     return text in TRACKING_CONTROLLERS or text == LEARNED or looks_like_artifact(text)
 
 
@@ -374,7 +511,7 @@ def tracking_spec(text: str) -> str:
         except ValueError:
             pass
     raise argparse.ArgumentTypeError(f"{text!r}: one of {sorted(TRACKING_CONTROLLERS) + [LEARNED]}, an artifact "
-                                     "path, or motor-only:WN (rad/s)")
+                                     f"path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH, or motor-only:WN (rad/s)")
 
 
 def load_tracking_controller(spec: str, n: int = 5, params_file=None,
@@ -388,6 +525,10 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         except ValueError:
             raise ValueError(f"motor-only:WN: WN must be a number (rad/s), got {spec!r}") from None
         return TrackMotorOnly(p, wn)
+    if isinstance(spec, str) and spec.startswith(ROLLOUT):
+        if not is_tracking_spec(spec):
+            raise ValueError(f"{spec!r}: {ROLLOUT} takes {LEARNED} or an era-hybrid artifact path")
+        return TrackRollout(load_tracking_controller(spec[len(ROLLOUT):], params=p))
     if spec == LEARNED or (spec not in TRACKING_CONTROLLERS and is_tracking_spec(spec)):
         import os
 

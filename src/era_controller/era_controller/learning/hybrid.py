@@ -137,6 +137,15 @@ class TrackLearned(TrackingController):
         B, k, H = h.shape       # 2-D for the matrix products (a 3-D matmul here is ~100x slower)
         return mlp_forward(np.maximum(h, 0.0).reshape(B * k, H), self._rest).reshape(B, k)
 
+    def propose(self, obs2: np.ndarray, load: np.ndarray, k: Optional[int] = None):
+        """The actor's answer for (B, width) observations with load estimates (B,):
+        ``(s, motor, cand)``: the networks' input (B, width + 1), the motor
+        command (B,) and the ``k`` (default :attr:`k`) clutch actions nearest
+        the proto-action (B, k), nearest first."""
+        s = self.inputs(obs2, load)
+        out = mlp_forward(s, self.actor, out="tanh")
+        return s, out[:, 1].copy(), self.scheme(self.scheme.denormalise(out[:, 0]), self.k if k is None else k)
+
     def act_batch(self, obs):
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         again = self.load_observer.recall(obs2)
@@ -144,10 +153,7 @@ class TrackLearned(TrackingController):
             return again
         f = self._split(obs2)
         load = self.load_observer.observe(f)
-        s = self.inputs(obs2, load)
-        out = mlp_forward(s, self.actor, out="tanh")
-        motor = out[:, 1].copy()
-        cand = self.scheme(self.scheme.denormalise(out[:, 0]), self.k)
+        s, motor, cand = self.propose(obs2, load)
         q = self.scores(s, cand, motor)
         B, k = cand.shape
         predicted = None

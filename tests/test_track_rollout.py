@@ -1,0 +1,156 @@
+"""The learned tracking controller improved by rollouts (``rollout:learned``)."""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from era_sim.layout import action_bits
+from era_sim.track_env import ERATrackVectorEnv
+from era_controller.energy import run_energy
+from era_controller.learning.hybrid import TrackLearned
+from era_controller.tracking import TrackRollout
+from era_controller.policy_node import PolicySpecError, build_policy
+from era_controller.tracking import load_tracking_controller, spring_margin, tracking_spec
+
+
+@pytest.fixture(scope="module")
+def rollout():
+    return load_tracking_controller("rollout:learned", n=5)
+
+
+def _stair_states(ctl, steps=6, episodes=3, seed=11):
+    """States a few steps into stair episodes under ``ctl`` (its load estimate is running)."""
+    env = ERATrackVectorEnv(episodes, params=ctl.params, reference="stair", load="task", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=seed)
+    ctl.reset()
+    for _ in range(steps):
+        obs, *_ = env.step(ctl.act_batch(obs))
+    return obs
+
+
+def _literal(ctl: TrackRollout, obs_row, load: float):
+    """The decision for one state, one candidate at a time in plain loops: each
+    candidate is stepped, the base's nearest action steers the rest, costs summed."""
+    base, p, lay = ctl.base, ctl.params, ctl.layout
+    plant = base.load_observer.plant
+    f = lay.split(obs_row[None, :])
+    one = np.array([load])
+    _, motor, cand = base.propose(obs_row[None, :], one)
+    ref = f.reference[0]
+    costs, first = [], []
+    for c in cand[0]:
+        x, th, om = f.spring_displacement, f.angle, f.velocity
+        prev = np.array([int(np.dot(f.clutches[0] > 0.5, 1 << np.arange(ctl.n)))])
+        a, m = np.array([c]), motor.copy()
+        total, out = 0.0, False
+        for d in range(ctl.depth):
+            r = plant.step(x, th, om, prev, a, m, one)
+            total += (ref[d + 1] - r.theta[0]) ** 2 + p.plant.tracking.energy_weight * r.electrical[0]
+            if d == 0:
+                first.append(total if r.outcome[0] == 0 else np.inf)
+            out |= bool(r.outcome[0] != 0)
+            x, th, om, prev = r.x, r.theta, r.omega, a
+            if d < ctl.depth - 1:
+                window = [ref[min(d + 1 + j, lay.lookahead)] for j in range(lay.lookahead + 1)]
+                o = lay.build(action_bits(ctl.n)[prev].astype(float), x, th, om, [window])
+                _, m, near = base.propose(o, one, 1)
+                a = near[:, 0]
+        total += ctl.margin_weight * spring_margin(p, x)[0] + ctl.store_weight * r.energy["elastic"][0]
+        costs.append(np.inf if out else total)
+    return cand[0], np.array(costs), np.array(first), motor[0]
+
+
+@pytest.mark.parametrize("depth", [1, 2, 4, 5])
+def test_the_decision_is_the_first_action_of_the_cheapest_rollout_checked_one_candidate_at_a_time(depth):
+    ctl = TrackRollout(load_tracking_controller("learned", n=5), depth=depth, store_weight=0.01)
+    obs = _stair_states(ctl)
+    a, m = ctl.act_batch(obs)
+    load = ctl.load_observer.estimate.copy()        # the estimate this decision ran under
+    assert np.any(np.abs(load) > 0.1)
+    for i in range(len(obs)):
+        cand, costs, _, motor = _literal(ctl, obs[i], load[i])
+        assert np.isfinite(costs).any()
+        assert a[i] == cand[int(np.argmin(costs))] and m[i] == pytest.approx(motor, rel=1e-12, abs=1e-15)
+
+
+def test_when_every_rollout_leaves_the_range_the_cheapest_first_step_that_stays_in_is_taken(rollout):
+    """Near the upper angle limit at 4.5 rad/s every first step stays in range and
+    no second step can (checked here), so depth >= 2 falls back to the first step."""
+    p, lay = rollout.params, rollout.layout
+    th = p.angle_max - 0.3
+    mid = np.full(5, 0.5 * (p.x_min + p.x_max))
+    obs = lay.build([[1, 1, 1, 1, 1]], [mid], [th], [4.5], [np.full(lay.lookahead + 1, th + 0.2)])
+    rollout.reset()
+    cand, costs, first, _ = _literal(rollout, obs[0], 0.0)
+    assert not np.isfinite(costs).any() and np.isfinite(first).all()
+    assert np.argmin(first) != 0                    # not simply the first candidate
+    rollout.reset()
+    a, _ = rollout.act_batch(obs)
+    assert a[0] == cand[int(np.argmin(first))]
+
+
+def test_a_rollout_decision_is_in_range_deterministic_and_the_same_for_a_republished_state(rollout):
+    twin = load_tracking_controller("rollout:learned", n=5)
+    env = ERATrackVectorEnv(4, params=rollout.params, reference="gait", load="task", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=4)
+    rollout.reset()
+    for _ in range(6):
+        a, m = rollout.act_batch(obs)
+        assert a.dtype == np.int64 and np.all((0 <= a) & (a < 32)) and np.all(np.abs(m) <= 1.0)
+        again = rollout.act_batch(obs)
+        assert np.array_equal(a, again[0]) and np.array_equal(m, again[1])
+        b = twin.act_batch(obs)
+        assert np.array_equal(a, b[0]) and np.array_equal(m, b[1])
+        obs, *_ = env.step((a, m))
+
+
+def test_rollouts_keep_every_held_out_gait_episode_in_range_where_the_planner_and_the_network_lose_some():
+    """The figures docs/energy.md quotes (seed 1000, 8 gait episodes with their load):
+    rollout:learned 8/8 at 13.22 deg RMS; beam 4/8; learned alone 5/8."""
+    rows = {c: run_energy(c, "gait", n=5, episodes=8, seed=1000, timing_calls=0)
+            for c in ("rollout:learned", "learned", "beam")}
+    r = rows["rollout:learned"]
+    assert r.completed == 8 and r.rms_error_deg == pytest.approx(13.22, abs=0.01) and r.residual_j < 1e-4
+    assert rows["beam"].completed == 4 and rows["learned"].completed == 5
+    assert r.cost < 0.15 * min(rows["beam"].cost, rows["learned"].cost)        # measured: x0.11, x0.089
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"depth": 0}, "depth"), ({"depth": 6}, "depth"), ({"depth": True}, "depth"), ({"depth": 2.0}, "depth"),
+    ({"margin_weight": float("nan")}, "margin_weight"), ({"margin_weight": -1.0}, "margin_weight"),
+    ({"store_weight": float("inf")}, "store_weight"), ({"store_weight": 1e308}, "store_weight"),
+])
+def test_bad_rollout_settings_are_refused_with_their_name(kw, match):
+    with pytest.raises(ValueError, match=match):
+        TrackRollout(load_tracking_controller("learned", n=5), **kw)
+
+
+def test_rollout_refuses_a_base_that_is_not_a_learned_controller():
+    with pytest.raises(ValueError, match="learned tracking controller"):
+        TrackRollout(load_tracking_controller("beam", n=5))
+
+
+def test_rollout_specs_load_and_bad_ones_are_one_clear_error(tmp_path):
+    from era_controller.artifacts import pretrained_dir
+    import os
+    ctl = load_tracking_controller("rollout:learned", n=5)
+    assert isinstance(ctl, TrackRollout) and isinstance(ctl.base, TrackLearned) and ctl.depth == 4
+    path = load_tracking_controller("rollout:" + os.path.join(pretrained_dir(), "track_n5"), n=5)
+    assert isinstance(path, TrackRollout)
+    assert tracking_spec("rollout:learned") == "rollout:learned"
+    for bad in ("rollout:", "rollout:beam", "rollout:rollout:learned", "rollout:/no/such/artifact",
+                "rollout:learned:3"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            tracking_spec(bad)
+        with pytest.raises(ValueError):
+            load_tracking_controller(bad, n=5)
+        with pytest.raises(PolicySpecError):
+            build_policy(bad, "", 0, 5, None, task="track")
+    with pytest.raises(ValueError, match="no learned tracking controller shipped"):
+        load_tracking_controller("rollout:learned", n=3)
+    goal = os.path.join(pretrained_dir(), "n5")            # a goal-task artifact
+    with pytest.raises(PolicySpecError, match="cannot load"):
+        build_policy("rollout:" + goal, "", 0, 5, None, task="track")
+    assert isinstance(build_policy("rollout:learned", "", 0, 5, None, task="track"), TrackRollout)
