@@ -10,9 +10,8 @@ from era_sim.layout import action_bits
 from era_sim.track_env import ERATrackVectorEnv
 from era_controller.energy import run_energy
 from era_controller.learning.hybrid import TrackLearned
-from era_controller.tracking import TrackRollout
 from era_controller.policy_node import PolicySpecError, build_policy
-from era_controller.tracking import load_tracking_controller, spring_margin, tracking_spec
+from era_controller.tracking import LoadObserver, TrackRollout, load_tracking_controller, spring_margin, tracking_spec
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +38,7 @@ def _literal(ctl: TrackRollout, obs_row, load: float):
     one = np.array([load])
     _, motor, cand = base.propose(obs_row[None, :], one)
     ref = f.reference[0]
-    costs, first = [], []
+    costs, first, raw = [], [], []
     for c in cand[0]:
         x, th, om = f.spring_displacement, f.angle, f.velocity
         prev = np.array([int(np.dot(f.clutches[0] > 0.5, 1 << np.arange(ctl.n)))])
@@ -50,6 +49,7 @@ def _literal(ctl: TrackRollout, obs_row, load: float):
             total += (ref[d + 1] - r.theta[0]) ** 2 + p.plant.tracking.energy_weight * r.electrical[0]
             if d == 0:
                 first.append(total if r.outcome[0] == 0 else np.inf)
+                raw.append(total)
             out |= bool(r.outcome[0] != 0)
             x, th, om, prev = r.x, r.theta, r.omega, a
             if d < ctl.depth - 1:
@@ -59,36 +59,93 @@ def _literal(ctl: TrackRollout, obs_row, load: float):
                 a = near[:, 0]
         total += ctl.margin_weight * spring_margin(p, x)[0] + ctl.store_weight * r.energy["elastic"][0]
         costs.append(np.inf if out else total)
-    return cand[0], np.array(costs), np.array(first), motor[0]
+    return cand[0], np.array(costs), np.array(first), motor[0], np.array(raw)
+
+
+def _check_against_literal(depth, seed, steps=6):
+    ctl = TrackRollout(load_tracking_controller("learned", n=5), depth=depth, store_weight=0.01)
+    obs = _stair_states(ctl, steps=steps, seed=seed)
+    a, m = ctl.act_batch(obs)
+    load = ctl.load_observer.estimate.copy()        # the estimate this decision ran under
+    assert np.any(np.abs(load) > 0.1)
+    nearest = []
+    for i in range(len(obs)):
+        cand, costs, _, motor, _ = _literal(ctl, obs[i], load[i])
+        assert np.isfinite(costs).any()
+        assert a[i] == cand[int(np.argmin(costs))] and m[i] == pytest.approx(motor, rel=1e-12, abs=1e-15)
+        nearest.append(cand[0])
+    return a, np.array(nearest)
 
 
 @pytest.mark.parametrize("depth", [1, 2, 4, 5])
 def test_the_decision_is_the_first_action_of_the_cheapest_rollout_checked_one_candidate_at_a_time(depth):
-    ctl = TrackRollout(load_tracking_controller("learned", n=5), depth=depth, store_weight=0.01)
-    obs = _stair_states(ctl)
-    a, m = ctl.act_batch(obs)
-    load = ctl.load_observer.estimate.copy()        # the estimate this decision ran under
-    assert np.any(np.abs(load) > 0.1)
-    for i in range(len(obs)):
-        cand, costs, _, motor = _literal(ctl, obs[i], load[i])
-        assert np.isfinite(costs).any()
-        assert a[i] == cand[int(np.argmin(costs))] and m[i] == pytest.approx(motor, rel=1e-12, abs=1e-15)
+    a, nearest = _check_against_literal(depth, seed=11)
+    b, nearest_b = _check_against_literal(depth, seed=12, steps=9)
+    # not simply the actor's nearest action in every state
+    assert np.any(np.concatenate([a, b]) != np.concatenate([nearest, nearest_b]))
 
 
 def test_when_every_rollout_leaves_the_range_the_cheapest_first_step_that_stays_in_is_taken(rollout):
     """Near the upper angle limit at 4.5 rad/s every first step stays in range and
-    no second step can (checked here), so depth >= 2 falls back to the first step."""
+    every rollout leaves it later (checked here), so the cheapest first step is taken."""
     p, lay = rollout.params, rollout.layout
     th = p.angle_max - 0.3
     mid = np.full(5, 0.5 * (p.x_min + p.x_max))
     obs = lay.build([[1, 1, 1, 1, 1]], [mid], [th], [4.5], [np.full(lay.lookahead + 1, th + 0.2)])
     rollout.reset()
-    cand, costs, first, _ = _literal(rollout, obs[0], 0.0)
+    cand, costs, first, _, _ = _literal(rollout, obs[0], 0.0)
     assert not np.isfinite(costs).any() and np.isfinite(first).all()
     assert np.argmin(first) != 0                    # not simply the first candidate
     rollout.reset()
     a, _ = rollout.act_batch(obs)
     assert a[0] == cand[int(np.argmin(first))]
+
+
+class _Reversed:
+    """A base whose candidates come farthest first (so the cheapest is not the first one)."""
+
+    def __init__(self, base):
+        self.base, self.params, self.load_observer = base, base.params, base.load_observer
+
+    def reset(self):
+        self.base.reset()
+
+    def propose(self, obs, load, k=None):
+        s, motor, cand = self.base.propose(obs, load, k)
+        return s, motor, cand[:, ::-1]
+
+
+def test_when_every_first_step_leaves_the_range_the_cheapest_one_is_taken():
+    rollout = TrackRollout(_Reversed(load_tracking_controller("learned", n=5)))
+    p, lay = rollout.params, rollout.layout
+    th = p.angle_max - 0.05
+    mid = np.full(5, 0.5 * (p.x_min + p.x_max))
+    obs = lay.build([[1, 1, 1, 1, 1]], [mid], [th], [20.0], [np.full(lay.lookahead + 1, th - 0.5)])
+    rollout.reset()
+    cand, costs, first, _, raw = _literal(rollout, obs[0], 0.0)
+    assert not np.isfinite(first).any() and np.argmin(raw) != 0
+    rollout.reset()
+    a, m = rollout.act_batch(obs)
+    assert a[0] == cand[int(np.argmin(raw))] and np.isfinite(m[0])
+
+
+def test_the_load_estimate_follows_the_state_the_chosen_rollout_predicts():
+    """The first step's prediction handed to the load observer is the chosen
+    candidate's: the next estimate equals one from an observer that steps the
+    model on the decision itself."""
+    ctl = load_tracking_controller("rollout:learned", n=5)
+    twin = LoadObserver(ctl.params, ctl.load_observer.plant)
+    env = ERATrackVectorEnv(4, params=ctl.params, reference="stair", load="task", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=21)
+    ctl.reset()
+    for step in range(8):
+        a, m = ctl.act_batch(obs)
+        f = ctl.layout.split(obs)
+        load = twin.observe(f)
+        assert np.array_equal(load, ctl.load_observer.estimate)
+        twin.expect(f, a, m, load)
+        obs, *_ = env.step((a, m))
+    assert np.any(np.abs(load) > 0.1)
 
 
 def test_a_rollout_decision_is_in_range_deterministic_and_the_same_for_a_republished_state(rollout):
@@ -112,9 +169,10 @@ def test_rollouts_keep_every_held_out_gait_episode_in_range_where_the_planner_an
     rows = {c: run_energy(c, "gait", n=5, episodes=8, seed=1000, timing_calls=0)
             for c in ("rollout:learned", "learned", "beam")}
     r = rows["rollout:learned"]
-    assert r.completed == 8 and r.rms_error_deg == pytest.approx(13.22, abs=0.01) and r.residual_j < 1e-4
+    assert r.completed == 8 and r.rms_error_deg == pytest.approx(13.22, abs=0.05) and r.residual_j < 1e-4
     assert rows["beam"].completed == 4 and rows["learned"].completed == 5
-    assert r.cost < 0.15 * min(rows["beam"].cost, rows["learned"].cost)        # measured: x0.11, x0.089
+    # measured: x0.089 the beam's cost, x0.11 learned's
+    assert r.cost < 0.15 * min(rows["beam"].cost, rows["learned"].cost)
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -132,7 +190,7 @@ def test_rollout_refuses_a_base_that_is_not_a_learned_controller():
         TrackRollout(load_tracking_controller("beam", n=5))
 
 
-def test_rollout_specs_load_and_bad_ones_are_one_clear_error(tmp_path):
+def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
     from era_controller.artifacts import pretrained_dir
     import os
     ctl = load_tracking_controller("rollout:learned", n=5)

@@ -36,10 +36,13 @@ from typing import List, Sequence
 from era_sim.params import load_params, with_plant
 
 from .energy import TASKS, EnergyRow, add_scale_argument, ideal_motor_only, params_of_args, run_energy
+from .tracking import LEARNED, ROLLOUT
 
 __all__ = ["frontier", "matched_ratios", "add_parser", "WEIGHTS", "BANDWIDTHS"]
 
 WEIGHTS = (0.0, 0.001, 0.01, 0.1, 1.0, 10.0)
+#: the learned controllers, which run at the one weight their networks were trained for
+LEARNED_SPECS = (LEARNED, ROLLOUT + LEARNED)
 BANDWIDTHS = (3.0, 5.0, 8.0, 12.0, 15.0, 20.0, 30.0)
 
 
@@ -163,7 +166,11 @@ def _run(args: argparse.Namespace) -> int:
     params = params_of_args(args, "era frontier")
     if params is None:
         return 2
-    results = [frontier(t, args.n, args.weights, args.bandwidths, args.episodes, args.seed, params=params,
+    weights = args.weights
+    if weights is None:
+        learned = args.controller in LEARNED_SPECS and params.plant.tracking is not None
+        weights = [params.plant.tracking.energy_weight] if learned else list(WEIGHTS)
+    results = [frontier(t, args.n, weights, args.bandwidths, args.episodes, args.seed, params=params,
                         controller=args.controller) for t in args.tasks]
     if args.out:
         plot(results, args.out)
@@ -176,12 +183,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap = subparsers.add_parser("frontier", help="tracking error against electrical power: ERA vs motor only")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--tasks", nargs="+", default=["sine"], choices=list(TASKS))
-    ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch", "learned",
-                                                             "rollout:learned"],
+    ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch", *LEARNED_SPECS],
                     help="the ERA's controller (era_controller.tracking); the learned ones only at the energy "
                          "weight they were trained for (the YAML's)")
-    ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=list(WEIGHTS),
-                    help="tracking.energy_weight values for the ERA's controller")
+    ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=None,
+                    help=f"tracking.energy_weight values for the ERA's controller (default {list(WEIGHTS)}; for "
+                         f"{' and '.join(LEARNED_SPECS)}, the YAML's own)")
     ap.add_argument("--bandwidths", nargs="+", type=checked_float(0.1, 200.0), default=list(BANDWIDTHS),
                     help="motor-only computed-torque bandwidths (rad/s)")
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)

@@ -35,8 +35,8 @@ the clutch action and the motor command in [-1, 1].
                    of such an artifact works the same way
 ``rollout:NAME``   NAME (``learned`` or an artifact path) improved by
                    rollouts on the plant model: each of its k candidates
-                   taken, its networks steering 3 steps more, the cheapest
-                   rollout's first action
+                   taken, its actor steering ``depth - 1`` (3) steps more,
+                   the cheapest rollout's first action
                    (:class:`TrackRollout`)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
@@ -209,6 +209,14 @@ class LoadObserver:
         return None
 
 
+def _cost_weight(name: str, value) -> float:
+    """A look-ahead cost weight, checked: finite, within [0, 1e6]."""
+    v = float(value)
+    if not (np.isfinite(v) and 0.0 <= v <= 1e6):
+        raise ValueError(f"{name} must be within [0, 1e6], got {value!r}")
+    return v
+
+
 class TrackBeam(TrackingController):
     """Receding-horizon beam search over the hybrid action (see the module table)."""
 
@@ -226,10 +234,8 @@ class TrackBeam(TrackingController):
             raise ValueError(f"beam horizon must be within [1, lookahead = {look}], got {horizon}")
         if not 1 <= int(width) <= 4096 or not 1 <= int(levels) <= 1025:
             raise ValueError(f"beam width must be within [1, 4096] and levels within [1, 1025], got {width}, {levels}")
-        if not (np.isfinite(margin_weight) and 0.0 <= margin_weight <= 1e6):
-            raise ValueError(f"margin_weight must be within [0, 1e6], got {margin_weight}")
-        if not (np.isfinite(store_weight) and 0.0 <= store_weight <= 1e6):
-            raise ValueError(f"store_weight must be within [0, 1e6], got {store_weight}")
+        margin_weight, store_weight = _cost_weight("margin_weight", margin_weight), _cost_weight("store_weight",
+                                                                                               store_weight)
         per_state = int(width) * (1 << self.n) * (int(levels) if levels > 1 else 1)
         if per_state > 200_000:
             raise ValueError(f"beam: width x 2^n x levels = {per_state:,} plant steps a depth per arm; at most "
@@ -314,13 +320,6 @@ class TrackBeam(TrackingController):
         raise AssertionError("unreachable")  # pragma: no cover
 
 
-def _rollout_weight(name: str, value) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and 0.0 <= v <= 1e6):
-        raise ValueError(f"{name} must be within [0, 1e6], got {value!r}")
-    return v
-
-
 class TrackRollout(TrackingController):
     """A proposing controller's decisions improved by rollouts on the plant model.
 
@@ -334,9 +333,11 @@ class TrackRollout(TrackingController):
     1. the base's ``k`` candidate clutch actions (the neighbours of the actor's
        proto-action), each with the actor's motor command, are taken on the
        plant model;
-    2. from each resulting state the base's networks steer for ``depth - 1``
-       more steps (the clutch action nearest their proto-action, their motor
-       command);
+    2. from each resulting state the base's actor steers for ``depth - 1``
+       more steps (the clutch action nearest its proto-action, its motor
+       command: the actor's nearest-neighbour policy, cheaper than the base's
+       own critic-scored decision, so the improvement is over that policy,
+       not guaranteed over the base);
     3. each rollout is charged the task's own step cost, ``(reference[+d] -
        theta)^2 + energy_weight * electrical J``, summed, plus at its end
        ``margin_weight *`` :func:`spring_margin` and
@@ -375,8 +376,8 @@ class TrackRollout(TrackingController):
         if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or not 1 <= depth <= look:
             raise ValueError(f"rollout depth must be an integer within [1, lookahead = {look}], got {depth!r}")
         self.base, self.depth = base, int(depth)
-        self.margin_weight = _rollout_weight("margin_weight", margin_weight)
-        self.store_weight = _rollout_weight("store_weight", store_weight)
+        self.margin_weight = _cost_weight("margin_weight", margin_weight)
+        self.store_weight = _cost_weight("store_weight", store_weight)
         self._bits = action_bits(self.n).astype(np.float64)
         self.reset()
 
@@ -415,8 +416,11 @@ class TrackRollout(TrackingController):
             if d == 0:
                 predicted = (res.theta, res.omega, res.x)
                 fallback = np.argmin((cost + np.where(res.outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
-            cost = np.where(res.outcome != 0, np.inf, cost)
-            x, th, om, prev = res.x, res.theta, res.omega, a
+            out = res.outcome != 0
+            cost = np.where(out, np.inf, cost)
+            # a rollout out of range is over: its state is held (the networks never see a state past a limit)
+            x, th, om = np.where(out[:, None], x, res.x), np.where(out, th, res.theta), np.where(out, om, res.omega)
+            prev = np.where(out, prev, a)
             if d == self.depth - 1:
                 cost = cost + self.margin_weight * spring_margin(self.params, x) \
                     + self.store_weight * res.energy["elastic"]
