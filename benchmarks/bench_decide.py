@@ -2,8 +2,8 @@
 
 Goal task: ``lock:pretrained`` (the shipped network and the goal lock) on the
 report's test starts, one observation a call, rolled out so the states are the
-ones it meets; tracking task: ``learned`` (and ``beam`` where it runs) on the
-test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
+ones it meets; tracking task: ``learned``, ``rollout:learned`` (and ``beam``
+where it runs) on the test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
 max in ms and p50 / p99 as multiples of the greedy decision of the same task
 and n timed in the same run (interleaved rounds, so a busy spell hits both).
 
@@ -29,7 +29,7 @@ for sub in ("era_sim", "era_controller"):
 
 from era_controller.energy import TASKS  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
-from era_controller.tracking import load_tracking_controller  # noqa: E402
+from era_controller.tracking import ROLLOUT, load_tracking_controller  # noqa: E402
 from era_sim.env import ERAEnv  # noqa: E402
 from era_sim.track_env import ERATrackVectorEnv  # noqa: E402
 
@@ -119,20 +119,24 @@ def main(argv=None) -> int:
     for item in args.track_artifact:
         n, _, path = item.partition("=")
         specs.append((int(n), path))
+    specs += [(n, ROLLOUT + spec) for n, spec in list(specs)]       # each again, rolled out
     for j, (n, spec) in enumerate(specs):
         ctl = load_tracking_controller(spec, n=n)
         greedy = load_tracking_controller("greedy", n=n)
         states = track_states(load_tracking_controller(spec, n=n), count)
-        calls, names = [ctl.act, greedy.act], [spec if spec == "learned" else "learned (artifact)"]
-        if n <= 8:
+        name = spec if spec.removeprefix(ROLLOUT) == "learned" else (
+            "rollout (artifact)" if spec.startswith(ROLLOUT) else "learned (artifact)")
+        calls, names = [ctl.act, greedy.act], [name]
+        if n <= 8 and not spec.startswith(ROLLOUT):
             calls.insert(1, load_tracking_controller("beam", n=n).act)
             names.append("beam")
         out = timed(calls, states, rounds)
         print(f" n = {n}")
         for name, ms in zip(names, out[:-1]):
             print(line(name, ms, out[-1]))
-            _record(f"track_{j}_{name.split()[0]}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
-                    readme=name == "learned" and n == 5)
+            key = name.split()[0].replace(":", "_")
+            _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
+                    target_ms=5.0 if n == 12 and name != "beam" else None, readme=name == "learned" and n == 5)
     return 0
 
 
