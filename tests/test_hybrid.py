@@ -171,8 +171,8 @@ SHIPPED_TRACK = sorted(int(f[len("track_n"):-len(".json")]) for f in os.listdir(
                        if f.startswith("track_n") and f.endswith(".json"))
 
 
-def test_learned_tracking_controllers_are_shipped_for_n_5_and_8():
-    assert {5, 8} <= set(SHIPPED_TRACK)
+def test_learned_tracking_controllers_are_shipped_for_n_5_8_and_12():
+    assert {5, 8, 12} <= set(SHIPPED_TRACK)
 
 
 @pytest.mark.parametrize("n", SHIPPED_TRACK)

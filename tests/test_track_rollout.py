@@ -175,6 +175,15 @@ def test_rollouts_keep_every_held_out_gait_episode_in_range_where_the_planner_an
     assert r.cost < 0.15 * min(rows["beam"].cost, rows["learned"].cost)
 
 
+def test_at_n_12_rollouts_keep_stair_episodes_the_network_alone_loses():
+    """The figures docs/energy.md quotes for the shipped n = 12 network (seed 1000,
+    8 stair episodes with their load): rollout:learned 6/8, learned alone 0/8."""
+    rows = {c: run_energy(c, "stair", n=12, episodes=8, seed=1000, timing_calls=0)
+            for c in ("rollout:learned", "learned")}
+    assert rows["rollout:learned"].completed == 6 and rows["learned"].completed == 0
+    assert rows["rollout:learned"].residual_j < 1e-4
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"depth": 0}, "depth"), ({"depth": 6}, "depth"), ({"depth": True}, "depth"), ({"depth": 2.0}, "depth"),
     ({"margin_weight": float("nan")}, "margin_weight"), ({"margin_weight": -1.0}, "margin_weight"),
