@@ -7,7 +7,7 @@ where it runs) on the test episodes of ``era energy`` (seed 1000, every task). P
 max in ms and p50 / p99 as multiples of the greedy decision of the same task
 and n timed in the same run (interleaved rounds, so a busy spell hits both).
 
-    python benchmarks/bench_decide.py [--quick] [--goal-n 5 10 12 16] [--track-n 5 8]
+    python benchmarks/bench_decide.py [--quick] [--goal-n 5 10 12 16] [--track-n 5 8 12]
         [--track-artifact N=PATH ...]
 """
 from __future__ import annotations
@@ -47,6 +47,10 @@ def goal_states(n: int, count: int) -> np.ndarray:
             ep += 1
             obs, _ = env.reset(seed=ep)
     return np.asarray(out)
+
+
+#: the issues' p99 target (ms) for a decision at n = 12 and 16 (goal task) and n = 12 (tracking)
+LARGE_N_MS = 5.0
 
 
 def track_states(ctl, count: int) -> np.ndarray:
@@ -99,7 +103,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--goal-n", type=int, nargs="*", default=[3, 5, 8, 10, 12, 16])
-    ap.add_argument("--track-n", type=int, nargs="*", default=[5, 8])
+    ap.add_argument("--track-n", type=int, nargs="*", default=[5, 8, 12])
     ap.add_argument("--track-artifact", nargs="*", default=[], metavar="N=PATH",
                     help="an era-hybrid artifact to time too (e.g. a trained n = 12)")
     args = ap.parse_args(argv)
@@ -113,7 +117,7 @@ def main(argv=None) -> int:
         print(f" n = {n}")
         print(line("lock:pretrained", ms_lock, ms_greedy))
         _record(f"goal_lock_n{n}", f"lock:pretrained decision, goal task, n = {n}", ms_lock, ms_greedy,
-                target_ms=1.0 if n <= 10 else 5.0 if n in (12, 16) else None, readme=n in (10, 12, 16))
+                target_ms=1.0 if n <= 10 else LARGE_N_MS if n in (12, 16) else None, readme=n in (10, 12, 16))
     print("tracking task (era energy's test episodes):")
     specs = [(n, "learned") for n in args.track_n]
     for item in args.track_artifact:
@@ -136,7 +140,8 @@ def main(argv=None) -> int:
             print(line(name, ms, out[-1]))
             key = name.split()[0].replace(":", "_")
             _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
-                    target_ms=5.0 if n == 12 and name != "beam" else None, readme=name == "learned" and n == 5)
+                    target_ms=LARGE_N_MS if n == 12 and name != "beam" else None,
+                    readme=name == "learned" and n == 5)
     return 0
 
 

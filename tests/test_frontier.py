@@ -97,5 +97,19 @@ def test_era_frontier_runs_a_learned_controller_at_its_own_weight_and_refuses_an
     (row,) = json.loads(capsys.readouterr().out)
     assert [p["setting"] for p in row["era"]] == [load_params(5).plant.tracking.energy_weight]
     assert row["controller"] == "rollout:learned" and row["era"][0]["valid"]
-    assert main(argv + ["--weights", "0.1"]) == 2
-    assert "tracking.energy_weight" in capsys.readouterr().err
+    assert main(argv + ["--weights", "0.01", "0.1"]) == 2           # refused before anything runs
+    captured = capsys.readouterr()
+    assert "tracking.energy_weight" in captured.err and captured.out == ""
+
+
+def test_era_frontier_refuses_an_actuator_file_without_a_tracking_section(tmp_path, capsys):
+    import yaml
+
+    from era_controller.cli import main
+    from era_sim.params import default_params_path
+    data = yaml.safe_load(open(default_params_path()))
+    data.pop("tracking", None)
+    path = tmp_path / "no_tracking.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["frontier", "--params-file", str(path), "--tasks", "sine", "--episodes", "1"]) == 2
+    assert "no tracking section" in capsys.readouterr().err

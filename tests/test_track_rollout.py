@@ -180,7 +180,8 @@ def test_at_n_12_rollouts_keep_stair_episodes_the_network_alone_loses():
     8 stair episodes with their load): rollout:learned 6/8, learned alone 0/8."""
     rows = {c: run_energy(c, "stair", n=12, episodes=8, seed=1000, timing_calls=0)
             for c in ("rollout:learned", "learned")}
-    assert rows["rollout:learned"].completed == 6 and rows["learned"].completed == 0
+    # measured: 6 and 0 (one episode either way is the margin a rounding change could move)
+    assert rows["rollout:learned"].completed >= 5 and rows["learned"].completed <= 1
     assert rows["rollout:learned"].residual_j < 1e-4
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from dataclasses import replace
 from typing import List, Sequence
 
@@ -166,10 +167,18 @@ def _run(args: argparse.Namespace) -> int:
     params = params_of_args(args, "era frontier")
     if params is None:
         return 2
+    if params.plant.tracking is None:
+        print(f"era frontier: error: {params.source}: no tracking section, so no tracking task", file=sys.stderr)
+        return 2
+    own = params.plant.tracking.energy_weight
     weights = args.weights
     if weights is None:
-        learned = args.controller in LEARNED_SPECS and params.plant.tracking is not None
-        weights = [params.plant.tracking.energy_weight] if learned else list(WEIGHTS)
+        weights = [own] if args.controller in LEARNED_SPECS else list(WEIGHTS)
+    elif args.controller in LEARNED_SPECS and any(w != own for w in weights):
+        print(f"era frontier: error: {args.controller} runs only at the tracking.energy_weight its networks were "
+              f"trained for ({own:g}, the actuator file's); got --weights {' '.join(f'{w:g}' for w in weights)}",
+              file=sys.stderr)
+        return 2
     results = [frontier(t, args.n, weights, args.bandwidths, args.episodes, args.seed, params=params,
                         controller=args.controller) for t in args.tasks]
     if args.out:
