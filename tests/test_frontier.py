@@ -113,3 +113,27 @@ def test_era_frontier_refuses_an_actuator_file_without_a_tracking_section(tmp_pa
     path.write_text(yaml.safe_dump(data))
     assert main(["frontier", "--params-file", str(path), "--tasks", "sine", "--episodes", "1"]) == 2
     assert "no tracking section" in capsys.readouterr().err
+
+
+def test_era_frontier_also_runs_more_controllers_on_the_same_episodes_tables_and_plots_them(tmp_path, capsys):
+    """--also: each extra ERA controller's points (a learned one at its own weight)
+    and matched ratios beside the main one's, in the table, the JSON and the plot."""
+    import json
+
+    from era_controller.cli import main
+    argv = ["frontier", "--controller", "greedy", "--weights", "0.01", "0.1", "--also", "rollout:learned",
+            "greedy-clutch", "--tasks", "sine", "--bandwidths", "15", "--episodes", "1", "--seed", "1000"]
+    out = tmp_path / "f.png"
+    assert main(argv + ["--json", "--out", str(out)]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert [p["setting"] for p in row["era"]] == [0.01, 0.1]
+    also = {a["controller"]: a for a in row["also"]}
+    assert [p["setting"] for p in also["rollout:learned"]["era"]] == [0.01]        # its own weight
+    assert [p["setting"] for p in also["greedy-clutch"]["era"]] == [0.01, 0.1]
+    alone = run_energy("rollout:learned", "sine", 5, 1, 1000, timing_calls=0)
+    assert also["rollout:learned"]["era"][0]["rms_error_deg"] == alone.rms_error_deg
+    assert len(also["greedy-clutch"]["matched"]) == 2 and out.stat().st_size > 10_000
+    assert main(argv) == 0
+    table = capsys.readouterr().out
+    assert "ERA rollout:learned" in table and "matched: ERA rollout:learned weight 0.01" in table
+    assert "matched: ERA weight 0.1" in table               # the main controller's lines keep their form

@@ -32,7 +32,7 @@ import json
 import math
 import sys
 from dataclasses import replace
-from typing import List, Sequence
+from typing import List, Sequence, Tuple
 
 from era_sim.params import load_params, with_plant
 
@@ -91,23 +91,41 @@ def matched_ratios(era: Sequence[dict], motor: Sequence[dict], ideal_power: floa
 
 
 def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidths: Sequence[float] = BANDWIDTHS,
-             episodes: int = 8, seed: int = 1000, params_file=None, params=None, controller: str = "beam") -> dict:
+             episodes: int = 8, seed: int = 1000, params_file=None, params=None, controller: str = "beam",
+             also: Sequence[Tuple[str, Sequence[float]]] = ()) -> dict:
     """The ERA's and the motor-only baseline's points on ``task``, and the
-    matched-error ratios."""
+    matched-error ratios; ``also``: more ERA controllers, each with its weights,
+    under ``"also"`` (each ``{"controller", "era", "matched"}``)."""
     base = params if params is not None else load_params(n, params_file)
     rate = base.control_rate_hz
-    era: List[dict] = []
-    for w in weights:
-        p = with_plant(base, tracking=replace(base.plant.tracking, energy_weight=float(w)))
-        era.append(_point(run_energy(controller, task, n, episodes, seed, params=p, timing_calls=0), float(w), rate))
+
+    def points(ctl: str, ws: Sequence[float]) -> List[dict]:
+        out = []
+        for w in ws:
+            p = with_plant(base, tracking=replace(base.plant.tracking, energy_weight=float(w)))
+            out.append(_point(run_energy(ctl, task, n, episodes, seed, params=p, timing_calls=0), float(w), rate))
+        return out
+
     motor = [_point(run_energy(f"motor-only:{b:g}", task, n, episodes, seed, params=base, timing_calls=0),
                     float(b), rate) for b in bandwidths]
     ideal = ideal_motor_only(task, n, episodes, seed, params=base)
     ideal_power = ideal.electrical_j / ideal.steps * rate
-    return {"task": task, "n": n, "episodes": episodes, "seed": seed, "controller": controller, "era": era,
+
+    def series(ctl: str, ws: Sequence[float]) -> dict:
+        era = points(ctl, ws)
+        return {"controller": ctl, "era": era,
+                "matched": matched_ratios(era, motor, ideal_power, ideal_valid=ideal.completed == ideal.episodes)}
+
+    main = series(controller, weights)
+    return {"task": task, "n": n, "episodes": episodes, "seed": seed, "controller": controller, "era": main["era"],
             "motor_only": motor,
-            "ideal_power_w": ideal_power, "ideal_within_limit": ideal.completed,
-            "matched": matched_ratios(era, motor, ideal_power, ideal_valid=ideal.completed == ideal.episodes)}
+            "ideal_power_w": ideal_power, "ideal_within_limit": ideal.completed, "matched": main["matched"],
+            "also": [series(c, ws) for c, ws in also]}
+
+
+def _series(r: dict) -> List[dict]:
+    """The ERA series of one task's result: the main controller's, then ``also``'s."""
+    return [{"controller": r["controller"], "era": r["era"], "matched": r["matched"]}, *r.get("also", [])]
 
 
 def plot(results: Sequence[dict], out: str) -> None:
@@ -121,8 +139,11 @@ def plot(results: Sequence[dict], out: str) -> None:
     for ax in axes.flat[len(results):]:
         ax.set_visible(False)
     for ax, r in zip(axes.flat, results):
-        for pts, label, style in ((r["motor_only"], "motor only (bandwidth, rad/s)", "s-"),
-                                  (r["era"], f"ERA + small motor, {r['controller']} (energy weight)", "o-")):
+        lines = [(r["motor_only"], "motor only (bandwidth, rad/s)", "s-")]
+        styles = ("o-", "^-", "v-", "D-", "x-")
+        lines += [(e["era"], f"ERA + small motor, {e['controller']} (energy weight)", styles[i % len(styles)])
+                  for i, e in enumerate(_series(r))]
+        for pts, label, style in lines:
             xs = [p["rms_error_deg"] for p in pts]
             ys = [p["charged_power_w"] if "ERA" in label else p["power_w"] for p in pts]
             line, = ax.plot(xs, ys, style, label=label)
@@ -146,12 +167,13 @@ def _table(r: dict) -> str:
     lines = [f"== {r['task']} (n = {r['n']}, {r['episodes']} episodes, seed {r['seed']}); motor-only ideal "
              f"(zero error): {r['ideal_power_w']:.2f} W, {r['ideal_within_limit']}/{r['episodes']} within its limit",
              f"{'controller':<12} {'setting':>8} {'done':>5} {'rms_deg':>8} {'power_W':>9} {'charged_W':>9}"]
-    for name, pts in ((f"ERA {r['controller']}", r["era"]), ("motor-only", r["motor_only"])):
+    for name, pts in (*((f"ERA {e['controller']}", e["era"]) for e in _series(r)), ("motor-only", r["motor_only"])):
         for p in pts:
             lines.append(f"{name:<12} {p['setting']:>8g} {p['completed']:>2}/{p['episodes']:<2} "
                          f"{p['rms_error_deg']:>8.2f} {p['power_w']:>9.4f} {p['charged_power_w']:>9.4f}")
-    for m in r["matched"]:
-        head = f"matched: ERA weight {m['setting']:g} at {m['rms_error_deg']:.2f} deg: "
+    for e, m in ((e, m) for e in _series(r) for m in e["matched"]):
+        who = "" if e["controller"] == r["controller"] else f"{e['controller']} "
+        head = f"matched: ERA {who}weight {m['setting']:g} at {m['rms_error_deg']:.2f} deg: "
         if not (m["ratio"] == m["ratio"] and m["ratio"] > 0):
             lines.append(head + "no motor-only point at or above that error")
             continue
@@ -179,8 +201,9 @@ def _run(args: argparse.Namespace) -> int:
               f"trained for ({own:g}, the actuator file's); got --weights {' '.join(f'{w:g}' for w in weights)}",
               file=sys.stderr)
         return 2
+    also = [(c, [own] if c in LEARNED_SPECS else weights) for c in args.also]
     results = [frontier(t, args.n, weights, args.bandwidths, args.episodes, args.seed, params=params,
-                        controller=args.controller) for t in args.tasks]
+                        controller=args.controller, also=also) for t in args.tasks]
     if args.out:
         plot(results, args.out)
     print(json.dumps(results, indent=2) if args.json else "\n".join(_table(r) for r in results))
@@ -195,6 +218,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--controller", default="beam", choices=["beam", "greedy", "greedy-clutch", *LEARNED_SPECS],
                     help="the ERA's controller (era_controller.tracking); the learned ones only at the energy "
                          "weight they were trained for (the YAML's)")
+    ap.add_argument("--also", nargs="+", default=[], choices=["beam", "greedy", "greedy-clutch", *LEARNED_SPECS],
+                    metavar="CONTROLLER",
+                    help="more ERA controllers on the same episodes and plot (the learned ones at their own "
+                         "weight, the others at --weights)")
     ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=None,
                     help=f"tracking.energy_weight values for the ERA's controller (default {list(WEIGHTS)}; for "
                          f"{' and '.join(LEARNED_SPECS)}, the YAML's own)")
