@@ -116,24 +116,50 @@ def test_era_frontier_refuses_an_actuator_file_without_a_tracking_section(tmp_pa
 
 
 def test_era_frontier_also_runs_more_controllers_on_the_same_episodes_tables_and_plots_them(tmp_path, capsys):
-    """--also: each extra ERA controller's points (a learned one at its own weight)
-    and matched ratios beside the main one's, in the table, the JSON and the plot."""
+    """--also: each extra ERA controller's points (a learned one at its own weight,
+    one given twice or as --controller once) and matched ratios beside the main
+    one's, in the table, the JSON and the plot."""
     import json
 
     from era_controller.cli import main
+    from era_controller.frontier import _table
     argv = ["frontier", "--controller", "greedy", "--weights", "0.01", "0.1", "--also", "rollout:learned",
-            "greedy-clutch", "--tasks", "sine", "--bandwidths", "15", "--episodes", "1", "--seed", "1000"]
+            "greedy-clutch", "greedy-clutch", "greedy", "--tasks", "sine", "--bandwidths", "15", "--episodes", "1",
+            "--seed", "1000"]
     out = tmp_path / "f.png"
     assert main(argv + ["--json", "--out", str(out)]) == 0
     (row,) = json.loads(capsys.readouterr().out)
     assert [p["setting"] for p in row["era"]] == [0.01, 0.1]
+    assert [a["controller"] for a in row["also"]] == ["rollout:learned", "greedy-clutch"]
     also = {a["controller"]: a for a in row["also"]}
     assert [p["setting"] for p in also["rollout:learned"]["era"]] == [0.01]        # its own weight
     assert [p["setting"] for p in also["greedy-clutch"]["era"]] == [0.01, 0.1]
     alone = run_energy("rollout:learned", "sine", 5, 1, 1000, timing_calls=0)
     assert also["rollout:learned"]["era"][0]["rms_error_deg"] == alone.rms_error_deg
     assert len(also["greedy-clutch"]["matched"]) == 2 and out.stat().st_size > 10_000
-    assert main(argv) == 0
-    table = capsys.readouterr().out
+    table = _table(row)
     assert "ERA rollout:learned" in table and "matched: ERA rollout:learned weight 0.01" in table
     assert "matched: ERA weight 0.1" in table               # the main controller's lines keep their form
+    widths = {len(line.split(" 0.01 ")[0]) for line in table.splitlines() if line.startswith("ERA ")
+              and " 0.01 " in line}
+    assert len(widths) == 1                                  # one column for every controller's name
+
+
+def test_era_frontier_also_runs_a_searching_controller_at_the_default_weights_beside_a_learned_one(capsys):
+    import json
+
+    from era_controller.cli import main
+    from era_controller.frontier import WEIGHTS
+    assert main(["frontier", "--controller", "rollout:learned", "--also", "greedy-clutch", "--tasks", "sine",
+                 "--bandwidths", "15", "--episodes", "1", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert [p["setting"] for p in row["era"]] == [0.01]
+    assert [p["setting"] for p in row["also"][0]["era"]] == list(WEIGHTS)
+
+
+def test_era_frontier_refuses_a_missing_learned_controller_before_running_anything(capsys):
+    from era_controller.cli import main
+    assert main(["frontier", "--n", "3", "--controller", "greedy", "--also", "learned", "--tasks", "sine",
+                 "--episodes", "1"]) == 2
+    captured = capsys.readouterr()
+    assert "no learned tracking controller shipped for n=3" in captured.err and captured.out == ""

@@ -1,14 +1,17 @@
 """``era frontier``: tracking error against electrical power, the ERA against a motor alone.
 
-    era frontier --task sine --n 5 --episodes 8 --seed 1000 --out docs/frontier_sine.png [--json]
+    era frontier --tasks sine --n 5 --episodes 8 --seed 1000 --out docs/frontier_sine.png [--json]
+        [--also rollout:learned ...]
 
 The ERA's controller (``--controller``: ``beam``, the default, the
 receding-horizon search over clutches x motor levels, the one-step
 ``greedy``, or the learned ``rollout:learned`` / ``learned``, which run only
 at the weight their networks were trained for; all minimise ``error^2 +
 energy_weight * electrical J``) is run at each ``--weights`` value of the
-YAML's ``tracking.energy_weight``; the motor-only baseline (springs locked,
-the YAML's ``motor_only`` motor, computed torque) at each ``--bandwidths`` value (rad/s). Every point is a row of
+YAML's ``tracking.energy_weight`` (``--also``: more ERA controllers beside
+it, on the same episodes, in the table, the JSON's ``also`` and the plot);
+the motor-only baseline (springs locked, the YAML's ``motor_only`` motor,
+computed torque) at each ``--bandwidths`` value (rad/s). Every point is a row of
 :func:`era_controller.energy.run_energy` on the same episodes (generator
 seeds ``seed + i``); ``motor-ideal`` (zero error, inverse dynamics) is the
 floor no motor-only controller beats.
@@ -37,7 +40,7 @@ from typing import List, Sequence, Tuple
 from era_sim.params import load_params, with_plant
 
 from .energy import TASKS, EnergyRow, add_scale_argument, ideal_motor_only, params_of_args, run_energy
-from .tracking import LEARNED, ROLLOUT
+from .tracking import LEARNED, ROLLOUT, load_tracking_controller
 
 __all__ = ["frontier", "matched_ratios", "add_parser", "WEIGHTS", "BANDWIDTHS"]
 
@@ -139,13 +142,13 @@ def plot(results: Sequence[dict], out: str) -> None:
     for ax in axes.flat[len(results):]:
         ax.set_visible(False)
     for ax, r in zip(axes.flat, results):
-        lines = [(r["motor_only"], "motor only (bandwidth, rad/s)", "s-")]
         styles = ("o-", "^-", "v-", "D-", "x-")
-        lines += [(e["era"], f"ERA + small motor, {e['controller']} (energy weight)", styles[i % len(styles)])
-                  for i, e in enumerate(_series(r))]
-        for pts, label, style in lines:
+        lines = [(r["motor_only"], "motor only (bandwidth, rad/s)", "s-", "power_w")]
+        lines += [(e["era"], f"ERA + small motor, {e['controller']} (energy weight)", styles[i % len(styles)],
+                   "charged_power_w") for i, e in enumerate(_series(r))]
+        for pts, label, style, column in lines:
             xs = [p["rms_error_deg"] for p in pts]
-            ys = [p["charged_power_w"] if "ERA" in label else p["power_w"] for p in pts]
+            ys = [p[column] for p in pts]
             line, = ax.plot(xs, ys, style, label=label)
             for p, x, y in zip(pts, xs, ys):
                 ax.annotate(f"{p['setting']:g}" + ("" if p["valid"] else "*"), (x, y), fontsize=7,
@@ -167,9 +170,12 @@ def _table(r: dict) -> str:
     lines = [f"== {r['task']} (n = {r['n']}, {r['episodes']} episodes, seed {r['seed']}); motor-only ideal "
              f"(zero error): {r['ideal_power_w']:.2f} W, {r['ideal_within_limit']}/{r['episodes']} within its limit",
              f"{'controller':<12} {'setting':>8} {'done':>5} {'rms_deg':>8} {'power_W':>9} {'charged_W':>9}"]
-    for name, pts in (*((f"ERA {e['controller']}", e["era"]) for e in _series(r)), ("motor-only", r["motor_only"])):
+    rows = [*((f"ERA {e['controller']}", e["era"]) for e in _series(r)), ("motor-only", r["motor_only"])]
+    width = max(12, *(len(name) for name, _ in rows))
+    lines[1] = f"{'controller':<{width}}" + lines[1][12:]
+    for name, pts in rows:
         for p in pts:
-            lines.append(f"{name:<12} {p['setting']:>8g} {p['completed']:>2}/{p['episodes']:<2} "
+            lines.append(f"{name:<{width}} {p['setting']:>8g} {p['completed']:>2}/{p['episodes']:<2} "
                          f"{p['rms_error_deg']:>8.2f} {p['power_w']:>9.4f} {p['charged_power_w']:>9.4f}")
     for e, m in ((e, m) for e in _series(r) for m in e["matched"]):
         who = "" if e["controller"] == r["controller"] else f"{e['controller']} "
@@ -193,15 +199,17 @@ def _run(args: argparse.Namespace) -> int:
         print(f"era frontier: error: {params.source}: no tracking section, so no tracking task", file=sys.stderr)
         return 2
     own = params.plant.tracking.energy_weight
-    weights = args.weights
-    if weights is None:
-        weights = [own] if args.controller in LEARNED_SPECS else list(WEIGHTS)
-    elif args.controller in LEARNED_SPECS and any(w != own for w in weights):
+    other = list(WEIGHTS) if args.weights is None else args.weights       # the weights of a controller that searches
+    if args.controller in LEARNED_SPECS and args.weights is not None and any(w != own for w in args.weights):
         print(f"era frontier: error: {args.controller} runs only at the tracking.energy_weight its networks were "
-              f"trained for ({own:g}, the actuator file's); got --weights {' '.join(f'{w:g}' for w in weights)}",
+              f"trained for ({own:g}, the actuator file's); got --weights {' '.join(f'{w:g}' for w in args.weights)}",
               file=sys.stderr)
         return 2
-    also = [(c, [own] if c in LEARNED_SPECS else weights) for c in args.also]
+    weights = [own] if args.controller in LEARNED_SPECS else other
+    also = [(c, [own] if c in LEARNED_SPECS else other)
+            for c in dict.fromkeys(args.also) if c != args.controller]
+    for c in [args.controller, *(c for c, _ in also)]:
+        load_tracking_controller(c, params=params)      # a missing or mismatched artifact: refused before any run
     results = [frontier(t, args.n, weights, args.bandwidths, args.episodes, args.seed, params=params,
                         controller=args.controller, also=also) for t in args.tasks]
     if args.out:
@@ -221,10 +229,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--also", nargs="+", default=[], choices=["beam", "greedy", "greedy-clutch", *LEARNED_SPECS],
                     metavar="CONTROLLER",
                     help="more ERA controllers on the same episodes and plot (the learned ones at their own "
-                         "weight, the others at --weights)")
+                         "weight, the others at --weights or its default; one given twice or as --controller runs "
+                         "once)")
     ap.add_argument("--weights", nargs="+", type=checked_float(0.0, 1e6), default=None,
-                    help=f"tracking.energy_weight values for the ERA's controller (default {list(WEIGHTS)}; for "
-                         f"{' and '.join(LEARNED_SPECS)}, the YAML's own)")
+                    help=f"tracking.energy_weight values for the ERA's controllers that search, --controller's "
+                         f"and --also's (default {list(WEIGHTS)}); {' and '.join(LEARNED_SPECS)} run at the YAML's "
+                         "own")
     ap.add_argument("--bandwidths", nargs="+", type=checked_float(0.1, 200.0), default=list(BANDWIDTHS),
                     help="motor-only computed-torque bandwidths (rad/s)")
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)
