@@ -480,27 +480,29 @@ def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_ref
     sim = make_sim(ros, n=n, episodes=0, seed=3, task="track")
     ros.spin_until(lambda: sim.session.step_index > 3, what="tracking under greedy")
     client = ros.node("param_client")
-    ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", "learned")
-    assert ok, reason
-    ros.spin_until(lambda: pol.counters["swaps"] == 1, what="the learned controller taking over")
-    accepted = sim.counters["commands_accepted"]
-    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control under learned")
-    assert pol.policy_label == "learned" and type(pol.policy).__name__ == "TrackLearned"
-    for bad, why in ((pretrained_path(n), "not the track task"), ("/no/such/artifact.json", "cannot load")):
-        ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", bad)
+
+    def controls(what):
+        accepted = sim.counters["commands_accepted"]
+        ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what=what)
+
+    def swap(spec, swaps, kind):
+        ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", spec)
+        assert ok, reason
+        ros.spin_until(lambda: pol.counters["swaps"] == swaps, what=f"{spec} taking over")
+        controls(f"control under {spec}")
+        assert pol.policy_label == spec and type(pol.policy).__name__ == kind
+
+    def refused(spec, why, rejected, label):
+        ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", spec)
         assert not ok and why in reason, reason
-    assert pol.policy_label == "learned" and pol.counters["swaps_rejected"] == 2
-    accepted = sim.counters["commands_accepted"]
-    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control going on")
-    ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", "rollout:learned")
-    assert ok, reason
-    ros.spin_until(lambda: pol.counters["swaps"] == 2, what="the rollouts taking over")
-    accepted = sim.counters["commands_accepted"]
-    ros.spin_until(lambda: sim.counters["commands_accepted"] > accepted + 5, what="control under rollout:learned")
-    assert pol.policy_label == "rollout:learned" and type(pol.policy).__name__ == "TrackRollout"
-    ok, reason = set_parameter(client, ros.executor, "/policy_node", "policy", "rollout:beam")
-    assert not ok and "rollout:beam" in reason, reason
-    assert pol.policy_label == "rollout:learned" and pol.counters["swaps_rejected"] == 3
+        assert pol.policy_label == label and pol.counters["swaps_rejected"] == rejected
+
+    swap("learned", 1, "TrackLearned")
+    refused(pretrained_path(n), "not the track task", 1, "learned")
+    refused("/no/such/artifact.json", "cannot load", 2, "learned")
+    controls("control going on")
+    swap("rollout:learned", 2, "TrackRollout")
+    refused("rollout:beam", "rollout:beam", 3, "rollout:learned")
     assert sim.counters["commands_rejected"] == 0
 
 

@@ -209,6 +209,12 @@ class LoadObserver:
         return None
 
 
+def _cheapest_first_step(cost: np.ndarray, outcome: np.ndarray, B: int, C: int) -> np.ndarray:
+    """(B,) the index of each arm's cheapest first step of its C, one that stays in range if any
+    does: what a look-ahead controller takes when every sequence leaves the range."""
+    return np.argmin((cost + np.where(outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
+
+
 def _cost_weight(name: str, value) -> float:
     """A look-ahead cost weight, checked: finite, within [0, 1e6]."""
     v = float(value)
@@ -292,7 +298,7 @@ class TrackBeam(TrackingController):
             if d == 0:
                 first_a, first_m = a, m
                 # every sequence leaves the range: the cheapest first step, one that stays in if any does
-                fallback = np.argmin((c + np.where(res.outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
+                fallback = _cheapest_first_step(c, res.outcome, B, C)
             else:
                 first_a, first_m = rep(first_a), rep(first_m)
             c = np.where(res.outcome != 0, np.inf, c)
@@ -415,7 +421,7 @@ class TrackRollout(TrackingController):
             cost = cost + err * err + weight * res.electrical
             if d == 0:
                 predicted = (res.theta, res.omega, res.x)
-                fallback = np.argmin((cost + np.where(res.outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
+                fallback = _cheapest_first_step(cost, res.outcome, B, C)
             out = res.outcome != 0
             cost = np.where(out, np.inf, cost)
             # a rollout out of range is over: its state is held (the networks never see a state past a limit)
@@ -491,14 +497,18 @@ LEARNED = "learned"
 ROLLOUT = "rollout:"
 
 
+def _is_learned_spec(text: str) -> bool:
+    """``learned`` or an artifact path."""
+    from .artifacts import looks_like_artifact
+    return text == LEARNED or looks_like_artifact(text)
+
+
 def is_tracking_spec(text: str) -> bool:
     """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path,
     or ``rollout:`` and one of the last two)."""
-    from .artifacts import looks_like_artifact
     if text.startswith(ROLLOUT):
-        inner = text[len(ROLLOUT):]
-        return inner == LEARNED or looks_like_artifact(inner)
-    return text in TRACKING_CONTROLLERS or text == LEARNED or looks_like_artifact(text)
+        return _is_learned_spec(text[len(ROLLOUT):])
+    return text in TRACKING_CONTROLLERS or _is_learned_spec(text)
 
 
 def tracking_spec(text: str) -> str:
@@ -533,7 +543,7 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         if not is_tracking_spec(spec):
             raise ValueError(f"{spec!r}: {ROLLOUT} takes {LEARNED} or an era-hybrid artifact path")
         return TrackRollout(load_tracking_controller(spec[len(ROLLOUT):], params=p))
-    if spec == LEARNED or (spec not in TRACKING_CONTROLLERS and is_tracking_spec(spec)):
+    if spec not in TRACKING_CONTROLLERS and _is_learned_spec(spec):
         import os
 
         from .artifacts import CheckpointError, load_artifact_policy, pretrained_dir
