@@ -163,3 +163,124 @@ def test_era_frontier_refuses_a_missing_learned_controller_before_running_anythi
                  "--episodes", "1"]) == 2
     captured = capsys.readouterr()
     assert "no learned tracking controller shipped for n=3" in captured.err and captured.out == ""
+
+
+# --- --plant-scale: the simulated plant differs from the controllers' model ---------------------------------------
+
+def test_a_mismatched_plant_is_simulated_while_the_controller_keeps_its_model():
+    """run_energy(plant=q): the env is q (no Coulomb friction dissipated), the
+    controller's decisions are those of its own model p, step for step: the
+    same as a loop of q's env driven by a controller built on p."""
+    import numpy as np
+
+    from era_sim.track_env import ERATrackVectorEnv
+    from era_controller.tracking import load_tracking_controller
+    p, q = load_params(5), scaled_params(5, None, ["joint_coulomb=0"])
+    row = run_energy("greedy-clutch", "sine", params=p, plant=q, episodes=2, seed=1000, timing_calls=0)
+    assert row.dissipated_j["coulomb"] == 0.0 and row.plant == q.source
+    ctl = load_tracking_controller("greedy-clutch", params=p)
+    assert ctl.params is p
+    env = ERATrackVectorEnv(2, params=q, reference="sine", load="none", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=1000)
+    se, steps, alive = 0.0, 0, np.ones(2, dtype=bool)
+    while alive.any():
+        obs, _, term, trunc, info = env.step(ctl.act_batch(obs))
+        se += float(np.sum(np.where(alive, info["tracking_error"], 0.0) ** 2))
+        steps += int(alive.sum())
+        alive &= ~(term | trunc)
+    assert row.rms_error_deg == pytest.approx(math.degrees(math.sqrt(se / steps)), rel=1e-12)
+    known = run_energy("greedy-clutch", "sine", params=q, episodes=2, seed=1000, timing_calls=0)
+    assert known.plant is None and known.rms_error_deg != row.rms_error_deg     # the model that knows decides otherwise
+
+
+def test_a_mismatched_plant_scales_the_motor_only_baselines_own_motor():
+    """The motor-only controller drives the big motor of the simulated plant
+    (TrackingController.plant_of): its resistance doubled there doubles the
+    copper loss and leaves the motion (a torque source) as it was."""
+    p, q = load_params(5), scaled_params(5, None, ["motor_only.winding_resistance=2"])
+    base = run_energy("motor-only", "gait", params=p, episodes=2, seed=1000, timing_calls=0)
+    hot = run_energy("motor-only", "gait", params=p, plant=q, episodes=2, seed=1000, timing_calls=0)
+    assert hot.rms_error_deg == base.rms_error_deg
+    assert hot.dissipated_j["copper"] == pytest.approx(2.0 * base.dissipated_j["copper"], rel=1e-12)
+
+
+def test_a_learned_artifact_runs_on_a_mismatched_plant_and_is_refused_as_its_model():
+    q = scaled_params(5, None, ["spring_loss_factor=2"])
+    row = run_energy("learned", "sine", params=load_params(5), plant=q, episodes=1, seed=1000, timing_calls=0)
+    assert row.completed == 1 and row.plant == q.source
+    with pytest.raises(ValueError, match="another plant"):
+        run_energy("learned", "sine", params=q, episodes=1, seed=1000, timing_calls=0)
+
+
+def test_a_plant_with_another_n_or_tracking_section_is_refused():
+    from dataclasses import replace
+
+    from era_sim.params import with_plant
+    from era_controller.energy import mismatch_check
+    p = load_params(5)
+    other_weight = with_plant(p, tracking=replace(p.plant.tracking, energy_weight=0.5))
+    for bad, match in ((load_params(3), "n = 3"), (other_weight, "tracking section")):
+        with pytest.raises(ValueError, match=match):
+            mismatch_check(p, bad)
+        with pytest.raises(ValueError, match=match):
+            run_energy("greedy-clutch", "sine", params=p, plant=bad, episodes=1, timing_calls=0)
+    mismatch_check(p, scaled_params(5, None, ["joint_viscous=2"]))      # losses and motors may differ
+
+
+def test_plant_scale_in_the_cli_runs_the_learned_controller_and_refuses_bad_factors(capsys):
+    """era frontier --plant-scale: the learned controller runs (under --scale it
+    is refused), the ideal motor-only floor is computed on the scaled plant, the
+    JSON and table name the plant; a bad factor is one clear error (exit 2)."""
+    import json
+
+    from era_controller.cli import main
+    argv = ["frontier", "--controller", "rollout:learned", "--tasks", "sine", "--bandwidths", "15",
+            "--episodes", "1", "--seed", "1000"]
+    assert main(argv + ["--json"]) == 0
+    (nominal,) = json.loads(capsys.readouterr().out)
+    assert main(argv + ["--json", "--plant-scale", "joint_viscous=4"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert nominal["plant"] is None and "joint_viscous=4" in row["plant"] and row["era"][0]["valid"]
+    assert row["ideal_power_w"] > nominal["ideal_power_w"]             # more friction for the ideal motor to beat
+    assert row["era"][0]["rms_error_deg"] != nominal["era"][0]["rms_error_deg"]
+    assert main(argv + ["--plant-scale", "joint_viscous=4"]) == 0
+    assert "simulated plant: " in capsys.readouterr().out
+    assert main(argv + ["--scale", "joint_viscous=4"]) == 2
+    assert "another plant" in capsys.readouterr().err
+    for bad in ("joint_viscous=nan", "joint_viscous=1e308", "joint_viscous=inf", "joint_viscous", "=2", "",
+                "nope=2", "torque_constant=0", "coulomb_velocity=5e-324"):
+        for prog in (["frontier", "--tasks", "sine", "--episodes", "1"], ["energy", "--tasks", "sine",
+                                                                          "--episodes", "1"]):
+            assert main(prog + ["--plant-scale", bad]) == 2, (prog, bad)
+            captured = capsys.readouterr()
+            assert captured.out == "" and captured.err.count("\n") == 1, (prog, bad, captured.err)
+            assert f"--plant-scale {bad!r}" in captured.err or "must be within" in captured.err, captured.err
+
+
+def test_era_energy_plant_scale_names_the_plant_and_its_rows_carry_it(capsys):
+    import json
+
+    from era_controller.cli import main
+    assert main(["energy", "--controller", "learned", "motor-ideal", "--tasks", "gait", "--episodes", "1",
+                 "--plant-scale", "motor_only.winding_resistance=2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["controller"] for r in rows] == ["learned", "motor-ideal"]
+    assert "motor_only.winding_resistance=2" in rows[0]["plant"] and rows[0]["completed"] == 1
+    from era_controller.energy import ideal_motor_only
+    ideal = next(r for r in rows if r["controller"] == "motor-ideal")
+    nominal = ideal_motor_only("gait", episodes=1, seed=1000)
+    assert "motor_only.winding_resistance=2" in ideal["plant"] and nominal.plant is None
+    assert ideal["dissipated_j"]["copper"] == pytest.approx(2 * nominal.dissipated_j["copper"], rel=1e-12)
+
+
+def test_a_frontier_on_a_mismatched_plant_sweeps_the_weight_in_the_model_and_the_plant_alike():
+    """Each ERA point's weight is set in the model and in the simulated plant
+    (the cost compared is the same), so a sweep of weights runs on a plant
+    whose losses differ from the model's."""
+    p3, q3 = load_params(3), scaled_params(3, None, ["spring_loss_factor=2"])
+    r = frontier("sine", n=3, weights=(0.01, 1.0), bandwidths=(15.0,), episodes=1, seed=1000,
+                 controller="greedy-clutch", params=p3, plant=q3)
+    alone = frontier("sine", n=3, weights=(0.01, 1.0), bandwidths=(15.0,), episodes=1, seed=1000,
+                     controller="greedy-clutch", params=p3)
+    assert [e["setting"] for e in r["era"]] == [0.01, 1.0] and r["plant"] == q3.source
+    assert [e["rms_error_deg"] for e in r["era"]] != [e["rms_error_deg"] for e in alone["era"]]

@@ -38,8 +38,8 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Dict, List, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -49,7 +49,8 @@ from era_sim.track_env import ERATrackVectorEnv
 
 from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
-__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "add_parser"]
+__all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "mismatch_check",
+           "add_parser"]
 
 #: task name -> (reference kind, load kind)
 TASKS = {"steps": ("steps", "none"), "sine": ("sine", "none"), "gait": ("gait", "gait"),
@@ -76,16 +77,24 @@ class EnergyRow:
     dissipated_j: Dict[str, float] = field(default_factory=dict)
     #: mean episode cost: minus the return (squared error, weight x electrical J, out-of-range penalty)
     cost: float = math.nan
+    #: the simulated plant, when it is not the controller's model (``--plant-scale``); None: the model's
+    plant: Optional[str] = None
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
 def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
-               params_file=None, timing_calls: int = 50, params=None) -> EnergyRow:
+               params_file=None, timing_calls: int = 50, params=None, plant=None) -> EnergyRow:
     """One row: ``episodes`` episodes of ``task`` under ``controller`` (a spec,
     or a :class:`TrackingController`, which is reset first) (``params``, if
-    given, instead of loading ``n`` / ``params_file``)."""
+    given, instead of loading ``n`` / ``params_file``).
+
+    ``plant``: the actuator simulated, when it is not the one the controller
+    was built for (a model mismatch: the controller keeps ``params`` as its
+    model, and a learned artifact its own plant): the same ``n`` and
+    ``tracking`` section (the observation and the cost), any losses and
+    motors (see :func:`mismatch_check`)."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
     if not isinstance(controller, str):
@@ -105,8 +114,11 @@ def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int =
     for c in (ctl, timer):
         if c is not None:
             c.reset()
+    if plant is not None:
+        mismatch_check(params, plant)
     ref, load = TASKS[task]
-    env = ERATrackVectorEnv(episodes, params=ctl.plant_params, reference=ref, load=load, autoreset_mode="Disabled")
+    simulated = ctl.plant_params if plant is None else ctl.plant_of(plant)
+    env = ERATrackVectorEnv(episodes, params=simulated, reference=ref, load=load, autoreset_mode="Disabled")
     obs, info0 = env.reset(seed=seed)     # its info: the stored energy at the start
     stored_start = info0["elastic"] + info0["kinetic"] + info0["gravitational"]
     alive = np.ones(episodes, dtype=bool)
@@ -144,7 +156,20 @@ def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int =
         load_work_j=float(acc["load_work"].mean()), stored_change_j=float(stored_change.mean()),
         residual_j=float(res_max.max()), decision_ms_p50=float(np.percentile(ms, 50)) if ms.size else math.nan,
         decision_ms_p99=float(np.percentile(ms, 99)) if ms.size else math.nan,
-        dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS}, cost=float(acc["cost"].mean()))
+        dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS}, cost=float(acc["cost"].mean()),
+        plant=None if plant is None else plant.source)
+
+
+def mismatch_check(model, plant) -> None:
+    """Refuse (ValueError) a simulated ``plant`` that a controller built for
+    ``model`` cannot run on: another number of springs, or another
+    ``tracking`` section (its look-ahead shapes the observation, its weight
+    the cost being compared)."""
+    if plant.n != model.n:
+        raise ValueError(f"the simulated plant has n = {plant.n}, the controller's model n = {model.n}")
+    if plant.plant.tracking != model.plant.tracking:
+        raise ValueError(f"the simulated plant's tracking section ({plant.source}) differs from the controller "
+                         f"model's ({model.source}): the observation or the cost would not be the same")
 
 
 #: the pseudo-controller of the exact motor-only baseline (see :func:`ideal_motor_only`)
@@ -204,13 +229,14 @@ def ideal_motor_only(task: str, n: int = 5, episodes: int = 8, seed: int = 1000,
 SCALABLE_SECTIONS = ("losses", "motor", "motor_only")
 
 
-def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
+def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = (), option: str = "--scale"):
     """The actuator of ``n`` / ``params_file`` with YAML values multiplied:
     each of ``scales`` is ``FIELD=FACTOR``, a field of ``losses`` or ``motor``
     (``joint_viscous=2``) or ``motor_only.FIELD``. The changed document goes
     through the YAML's own validation (era_sim.params), so a result out of
     its range (0 where the plant divides, a subnormal, past a limit) is one
-    ParamsError naming the field; anything else malformed, one ValueError."""
+    ParamsError naming the field; anything else malformed, one ValueError
+    naming ``option`` (the command-line option the scales came from)."""
 
     from era_sim.params import load_yaml, params_from_dict
 
@@ -224,12 +250,12 @@ def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
         except ValueError:
             factor = math.nan
         if not sep or not math.isfinite(factor) or not 0.0 <= factor <= 1e6:
-            raise ValueError(f"--scale {item!r}: expected FIELD=FACTOR with a factor in [0, 1e6]")
+            raise ValueError(f"{option} {item!r}: expected FIELD=FACTOR with a factor in [0, 1e6]")
         section, dot, name = key.rpartition(".")
         if not dot:
             owners = [sec for sec in ("losses", "motor") if isinstance(doc.get(sec), dict) and name in doc[sec]]
             if len(owners) > 1:
-                raise ValueError(f"--scale {item!r}: {name} is in both losses and motor; write losses.{name} "
+                raise ValueError(f"{option} {item!r}: {name} is in both losses and motor; write losses.{name} "
                                  f"or motor.{name}")
             section = owners[0] if owners else ""
         table = doc.get(section) if section in SCALABLE_SECTIONS else None
@@ -237,7 +263,7 @@ def scaled_params(n: int = 5, params_file=None, scales: Sequence[str] = ()):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             known = sorted(k for sec in ("losses", "motor") if isinstance(doc.get(sec), dict)
                            for k, v in doc[sec].items() if not isinstance(v, bool))
-            raise ValueError(f"--scale {item!r}: no number {key!r} in the actuator file; known: {known} "
+            raise ValueError(f"{option} {item!r}: no number {key!r} in the actuator file; known: {known} "
                              f"(also as losses.<field>, motor.<field>) and motor_only.<field>")
         table[name] = value * factor
     return params_from_dict(doc, n, source=f"{params_file or 'packaged'} scaled {' '.join(map(str, scales))}")
@@ -258,40 +284,58 @@ def _table(rows: Sequence[EnergyRow]) -> str:
 
 
 def params_of_args(args: argparse.Namespace, prog: str):
-    """The actuator of ``--n``, ``--params-file`` and ``--scale``; None (the
+    """``(model, plant)``: the actuator of ``--n``, ``--params-file`` and
+    ``--scale`` (the controllers' model), and the simulated plant when
+    ``--plant-scale`` makes it another (else None); ``(None, None)`` (the
     reason on stderr) if they are refused."""
     try:
-        return scaled_params(args.n, args.params_file, args.scale)
+        model = scaled_params(args.n, args.params_file, args.scale)
+        # --scale was checked just above: a refusal here is one of --plant-scale's
+        return model, (scaled_params(args.n, args.params_file, [*args.scale, *args.plant_scale], "--plant-scale")
+                       if args.plant_scale else None)
     except ValueError as exc:                   # ParamsError too
         print(f"{prog}: {exc}", file=sys.stderr)
-        return None
+        return None, None
 
 
-def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=None) -> EnergyRow:
-    """One task of ``era energy``: the row of a ``(task, controller)`` pair."""
+def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=None, plant=None) -> EnergyRow:
+    """One task of ``era energy``: the row of a ``(task, controller)`` pair
+    (``plant``: see :func:`run_energy`; the ideal baseline is computed on it)."""
     task, controller = pair
     if controller == IDEAL:
-        return ideal_motor_only(task, n, episodes, seed, params=params)
-    return run_energy(controller, task, n, episodes, seed, params=params)
+        if plant is None:
+            return ideal_motor_only(task, n, episodes, seed, params=params)
+        return replace(ideal_motor_only(task, n, episodes, seed, params=plant), plant=plant.source)
+    return run_energy(controller, task, n, episodes, seed, params=params, plant=plant)
 
 
 def _run(args: argparse.Namespace) -> int:
     from .distributed import pool_of        # the CLI's (the frontier and figures use this module too)
-    params = params_of_args(args, "era energy")
+    params, plant = params_of_args(args, "era energy")
     if params is None:
         return 2
     pairs = [(t, c) for t in args.tasks for c in args.controller]
-    task = functools.partial(energy_row, n=args.n, episodes=args.episodes, seed=args.seed, params=params)
+    task = functools.partial(energy_row, n=args.n, episodes=args.episodes, seed=args.seed, params=params,
+                             plant=plant)
     with pool_of(args) as pool, pool.progress(0, "energy", "row") as bar:
         rows = pool.map(task, pairs, bar=bar)
-    print(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else _table(rows))
+    if args.json:
+        print(json.dumps([r.as_dict() for r in rows], indent=2))
+    else:
+        print((f"simulated plant: {plant.source}; the controllers' model: {params.source}\n" if plant else "")
+              + _table(rows))
     return 0
 
 
 def add_scale_argument(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scale", nargs="+", default=[], metavar="FIELD=FACTOR",
-                    help="multiply plant fields, e.g. spring_loss_factor=2 motor_only.winding_resistance=0.5 "
-                         "(the sensitivity of a figure to an assumed value)")
+                    help="multiply plant fields, e.g. spring_loss_factor=2 motor_only.winding_resistance=0.5, "
+                         "in the simulated plant and in the controllers' model (the sensitivity of a figure to an "
+                         "assumed value)")
+    ap.add_argument("--plant-scale", nargs="+", default=[], metavar="FIELD=FACTOR",
+                    help="the same, in the simulated plant only: the controllers keep the model of "
+                         "--params-file/--scale (a wrong assumption; a learned artifact runs under it, and is "
+                         "refused under --scale)")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -95,23 +95,26 @@ def matched_ratios(era: Sequence[dict], motor: Sequence[dict], ideal_power: floa
 
 def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidths: Sequence[float] = BANDWIDTHS,
              episodes: int = 8, seed: int = 1000, params_file=None, params=None, controller: str = "beam",
-             also: Sequence[Tuple[str, Sequence[float]]] = ()) -> dict:
+             also: Sequence[Tuple[str, Sequence[float]]] = (), plant=None) -> dict:
     """The ERA's and the motor-only baseline's points on ``task``, and the
     matched-error ratios; ``also``: more ERA controllers, each with its weights,
-    under ``"also"`` (each ``{"controller", "era", "matched"}``)."""
+    under ``"also"`` (each ``{"controller", "era", "matched"}``); ``plant``:
+    the simulated actuator when it is not the controllers' model
+    (:func:`era_controller.energy.run_energy`; the ideal baseline is computed
+    on it)."""
     base = params if params is not None else load_params(n, params_file)
     rate = base.control_rate_hz
 
-    def points(ctl: str, ws: Sequence[float]) -> List[dict]:
-        out = []
-        for w in ws:
-            p = with_plant(base, tracking=replace(base.plant.tracking, energy_weight=float(w)))
-            out.append(_point(run_energy(ctl, task, n, episodes, seed, params=p, timing_calls=0), float(w), rate))
-        return out
+    def weighted(p, w: float):
+        return None if p is None else with_plant(p, tracking=replace(p.plant.tracking, energy_weight=float(w)))
 
-    motor = [_point(run_energy(f"motor-only:{b:g}", task, n, episodes, seed, params=base, timing_calls=0),
-                    float(b), rate) for b in bandwidths]
-    ideal = ideal_motor_only(task, n, episodes, seed, params=base)
+    def points(ctl: str, ws: Sequence[float]) -> List[dict]:
+        return [_point(run_energy(ctl, task, n, episodes, seed, params=weighted(base, w), plant=weighted(plant, w),
+                                  timing_calls=0), float(w), rate) for w in ws]
+
+    motor = [_point(run_energy(f"motor-only:{b:g}", task, n, episodes, seed, params=base, plant=plant,
+                               timing_calls=0), float(b), rate) for b in bandwidths]
+    ideal = ideal_motor_only(task, n, episodes, seed, params=base if plant is None else plant)
     ideal_power = ideal.electrical_j / ideal.steps * rate
 
     def series(ctl: str, ws: Sequence[float]) -> dict:
@@ -120,7 +123,8 @@ def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidt
                 "matched": matched_ratios(era, motor, ideal_power, ideal_valid=ideal.completed == ideal.episodes)}
 
     main = series(controller, weights)
-    return {"task": task, "n": n, "episodes": episodes, "seed": seed, "controller": controller, "era": main["era"],
+    return {"task": task, "n": n, "episodes": episodes, "seed": seed, "controller": controller,
+            "plant": None if plant is None else plant.source, "era": main["era"],
             "motor_only": motor,
             "ideal_power_w": ideal_power, "ideal_within_limit": ideal.completed, "matched": main["matched"],
             "also": [series(c, ws) for c, ws in also]}
@@ -168,7 +172,8 @@ def plot(results: Sequence[dict], out: str) -> None:
 
 def _table(r: dict) -> str:
     lines = [f"== {r['task']} (n = {r['n']}, {r['episodes']} episodes, seed {r['seed']}); motor-only ideal "
-             f"(zero error): {r['ideal_power_w']:.2f} W, {r['ideal_within_limit']}/{r['episodes']} within its limit",
+             f"(zero error): {r['ideal_power_w']:.2f} W, {r['ideal_within_limit']}/{r['episodes']} within its limit"
+             + (f"; simulated plant: {r['plant']} (the controllers keep their model)" if r.get("plant") else ""),
              f"{'controller':<12} {'setting':>8} {'done':>5} {'rms_deg':>8} {'power_W':>9} {'charged_W':>9}"]
     rows = [*((f"ERA {e['controller']}", e["era"]) for e in _series(r)), ("motor-only", r["motor_only"])]
     width = max(12, *(len(name) for name, _ in rows))
@@ -192,7 +197,7 @@ def _table(r: dict) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    params = params_of_args(args, "era frontier")
+    params, plant = params_of_args(args, "era frontier")
     if params is None:
         return 2
     if params.plant.tracking is None:
@@ -211,7 +216,7 @@ def _run(args: argparse.Namespace) -> int:
     for c in [args.controller, *(c for c, _ in also)]:
         load_tracking_controller(c, params=params)      # a missing or mismatched artifact: refused before any run
     results = [frontier(t, args.n, weights, args.bandwidths, args.episodes, args.seed, params=params,
-                        controller=args.controller, also=also) for t in args.tasks]
+                        controller=args.controller, also=also, plant=plant) for t in args.tasks]
     if args.out:
         plot(results, args.out)
     print(json.dumps(results, indent=2) if args.json else "\n".join(_table(r) for r in results))

@@ -74,9 +74,16 @@ class TrackingController:
         if params.plant.tracking is None:
             raise ValueError(f"{params.source}: no tracking section")
         self.params = params
-        self.plant_params = params          # the plant this controller is meant for
+        self.plant_params = self.plant_of(params)     # the plant this controller is meant for
         self.n = params.n
         self.layout = tracking_layout(params.n, params.plant.tracking.lookahead)
+
+    def plant_of(self, params: ActuatorParams) -> ActuatorParams:
+        """The plant this controller drives on the actuator ``params``: the
+        actuator itself, except for the motor-only baseline (its big motor).
+        The one place that says so, for the controller's own model and for a
+        plant that differs from it (``era energy --plant-scale``)."""
+        return params
 
     def _split(self, obs):
         obs = np.asarray(obs, dtype=np.float64)
@@ -450,20 +457,22 @@ class TrackMotorOnly(TrackingController):
     name = "motor-only"
 
     def __init__(self, params: ActuatorParams, bandwidth: float = 15.0) -> None:
+        if not (np.isfinite(bandwidth) and 0.1 <= bandwidth <= 200.0):
+            raise ValueError(f"motor-only bandwidth must be within [0.1, 200] rad/s, got {bandwidth}")
         super().__init__(params)
+        self.wn = float(bandwidth)
+        self.name = "motor-only" if bandwidth == 15.0 else f"motor-only:{bandwidth:g}"
+        if self.layout.lookahead < 2:
+            raise ValueError("motor-only needs a reference look-ahead of at least 2 steps")
+
+    def plant_of(self, params: ActuatorParams) -> ActuatorParams:
         from era_sim.params import with_plant
         big = params.plant.motor_only
         if big is None:
             raise ValueError(f"{params.source}: no motor_only section (the baseline's motor)")
         if not big.torque_limit > 0.0:
             raise ValueError(f"{params.source}: motor_only.torque_limit must be > 0 for the motor-only baseline")
-        if not (np.isfinite(bandwidth) and 0.1 <= bandwidth <= 200.0):
-            raise ValueError(f"motor-only bandwidth must be within [0.1, 200] rad/s, got {bandwidth}")
-        self.plant_params = with_plant(params, motor=big)
-        self.wn = float(bandwidth)
-        self.name = "motor-only" if bandwidth == 15.0 else f"motor-only:{bandwidth:g}"
-        if self.layout.lookahead < 2:
-            raise ValueError("motor-only needs a reference look-ahead of at least 2 steps")
+        return with_plant(params, motor=big)
 
     def act_batch(self, obs):
         f = self._split(obs)
