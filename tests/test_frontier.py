@@ -219,12 +219,23 @@ def test_a_plant_with_another_n_or_tracking_section_is_refused():
     from era_controller.energy import mismatch_check
     p = load_params(5)
     other_weight = with_plant(p, tracking=replace(p.plant.tracking, energy_weight=0.5))
-    for bad, match in ((load_params(3), "n = 3"), (other_weight, "tracking section")):
+    heavier = replace(p, mass=2 * p.mass)
+    for bad, match in ((load_params(3), "n = 3"), (other_weight, "tracking section"), (heavier, "differs in mass")):
         with pytest.raises(ValueError, match=match):
             mismatch_check(p, bad)
         with pytest.raises(ValueError, match=match):
             run_energy("greedy-clutch", "sine", params=p, plant=bad, episodes=1, timing_calls=0)
     mismatch_check(p, scaled_params(5, None, ["joint_viscous=2"]))      # losses and motors may differ
+    from era_controller.energy import energy_row
+    with pytest.raises(ValueError, match="differs in mass"):                # the computed baseline too
+        energy_row(("sine", "motor-ideal"), params=p, plant=heavier, episodes=1)
+    with pytest.raises(ValueError, match="differs in mass"):
+        frontier("sine", n=5, weights=(0.01,), bandwidths=(), episodes=1, controller="greedy-clutch",
+                 params=p, plant=heavier)                                   # its runs check (run_energy)
+
+
+def nominal_model_source() -> str:
+    return load_params(5).source
 
 
 def test_plant_scale_in_the_cli_runs_the_learned_controller_and_refuses_bad_factors(capsys):
@@ -243,18 +254,23 @@ def test_plant_scale_in_the_cli_runs_the_learned_controller_and_refuses_bad_fact
     assert nominal["plant"] is None and "joint_viscous=4" in row["plant"] and row["era"][0]["valid"]
     assert row["ideal_power_w"] > nominal["ideal_power_w"]             # more friction for the ideal motor to beat
     assert row["era"][0]["rms_error_deg"] != nominal["era"][0]["rms_error_deg"]
+    assert row["model"] == nominal_model_source() and nominal.get("model") is None
     assert main(argv + ["--plant-scale", "joint_viscous=4"]) == 0
     assert "simulated plant: " in capsys.readouterr().out
-    assert main(argv + ["--scale", "joint_viscous=4"]) == 2
-    assert "another plant" in capsys.readouterr().err
+    assert main(argv + ["--scale", "joint_viscous=4"]) == 2                 # the artifact refuses the model
+    captured = capsys.readouterr()
+    assert "another plant" in captured.err and "--plant-scale changes the simulated plant" in captured.err
+    assert captured.out == ""
     for bad in ("joint_viscous=nan", "joint_viscous=1e308", "joint_viscous=inf", "joint_viscous", "=2", "",
-                "nope=2", "torque_constant=0", "coulomb_velocity=5e-324"):
+                "nope=2", "torque_constant=0", "coulomb_velocity=5e-324", "gear_ratio=0",
+                "torque_limit=2", "motor_only.torque_limit=0.5", "motor.torque_limit=2"):
         for prog in (["frontier", "--tasks", "sine", "--episodes", "1"], ["energy", "--tasks", "sine",
                                                                           "--episodes", "1"]):
             assert main(prog + ["--plant-scale", bad]) == 2, (prog, bad)
             captured = capsys.readouterr()
             assert captured.out == "" and captured.err.count("\n") == 1, (prog, bad, captured.err)
-            assert f"--plant-scale {bad!r}" in captured.err or "must be within" in captured.err, captured.err
+            assert "--plant-scale" in captured.err and (bad == "" or bad in captured.err
+                                                        or "must be within" in captured.err), captured.err
 
 
 def test_era_energy_plant_scale_names_the_plant_and_its_rows_carry_it(capsys):
@@ -265,6 +281,7 @@ def test_era_energy_plant_scale_names_the_plant_and_its_rows_carry_it(capsys):
                  "--plant-scale", "motor_only.winding_resistance=2", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["controller"] for r in rows] == ["learned", "motor-ideal"]
+    assert all(r["model"] == load_params(5).source for r in rows)
     assert "motor_only.winding_resistance=2" in rows[0]["plant"] and rows[0]["completed"] == 1
     from era_controller.energy import ideal_motor_only
     ideal = next(r for r in rows if r["controller"] == "motor-ideal")

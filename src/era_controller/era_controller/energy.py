@@ -50,7 +50,7 @@ from era_sim.track_env import ERATrackVectorEnv
 from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
 __all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "mismatch_check",
-           "add_parser"]
+           "preload_controllers", "add_parser"]
 
 #: task name -> (reference kind, load kind)
 TASKS = {"steps": ("steps", "none"), "sine": ("sine", "none"), "gait": ("gait", "gait"),
@@ -79,6 +79,8 @@ class EnergyRow:
     cost: float = math.nan
     #: the simulated plant, when it is not the controller's model (``--plant-scale``); None: the model's
     plant: Optional[str] = None
+    #: the controller's model (the actuator file and its ``--scale``), when ``plant`` is set
+    model: Optional[str] = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -157,16 +159,24 @@ def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int =
         residual_j=float(res_max.max()), decision_ms_p50=float(np.percentile(ms, 50)) if ms.size else math.nan,
         decision_ms_p99=float(np.percentile(ms, 99)) if ms.size else math.nan,
         dissipated_j={k: float(acc[k].mean()) for k in DISSIPATION_KEYS}, cost=float(acc["cost"].mean()),
-        plant=None if plant is None else plant.source)
+        plant=None if plant is None else plant.source, model=None if plant is None else params.source)
 
 
 def mismatch_check(model, plant) -> None:
     """Refuse (ValueError) a simulated ``plant`` that a controller built for
-    ``model`` cannot run on: another number of springs, or another
-    ``tracking`` section (its look-ahead shapes the observation, its weight
-    the cost being compared)."""
+    ``model`` cannot run on: another number of springs, another arm (any
+    field of the actuator's fingerprint: geometry, springs, rates, limits,
+    episode rules), or another ``tracking`` section (its look-ahead shapes
+    the observation, its weight the cost being compared). Only the losses
+    and the motors may differ."""
+    from era_sim.params import actuator_fields, fingerprint_differences
+
     if plant.n != model.n:
         raise ValueError(f"the simulated plant has n = {plant.n}, the controller's model n = {model.n}")
+    arm = fingerprint_differences(actuator_fields(model), plant)
+    if arm:
+        raise ValueError(f"the simulated plant ({plant.source}) is another arm than the controller model's "
+                         f"({model.source}): it differs in {', '.join(arm)}; only losses and motors may differ")
     if plant.plant.tracking != model.plant.tracking:
         raise ValueError(f"the simulated plant's tracking section ({plant.source}) differs from the controller "
                          f"model's ({model.source}): the observation or the cost would not be the same")
@@ -290,12 +300,42 @@ def params_of_args(args: argparse.Namespace, prog: str):
     reason on stderr) if they are refused."""
     try:
         model = scaled_params(args.n, args.params_file, args.scale)
-        # --scale was checked just above: a refusal here is one of --plant-scale's
-        return model, (scaled_params(args.n, args.params_file, [*args.scale, *args.plant_scale], "--plant-scale")
-                       if args.plant_scale else None)
     except ValueError as exc:                   # ParamsError too
         print(f"{prog}: {exc}", file=sys.stderr)
         return None, None
+    if not args.plant_scale:
+        return model, None
+    try:
+        limits = [s for s in args.plant_scale if str(s).partition("=")[0].rpartition(".")[2] == "torque_limit"]
+        if limits:
+            raise ValueError(f"--plant-scale {limits[0]!r}: a motor command is a fraction of the torque limit, so "
+                             "a limit scaled in the plant only is a command gain, not a stronger motor; scale "
+                             "it with --scale")
+        # --scale was checked just above: a refusal here is one of --plant-scale's
+        plant = scaled_params(args.n, args.params_file, [*args.scale, *args.plant_scale], "--plant-scale")
+    except ValueError as exc:
+        text = str(exc)
+        print(f"{prog}: {text if text.startswith('--plant-scale') else '--plant-scale: ' + text}", file=sys.stderr)
+        return None, None
+    return model, plant
+
+
+def preload_controllers(specs: Sequence[str], params, args: argparse.Namespace, prog: str) -> bool:
+    """Build each controller of ``specs`` once on ``params``, so that a missing
+    or mismatched one is refused before any run; False (the reason on
+    stderr, with the way to run a learned artifact on a changed plant when
+    ``--scale`` made it refuse) if one is."""
+    for spec in dict.fromkeys(specs):
+        if spec == IDEAL:
+            continue
+        try:
+            load_tracking_controller(spec, params=params)
+        except ValueError as exc:           # CheckpointError too
+            hint = (" (--scale changes the controllers' model too, and a learned artifact runs only on the plant "
+                    "it was trained for; --plant-scale changes the simulated plant alone)") if args.scale else ""
+            print(f"{prog}: error: {spec}: {exc}{hint}", file=sys.stderr)
+            return False
+    return True
 
 
 def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=None, plant=None) -> EnergyRow:
@@ -305,14 +345,17 @@ def energy_row(pair, n: int = 5, episodes: int = 8, seed: int = 1000, params=Non
     if controller == IDEAL:
         if plant is None:
             return ideal_motor_only(task, n, episodes, seed, params=params)
-        return replace(ideal_motor_only(task, n, episodes, seed, params=plant), plant=plant.source)
+        model = params if params is not None else load_params(n)
+        mismatch_check(model, plant)
+        return replace(ideal_motor_only(task, n, episodes, seed, params=plant), plant=plant.source,
+                       model=model.source)
     return run_energy(controller, task, n, episodes, seed, params=params, plant=plant)
 
 
 def _run(args: argparse.Namespace) -> int:
     from .distributed import pool_of        # the CLI's (the frontier and figures use this module too)
     params, plant = params_of_args(args, "era energy")
-    if params is None:
+    if params is None or not preload_controllers(args.controller, params, args, "era energy"):
         return 2
     pairs = [(t, c) for t in args.tasks for c in args.controller]
     task = functools.partial(energy_row, n=args.n, episodes=args.episodes, seed=args.seed, params=params,
@@ -335,7 +378,7 @@ def add_scale_argument(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--plant-scale", nargs="+", default=[], metavar="FIELD=FACTOR",
                     help="the same, in the simulated plant only: the controllers keep the model of "
                          "--params-file/--scale (a wrong assumption; a learned artifact runs under it, and is "
-                         "refused under --scale)")
+                         "refused under --scale); not torque_limit (a motor command is a fraction of it)")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

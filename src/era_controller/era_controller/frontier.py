@@ -39,8 +39,9 @@ from typing import List, Sequence, Tuple
 
 from era_sim.params import load_params, with_plant
 
-from .energy import TASKS, EnergyRow, add_scale_argument, ideal_motor_only, params_of_args, run_energy
-from .tracking import LEARNED, ROLLOUT, load_tracking_controller
+from .energy import (TASKS, EnergyRow, add_scale_argument, ideal_motor_only, params_of_args, preload_controllers,
+                     run_energy)
+from .tracking import LEARNED, ROLLOUT
 
 __all__ = ["frontier", "matched_ratios", "add_parser", "WEIGHTS", "BANDWIDTHS"]
 
@@ -124,7 +125,8 @@ def frontier(task: str, n: int = 5, weights: Sequence[float] = WEIGHTS, bandwidt
 
     main = series(controller, weights)
     return {"task": task, "n": n, "episodes": episodes, "seed": seed, "controller": controller,
-            "plant": None if plant is None else plant.source, "era": main["era"],
+            "plant": None if plant is None else plant.source, "model": None if plant is None else base.source,
+            "era": main["era"],
             "motor_only": motor,
             "ideal_power_w": ideal_power, "ideal_within_limit": ideal.completed, "matched": main["matched"],
             "also": [series(c, ws) for c, ws in also]}
@@ -161,7 +163,8 @@ def plot(results: Sequence[dict], out: str) -> None:
         ax.set_yscale("log")
         ax.set_xlabel("RMS tracking error (deg)")
         ax.set_ylabel("electrical power (W; ERA: + spring energy drawn)")
-        ax.set_title(f"{r['task']}, n = {r['n']}, {r['episodes']} episodes")
+        ax.set_title(f"{r['task']}, n = {r['n']}, {r['episodes']} episodes"
+                     + (f"\nplant: {r['plant']}" if r.get("plant") else ""), fontsize=9 if r.get("plant") else None)
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=7, loc="center right")
     fig.text(0.01, 0.01, "* some episodes left the range (power over the time they ran)", fontsize=7)
@@ -173,7 +176,7 @@ def plot(results: Sequence[dict], out: str) -> None:
 def _table(r: dict) -> str:
     lines = [f"== {r['task']} (n = {r['n']}, {r['episodes']} episodes, seed {r['seed']}); motor-only ideal "
              f"(zero error): {r['ideal_power_w']:.2f} W, {r['ideal_within_limit']}/{r['episodes']} within its limit"
-             + (f"; simulated plant: {r['plant']} (the controllers keep their model)" if r.get("plant") else ""),
+             + (f"; simulated plant: {r['plant']}, the controllers' model: {r['model']}" if r.get("plant") else ""),
              f"{'controller':<12} {'setting':>8} {'done':>5} {'rms_deg':>8} {'power_W':>9} {'charged_W':>9}"]
     rows = [*((f"ERA {e['controller']}", e["era"]) for e in _series(r)), ("motor-only", r["motor_only"])]
     width = max(12, *(len(name) for name, _ in rows))
@@ -213,8 +216,8 @@ def _run(args: argparse.Namespace) -> int:
     weights = [own] if args.controller in LEARNED_SPECS else other
     also = [(c, [own] if c in LEARNED_SPECS else other)
             for c in dict.fromkeys(args.also) if c != args.controller]
-    for c in [args.controller, *(c for c, _ in also)]:
-        load_tracking_controller(c, params=params)      # a missing or mismatched artifact: refused before any run
+    if not preload_controllers([args.controller, *(c for c, _ in also)], params, args, "era frontier"):
+        return 2
     results = [frontier(t, args.n, weights, args.bandwidths, args.episodes, args.seed, params=params,
                         controller=args.controller, also=also, plant=plant) for t in args.tasks]
     if args.out:

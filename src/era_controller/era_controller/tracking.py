@@ -47,8 +47,9 @@ the clutch action and the motor command in [-1, 1].
                    :attr:`TrackingController.plant_params` (the big motor)
 =================  ==========================================================
 
-Every controller runs on :attr:`TrackingController.plant_params`: the
-actuator itself, except for ``motor-only``, whose motor is ``motor_only``.
+Every controller runs on :attr:`TrackingController.plant_params`, which
+:meth:`TrackingController.plant_of` gives (``motor-only``'s is the YAML's
+``motor_only`` motor).
 """
 from __future__ import annotations
 
