@@ -503,7 +503,8 @@ def _record_loop(key: str, what: str, rate: float, ceiling: float, where: str, p
                  readme: bool = False) -> None:
     """A lockstep rate against the same-run ping-pong; random's carries the issue's x0.50 target."""
     ratio = rate / ceiling
-    record(key, what, rate, "steps/s", baseline=ceiling, baseline_what=f"UInt64 ping-pong, {where}",
+    record(key, what, rate, "steps/s", baseline=ceiling, baseline_unit="round trips/s",
+           baseline_what=f"UInt64 ping-pong, {where}",
            ratio=ratio, ratio_what="the ping-pong", target=">= x0.50" if policy == "random" else "",
            met=bool(ratio >= 0.5) if policy == "random" else None, readme=readme)
 

@@ -53,13 +53,14 @@ def _command() -> str:
 
 def record(key: str, what: str, figure: float, unit: str, *, baseline: float | None = None,
            baseline_what: str = "", ratio: float | None = None, ratio_what: str = "", target: str = "",
-           met: bool | None = None, readme: bool = False) -> None:
+           met: bool | None = None, readme: bool = False, baseline_unit: str | None = None) -> None:
     """Append one figure to the file named by ``ERA_BENCH_RECORD``; nothing when it is unset.
 
     ``key`` names the figure uniquely within its benchmark, ``what`` says what
     was measured, ``figure`` is the number as printed, in ``unit``.
-    ``baseline`` is the same-run baseline or ceiling (same unit), named by
-    ``baseline_what``; ``ratio`` is their ratio as the benchmark computes it,
+    ``baseline`` is the same-run baseline or ceiling, in ``baseline_unit``
+    (default: ``unit``; a lockstep step is one round trip of a ping-pong),
+    named by ``baseline_what``; ``ratio`` is their ratio as the benchmark computes it,
     read as "x{ratio} {ratio_what}". ``target`` and ``met``: a target the
     figure is held to and whether this run met it. ``readme``: a row of the
     README's performance table. A NaN or infinite figure, baseline or ratio is
@@ -68,7 +69,8 @@ def record(key: str, what: str, figure: float, unit: str, *, baseline: float | N
     """
     if not isinstance(key, str) or not key:
         raise TypeError(f"record: key must be a non-empty string, not {key!r}")
-    for name, text in (("what", what), ("unit", unit), ("baseline_what", baseline_what),
+    baseline_unit = unit if baseline_unit is None else baseline_unit
+    for name, text in (("what", what), ("unit", unit), ("baseline_unit", baseline_unit), ("baseline_what", baseline_what),
                        ("ratio_what", ratio_what), ("target", target)):
         if not isinstance(text, str):
             raise TypeError(f"record: {name} must be a string, not {type(text).__name__} {text!r}")
@@ -79,7 +81,8 @@ def record(key: str, what: str, figure: float, unit: str, *, baseline: float | N
     notes: list[str] = []
     row = {"key": key, "what": what,
            "figure": _number("figure", figure, notes), "unit": unit,
-           "baseline": _number("baseline", baseline, notes), "baseline_what": baseline_what,
+           "baseline": _number("baseline", baseline, notes), "baseline_unit": baseline_unit,
+           "baseline_what": baseline_what,
            "ratio": _number("ratio", ratio, notes), "ratio_what": ratio_what,
            "target": target, "met": met, "readme": bool(readme)}
     path = os.environ.get(ENV)

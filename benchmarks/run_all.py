@@ -76,7 +76,7 @@ BENCHMARKS = (
 #: the files in benchmarks/ named like a benchmark that are not one
 NOT_BENCHMARKS = ("soak.py",)
 #: the fields of a record line (benchlib.record writes them all)
-FIELDS = ("key", "what", "figure", "unit", "baseline", "baseline_what", "ratio", "ratio_what",
+FIELDS = ("key", "what", "figure", "unit", "baseline", "baseline_unit", "baseline_what", "ratio", "ratio_what",
           "target", "met", "readme", "notes", "script", "command")
 
 
@@ -211,7 +211,7 @@ def _figure(r: dict) -> str:
 def _baseline(r: dict) -> str:
     if r["baseline"] is None:
         return r["baseline_what"] or "none in this run"
-    return f"{r['baseline_what']}: {fmt(r['baseline'])} {r['unit']}".strip()
+    return f"{r['baseline_what']}: {fmt(r['baseline'])} {r['baseline_unit']}".strip()
 
 
 def _ratio(r: dict) -> str:

@@ -58,7 +58,21 @@ def test_record_appends_one_parseable_line_a_call(tmp_path, monkeypatch):
     assert a["met"] is True and a["script"] == os.path.basename(sys.argv[0])
     assert a["command"].startswith("python ")
     assert rows[1]["baseline"] is None and rows[1]["ratio"] is None and rows[1]["readme"] is False
-    assert set(rows[0]) == set(run_all.FIELDS)
+    assert set(rows[0]) == set(run_all.FIELDS) and a["baseline_unit"] == "M steps/s"     # the figure's by default
+
+
+def test_a_baseline_in_another_unit_is_recorded_and_printed_in_it(tmp_path, monkeypatch):
+    """A lockstep rate (steps/s) beside its ping-pong ceiling (round trips/s):
+    each number in its own unit in the line and in the docs' table."""
+    out = tmp_path / "r.jsonl"
+    monkeypatch.setenv(benchlib.ENV, str(out))
+    record("loop", "lockstep loop", 20831.0, "steps/s", baseline=43382.0, baseline_unit="round trips/s",
+           baseline_what="UInt64 ping-pong", ratio=0.480, ratio_what="the ping-pong")
+    (row,) = _lines(out)
+    assert row["unit"] == "steps/s" and row["baseline_unit"] == "round trips/s"
+    assert run_all._baseline(row) == "UInt64 ping-pong: 43,382 round trips/s"
+    with pytest.raises(TypeError, match="baseline_unit"):
+        record("k", "w", 1.0, "s", baseline_unit=3)
 
 
 def test_record_turns_nan_and_inf_into_null_with_a_note(tmp_path, monkeypatch):
@@ -83,7 +97,8 @@ def test_record_refuses_a_wrong_call_even_unrecorded(monkeypatch):
 
 
 def _row(key, what, figure, unit, **kw):
-    r = {"key": key, "what": what, "figure": figure, "unit": unit, "baseline": None, "baseline_what": "",
+    r = {"key": key, "what": what, "figure": figure, "unit": unit, "baseline": None, "baseline_unit": unit,
+         "baseline_what": "",
          "ratio": None, "ratio_what": "", "target": "", "met": None, "readme": False, "notes": [],
          "script": "bench_x.py", "command": "python benchmarks/bench_x.py --quick"}
     r.update(kw)
