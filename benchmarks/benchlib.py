@@ -70,8 +70,8 @@ def record(key: str, what: str, figure: float, unit: str, *, baseline: float | N
     if not isinstance(key, str) or not key:
         raise TypeError(f"record: key must be a non-empty string, not {key!r}")
     baseline_unit = unit if baseline_unit is None else baseline_unit
-    for name, text in (("what", what), ("unit", unit), ("baseline_unit", baseline_unit), ("baseline_what", baseline_what),
-                       ("ratio_what", ratio_what), ("target", target)):
+    for name, text in (("what", what), ("unit", unit), ("baseline_unit", baseline_unit),
+                       ("baseline_what", baseline_what), ("ratio_what", ratio_what), ("target", target)):
         if not isinstance(text, str):
             raise TypeError(f"record: {name} must be a string, not {type(text).__name__} {text!r}")
     if getattr(met, "ndim", None) == 0 and getattr(getattr(met, "dtype", None), "kind", "") == "b":
