@@ -111,6 +111,33 @@ def test_random_policy_seeded():
         load_policy("random", n=4).act(np.zeros((1, 11)))
 
 
+def test_random_policy_one_stream_across_blocks():
+    # act and act_batch take from one stream, drawn BLOCK at a time: any mix of
+    # calls, across block edges, gives the numbers of one act_batch of all rows
+    n = 10
+    whole = load_policy("random", n=n, seed=7)
+    block = whole.BLOCK
+    sizes = [1, block - 2, 3, 1, 2 * block + 5, 1, block]        # crosses three block edges
+    ref = whole.act_batch(np.zeros((sum(sizes), whole.obs_dim))).tolist()
+    mixed, got = load_policy("random", n=n, seed=7), []
+    for j, size in enumerate(sizes):
+        if size == 1:
+            got.append(mixed.act(np.zeros(mixed.obs_dim) if j % 2 else [0.0] * mixed.obs_dim))
+        else:
+            got.extend(mixed.act_batch(np.zeros((size, mixed.obs_dim))).tolist())
+    assert got == ref
+    assert all(type(a) is int for a in got[:1]) and 0 <= min(ref) and max(ref) < 1 << n
+    assert len(set(ref)) > 900                                  # uniform over 1,024 actions
+    # the shape is checked on every path: a float64 array, another dtype, a list
+    pol = load_policy("random", n=4)
+    for bad in (np.zeros(10), np.zeros(12, dtype=np.int64), [0.0] * 12, np.zeros((1, 11), dtype=np.float32)):
+        with pytest.raises(ValueError, match="shape"):
+            pol.act(bad)
+    with pytest.raises(ValueError):
+        pol.act(np.array(["a"] * 11))
+    assert 0 <= pol.act(np.zeros(11, dtype=np.int64)) < 16 and 0 <= pol.act([0.0] * 11) < 16
+
+
 def test_bad_specs_and_shapes():
     with pytest.raises(ValueError, match="greedy.*pd.*random|known specs"):
         load_policy("dqn", n=3)

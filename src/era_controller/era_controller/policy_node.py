@@ -74,6 +74,8 @@ class PolicySpecError(ValueError):
 # background (trainer_node reads it as "pending", not "refused")
 BACKGROUND_LOAD = "loading in the background"
 
+_RUNNING = int(Outcome.RUNNING)     # read for every state: a plain int, not an IntEnum member lookup
+
 
 def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Optional[str],
                  task: str = "goal"):
@@ -247,7 +249,7 @@ class PolicyNode(Node):
     def _on_state(self, msg: cdr.StateView, t0: Optional[float] = None) -> None:
         if t0 is None:
             t0 = time.perf_counter()
-        if msg.outcome != Outcome.RUNNING:
+        if msg.outcome != _RUNNING:
             return  # terminal states need no answer
         if self.pending_swap is not None:
             self.policy, self.policy_label = self.pending_swap

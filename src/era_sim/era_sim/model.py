@@ -98,6 +98,11 @@ class Outcome(IntEnum):
     ABORTED = 5
 
 
+# Outcome's numbers as plain ints, for step_one (an IntEnum member costs a lookup and int() a step)
+_RUNNING, _GOAL = int(Outcome.RUNNING), int(Outcome.GOAL_REACHED)
+_ANGLE_OUT, _SPRING_OUT = int(Outcome.ANGLE_OUT_OF_RANGE), int(Outcome.SPRING_OUT_OF_RANGE)
+
+
 class StepResult:
     """Result of one control step (arrays over arms, or over actions).
 
@@ -193,6 +198,7 @@ class ERAModel:
         self._scalar = {"k": self._k.tolist(), "b": self._b.tolist(), "r": self._r.tolist(),
                         "ur": self.engaged_radius.tolist(), "half_k": self._half_k.tolist(),
                         "stiffness": self.stiffness_table.tolist()}
+        self._engaged: dict = {}    # action -> step_one's engaged springs, (i, r_i, k_i, b_i) each
 
     # ------------------------------------------------------------------
     def spring_constants(self, rows: int) -> dict:
@@ -317,9 +323,18 @@ class ERAModel:
         if len(xs) != n:
             raise ValueError(f"x must have n = {n} springs, got {len(xs)}")
         T0 = 0.0
-        for i in range(n):
-            if ur[i] != 0.0:  # u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0
-                T0 = T0 + r[i] * (k[i] * xs[i] + b[i])
+        # the engaged springs only (u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0),
+        # in the springs' order: each action's (i, r_i, k_i, b_i) kept for the first 4096 met
+        engaged = self._engaged.get(action)
+        if engaged is None and len(self._engaged) < 4096:
+            engaged = self._engaged[action] = tuple((i, r[i], k[i], b[i]) for i in range(n) if ur[i] != 0.0)
+        if engaged is not None:
+            for i, ri, ki, bi in engaged:
+                T0 = T0 + ri * (ki * xs[i] + bi)
+        else:
+            for i in range(n):
+                if ur[i] != 0.0:
+                    T0 = T0 + r[i] * (k[i] * xs[i] + b[i])
         K = c["stiffness"][action]
         dt, J, gml = self._dt, self._J, self._gml
         th, om, S, work = float(theta), float(omega), 0.0, 0.0
@@ -348,14 +363,14 @@ class ERAModel:
         angle_bad = th < p.angle_min or th > p.angle_max
         goal_ok = (goal - p.goal_window < th) and (th < goal + p.goal_window) and abs(om) < p.lock_velocity
         if angle_bad:
-            reward, outcome = p.reward_invalid, int(Outcome.ANGLE_OUT_OF_RANGE)
+            reward, outcome = p.reward_invalid, _ANGLE_OUT
         elif spring_bad:
-            reward, outcome = p.reward_invalid, int(Outcome.SPRING_OUT_OF_RANGE)
+            reward, outcome = p.reward_invalid, _SPRING_OUT
         elif goal_ok:
-            reward, outcome = p.reward_goal, int(Outcome.GOAL_REACHED)
+            reward, outcome = p.reward_goal, _GOAL
         else:
             d = goal - th
-            reward, outcome = -(d * d), int(Outcome.RUNNING)
+            reward, outcome = -(d * d), _RUNNING
         # positional (x, theta, omega, reward, outcome, torque, spring_torque, elastic,
         # gravitational, kinetic, spring_work): a keyword NamedTuple call costs 2x
         return OneStep(x_new, th, om, float(reward), outcome, T0 - gml * cos(float(theta)), T0,
