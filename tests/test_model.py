@@ -283,30 +283,6 @@ def test_step_one_is_bit_identical_to_the_batched_step(n):
         m.step_one(np.zeros(n), 0.0, 0.0, 0.0, 1 << n)
 
 
-def test_step_one_past_its_kept_actions_is_still_the_batched_step():
-    """step_one keeps each action's engaged springs for the first 4096 actions
-    it meets: an action met first, met again (kept) and met after 4096 others
-    (not kept) gives the batched step's bits each time."""
-    n = 16
-    m = ERAModel(load_params(n))
-    p = m.params
-    rng = np.random.default_rng(16)
-    x = rng.uniform(p.x_min, p.x_max, n)
-    th, om, g = 0.1, -0.4, 0.3
-
-    def same(a):
-        one = m.step_one(x, th, om, g, a)
-        bat = m.step(x[None], np.array([th]), np.array([om]), np.array([g]), np.array([a]))
-        return (one.spring_torque == bat.spring_torque[0] and one.theta == bat.theta[0]
-                and one.spring_work == bat.spring_work[0] and np.array_equal(np.array(one.x), bat.x[0]))
-
-    late = [int(a) for a in rng.permutation(1 << n)[:200] if a >= 4200]
-    for a in range(4200):               # 4200 actions met: the first 4096 kept
-        m.step_one(x, th, om, g, a)
-    assert all(same(a) for a in (1, 4095, 4100, 4199) + tuple(late))    # kept, kept, not kept, ...
-    assert len(late) > 100
-
-
 def test_step_one_reads_a_list_of_floats_as_an_array_and_leaves_it_alone():
     """The list path (what ERAEnv steps with) gives the ndarray path's numbers,
     bit for bit, and never writes the list it was given."""

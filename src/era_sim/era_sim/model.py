@@ -198,7 +198,6 @@ class ERAModel:
         self._scalar = {"k": self._k.tolist(), "b": self._b.tolist(), "r": self._r.tolist(),
                         "ur": self.engaged_radius.tolist(), "half_k": self._half_k.tolist(),
                         "stiffness": self.stiffness_table.tolist()}
-        self._engaged: dict = {}    # action -> step_one's engaged springs, (i, r_i, k_i, b_i) each
 
     # ------------------------------------------------------------------
     def spring_constants(self, rows: int) -> dict:
@@ -323,18 +322,9 @@ class ERAModel:
         if len(xs) != n:
             raise ValueError(f"x must have n = {n} springs, got {len(xs)}")
         T0 = 0.0
-        # the engaged springs only (u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0),
-        # in the springs' order: each action's (i, r_i, k_i, b_i) kept for the first 4096 met
-        engaged = self._engaged.get(action)
-        if engaged is None and len(self._engaged) < 4096:
-            engaged = self._engaged[action] = tuple((i, r[i], k[i], b[i]) for i in range(n) if ur[i] != 0.0)
-        if engaged is not None:
-            for i, ri, ki, bi in engaged:
-                T0 = T0 + ri * (ki * xs[i] + bi)
-        else:
-            for i in range(n):
-                if ur[i] != 0.0:
-                    T0 = T0 + r[i] * (k[i] * xs[i] + b[i])
+        for i in range(n):
+            if ur[i] != 0.0:  # u_i = 1: u_i * c0_i == c0_i exactly; u_i = 0 adds +-0.0
+                T0 = T0 + r[i] * (k[i] * xs[i] + b[i])
         K = c["stiffness"][action]
         dt, J, gml = self._dt, self._J, self._gml
         th, om, S, work = float(theta), float(omega), 0.0, 0.0
