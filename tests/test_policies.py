@@ -112,22 +112,34 @@ def test_random_policy_seeded():
 
 
 def test_random_policy_one_stream_across_blocks():
-    # act and act_batch take from one stream, drawn BLOCK at a time: any mix of
-    # calls, across block edges, gives the numbers of one act_batch of all rows
+    # act and act_batch take from one stream (act's numbers drawn BLOCK ahead):
+    # any mix of calls, across block edges, gives the numbers of one act_batch
+    # of all rows, and of one draw a call from the same seed (numpy's generator
+    # gives the same numbers in blocks as one at a time)
     n = 10
     whole = load_policy("random", n=n, seed=7)
     block = whole.BLOCK
-    sizes = [1, block - 2, 3, 1, 2 * block + 5, 1, block]        # crosses three block edges
+    sizes = [1, block - 2, 3, 1, 0, 2 * block + 5, 1, 1, block]    # edges inside the kept block and past it
     ref = whole.act_batch(np.zeros((sum(sizes), whole.obs_dim))).tolist()
-    mixed, got = load_policy("random", n=n, seed=7), []
+    rng = np.random.default_rng(7)
+    assert ref == [int(rng.integers(0, 1 << n, dtype=np.int64)) for _ in ref]
+    mixed, got, ones = load_policy("random", n=n, seed=7), [], []
     for j, size in enumerate(sizes):
         if size == 1:
-            got.append(mixed.act(np.zeros(mixed.obs_dim) if j % 2 else [0.0] * mixed.obs_dim))
+            a = mixed.act(np.zeros(mixed.obs_dim) if j % 2 else [0.0] * mixed.obs_dim)   # fast path, _check_one's
+            got.append(a)
+            ones.append(a)
         else:
-            got.extend(mixed.act_batch(np.zeros((size, mixed.obs_dim))).tolist())
+            b = mixed.act_batch(np.zeros((size, mixed.obs_dim)))
+            assert b.shape == (size,) and b.dtype == np.int64
+            got.extend(b.tolist())
     assert got == ref
-    assert all(type(a) is int for a in got[:1]) and 0 <= min(ref) and max(ref) < 1 << n
-    assert len(set(ref)) > 900                                  # uniform over 1,024 actions
+    assert len(ones) == 4 and all(type(a) is int for a in ones)
+    assert 0 <= min(ref) and max(ref) < 1 << n and len(set(ref)) > 900     # uniform over 1,024 actions
+    # seed() starts the stream again, dropping what was drawn ahead
+    mixed.act(np.zeros(mixed.obs_dim))                  # a block drawn ahead
+    mixed.seed(7)
+    assert [mixed.act(np.zeros(mixed.obs_dim)) for _ in range(5)] == ref[:5]
     # the shape is checked on every path: a float64 array, another dtype, a list
     pol = load_policy("random", n=4)
     for bad in (np.zeros(10), np.zeros(12, dtype=np.int64), [0.0] * 12, np.zeros((1, 11), dtype=np.float32)):

@@ -74,7 +74,7 @@ class PolicySpecError(ValueError):
 # background (trainer_node reads it as "pending", not "refused")
 BACKGROUND_LOAD = "loading in the background"
 
-_RUNNING = int(Outcome.RUNNING)     # read for every state: a plain int, not an IntEnum member lookup
+_RUNNING = int(Outcome.RUNNING)     # read for every state: a plain int
 
 
 def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Optional[str],

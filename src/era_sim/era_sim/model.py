@@ -98,7 +98,7 @@ class Outcome(IntEnum):
     ABORTED = 5
 
 
-# Outcome's numbers as plain ints, for step_one (an IntEnum member costs a lookup and int() a step)
+# Outcome's numbers as plain ints, for step_one (no IntEnum member lookup and int() a step)
 _RUNNING, _GOAL = int(Outcome.RUNNING), int(Outcome.GOAL_REACHED)
 _ANGLE_OUT, _SPRING_OUT = int(Outcome.ANGLE_OUT_OF_RANGE), int(Outcome.SPRING_OUT_OF_RANGE)
 
