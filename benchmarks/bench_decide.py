@@ -2,7 +2,7 @@
 
 Goal task: ``lock:pretrained`` (the shipped network and the goal lock) on the
 report's test starts, one observation a call, rolled out so the states are the
-ones it meets; tracking task: ``learned``, ``rollout:learned`` (and ``beam``
+ones it meets; tracking task: ``learned``, ``rollout:learned``, ``rollout+greedy:learned`` (and ``beam``
 where it runs) on the test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
 max in ms and p50 / p99 as multiples of the greedy decision of the same task
 and n timed in the same run (interleaved rounds, so a busy spell hits both).
@@ -29,7 +29,7 @@ for sub in ("era_sim", "era_controller"):
 
 from era_controller.energy import TASKS  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
-from era_controller.tracking import ROLLOUT, load_tracking_controller  # noqa: E402
+from era_controller.tracking import ROLLOUT, ROLLOUT_GREEDY, load_tracking_controller  # noqa: E402
 from era_sim.env import ERAEnv  # noqa: E402
 from era_sim.track_env import ERATrackVectorEnv  # noqa: E402
 
@@ -123,15 +123,17 @@ def main(argv=None) -> int:
     for item in args.track_artifact:
         n, _, path = item.partition("=")
         specs.append((int(n), path))
-    specs += [(n, ROLLOUT + spec) for n, spec in list(specs)]       # each again, rolled out
+    # each again, rolled out, and rolled out with the greedy root candidate
+    specs += [(n, prefix + spec) for prefix in (ROLLOUT, ROLLOUT_GREEDY) for n, spec in list(specs)]
     for j, (n, spec) in enumerate(specs):
         ctl = load_tracking_controller(spec, n=n)
         greedy = load_tracking_controller("greedy", n=n)
         states = track_states(load_tracking_controller(spec, n=n), count)
-        name = spec if spec.removeprefix(ROLLOUT) == "learned" else (
-            "rollout (artifact)" if spec.startswith(ROLLOUT) else "learned (artifact)")
+        name = spec if spec.removeprefix(ROLLOUT).removeprefix(ROLLOUT_GREEDY) == "learned" else (
+            "rollout (artifact)" if spec.startswith(ROLLOUT) else
+            "rollout+greedy (artifact)" if spec.startswith(ROLLOUT_GREEDY) else "learned (artifact)")
         calls, names = [ctl.act, greedy.act], [name]
-        if n <= 8 and not spec.startswith(ROLLOUT):
+        if n <= 8 and not spec.startswith((ROLLOUT, ROLLOUT_GREEDY)):
             calls.insert(1, load_tracking_controller("beam", n=n).act)
             names.append("beam")
         out = timed(calls, states, rounds)

@@ -19,9 +19,9 @@ def rollout():
     return load_tracking_controller("rollout:learned", n=5)
 
 
-def _stair_states(ctl, steps=6, episodes=3, seed=11):
-    """States a few steps into stair episodes under ``ctl`` (its load estimate is running)."""
-    env = ERATrackVectorEnv(episodes, params=ctl.params, reference="stair", load="task", autoreset_mode="Disabled")
+def _stair_states(ctl, steps=6, episodes=3, seed=11, reference="stair"):
+    """States a few steps into stair (or ``reference``) episodes under ``ctl`` (its load estimate is running)."""
+    env = ERATrackVectorEnv(episodes, params=ctl.params, reference=reference, load="task", autoreset_mode="Disabled")
     obs, _ = env.reset(seed=seed)
     ctl.reset()
     for _ in range(steps):
@@ -29,20 +29,40 @@ def _stair_states(ctl, steps=6, episodes=3, seed=11):
     return obs
 
 
+def _greedy_literal(ctl: TrackRollout, f, plant):
+    """The one-step search over every clutch action, one at a time: motor off, no load."""
+    p = ctl.params
+    prev = np.array([int(np.dot(f.clutches[0] > 0.5, 1 << np.arange(ctl.n)))])
+    costs, raw = [], []
+    for a in range(1 << ctl.n):
+        r = plant.step(f.spring_displacement, f.angle, f.velocity, prev, np.array([a]), np.zeros(1), np.zeros(1))
+        c = (f.reference[0, 1] - r.theta[0]) ** 2 + p.plant.tracking.energy_weight * r.electrical[0]
+        raw.append(c)
+        costs.append(c if r.outcome[0] == 0 else np.inf)
+    costs = np.array(costs)
+    return int(np.argmin(costs if np.isfinite(costs).any() else np.array(raw)))
+
+
 def _literal(ctl: TrackRollout, obs_row, load: float):
     """The decision for one state, one candidate at a time in plain loops: each
-    candidate is stepped, the base's nearest action steers the rest, costs summed."""
+    candidate is stepped, the base's nearest action steers the rest, costs summed.
+    Returns (candidates, their costs, their first steps' costs, their motor
+    commands, the first steps' costs in or out of range)."""
     base, p, lay = ctl.base, ctl.params, ctl.layout
     plant = base.load_observer.plant
     f = lay.split(obs_row[None, :])
     one = np.array([load])
     _, motor, cand = base.propose(obs_row[None, :], one)
+    cands, motors = list(cand[0]), [motor[0]] * cand.shape[1]
+    if ctl.greedy_root:                 # the one-step greedy clutch action, motor off and the actor's
+        g = _greedy_literal(ctl, f, plant)
+        cands, motors = cands + [g, g], motors + [0.0, motor[0]]
     ref = f.reference[0]
     costs, first, raw = [], [], []
-    for c in cand[0]:
+    for c, mc in zip(cands, motors):
         x, th, om = f.spring_displacement, f.angle, f.velocity
         prev = np.array([int(np.dot(f.clutches[0] > 0.5, 1 << np.arange(ctl.n)))])
-        a, m = np.array([c]), motor.copy()
+        a, m = np.array([c]), np.array([mc])
         total, out = 0.0, False
         for d in range(ctl.depth):
             r = plant.step(x, th, om, prev, a, m, one)
@@ -59,30 +79,70 @@ def _literal(ctl: TrackRollout, obs_row, load: float):
                 a = near[:, 0]
         total += ctl.margin_weight * spring_margin(p, x)[0] + ctl.store_weight * r.energy["elastic"][0]
         costs.append(np.inf if out else total)
-    return cand[0], np.array(costs), np.array(first), motor[0], np.array(raw)
+    return np.array(cands), np.array(costs), np.array(first), np.array(motors), np.array(raw)
 
 
-def _check_against_literal(depth, seed, steps=6):
-    ctl = TrackRollout(load_tracking_controller("learned", n=5), depth=depth, store_weight=0.01)
-    obs = _stair_states(ctl, steps=steps, seed=seed)
+def _check_against_literal(depth, seed, steps=6, n=5, greedy_root=False, reference="stair"):
+    ctl = TrackRollout(load_tracking_controller("learned", n=n), depth=depth, store_weight=0.01,
+                       greedy_root=greedy_root)
+    obs = _stair_states(ctl, steps=steps, seed=seed, reference=reference)
     a, m = ctl.act_batch(obs)
     load = ctl.load_observer.estimate.copy()        # the estimate this decision ran under
     assert np.any(np.abs(load) > 0.1)
-    nearest = []
+    nearest, extra = [], []
     for i in range(len(obs)):
-        cand, costs, _, motor, _ = _literal(ctl, obs[i], load[i])
+        cand, costs, _, motors, _ = _literal(ctl, obs[i], load[i])
         assert np.isfinite(costs).any()
-        assert a[i] == cand[int(np.argmin(costs))] and m[i] == pytest.approx(motor, rel=1e-12, abs=1e-15)
+        j = int(np.argmin(costs))
+        assert a[i] == cand[j] and m[i] == pytest.approx(motors[j], rel=1e-12, abs=1e-15)
         nearest.append(cand[0])
-    return a, np.array(nearest)
+        extra.append(j >= ctl.base.k)       # a greedy root candidate, not one of the neighbours
+    return a, np.array(nearest), np.array(extra)
 
 
 @pytest.mark.parametrize("depth", [1, 2, 4, 5])
 def test_the_decision_is_the_first_action_of_the_cheapest_rollout_checked_one_candidate_at_a_time(depth):
-    a, nearest = _check_against_literal(depth, seed=11)
-    b, nearest_b = _check_against_literal(depth, seed=12, steps=9)
+    a, nearest, _ = _check_against_literal(depth, seed=11)
+    b, nearest_b, _ = _check_against_literal(depth, seed=12, steps=9)
     # not simply the actor's nearest action in every state
     assert np.any(np.concatenate([a, b]) != np.concatenate([nearest, nearest_b]))
+
+
+def test_with_greedy_root_the_one_step_greedy_clutch_action_is_a_candidate_checked_one_at_a_time():
+    """rollout+greedy at n = 8 (64 neighbours of 256 actions) on gait states: the
+    decision is the cheapest of the neighbours and the two greedy root
+    candidates, each rolled out in plain loops; some decisions take a root one."""
+    picked = []
+    for seed, steps in ((5, 3), (6, 15)):
+        a, _, extra = _check_against_literal(4, seed=seed, steps=steps, n=8, greedy_root=True, reference="gait")
+        picked.extend(extra)
+    assert any(picked)
+
+
+def test_the_greedy_root_search_is_the_cheapest_in_range_step_one_action_at_a_time():
+    """The root candidates' one-step search against plain loops over all 256
+    actions, on gait states and on states near the upper angle limit where the
+    cheapest step leaves the range (so staying in range matters there)."""
+    ctl = TrackRollout(load_tracking_controller("learned", n=8), greedy_root=True)
+    p, lay = ctl.params, ctl.layout
+    plant = ctl.base.load_observer.plant
+    mid = np.full(8, 0.5 * (p.x_min + p.x_max))
+    edge = lay.build(np.ones((3, 8)), np.repeat(mid[None], 3, axis=0), np.full(3, p.angle_max - 0.02),
+                     [0.0, 0.5, 2.0], np.full((3, lay.lookahead + 1), p.angle_max + 0.3))
+    obs = np.concatenate([_stair_states(ctl, steps=5, seed=3, reference="gait"), edge])
+    f = lay.split(obs)
+    got = ctl._greedy_clutch(f, plant, p.plant.tracking.energy_weight)
+    for i in range(len(obs)):
+        assert got[i] == _greedy_literal(ctl, lay.split(obs[i:i + 1]), plant)
+    # at the limit, 0.5 rad/s: the cheapest step overall leaves the range, the search took one
+    # that stays in; at 2 rad/s every step leaves it, and the cheapest is taken anyway
+    for row, some_in in ((-2, True), (-1, False)):
+        res = plant.step(np.repeat(f.spring_displacement[row:][:1], 256, axis=0), np.full(256, f.angle[row]),
+                         np.full(256, f.velocity[row]), np.full(256, 255), np.arange(256), np.zeros(256),
+                         np.zeros(256))
+        cost = (f.reference[row, 1] - res.theta) ** 2 + p.plant.tracking.energy_weight * res.electrical
+        assert res.outcome[np.argmin(cost)] != 0 and (res.outcome == 0).any() == some_in
+        assert (got[row] != np.argmin(cost)) == some_in and (res.outcome[got[row]] == 0) == some_in
 
 
 def test_when_every_rollout_leaves_the_range_the_cheapest_first_step_that_stays_in_is_taken(rollout):
@@ -175,6 +235,17 @@ def test_rollouts_keep_every_held_out_gait_episode_in_range_where_the_planner_an
     assert r.cost < 0.15 * min(rows["beam"].cost, rows["learned"].cost)
 
 
+def test_at_n_8_the_greedy_root_candidate_keeps_the_gait_episodes_that_rollouts_alone_lose():
+    """The figures docs/energy.md quotes (seed 1000, 8 gait episodes with their load, n = 8):
+    rollout+greedy:learned 8/8 at 18.66 deg RMS; rollout:learned 0/8."""
+    rows = {c: run_energy(c, "gait", n=8, episodes=8, seed=1000, timing_calls=0)
+            for c in ("rollout+greedy:learned", "rollout:learned")}
+    r = rows["rollout+greedy:learned"]
+    # measured: 8 and 0 (one episode either way is the margin a rounding change could move)
+    assert r.completed >= 7 and rows["rollout:learned"].completed <= 1 and r.residual_j < 1e-4
+    assert r.rms_error_deg == pytest.approx(18.66, abs=0.5) and r.cost < 0.2 * rows["rollout:learned"].cost
+
+
 def test_at_n_12_rollouts_keep_stair_episodes_the_network_alone_loses():
     """The figures docs/energy.md quotes for the shipped n = 12 network (seed 1000,
     8 stair episodes with their load): rollout:learned 6/8, learned alone 0/8."""
@@ -189,6 +260,8 @@ def test_at_n_12_rollouts_keep_stair_episodes_the_network_alone_loses():
     ({"depth": 0}, "depth"), ({"depth": 6}, "depth"), ({"depth": True}, "depth"), ({"depth": 2.0}, "depth"),
     ({"margin_weight": float("nan")}, "margin_weight"), ({"margin_weight": -1.0}, "margin_weight"),
     ({"store_weight": float("inf")}, "store_weight"), ({"store_weight": 1e308}, "store_weight"),
+    ({"greedy_root": 1}, "greedy_root"), ({"greedy_root": "yes"}, "greedy_root"),
+    ({"greedy_root": None}, "greedy_root"),
 ])
 def test_bad_rollout_settings_are_refused_with_their_name(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -208,8 +281,14 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
     path = load_tracking_controller("rollout:" + os.path.join(pretrained_dir(), "track_n5"), n=5)
     assert isinstance(path, TrackRollout)
     assert tracking_spec("rollout:learned") == "rollout:learned"
+    greedy = load_tracking_controller("rollout+greedy:learned", n=5)
+    assert isinstance(greedy, TrackRollout) and greedy.greedy_root and not ctl.greedy_root
+    assert greedy.name == "rollout+greedy" and isinstance(greedy.base, TrackLearned)
+    assert tracking_spec("rollout+greedy:learned") == "rollout+greedy:learned"
+    assert build_policy("rollout+greedy:learned", "", 0, 5, None, task="track").greedy_root
     for bad in ("rollout:", "rollout:beam", "rollout:rollout:learned", "rollout:/no/such/artifact",
-                "rollout:learned:3"):
+                "rollout:learned:3", "rollout+greedy:", "rollout+greedy:greedy", "rollout+greedy:rollout:learned",
+                "rollout:rollout+greedy:learned", "rollout+greedy:/no/such/artifact"):
         with pytest.raises(argparse.ArgumentTypeError):
             tracking_spec(bad)
         with pytest.raises(ValueError):

@@ -13,7 +13,8 @@ from era_sim.track_env import ERATrackEnv
 from era_controller.tracking import TRACKING_CONTROLLERS, load_tracking_controller  # + the shipped learned ones
 
 
-@pytest.mark.parametrize("spec", sorted(TRACKING_CONTROLLERS) + ["learned", "rollout:learned"])
+@pytest.mark.parametrize("spec", sorted(TRACKING_CONTROLLERS) + ["learned", "rollout:learned",
+                                                                  "rollout+greedy:learned"])
 def test_each_controller_runs_a_tracking_episode_whose_energy_balances(spec):
     """Stored change = motor work + load work - mechanical losses, to the
     integrator's error, and the electrical identity, step by step."""

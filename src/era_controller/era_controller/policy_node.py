@@ -83,12 +83,14 @@ def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Opti
     ``task="track"``: a tracking controller (:mod:`era_controller.tracking`)."""
     spec = policy.strip()
     if task == "track":
-        from .tracking import LEARNED, ROLLOUT, TRACKING_CONTROLLERS, is_tracking_spec, load_tracking_controller
+        from .tracking import (LEARNED, ROLLOUT, ROLLOUT_GREEDY, TRACKING_CONTROLLERS, is_tracking_spec,
+                               load_tracking_controller)
         if spec == "checkpoint":
             spec = checkpoint.strip()
         if not is_tracking_spec(spec):
             raise PolicySpecError(f"task track: policy must be one of {sorted(TRACKING_CONTROLLERS) + [LEARNED]}, "
-                                  f"an era-hybrid artifact path, or {ROLLOUT}{LEARNED} / {ROLLOUT}PATH, got {spec!r}")
+                                  f"an era-hybrid artifact path, or {ROLLOUT}{LEARNED} / {ROLLOUT}PATH "
+                                  f"({ROLLOUT_GREEDY} likewise), got {spec!r}")
         try:
             ctl = load_tracking_controller(spec, n=n, params_file=params_file)
         except Exception as exc:  # noqa: BLE001 - a refusal with its reason

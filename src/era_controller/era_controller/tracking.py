@@ -38,6 +38,13 @@ the clutch action and the motor command in [-1, 1].
                    taken, its actor steering ``depth - 1`` (3) steps more,
                    the cheapest rollout's first action
                    (:class:`TrackRollout`)
+``rollout+greedy:NAME``
+                   the same, with the one-step greedy clutch action (over
+                   all 2^n, motor off, the load taken as zero, as greedy
+                   takes it) among the root candidates, once with the motor off and once with
+                   the actor's motor command: the k neighbours of the
+                   actor's proto-action miss the actions that keep the gait
+                   in range at n = 8 and 12 (``greedy_root``)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
                    computed torque: ``J (a_ref + wn^2 e + 2 wn de) + m g L
@@ -63,7 +70,7 @@ from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
-           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT"]
+           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY"]
 
 
 class TrackingController:
@@ -369,10 +376,20 @@ class TrackRollout(TrackingController):
     - 1`` actor passes over ``k`` rows, independent of ``2^n`` beyond the
     neighbour lookup.
 
+    ``greedy_root`` (``rollout+greedy:``) adds two root candidates: the
+    clutch action of a one-step search over all 2^n (the motor off, the task's
+    step cost on the same model with the load taken as zero, as ``greedy``
+    takes it, out-of-range steps last), once with the motor off and once with
+    the actor's motor command; each is rolled out as the others, under the
+    load estimate. It costs ``B 2^n`` more model steps a decision. (With the
+    load estimate in the search too, it kept 0 of 8 validation gait episodes
+    at n = 8, against 8 of 8 with it taken as zero: docs/energy.md.)
+
     The defaults (``depth`` 4, ``margin_weight`` 0.3, ``store_weight`` 0) were
     chosen at n = 5 on the validation episodes of distill-track (seed 500, 8 per
-    task), never on the test seeds ``era energy`` quotes (1000 on); the trials
-    are in docs/energy.md. It has state, like its base: one instance per stream
+    task), never on the test seeds ``era energy`` quotes (1000 on), and
+    ``greedy_root`` on the same episodes at n = 5, 8 and 12; the trials are in
+    docs/energy.md. It has state, like its base: one instance per stream
     of consecutive states, ``reset()`` between batches; a state republished
     unchanged gets the same answer.
     """
@@ -380,7 +397,7 @@ class TrackRollout(TrackingController):
     name = "rollout"
 
     def __init__(self, base: TrackingController, depth: int = 4, margin_weight: float = 0.3,
-                 store_weight: float = 0.0) -> None:
+                 store_weight: float = 0.0, greedy_root: bool = False) -> None:
         if not callable(getattr(base, "propose", None)) or not isinstance(getattr(base, "load_observer", None),
                                                                           LoadObserver):
             raise ValueError(f"rollout needs a learned tracking controller (an era-hybrid artifact) as its base, "
@@ -393,6 +410,11 @@ class TrackRollout(TrackingController):
         self.margin_weight = _cost_weight("margin_weight", margin_weight)
         self.store_weight = _cost_weight("store_weight", store_weight)
         self._bits = action_bits(self.n).astype(np.float64)
+        if not isinstance(greedy_root, (bool, np.bool_)):
+            raise ValueError(f"greedy_root must be True or False, got {greedy_root!r}")
+        self.greedy_root = bool(greedy_root)
+        if self.greedy_root:
+            self.name = "rollout+greedy"
         self.reset()
 
     @property
@@ -404,6 +426,25 @@ class TrackRollout(TrackingController):
         """Forget the load estimate (a new batch of episodes)."""
         self.base.reset()
 
+    def _greedy_clutch(self, f, plant, weight) -> np.ndarray:
+        """(B,) the clutch action of a one-step search over all 2^n from each
+        state, the motor off, on ``plant`` with no load: the least
+        ``(reference[+1] - theta')^2 + weight * E``, steps out of range last."""
+        B, A = len(f.angle), 1 << self.n
+        rep = lambda v: np.repeat(v, A, axis=0)  # noqa: E731 - each state once per action
+        actions = np.tile(np.arange(A, dtype=np.int64), B)
+        res = plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity),
+                         rep(bits_to_action(f.clutches > 0.5)), actions, np.zeros(B * A), np.zeros(B * A))
+        err = rep(f.reference[:, 1]) - res.theta
+        cost = err * err + weight * res.electrical
+        cost = np.where(res.outcome != 0, np.inf, cost).reshape(B, A)
+        # every step out of range: the least cost anyway (the rollouts then decide)
+        none_in = ~np.isfinite(cost).any(axis=1)
+        if none_in.any():
+            raw = (err * err + weight * res.electrical).reshape(B, A)
+            cost[none_in] = raw[none_in]
+        return np.argmin(cost, axis=1).astype(np.int64)
+
     def act_batch(self, obs):
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         observer = self.base.load_observer
@@ -413,15 +454,21 @@ class TrackRollout(TrackingController):
         f = self._split(obs2)
         load = observer.observe(f)
         _, motor, cand = self.base.propose(obs2, load)
+        k = cand.shape[1]
+        weight = self.params.plant.tracking.energy_weight
+        plant = observer.plant
+        motors = np.repeat(motor[:, None], k, axis=1)
+        if self.greedy_root:
+            g = self._greedy_clutch(f, plant, weight)[:, None]
+            cand = np.concatenate([cand, g, g], axis=1)
+            motors = np.concatenate([motors, np.zeros_like(g, dtype=np.float64), motor[:, None]], axis=1)
         B, C = cand.shape
         rep = lambda v: np.repeat(v, C, axis=0)  # noqa: E731 - each state once per candidate
         x, th, om, ref, held = (rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(f.reference),
                                 rep(load))
         prev = rep(bits_to_action(f.clutches > 0.5))
-        a, m = cand.ravel(), rep(motor)
+        a, m = cand.ravel(), motors.ravel()
         first_a, first_m = a, m
-        weight = self.params.plant.tracking.energy_weight
-        plant = observer.plant
         cost = np.zeros(B * C)
         for d in range(self.depth):
             res = plant.step(x, th, om, prev, a, m, held)
@@ -505,6 +552,18 @@ LEARNED = "learned"
 #: ``rollout:learned`` / ``rollout:<artifact>``: that learned controller improved by rollouts
 #: (:class:`TrackRollout`)
 ROLLOUT = "rollout:"
+#: ``rollout+greedy:learned`` / ``rollout+greedy:<artifact>``: the same, with the one-step
+#: greedy clutch action among the root candidates (``TrackRollout(greedy_root=True)``)
+ROLLOUT_GREEDY = "rollout+greedy:"
+_ROLLOUTS = {ROLLOUT: False, ROLLOUT_GREEDY: True}       # prefix -> greedy_root
+
+
+def _rollout_of(text: str):
+    """(prefix, the base's spec) of a rollout spec, or None."""
+    for prefix in _ROLLOUTS:
+        if text.startswith(prefix):
+            return prefix, text[len(prefix):]
+    return None
 
 
 def _is_learned_spec(text: str) -> bool:
@@ -515,9 +574,10 @@ def _is_learned_spec(text: str) -> bool:
 
 def is_tracking_spec(text: str) -> bool:
     """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path,
-    or ``rollout:`` and one of the last two)."""
-    if text.startswith(ROLLOUT):
-        return _is_learned_spec(text[len(ROLLOUT):])
+    or ``rollout:`` / ``rollout+greedy:`` and one of the last two)."""
+    rollout = _rollout_of(text)
+    if rollout is not None:
+        return _is_learned_spec(rollout[1])
     return text in TRACKING_CONTROLLERS or _is_learned_spec(text)
 
 
@@ -535,7 +595,8 @@ def tracking_spec(text: str) -> str:
         except ValueError:
             pass
     raise argparse.ArgumentTypeError(f"{text!r}: one of {sorted(TRACKING_CONTROLLERS) + [LEARNED]}, an artifact "
-                                     f"path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH, or motor-only:WN (rad/s)")
+                                     f"path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH (or {ROLLOUT_GREEDY}...), or "
+                                     f"motor-only:WN (rad/s)")
 
 
 def load_tracking_controller(spec: str, n: int = 5, params_file=None,
@@ -549,10 +610,12 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         except ValueError:
             raise ValueError(f"motor-only:WN: WN must be a number (rad/s), got {spec!r}") from None
         return TrackMotorOnly(p, wn)
-    if isinstance(spec, str) and spec.startswith(ROLLOUT):
+    rollout = _rollout_of(spec) if isinstance(spec, str) else None
+    if rollout is not None:
+        prefix, inner = rollout
         if not is_tracking_spec(spec):
-            raise ValueError(f"{spec!r}: {ROLLOUT} takes {LEARNED} or an era-hybrid artifact path")
-        return TrackRollout(load_tracking_controller(spec[len(ROLLOUT):], params=p))
+            raise ValueError(f"{spec!r}: {prefix} takes {LEARNED} or an era-hybrid artifact path")
+        return TrackRollout(load_tracking_controller(inner, params=p), greedy_root=_ROLLOUTS[prefix])
     if spec not in TRACKING_CONTROLLERS and _is_learned_spec(spec):
         import os
 
