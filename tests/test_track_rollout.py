@@ -145,9 +145,22 @@ def test_the_greedy_root_search_is_the_cheapest_in_range_step_one_action_at_a_ti
         assert (got[row] != np.argmin(cost)) == some_in and (res.outcome[got[row]] == 0) == some_in
 
 
-def test_when_every_rollout_leaves_the_range_the_cheapest_first_step_that_stays_in_is_taken(rollout):
+def test_the_greedy_root_search_of_many_states_is_each_state_searched_alone():
+    """At n = 12 the search goes 16 states a call (2^16 rows): 40 states at once
+    give each state's own answer, across those blocks."""
+    ctl = TrackRollout(load_tracking_controller("learned", n=12), greedy_root=True)
+    obs = _stair_states(ctl, steps=4, episodes=40, seed=8, reference="gait")
+    plant, w = ctl.base.load_observer.plant, ctl.params.plant.tracking.energy_weight
+    got = ctl._greedy_clutch(ctl.layout.split(obs), plant, w)
+    alone = [ctl._greedy_clutch(ctl.layout.split(obs[i:i + 1]), plant, w)[0] for i in range(len(obs))]
+    assert got.tolist() == alone and len(set(alone)) > 3
+
+
+@pytest.mark.parametrize("greedy_root", [False, True])
+def test_when_every_rollout_leaves_the_range_the_cheapest_first_step_that_stays_in_is_taken(greedy_root):
     """Near the upper angle limit at 4.5 rad/s every first step stays in range and
     every rollout leaves it later (checked here), so the cheapest first step is taken."""
+    rollout = TrackRollout(load_tracking_controller("learned", n=5), greedy_root=greedy_root)
     p, lay = rollout.params, rollout.layout
     th = p.angle_max - 0.3
     mid = np.full(5, 0.5 * (p.x_min + p.x_max))
@@ -175,8 +188,9 @@ class _Reversed:
         return s, motor, cand[:, ::-1]
 
 
-def test_when_every_first_step_leaves_the_range_the_cheapest_one_is_taken():
-    rollout = TrackRollout(_Reversed(load_tracking_controller("learned", n=5)))
+@pytest.mark.parametrize("greedy_root", [False, True])
+def test_when_every_first_step_leaves_the_range_the_cheapest_one_is_taken(greedy_root):
+    rollout = TrackRollout(_Reversed(load_tracking_controller("learned", n=5)), greedy_root=greedy_root)
     p, lay = rollout.params, rollout.layout
     th = p.angle_max - 0.05
     mid = np.full(5, 0.5 * (p.x_min + p.x_max))
@@ -189,23 +203,29 @@ def test_when_every_first_step_leaves_the_range_the_cheapest_one_is_taken():
     assert a[0] == cand[int(np.argmin(raw))] and np.isfinite(m[0])
 
 
-def test_the_load_estimate_follows_the_state_the_chosen_rollout_predicts():
+@pytest.mark.parametrize("spec, n, reference", [("rollout:learned", 5, "stair"),
+                                                ("rollout+greedy:learned", 8, "gait")])
+def test_the_load_estimate_follows_the_state_the_chosen_rollout_predicts(spec, n, reference):
     """The first step's prediction handed to the load observer is the chosen
-    candidate's: the next estimate equals one from an observer that steps the
-    model on the decision itself."""
-    ctl = load_tracking_controller("rollout:learned", n=5)
+    candidate's (a greedy root one too): the next estimate equals one from an
+    observer that steps the model on the decision itself."""
+    ctl = load_tracking_controller(spec, n=n)
     twin = LoadObserver(ctl.params, ctl.load_observer.plant)
-    env = ERATrackVectorEnv(4, params=ctl.params, reference="stair", load="task", autoreset_mode="Disabled")
+    env = ERATrackVectorEnv(4, params=ctl.params, reference=reference, load="task", autoreset_mode="Disabled")
     obs, _ = env.reset(seed=21)
     ctl.reset()
+    root = 0            # decisions that are not an actor's neighbour with its motor command
     for step in range(8):
         a, m = ctl.act_batch(obs)
         f = ctl.layout.split(obs)
         load = twin.observe(f)
         assert np.array_equal(load, ctl.load_observer.estimate)
+        _, motor, cand = ctl.base.propose(obs, load)
+        root += sum(not (a[i] in cand[i] and m[i] == motor[i]) for i in range(len(a)))
         twin.expect(f, a, m, load)
         obs, *_ = env.step((a, m))
     assert np.any(np.abs(load) > 0.1)
+    assert (root > 0) == ctl.greedy_root
 
 
 def test_a_rollout_decision_is_in_range_deterministic_and_the_same_for_a_republished_state(rollout):

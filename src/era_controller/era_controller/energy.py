@@ -390,7 +390,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     type=tracking_spec,
                     help=f"one of {sorted(TRACKING_CONTROLLERS)}, learned (the shipped learned controller), an "
                          "era-hybrid artifact path, rollout:learned or rollout:PATH (that controller improved by "
-                         "rollouts on the plant model), or motor-only:WN (bandwidth, rad/s)")
+                         "rollouts on the plant model), rollout+greedy:learned or rollout+greedy:PATH (the same "
+                         "with the one-step greedy clutch action among the rollouts), or motor-only:WN "
+                         "(bandwidth, rad/s)")
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000,

@@ -37,14 +37,14 @@ the clutch action and the motor command in [-1, 1].
                    rollouts on the plant model: each of its k candidates
                    taken, its actor steering ``depth - 1`` (3) steps more,
                    the cheapest rollout's first action
-                   (:class:`TrackRollout`)
-``rollout+greedy:NAME``
-                   the same, with the one-step greedy clutch action (over
-                   all 2^n, motor off, the load taken as zero, as greedy
-                   takes it) among the root candidates, once with the motor off and once with
-                   the actor's motor command: the k neighbours of the
-                   actor's proto-action miss the actions that keep the gait
-                   in range at n = 8 and 12 (``greedy_root``)
+                   (:class:`TrackRollout`); ``rollout+greedy:NAME``: the
+                   same, with the one-step greedy clutch action (over all
+                   2^n, motor off, the load taken as zero, as greedy takes
+                   it) among the root candidates, once with the motor off
+                   and once with the actor's motor command (the k
+                   neighbours of the actor's proto-action appear to miss
+                   the actions that keep the gait in range at n = 8 and
+                   12; ``greedy_root``)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
                    computed torque: ``J (a_ref + wn^2 e + 2 wn de) + m g L
@@ -381,7 +381,9 @@ class TrackRollout(TrackingController):
     step cost on the same model with the load taken as zero, as ``greedy``
     takes it, out-of-range steps last), once with the motor off and once with
     the actor's motor command; each is rolled out as the others, under the
-    load estimate. It costs ``B 2^n`` more model steps a decision. (With the
+    load estimate. It costs ``B 2^n`` more model steps a decision, searched
+    ``2^16 >> n`` states at a time (at n = 16, about 0.2 s and 0.1 GB a
+    state here: too slow for a 20 Hz loop). (With the
     load estimate in the search too, it kept 0 of 8 validation gait episodes
     at n = 8, against 8 of 8 with it taken as zero: docs/energy.md.)
 
@@ -431,19 +433,23 @@ class TrackRollout(TrackingController):
         state, the motor off, on ``plant`` with no load: the least
         ``(reference[+1] - theta')^2 + weight * E``, steps out of range last."""
         B, A = len(f.angle), 1 << self.n
-        rep = lambda v: np.repeat(v, A, axis=0)  # noqa: E731 - each state once per action
-        actions = np.tile(np.arange(A, dtype=np.int64), B)
-        res = plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity),
-                         rep(bits_to_action(f.clutches > 0.5)), actions, np.zeros(B * A), np.zeros(B * A))
-        err = rep(f.reference[:, 1]) - res.theta
-        cost = err * err + weight * res.electrical
-        cost = np.where(res.outcome != 0, np.inf, cost).reshape(B, A)
-        # every step out of range: the least cost anyway (the rollouts then decide)
-        none_in = ~np.isfinite(cost).any(axis=1)
-        if none_in.any():
-            raw = (err * err + weight * res.electrical).reshape(B, A)
+        prev = bits_to_action(f.clutches > 0.5)
+        out = np.empty(B, dtype=np.int64)
+        block = max(1, (1 << 16) >> self.n)          # states a call: at most 2^16 rows (about 0.1 GB)
+        for s in range(0, B, block):
+            e = min(B, s + block)
+            rows = (e - s) * A
+            rep = lambda v: np.repeat(v[s:e], A, axis=0)  # noqa: E731 - each state once per action
+            res = plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
+                             np.tile(np.arange(A, dtype=np.int64), e - s), np.zeros(rows), np.zeros(rows))
+            err = rep(f.reference[:, 1]) - res.theta
+            raw = (err * err + weight * res.electrical).reshape(e - s, A)
+            cost = np.where(res.outcome.reshape(e - s, A) != 0, np.inf, raw)
+            # every step out of range: the least cost anyway (the rollouts then decide)
+            none_in = ~np.isfinite(cost).any(axis=1)
             cost[none_in] = raw[none_in]
-        return np.argmin(cost, axis=1).astype(np.int64)
+            out[s:e] = np.argmin(cost, axis=1)
+        return out
 
     def act_batch(self, obs):
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
