@@ -382,8 +382,9 @@ class TrackRollout(TrackingController):
     takes it, out-of-range steps last), once with the motor off and once with
     the actor's motor command; each is rolled out as the others, under the
     load estimate. It costs ``B 2^n`` more model steps a decision, searched
-    ``2^16 >> n`` states at a time (at n = 16, about 0.2 s and 0.1 GB a
-    state here: too slow for a 20 Hz loop). (With the
+    ``2^16 >> n`` states at a time (one state, a one-off on the day measured:
+    4.8 ms and 3 MB at n = 12, 64 ms and 60 MB at n = 16, more than a 20 Hz
+    loop's period). (With the
     load estimate in the search too, it kept 0 of 8 validation gait episodes
     at n = 8, against 8 of 8 with it taken as zero: docs/energy.md.)
 
