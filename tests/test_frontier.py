@@ -85,18 +85,19 @@ def test_an_ideal_beyond_the_motor_limit_is_flagged_and_a_worse_era_prints_as_a_
     assert "beyond its torque limit" in text and "ratio x0.90" in text and "1/80" in text
 
 
-def test_era_frontier_runs_a_learned_controller_at_its_own_weight_and_refuses_another(capsys):
+@pytest.mark.parametrize("spec", ["rollout:learned", "rollout+greedy:learned"])
+def test_era_frontier_runs_a_learned_controller_at_its_own_weight_and_refuses_another(capsys, spec):
     """The learned networks were trained at the YAML's energy weight: that is the
     default for them, and another weight is one clear error (exit 2), not a traceback."""
     import json
 
     from era_controller.cli import main
-    argv = ["frontier", "--controller", "rollout:learned", "--tasks", "sine", "--bandwidths", "15",
+    argv = ["frontier", "--controller", spec, "--tasks", "sine", "--bandwidths", "15",
             "--episodes", "1", "--seed", "1000"]
     assert main(argv + ["--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out)
     assert [p["setting"] for p in row["era"]] == [load_params(5).plant.tracking.energy_weight]
-    assert row["controller"] == "rollout:learned" and row["era"][0]["valid"]
+    assert row["controller"] == spec and row["era"][0]["valid"]
     assert main(argv + ["--weights", "0.01", "0.1"]) == 2           # refused before anything runs
     captured = capsys.readouterr()
     assert "tracking.energy_weight" in captured.err and captured.out == ""
