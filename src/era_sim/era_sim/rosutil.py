@@ -5,6 +5,7 @@ Imports rclpy: only nodes use this module, never the core.
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import sys
@@ -225,6 +226,34 @@ def wind_down(node, executor, timeout: float = 1.0) -> None:
             pass
 
 
+def build_node(node_factory: Callable[[], object]):
+    """``node_factory()``; when it is a Node class (or a ``functools.partial``
+    of one) whose ``__init__`` raises, the half-built node is destroyed
+    (``Node.destroy_node``, its rcl entities) before the error goes on, so no
+    node is left for the collector after the context shuts down: rclpy's
+    order is every node destroyed before ``rclpy.shutdown()``, and a
+    policy_node refusing ``n:=99`` hung at exit once in CI with its node left
+    to the collector. The subclass's own ``destroy_node`` is not called: it
+    may read what ``__init__`` never set."""
+    from rclpy.node import Node
+
+    cls, fargs, fkw = node_factory, (), {}
+    if isinstance(node_factory, functools.partial):
+        cls, fargs, fkw = node_factory.func, node_factory.args, node_factory.keywords
+    if not (isinstance(cls, type) and issubclass(cls, Node)):
+        return node_factory()
+    node = cls.__new__(cls)
+    try:
+        node.__init__(*fargs, **fkw)
+    except BaseException:
+        try:
+            Node.destroy_node(node)
+        except Exception:  # noqa: BLE001 - Node.__init__ itself may not have finished
+            pass
+        raise
+    return node
+
+
 def spin_node_main(node_factory: Callable[[], object], args=None,
                    until: Optional[Callable[[object], bool]] = None, executor_kind: Optional[str] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
@@ -252,7 +281,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     try:
         with stop:
             try:
-                node = node_factory()
+                node = build_node(node_factory)
             except (ValueError, ParameterException) as exc:
                 print(f"{os.path.basename(sys.argv[0]) or 'node'}: {exc}", file=sys.stderr)
                 return 2

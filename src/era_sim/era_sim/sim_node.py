@@ -86,6 +86,7 @@ with 15-step episodes a warning per episode made ticks miss their deadline).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import time
@@ -1003,7 +1004,7 @@ class SimNode(Node):
 
 def main(args=None) -> int:
     # the executable binds its controller (a SingleThreadedExecutor: see the module docstring)
-    return spin_node_main(lambda: SimNode(message_info=True), args,
+    return spin_node_main(functools.partial(SimNode, message_info=True), args,
                           until=lambda node: node.done and node.get_parameter("exit_when_done").value)
 
 
