@@ -129,11 +129,10 @@ def main(argv=None) -> int:
         ctl = load_tracking_controller(spec, n=n)
         greedy = load_tracking_controller("greedy", n=n)
         states = track_states(load_tracking_controller(spec, n=n), count)
-        name = spec if spec.removeprefix(ROLLOUT).removeprefix(ROLLOUT_GREEDY) == "learned" else (
-            "rollout (artifact)" if spec.startswith(ROLLOUT) else
-            "rollout+greedy (artifact)" if spec.startswith(ROLLOUT_GREEDY) else "learned (artifact)")
+        prefix = next((p for p in (ROLLOUT, ROLLOUT_GREEDY) if spec.startswith(p)), "")
+        name = spec if spec[len(prefix):] == "learned" else f"{prefix.rstrip(':') or 'learned'} (artifact)"
         calls, names = [ctl.act, greedy.act], [name]
-        if n <= 8 and not spec.startswith((ROLLOUT, ROLLOUT_GREEDY)):
+        if n <= 8 and not prefix:
             calls.insert(1, load_tracking_controller("beam", n=n).act)
             names.append("beam")
         out = timed(calls, states, rounds)

@@ -444,12 +444,8 @@ class TrackRollout(TrackingController):
             res = plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
                              np.tile(np.arange(A, dtype=np.int64), e - s), np.zeros(rows), np.zeros(rows))
             err = rep(f.reference[:, 1]) - res.theta
-            raw = (err * err + weight * res.electrical).reshape(e - s, A)
-            cost = np.where(res.outcome.reshape(e - s, A) != 0, np.inf, raw)
             # every step out of range: the least cost anyway (the rollouts then decide)
-            none_in = ~np.isfinite(cost).any(axis=1)
-            cost[none_in] = raw[none_in]
-            out[s:e] = np.argmin(cost, axis=1)
+            out[s:e] = _cheapest_first_step(err * err + weight * res.electrical, res.outcome, e - s, A)
         return out
 
     def act_batch(self, obs):
