@@ -261,3 +261,110 @@ def test_wolpertinger_q_values_equal_the_critic_written_out_for_any_candidates_a
         q = pol.q_values(s, cand)
         np.testing.assert_allclose(q, literal, rtol=1e-13, atol=1e-12)
         assert np.array_equal(np.argmax(q, axis=1), np.argmax(literal, axis=1))
+
+
+def _wolpertinger(n):
+    from era_controller.artifacts import pretrained_path
+    from era_controller.learning.checkpoint import load_checkpoint_policy
+    return load_checkpoint_policy(pretrained_path(n), n=n)
+
+
+def _met_states(pol, count, rng):
+    """Observations the network meets on report starts, and the same a little perturbed."""
+    from era_sim.env import ERAEnv
+    env = ERAEnv(params=pol.params, starts="report")
+    out, ep = [], 0
+    obs, _ = env.reset(seed=0)
+    while len(out) < count:
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(pol.act(obs))
+        if term or trunc:
+            ep += 1
+            obs, _ = env.reset(seed=ep)
+    out = np.asarray(out)
+    return np.concatenate([out, out + rng.normal(0, 0.01, out.shape)])
+
+
+@pytest.mark.parametrize("n", [5, 10, 12])
+def test_wolpertinger_with_every_action_as_candidates_decides_as_the_candidates_path(n):
+    """k = 2^n: the decision without the actor (n <= 10) and with the group
+    bounds (n = 12) is the actor's nearest-first candidates scored by the
+    critic, for single observations and for batches."""
+    pol = _wolpertinger(n)
+    assert pol.k == 2 ** n and (pol._bound_rows is not None) == (n == 12)
+    rng = np.random.default_rng(n)
+    obs = _met_states(pol, 60 if n == 12 else 120, rng)
+    s = (obs - pol.obs_offset) / pol.obs_scale
+    expect = pol._act_candidates(s)
+    assert np.array_equal(pol.act_batch(obs), expect)
+    assert [pol.act(o) for o in obs[:20]] == [int(pol._act_candidates(x[None])[0]) for x in s[:20]]
+
+
+def test_the_group_bounds_are_above_every_score_in_their_group():
+    pol = _wolpertinger(12)
+    rng = np.random.default_rng(3)
+    h1 = pol._first_layers(rng.normal(0, 2, (6, pol.critic_layers[0][0].shape[1])))
+    q = pol._q(h1, None, len(pol.action_table)).reshape(6, -1, pol.GROUP)
+    ub = pol._q(h1, None, len(pol._bound_rows), table=pol._bound_rows)
+    assert np.all(q.max(axis=2) <= ub)
+    assert np.mean(q.max(axis=2) >= ub - 1.0) > 0.05          # and near them, or nothing is ruled out
+
+
+def test_the_bounded_decision_scores_few_actions_on_the_states_it_meets():
+    """At n = 12 the bounds leave a few groups of 16 to score, not 4,096 actions."""
+    pol = _wolpertinger(12)
+    scored = [0]
+    inner = pol._q
+
+    def counting(h1, flat, k, table=None):
+        if table is None:
+            scored[0] += h1.shape[0] * k
+        return inner(h1, flat, k, table)
+    pol._q = counting
+    per_decision = []
+    for o in _met_states(pol, 40, np.random.default_rng(0))[:40]:
+        scored[0] = 0
+        pol.act(o)
+        per_decision.append(scored[0])
+    assert np.median(per_decision) <= 64 and max(per_decision) < 4096 / 4
+
+
+def test_a_tie_for_the_best_score_is_broken_as_the_candidates_path_breaks_it():
+    """Two actions with one score: the first of them in nearest-first order,
+    whichever path decides (the copy of the best action's row makes the tie)."""
+    from era_controller.learning.policy import mlp_forward
+    for n in (10, 12):
+        pol = _wolpertinger(n)
+        obs = _met_states(pol, 8, np.random.default_rng(1))[:8]
+        s = (obs - pol.obs_offset) / pol.obs_scale
+        for i in range(len(obs)):
+            best = int(pol.act(obs[i]))
+            for other in (0, 2 ** n - 1, best ^ 1):
+                if other == best:
+                    continue
+                tied = _wolpertinger(n)
+                tied.action_table[other] = tied.action_table[best]
+                tied._build_bounds()
+                q = tied._q(tied._first_layers(s[i:i + 1]), None, 2 ** n)[0]
+                assert q[other] == q[best] == q.max()
+                z = mlp_forward(s[i:i + 1], tied.actor_layers, "tanh")[:, 0]
+                order = list(tied.scheme(tied.scheme.denormalise(z))[0])
+                assert tied.act(obs[i]) == min((best, other), key=order.index)
+
+
+def test_wolpertinger_with_every_action_refuses_or_decides_on_non_finite_input_as_before():
+    """NaN, inf and 1e308 in an observation take the whole path: its error, or its answer."""
+    for n in (10, 12):
+        pol = _wolpertinger(n)
+        obs = _met_states(pol, 2, np.random.default_rng(2))[:1]
+        for bad in (np.nan, np.inf, -np.inf, 1e308, 5e-324):
+            o = obs.copy()
+            o[0, -1] = bad
+            s = (o - pol.obs_offset) / pol.obs_scale
+            try:
+                want = pol._act_candidates(s)
+            except ValueError as e:
+                with pytest.raises(ValueError, match=str(e)):
+                    pol.act_batch(o)
+            else:
+                assert np.array_equal(pol.act_batch(o), want)

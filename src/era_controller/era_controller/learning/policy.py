@@ -60,6 +60,9 @@ class WolpertingerPolicy(Policy):
     #: (state, candidate) rows of the critic's second layer built at a time
     #: (128 x 256 float64: 256 KB, in the core's cache)
     ROWS = 128
+    #: consecutive actions a group in :meth:`_act_bounded`, and the 2^n from which it is used
+    #: (at n = 10 the shipped network's bounds rule out too few actions to pay: docs/performance.md)
+    GROUP, BOUND_FROM = 16, 2048
 
     def __init__(self, params, actor_layers, critic_layers, critic_action_w, obs_offset, obs_scale,
                  scheme: str, k: int, encoding: str, name: Optional[str] = None):
@@ -78,8 +81,20 @@ class WolpertingerPolicy(Policy):
         # action term of the critic's second layer, once per action: (2^n, H2)
         self.action_table = self.features @ self.critic_action_w.T
         self._buf = None        # q_values' second-layer buffer, (B k, H), kept between calls
+        self._build_bounds()
         if name:
             self.name = name
+
+    def _build_bounds(self) -> None:
+        """:meth:`_act_bounded`'s group bounds (2^n / GROUP, H) from the action
+        table, where they pay: k = 2^n >= BOUND_FROM and one hidden layer after
+        the action term; else None."""
+        self._bound_rows = self._table_max = None
+        A = len(self.action_table)
+        if self.k == A >= self.BOUND_FROM and len(self.critic_layers) == 3 and A % self.GROUP == 0:
+            grouped = self.action_table.reshape(A // self.GROUP, self.GROUP, -1)
+            self._bound_rows = np.where(self.critic_layers[-1][0][0] > 0, grouped.max(axis=1), grouped.min(axis=1))
+            self._table_max = self.action_table.max(axis=0)
 
     def proto(self, obs) -> np.ndarray:
         """(B,) proto-actions (proto space) for raw observations."""
@@ -90,6 +105,12 @@ class WolpertingerPolicy(Policy):
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         s = (obs - self.obs_offset) / self.obs_scale
+        if self.k == len(self.action_table) > 1:
+            return self._act_every(s)
+        return self._act_candidates(s)
+
+    def _act_candidates(self, s: np.ndarray) -> np.ndarray:
+        """The decision as the module says: the actor's k nearest, scored."""
         z = mlp_forward(s, self.actor_layers, "tanh")[:, 0]
         cand = self.scheme(self.scheme.denormalise(z))          # (B, k)
         if self.k == 1:
@@ -98,6 +119,65 @@ class WolpertingerPolicy(Policy):
         q = self.q_values(s, cand)
         j = np.argmax(q, axis=1)
         return cand[np.arange(B), j].astype(np.int64)
+
+    def _act_every(self, s: np.ndarray) -> np.ndarray:
+        """:meth:`_act_candidates` when k = 2^n, without the actor where it
+        cannot matter: the candidates are then every action, so the decision
+        is the critic's best action, and the proto-action's order only picks
+        among actions of exactly equal scores (the first in nearest-first
+        order). Each action's score has the bits :meth:`q_values` gives it;
+        a state whose best score is shared, NaN or not found by the bounds
+        (non-finite input makes all three) goes the whole way
+        (:meth:`_act_candidates`): its answer, or its error."""
+        h1 = self._first_layers(s)
+        if self._bound_rows is not None:
+            return self._act_bounded(s, h1)
+        q = self._q(h1, None, len(self.action_table))
+        best = np.argmax(q, axis=1)
+        top = q[np.arange(len(q)), best]
+        tied = np.isnan(top) | (np.count_nonzero(q == top[:, None], axis=1) > 1)
+        if tied.any():
+            best[tied] = self._act_candidates(s[tied])
+        return best.astype(np.int64)
+
+    def _act_bounded(self, s: np.ndarray, h1: np.ndarray) -> np.ndarray:
+        """:meth:`_act_every` with most actions ruled out by a bound.
+
+        With one hidden layer after the action term, ``q(a) = w . relu(h1 + A[a]) + b``
+        and each term is monotone in ``A[a, j]`` (the sign of ``w_j`` says
+        which way), so for a group of actions ``w . relu(h1 + U) + b`` bounds
+        every one of them, with ``U_j`` the group's largest ``A[., j]`` where
+        ``w_j > 0`` and its least elsewhere (:attr:`GROUP` consecutive
+        actions a group). The group with the highest bound is scored first;
+        every group whose bound is below that best score (less a margin far
+        above the rounding of either) cannot hold the best action, nor one
+        that ties it, and is skipped; the rest are scored exactly. (At n =
+        12, on the goal task's states, that leaves a few of the 256 groups:
+        docs/performance.md.)"""
+        W, b = self.critic_layers[-1]
+        w, g = W[0], self.GROUP
+        ub = self._q(h1, None, len(self._bound_rows), table=self._bound_rows)       # (B, groups)
+        # the margin: 1e-12 of the largest sum of |terms| any action could have, where rounding
+        # moves a 256-term sum by at most 256 * 2^-53 = 2.8e-14 of it (and a bound likewise)
+        tol = 1e-12 * (1.0 + np.maximum(h1 + self._table_max, 0.0) @ np.abs(w) + abs(b[0]))
+        out = np.empty(len(h1), dtype=np.int64)
+        fallback = ~np.isfinite(ub).all(axis=1) | ~np.isfinite(tol)
+        for i in np.flatnonzero(~fallback):
+            first = int(np.argmax(ub[i]))
+            acts = np.arange(first * g, first * g + g)
+            q = self._q(h1[i:i + 1], acts, g)[0]
+            keep = np.flatnonzero(ub[i] >= q.max() - tol[i])
+            if len(keep) > 1:
+                acts = (keep[:, None] * g + np.arange(g)).ravel()
+                q = self._q(h1[i:i + 1], acts, len(acts))[0]
+            j = int(np.argmax(q))
+            if np.isnan(q[j]) or np.count_nonzero(q == q[j]) > 1:
+                fallback[i] = True
+            else:
+                out[i] = acts[j]
+        if fallback.any():
+            out[fallback] = self._act_candidates(s[fallback])
+        return out
 
     def q_values(self, s: np.ndarray, cand: np.ndarray) -> np.ndarray:
         """Critic on scaled states s (B, D) and candidate actions (B, k) -> (B, k).
@@ -113,33 +193,44 @@ class WolpertingerPolicy(Policy):
         bits as one product as long as the BLAS computes each row's dot
         product alike whatever the number of rows (true of this build: the
         shipped networks reproduce their recorded scores exactly)."""
+        k = cand.shape[1]
+        h1 = self._first_layers(s)
+        if k == len(self.action_table):        # each row is every action (in nearest-first order)
+            return np.take_along_axis(self._q(h1, None, k), cand, axis=1)
+        return self._q(h1, cand.ravel(), k)
+
+    def _first_layers(self, s: np.ndarray) -> np.ndarray:
+        """(B, H) the critic's second layer without its action term."""
+        (W0, b0), (W1, b1) = self.critic_layers[:2]
+        return np.maximum(s @ W0.T + b0, 0.0) @ W1.T + b1
+
+    def _q(self, h1: np.ndarray, flat: Optional[np.ndarray], k: int, table: Optional[np.ndarray] = None
+           ) -> np.ndarray:
+        """(B, k) scores from :meth:`_first_layers`' ``h1``: of the actions
+        ``flat`` (B k,), or of every row of ``table`` (default: the action
+        table) in its own order (``flat`` None)."""
         L = self.critic_layers
-        W0, b0 = L[0]
-        W1, b1 = L[1]
-        h1 = np.maximum(s @ W0.T + b0, 0.0) @ W1.T + b1                 # (B, H)
-        B, k = cand.shape
-        H = h1.shape[1]
-        every = k == len(self.action_table)     # each row is every action (in nearest-first order)
+        table = self.action_table if table is None else table
+        B, H = h1.shape
+        every = flat is None
         rows = max(1, min(B * k, self.ROWS))
-        if self._buf is None or self._buf.shape != (rows, H):
-            self._buf = np.empty((rows, H))
-        flat = None if every else cand.ravel()
+        if self._buf is None or self._buf.shape[0] < rows:
+            self._buf = np.empty((max(rows, self.ROWS), H))
         q = np.empty(B * k)
         for c in range(0, B * k, rows):
             e = min(B * k, c + rows)
             h = self._buf[:e - c]
-            if every and c // k == (e - 1) // k:      # one state's actions c % k .. (e-1) % k, in order
-                np.add(self.action_table[c % k:c % k + e - c], h1[c // k], out=h)
+            if every and c // k == (e - 1) // k:      # one state's rows c % k .. (e-1) % k, in order
+                np.add(table[c % k:c % k + e - c], h1[c // k], out=h)
             else:
-                np.take(self.action_table, np.arange(c, e) % k if every else flat[c:e], axis=0, out=h)
+                np.take(table, np.arange(c, e) % k if every else flat[c:e], axis=0, out=h)
                 np.add(h, h1[np.arange(c, e) // k], out=h)
             np.maximum(h, 0.0, out=h)
             for W, b in L[2:-1]:
                 h = np.maximum(h @ W.T + b, 0.0)
             W, b = L[-1]
             q[c:e] = (h @ W.T)[:, 0]
-        q = (q + L[-1][1][0]).reshape(B, k)
-        return np.take_along_axis(q, cand, axis=1) if every else q
+        return (q + L[-1][1][0]).reshape(B, k)
 
     def __repr__(self) -> str:
         return f"WolpertingerPolicy(n={self.n}, k={self.k}, scheme={self.scheme.name})"
