@@ -243,6 +243,23 @@ def test_a_rollout_decision_is_in_range_deterministic_and_the_same_for_a_republi
         obs, *_ = env.step((a, m))
 
 
+def test_a_non_finite_motor_command_inside_a_rollout_is_the_plant_check_s_error_not_a_silent_rollout():
+    """Past the root the plant's checks are skipped for the plant's own states
+    and the actor's commands, unless a command is not finite: then checked, so
+    it fails as at the root instead of being rolled out as NaN."""
+    ctl = load_tracking_controller("rollout:learned", n=5)
+    obs = _stair_states(ctl)
+    ctl.reset()
+    propose = ctl.base.propose
+
+    def nan_inside(o, load, k=None):
+        s, motor, cand = propose(o, load, k)
+        return s, (np.full_like(motor, np.nan) if k == 1 else motor), cand
+    ctl.base.propose = nan_inside
+    with pytest.raises(ValueError, match="motor command must be finite"):
+        ctl.act_batch(obs)
+
+
 def test_rollouts_keep_every_held_out_gait_episode_in_range_where_the_planner_and_the_network_lose_some():
     """The figures docs/energy.md quotes (seed 1000, 8 gait episodes with their load):
     rollout:learned 8/8 at 13.22 deg RMS; beam 4/8; learned alone 5/8."""

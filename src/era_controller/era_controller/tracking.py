@@ -473,8 +473,12 @@ class TrackRollout(TrackingController):
         a, m = cand.ravel(), motors.ravel()
         first_a, first_m = a, m
         cost = np.zeros(B * C)
+        held_stages = np.broadcast_to(held[:, None], (B * C, len(plant.load_offsets)))
         for d in range(self.depth):
-            res = plant.step(x, th, om, prev, a, m, held)
+            # the root's inputs are checked; past it they are the plant's own states, the scheme's
+            # actions and the actor's tanh (finite unless its input was not: then checked, to fail)
+            trusted = d > 0 and np.isfinite(m).all()
+            res = plant.step(x, th, om, prev, a, m, held_stages if trusted else held, checked=trusted)
             err = ref[:, d + 1] - res.theta
             cost = cost + err * err + weight * res.electrical
             if d == 0:
