@@ -234,3 +234,23 @@ def test_beam_of_one_step_without_extras_is_greedy_over_the_same_levels():
         agree.append((a1 == a2) & (m1 == m2))
         obs, *_ = env.step((a2, m2))
     assert np.mean(agree) >= 0.98             # measured 0.998: the models' integration differs
+
+
+def test_the_tracking_specs_in_words_are_what_policy_node_accepts_with_task_track():
+    """One list: every concrete spec the words name loads in policy_node with
+    task track, and every controller it can run is named (motor-only drives
+    another plant, so policy_node refuses it and its descriptor leaves it out)."""
+    import re
+
+    from era_controller.policy_node import PolicySpecError, build_policy
+    from era_controller.tracking import TRACKING_CONTROLLERS, tracking_specs_text
+    words = tracking_specs_text(exclude=("motor-only",))
+    named = [w for w in re.split(r", | or ", words) if " " not in w and "PATH" not in w]
+    assert set(TRACKING_CONTROLLERS) - {"motor-only"} <= set(named)
+    assert {"learned", "rollout:learned", "rollout+greedy:learned"} <= set(named)
+    for spec in named:
+        assert build_policy(spec, "", 0, 5, None, task="track") is not None
+    with pytest.raises(PolicySpecError, match="drives another plant"):
+        build_policy("motor-only", "", 0, 5, None, task="track")
+    with pytest.raises(PolicySpecError, match=re.escape(tracking_specs_text())):
+        build_policy("nonsense", "", 0, 5, None, task="track")

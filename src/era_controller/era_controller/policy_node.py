@@ -83,14 +83,11 @@ def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Opti
     ``task="track"``: a tracking controller (:mod:`era_controller.tracking`)."""
     spec = policy.strip()
     if task == "track":
-        from .tracking import (LEARNED, ROLLOUT, ROLLOUT_GREEDY, TRACKING_CONTROLLERS, is_tracking_spec,
-                               load_tracking_controller)
+        from .tracking import is_tracking_spec, load_tracking_controller, tracking_specs_text
         if spec == "checkpoint":
             spec = checkpoint.strip()
         if not is_tracking_spec(spec):
-            raise PolicySpecError(f"task track: policy must be one of {sorted(TRACKING_CONTROLLERS) + [LEARNED]}, "
-                                  f"an era-hybrid artifact path, or {ROLLOUT}{LEARNED} / {ROLLOUT}PATH "
-                                  f"({ROLLOUT_GREEDY} likewise), got {spec!r}")
+            raise PolicySpecError(f"task track: policy must be one of {tracking_specs_text()}, got {spec!r}")
         try:
             ctl = load_tracking_controller(spec, n=n, params_file=params_file)
         except Exception as exc:  # noqa: BLE001 - a refusal with its reason
@@ -167,10 +164,11 @@ class PolicyNode(Node):
         self.declare_parameter("load_timeout", 30.0, ParameterDescriptor(
             description="seconds a background policy load may take before it is abandoned",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)]))
+        from .tracking import tracking_specs_text
         self.declare_parameter("task", "goal", choice_descriptor(
-            "goal: the report's goal task; track: the tracking task (policies: era_controller.tracking: beam, "
-            "greedy, greedy-clutch, hold; "
-            "the command carries a motor torque)", ["goal", "track"]))
+            "goal: the report's goal task; track: the tracking task (policies: "
+            f"{tracking_specs_text(exclude=('motor-only',))}; the command carries a motor torque)",
+            ["goal", "track"]))
         self.n = int(self.get_parameter("n").value)
         self.task = self.get_parameter("task").value
         if self.task not in ("goal", "track"):

@@ -70,7 +70,7 @@ from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
-           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY"]
+           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "tracking_specs_text"]
 
 
 class TrackingController:
@@ -588,6 +588,15 @@ def is_tracking_spec(text: str) -> bool:
     return text in TRACKING_CONTROLLERS or _is_learned_spec(text)
 
 
+def tracking_specs_text(exclude=()) -> str:
+    """The tracking controllers' specs in words, for messages and parameter
+    descriptors: :data:`TRACKING_CONTROLLERS` (less ``exclude``) and the
+    learned ones, from the names that define them."""
+    names = ", ".join(k for k in sorted(TRACKING_CONTROLLERS) if k not in exclude)
+    return (f"{names}, {LEARNED}, an era-hybrid artifact path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH, "
+            f"{ROLLOUT_GREEDY}{LEARNED} or {ROLLOUT_GREEDY}PATH")
+
+
 def tracking_spec(text: str) -> str:
     """argparse type: a tracking controller name, ``learned`` or an artifact path, or
     ``motor-only:WN`` with WN a number."""
@@ -601,9 +610,7 @@ def tracking_spec(text: str) -> str:
                 return text
         except ValueError:
             pass
-    raise argparse.ArgumentTypeError(f"{text!r}: one of {sorted(TRACKING_CONTROLLERS) + [LEARNED]}, an artifact "
-                                     f"path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH (or {ROLLOUT_GREEDY}...), or "
-                                     f"motor-only:WN (rad/s)")
+    raise argparse.ArgumentTypeError(f"{text!r}: one of {tracking_specs_text()}, or motor-only:WN (rad/s)")
 
 
 def load_tracking_controller(spec: str, n: int = 5, params_file=None,
