@@ -4,8 +4,8 @@
 
 Prints, first, the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
 both ways, the nodes' executor and QoS) in one process and across two, round
-trips/s, and across two with the pong's process on rclpy's
-SingleThreadedExecutor taking each ping with its MessageInfo (what sim_node
+trips/s, and across two with the ping's side (the simulator's) on rclpy's
+SingleThreadedExecutor taking each pong with its MessageInfo (what sim_node
 runs when it binds its controller, its default: the ceiling the bound
 two-process loop is held to; the EventsExecutor cannot give a MessageInfo);
 beside it the same ping-pong with the loop's own two messages as
@@ -143,13 +143,12 @@ def _first_state(n: int) -> bytes:
     return cdr.encode_state(0, 0, "era_joint", 0, 0, theta, omega, goal, 0.0, x, x, [False] * n, 0.0, 0)
 
 
-def _ponger(node, raw: bool = False, work: bool = False, n: int = 5, policy: str = "random", info: bool = False):
+def _ponger(node, raw: bool = False, work: bool = False, n: int = 5, policy: str = "random"):
     """Answer every ping on the pong topic, with the nodes' QoS (the ping as
     the state topic: STATE_QOS out, STATE_LISTENER_QOS in; the pong as the
     command topic): the same UInt64 (typed), or a ClutchCommand's bytes
     (``raw``, as the nodes publish; ``work``: the command
-    :func:`_least_controller` makes of the state). ``info``: the UInt64 with
-    its MessageInfo, as sim_node takes commands when it binds its controller."""
+    :func:`_least_controller` makes of the state)."""
     from std_msgs.msg import UInt64
 
     from era_msgs.msg import ActuatorState, ClutchCommand
@@ -164,31 +163,25 @@ def _ponger(node, raw: bool = False, work: bool = False, n: int = 5, policy: str
         pub = node.create_publisher(ClutchCommand, PONG_TOPIC, COMMAND_QOS)
         node.create_subscription(ActuatorState, PING_TOPIC, lambda data: pub.publish(command),
                                  STATE_LISTENER_QOS, raw=True)
-    elif info:
-        pub = node.create_publisher(UInt64, PONG_TOPIC, COMMAND_QOS)
-        node.create_subscription(UInt64, PING_TOPIC, lambda msg, message_info: pub.publish(msg), STATE_LISTENER_QOS)
     else:
         pub = node.create_publisher(UInt64, PONG_TOPIC, COMMAND_QOS)
         node.create_subscription(UInt64, PING_TOPIC, pub.publish, STATE_LISTENER_QOS)
     return pub
 
 
-def _pong_main(seconds: float, raw: bool, work: bool = False, n: int = 5, policy: str = "random",
-               single: bool = False) -> int:
-    """--pong / --pong-raw / --pong-work (with --pong-n, --pong-policy) / --pong-single: the other
-    process of ping_pong(two=True)."""
-    return _serve("bench_pong", lambda node: _ponger(node, raw, work, n, policy, info=single), seconds,
-                  kind="single" if single else None)
+def _pong_main(seconds: float, raw: bool, work: bool = False, n: int = 5, policy: str = "random") -> int:
+    """--pong / --pong-raw / --pong-work (with --pong-n, --pong-policy): the other process of ping_pong(two=True)."""
+    return _serve("bench_pong", lambda node: _ponger(node, raw, work, n, policy), seconds)
 
 
-def _serve(name: str, setup, seconds: float, kind: "str | None" = None) -> int:
+def _serve(name: str, setup, seconds: float) -> int:
     """A node ``name`` of its own process, ``setup(node)`` giving it its
-    entities, spun for ``seconds`` (``kind``: :func:`era_sim.rosutil.make_executor`'s)."""
+    entities, spun for ``seconds``."""
     import rclpy
 
     from era_sim.rosutil import make_executor
     rclpy.init()
-    ex = make_executor(kind=kind)
+    ex = make_executor()
     node = rclpy.create_node(name)
     setup(node)
     ex.add_node(node)
@@ -202,7 +195,7 @@ def _serve(name: str, setup, seconds: float, kind: "str | None" = None) -> int:
 
 
 def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool = False, n: int = 5,
-              policy: str = "random", pong_single: bool = False) -> dict:
+              policy: str = "random", bound: bool = False) -> dict:
     """Round trips/s of ping -> pong -> ping, the next ping sent from the
     pong's callback (as the lockstep loop sends the next state from the
     command's), with the nodes' executor and QoS: in one process (both nodes
@@ -212,10 +205,11 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
     ``work`` (with ``raw``): each side does the least a lockstep loop must
     (:func:`_least_simulator`, :func:`_least_controller`): the loop's floor
     in Python, without the nodes' checks and bookkeeping, for ``n`` springs,
-    deciding as ``policy`` does (``random``: its draw). ``pong_single`` (two
-    processes, UInt64): the pong's process on rclpy's SingleThreadedExecutor,
-    taking each ping with its MessageInfo, as sim_node does when it binds its
-    controller (the ceiling of that loop). Best of three runs."""
+    deciding as ``policy`` does (``random``: its draw). ``bound`` (two
+    processes): the ping's side, the simulator's, on rclpy's
+    SingleThreadedExecutor, taking each pong with its MessageInfo, as sim_node
+    does when it binds its controller (its default): that loop's ceiling and
+    floor. Best of three runs."""
     import rclpy
     from std_msgs.msg import UInt64
 
@@ -223,7 +217,7 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
     from era_sim.rosutil import COMMAND_QOS, STATE_QOS, make_executor
 
     rclpy.init()
-    ex = make_executor()
+    ex = make_executor(kind="single" if bound else None)
     node = rclpy.create_node("bench_ping")
     state = {"k": 0, "target": 0}
     if raw:
@@ -238,7 +232,8 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
             state["k"] += 1
             if state["k"] < state["target"]:
                 pub.publish(simulate(data) if work else ping_bytes)
-        sub = node.create_subscription(ClutchCommand, PONG_TOPIC, on_pong, COMMAND_QOS, raw=True)
+        sub = node.create_subscription(ClutchCommand, PONG_TOPIC, (lambda data, info: on_pong(data)) if bound
+                                       else on_pong, COMMAND_QOS, raw=True)
     else:
         pub = node.create_publisher(UInt64, PING_TOPIC, STATE_QOS)
 
@@ -249,14 +244,14 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
             state["k"] = msg.data + 1
             if state["k"] < state["target"]:
                 send(state["k"])
-        sub = node.create_subscription(UInt64, PONG_TOPIC, on_pong, COMMAND_QOS)
+        sub = node.create_subscription(UInt64, PONG_TOPIC, (lambda msg, info: on_pong(msg)) if bound else on_pong,
+                                       COMMAND_QOS)
     ex.add_node(node)
     other = None
     if two:
         other = subprocess.Popen([sys.executable, os.path.abspath(__file__),
                                   "--pong-work" if work else "--pong-raw" if raw else "--pong", "120",
-                                  "--pong-n", str(n), "--pong-policy", policy]
-                                 + (["--pong-single"] if pong_single else []))
+                                  "--pong-n", str(n), "--pong-policy", policy])
     else:
         pong_node = rclpy.create_node("bench_pong")
         _ponger(pong_node, raw, work, n, policy)
@@ -541,14 +536,19 @@ def _least_greedy(n: int, decision: float, rtt: dict) -> None:
     """The floor of the greedy target: the least a lockstep step does with
     greedy's decision (the codec, one model step, the observation array,
     ``policy.act``; no checks, books or episode ends), against the round
-    trip plus the decision, in one and in two processes."""
-    for two in (False, True):
-        rate = ping_pong(two, round_trips=2000, raw=True, work=True, n=n, policy="greedy")["round_trips_per_s"]
-        where = "two processes" if two else "one process"
+    trip plus the decision, in one and in two processes, and in two with the
+    simulator's side on the SingleThreadedExecutor (``rtt["bound"]``, as
+    sim_node binding its controller)."""
+    for two in (False, True, "bound"):
+        rate = ping_pong(bool(two), round_trips=2000, raw=True, work=True, n=n, policy="greedy",
+                         bound=two == "bound")["round_trips_per_s"]
+        where = {False: "one process", True: "two processes",
+                 "bound": "two processes, the simulator's side on a SingleThreadedExecutor with MessageInfo"}[two]
         bound = rtt[two] + decision
         print(f"        the least greedy step, n = {n}, {where}: {1e6 / rate:.0f} us = x{1e6 / rate / bound:.2f} of "
               f"round trip {rtt[two]:.1f} + decision {decision:.1f} us (the floor under the x1.25 target)")
-        record(f"least_greedy_n{n}_{'two' if two else 'one'}", f"the least a lockstep step does with greedy's "
+        record(f"least_greedy_n{n}_{ {False: 'one', True: 'two', 'bound': 'two_bound'}[two]}",
+               f"the least a lockstep step does with greedy's "
                f"decision (no checks, books or episode ends), n = {n}, {where}", 1e6 / rate, "us", baseline=bound,
                baseline_what=f"round trip {rtt[two]:.1f} us + decision {decision:.1f} us", ratio=1e6 / rate / bound,
                ratio_what="the round trip + decision")
@@ -570,15 +570,13 @@ def main() -> int:
     ap.add_argument("--pong-work", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--pong-n", type=int, default=5, help=argparse.SUPPRESS)
     ap.add_argument("--pong-policy", default="random", help=argparse.SUPPRESS)
-    ap.add_argument("--pong-single", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.reader is not None:
         return _reader(args.reader)
     if args.pong_work is not None:
         return _pong_main(args.pong_work, raw=True, work=True, n=args.pong_n, policy=args.pong_policy)
     if args.pong is not None or args.pong_raw is not None:
-        return _pong_main(args.pong if args.pong is not None else args.pong_raw, raw=args.pong is None,
-                          single=args.pong_single)
+        return _pong_main(args.pong if args.pong is not None else args.pong_raw, raw=args.pong is None)
     if args.realtime_khz:
         return subprocess.call([sys.executable, os.path.join(os.path.dirname(os.path.abspath(__file__)),
                                                              "bench_realtime.py"), "--seconds", str(args.seconds)])
@@ -593,18 +591,26 @@ def main() -> int:
     floor = {two: ping_pong(two, raw=True)["round_trips_per_s"] for two in (False, True)}
     least = {two: ping_pong(two, raw=True, work=True)["round_trips_per_s"] for two in (False, True)}
     # sim_node binding its controller runs on the SingleThreadedExecutor (the MessageInfo): its own ceiling
-    bound_ceiling = ping_pong(True, pong_single=True)["round_trips_per_s"]
+    bound_ceiling = ping_pong(True, bound=True)["round_trips_per_s"]
+    bound_least = ping_pong(True, raw=True, work=True, bound=True)["round_trips_per_s"]
     rtt = {two: 1e6 / ceiling[two] for two in (False, True)}
+    rtt["bound"] = 1e6 / bound_ceiling
     print(f"== ceiling: rclpy ping-pong (UInt64 typed, the nodes' executor and QoS): one process "
           f"{ceiling[False]:8.0f} round trips/s ({rtt[False]:.1f} us), two processes {ceiling[True]:8.0f} "
           f"({rtt[True]:.1f} us)")
-    print(f"   two processes, the pong's on rclpy's SingleThreadedExecutor taking each ping with its MessageInfo "
-          f"(as sim_node when it binds its controller, its default): {bound_ceiling:8.0f} round trips/s "
-          f"({1e6 / bound_ceiling:.1f} us, x{bound_ceiling / ceiling[True]:.2f} the EventsExecutor's)")
-    record("pingpong_two_bound", "rclpy ping-pong (UInt64), two processes, the pong on a SingleThreadedExecutor "
+    print(f"   two processes, the ping's side on rclpy's SingleThreadedExecutor taking each pong with its "
+          f"MessageInfo (as sim_node when it binds its controller, its default): {bound_ceiling:8.0f} round trips/s "
+          f"({1e6 / bound_ceiling:.1f} us, x{bound_ceiling / ceiling[True]:.2f} the EventsExecutor's); the least "
+          f"step there {bound_least:8.0f} (x{bound_least / bound_ceiling:.2f})")
+    record("pingpong_two_bound", "rclpy ping-pong (UInt64), two processes, one side on a SingleThreadedExecutor "
            "with MessageInfo (sim_node's when it binds its controller)", bound_ceiling, "round trips/s",
            baseline=ceiling[True], baseline_what="the EventsExecutor's", ratio=bound_ceiling / ceiling[True],
            ratio_what="the EventsExecutor's ping-pong")
+    record("least_step_two_bound", "the least a lockstep step does (the nodes' codec, one model step, random draw; "
+           "no checks, books or episode ends), two processes, the simulator's side on a SingleThreadedExecutor "
+           "with MessageInfo", bound_least, "round trips/s", baseline=bound_ceiling,
+           baseline_what="UInt64 ping-pong on the same executors", ratio=bound_least / bound_ceiling,
+           ratio_what="that ping-pong")
     print(f"   the loop's own two messages as bytes, no work (its plumbing alone): one process "
           f"{floor[False]:8.0f} round trips/s (x{floor[False] / ceiling[False]:.2f} the UInt64 ping-pong), "
           f"two processes {floor[True]:8.0f} (x{floor[True] / ceiling[True]:.2f})")
@@ -675,7 +681,7 @@ def main() -> int:
             for controller, what in (("", "controller bound"), ("any", "controller:=any")):
                 r = two_processes(n, episodes, controller, policy)
                 # each against the ping-pong on its own executors: bound, sim_node's SingleThreadedExecutor
-                top, where = ((bound_ceiling, "two processes, the pong on a SingleThreadedExecutor with "
+                top, where = ((bound_ceiling, "two processes, one side on a SingleThreadedExecutor with "
                                "MessageInfo") if controller == "" else (ceiling[True], "two processes"))
                 also = (f"; x{r['steps_per_s'] / ceiling[True]:.2f} of the EventsExecutor's ping-pong"
                         if controller == "" else "")
@@ -686,7 +692,7 @@ def main() -> int:
                 tag = f"{policy}_n{n}_two_{'bound' if controller == '' else 'any'}"
                 _record_loop(tag, f"lockstep loop, {policy}, two processes ({what}), n = {n}", r["steps_per_s"],
                              top, where, policy, readme=n == 5 and controller == "")
-                _print_step_parts(tag, 1e6 / r["steps_per_s"], 1e6 / top, dec)
+                _print_step_parts(tag, 1e6 / r["steps_per_s"], rtt["bound" if controller == "" else True], dec)
     print("== realtime, greedy, one process; beside each, a bare timer at the same rate (same executor, "
           "this process, nothing else to do)")
     for n in (5,):
