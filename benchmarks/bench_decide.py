@@ -28,25 +28,15 @@ for sub in ("era_sim", "era_controller"):
         sys.path.insert(0, p)
 
 from era_controller.energy import TASKS  # noqa: E402
+from era_controller.evaluate import observations_met  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
 from era_controller.tracking import ROLLOUT, ROLLOUT_GREEDY, load_tracking_controller  # noqa: E402
-from era_sim.env import ERAEnv  # noqa: E402
 from era_sim.track_env import ERATrackVectorEnv  # noqa: E402
 
 
 def goal_states(n: int, count: int) -> np.ndarray:
     """Observations that ``lock:pretrained`` meets on the report's starts."""
-    pol = load_policy("lock:pretrained", n=n)
-    env = ERAEnv(n=n, starts="report")
-    out, ep = [], 0
-    obs, _ = env.reset(seed=0)
-    while len(out) < count:
-        out.append(obs)
-        obs, _, term, trunc, _ = env.step(pol.act(obs))
-        if term or trunc:
-            ep += 1
-            obs, _ = env.reset(seed=ep)
-    return np.asarray(out)
+    return observations_met(load_policy("lock:pretrained", n=n), count)
 
 
 #: the issues' p99 target (ms) for a decision at n = 12 and 16 (goal task) and n = 12 (tracking)

@@ -76,3 +76,16 @@ def test_cli_fig3(tmp_path, capsys):
     out = tmp_path / "fig3_n3.png"
     assert cli.main(["fig3", "--n", "3", "--out", str(out)]) == 0
     assert out.exists() and out.stat().st_size > 1000
+
+
+def test_observations_met_are_the_policy_s_own_episodes_on_the_report_starts():
+    from era_controller.evaluate import observations_met
+    pol = load_policy("greedy", n=3)
+    obs = observations_met(pol, 40)
+    assert obs.shape == (40, pol.obs_dim) and np.array_equal(obs, observations_met(pol, 40))
+    env = ERAEnv(n=3, starts="report")
+    o, _ = env.reset(seed=0)
+    assert np.array_equal(obs[0], o)
+    o, *_ = env.step(pol.act(o))
+    assert np.array_equal(obs[1], o)
+    assert len(set(obs[:, -1])) > 1                     # the goal: more than one episode

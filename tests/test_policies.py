@@ -271,17 +271,8 @@ def _wolpertinger(n):
 
 def _met_states(pol, count, rng):
     """Observations the network meets on report starts, and the same a little perturbed."""
-    from era_sim.env import ERAEnv
-    env = ERAEnv(params=pol.params, starts="report")
-    out, ep = [], 0
-    obs, _ = env.reset(seed=0)
-    while len(out) < count:
-        out.append(obs)
-        obs, _, term, trunc, _ = env.step(pol.act(obs))
-        if term or trunc:
-            ep += 1
-            obs, _ = env.reset(seed=ep)
-    out = np.asarray(out)
+    from era_controller.evaluate import observations_met
+    out = observations_met(pol, count)
     return np.concatenate([out, out + rng.normal(0, 0.01, out.shape)])
 
 

@@ -38,7 +38,8 @@ from era_sim.params import ActuatorParams, load_params
 
 from .policies import Policy, load_policy
 
-__all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate_pair", "evaluate", "add_parser", "main"]
+__all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate_pair", "evaluate", "observations_met",
+           "add_parser", "main"]
 
 
 @dataclass
@@ -87,6 +88,23 @@ def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 0,
         mean_steps=float(np.mean(steps)),
         outcomes={o.name: int(np.sum(out == o)) for o in Outcome if np.any(out == o)},
     )
+
+
+def observations_met(policy: Policy, count: int) -> np.ndarray:
+    """(count, obs_dim) the observations ``policy`` meets, one episode after
+    another on the report's starts (env seeds 0, 1, ...), one decision at a
+    time: the states a decision-time benchmark or test times it on."""
+    from era_sim.env import ERAEnv
+    env = ERAEnv(params=policy.params, starts="report")
+    out, ep = [], 0
+    obs, _ = env.reset(seed=0)
+    while len(out) < count:
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(policy.act(obs))
+        if term or trunc:
+            ep += 1
+            obs, _ = env.reset(seed=ep)
+    return np.asarray(out)
 
 
 def evaluate_pair(pair, episodes: int = 100, seed: int = 0, params_file=None,
