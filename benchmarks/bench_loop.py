@@ -216,6 +216,8 @@ def ping_pong(two: bool, round_trips: int = 5000, raw: bool = False, work: bool 
     from era_msgs.msg import ActuatorState, ClutchCommand
     from era_sim.rosutil import COMMAND_QOS, STATE_QOS, make_executor
 
+    if bound and not two:
+        raise ValueError("ping_pong: bound is a two-process configuration (sim_node in its own process)")
     rclpy.init()
     ex = make_executor(kind="single" if bound else None)
     node = rclpy.create_node("bench_ping")
@@ -692,6 +694,11 @@ def main() -> int:
                 tag = f"{policy}_n{n}_two_{'bound' if controller == '' else 'any'}"
                 _record_loop(tag, f"lockstep loop, {policy}, two processes ({what}), n = {n}", r["steps_per_s"],
                              top, where, policy, readme=n == 5 and controller == "")
+                if controller == "":          # and against the EventsExecutor's, for the record
+                    record(f"{tag}_events", f"lockstep loop, {policy}, two processes ({what}), n = {n}, against "
+                           "the EventsExecutor's ping-pong", r["steps_per_s"], "steps/s", baseline=ceiling[True],
+                           baseline_unit="round trips/s", baseline_what="UInt64 ping-pong, two processes, "
+                           "EventsExecutor", ratio=r["steps_per_s"] / ceiling[True], ratio_what="that ping-pong")
                 _print_step_parts(tag, 1e6 / r["steps_per_s"], rtt["bound" if controller == "" else True], dec)
     print("== realtime, greedy, one process; beside each, a bare timer at the same rate (same executor, "
           "this process, nothing else to do)")

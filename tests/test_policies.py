@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -341,6 +343,8 @@ def test_a_tie_for_the_best_score_is_broken_as_the_candidates_path_breaks_it():
                 z = mlp_forward(s[i:i + 1], tied.actor_layers, "tanh")[:, 0]
                 order = list(tied.scheme(tied.scheme.denormalise(z))[0])
                 assert tied.act(obs[i]) == min((best, other), key=order.index)
+                # in a batch, beside states without a tie: as the candidates path decides the batch
+                assert np.array_equal(tied.act_batch(obs), tied._act_candidates(s))
 
 
 def test_wolpertinger_with_every_action_refuses_or_decides_on_non_finite_input_as_before():
@@ -355,7 +359,28 @@ def test_wolpertinger_with_every_action_refuses_or_decides_on_non_finite_input_a
             try:
                 want = pol._act_candidates(s)
             except ValueError as e:
-                with pytest.raises(ValueError, match=str(e)):
+                with pytest.raises(ValueError, match=re.escape(str(e))):
                     pol.act_batch(o)
             else:
                 assert np.array_equal(pol.act_batch(o), want)
+
+
+@pytest.mark.parametrize("n", [10, 12])
+def test_an_actor_that_can_overflow_sends_every_state_the_whole_way_with_its_error(n):
+    """Where the actor could overflow (inf - inf in its first layer) the
+    candidates path decides, and refuses the NaN proto-action, even though the
+    critic alone would have given an answer."""
+    pol = _wolpertinger(n)
+    obs = _met_states(pol, 4, np.random.default_rng(5))[:4]
+    W, b = pol.actor_layers[0]
+    W = W.copy()
+    W[:, :2] = 0.0
+    W[:, 0], W[:, 1] = 1e308, -1e308
+    pol.actor_layers[0] = (W, b)
+    pol.__init__(pol.params, pol.actor_layers, pol.critic_layers, pol.critic_action_w, pol.obs_offset,
+                 pol.obs_scale, pol.scheme.name, pol.k, pol.encoding)
+    o = obs.copy()
+    o[:, :2] = pol.obs_offset[:2] + 4.0 * pol.obs_scale[:2]          # scaled inputs of 4: inf - inf
+    assert np.isfinite(pol._first_layers((o - pol.obs_offset) / pol.obs_scale)).all()
+    with pytest.raises(ValueError, match="proto-actions must be finite"):
+        pol.act_batch(o)

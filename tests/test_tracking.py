@@ -238,19 +238,23 @@ def test_beam_of_one_step_without_extras_is_greedy_over_the_same_levels():
 
 def test_the_tracking_specs_in_words_are_what_policy_node_accepts_with_task_track():
     """One list: every concrete spec the words name loads in policy_node with
-    task track, and every controller it can run is named (motor-only drives
-    another plant, so policy_node refuses it and its descriptor leaves it out)."""
+    task track, every controller it can run is named, and OTHER_PLANT is
+    exactly the controllers that drive another plant (which it refuses)."""
     import re
 
     from era_controller.policy_node import PolicySpecError, build_policy
-    from era_controller.tracking import TRACKING_CONTROLLERS, tracking_specs_text
-    words = tracking_specs_text(exclude=("motor-only",))
+    from era_controller.tracking import OTHER_PLANT, TRACKING_CONTROLLERS, tracking_specs_text
+    words = tracking_specs_text(for_node=True)
     named = [w for w in re.split(r", | or ", words) if " " not in w and "PATH" not in w]
-    assert set(TRACKING_CONTROLLERS) - {"motor-only"} <= set(named)
+    assert set(TRACKING_CONTROLLERS) - set(OTHER_PLANT) <= set(named) and not set(OTHER_PLANT) & set(named)
     assert {"learned", "rollout:learned", "rollout+greedy:learned"} <= set(named)
     for spec in named:
         assert build_policy(spec, "", 0, 5, None, task="track") is not None
-    with pytest.raises(PolicySpecError, match="drives another plant"):
-        build_policy("motor-only", "", 0, 5, None, task="track")
-    with pytest.raises(PolicySpecError, match=re.escape(tracking_specs_text())):
+    for spec in sorted(TRACKING_CONTROLLERS):
+        ctl = load_tracking_controller(spec, n=5)
+        assert (ctl.plant_params is not ctl.params) == (spec in OTHER_PLANT), spec
+    for spec in OTHER_PLANT:
+        with pytest.raises(PolicySpecError, match="drives another plant"):
+            build_policy(spec, "", 0, 5, None, task="track")
+    with pytest.raises(PolicySpecError, match=re.escape(words)):
         build_policy("nonsense", "", 0, 5, None, task="track")

@@ -87,7 +87,8 @@ def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Opti
         if spec == "checkpoint":
             spec = checkpoint.strip()
         if not is_tracking_spec(spec):
-            raise PolicySpecError(f"task track: policy must be one of {tracking_specs_text()}, got {spec!r}")
+            raise PolicySpecError(f"task track: policy must be one of {tracking_specs_text(for_node=True)}, "
+                                  f"got {spec!r}")
         try:
             ctl = load_tracking_controller(spec, n=n, params_file=params_file)
         except Exception as exc:  # noqa: BLE001 - a refusal with its reason
@@ -167,7 +168,7 @@ class PolicyNode(Node):
         from .tracking import tracking_specs_text
         self.declare_parameter("task", "goal", choice_descriptor(
             "goal: the report's goal task; track: the tracking task (policies: "
-            f"{tracking_specs_text(exclude=('motor-only',))}; the command carries a motor torque)",
+            f"{tracking_specs_text(for_node=True)}; the command carries a motor torque)",
             ["goal", "track"]))
         self.n = int(self.get_parameter("n").value)
         self.task = self.get_parameter("task").value

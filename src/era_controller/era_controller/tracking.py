@@ -70,7 +70,7 @@ from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
-           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "tracking_specs_text"]
+           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "OTHER_PLANT", "tracking_specs_text"]
 
 
 class TrackingController:
@@ -588,11 +588,18 @@ def is_tracking_spec(text: str) -> bool:
     return text in TRACKING_CONTROLLERS or _is_learned_spec(text)
 
 
-def tracking_specs_text(exclude=()) -> str:
+#: the controllers of :data:`TRACKING_CONTROLLERS` that drive another plant than the arm's (the
+#: motor-only baseline's motor): era energy and era frontier run them; policy_node, which drives
+#: the arm, refuses them (its check: a controller's ``plant_params`` is not its ``params``)
+OTHER_PLANT = ("motor-only",)
+
+
+def tracking_specs_text(for_node: bool = False) -> str:
     """The tracking controllers' specs in words, for messages and parameter
-    descriptors: :data:`TRACKING_CONTROLLERS` (less ``exclude``) and the
-    learned ones, from the names that define them."""
-    names = ", ".join(k for k in sorted(TRACKING_CONTROLLERS) if k not in exclude)
+    descriptors: :data:`TRACKING_CONTROLLERS` (``for_node``: less
+    :data:`OTHER_PLANT`, what policy_node can run) and the learned ones, from
+    the names that define them."""
+    names = ", ".join(k for k in sorted(TRACKING_CONTROLLERS) if not (for_node and k in OTHER_PLANT))
     return (f"{names}, {LEARNED}, an era-hybrid artifact path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH, "
             f"{ROLLOUT_GREEDY}{LEARNED} or {ROLLOUT_GREEDY}PATH")
 

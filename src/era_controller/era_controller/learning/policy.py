@@ -80,15 +80,22 @@ class WolpertingerPolicy(Policy):
         self.features = action_feature_table(self.scheme, encoding)
         # action term of the critic's second layer, once per action: (2^n, H2)
         self.action_table = self.features @ self.critic_action_w.T
-        self._buf = None        # q_values' second-layer buffer, (B k, H), kept between calls
+        self._buf = None        # _q's second-layer buffer, (ROWS, H), kept between calls
+        # the actor's growth: |each layer's output| <= R |its input| + c (max row sum of |W|, max |b|),
+        # so an input within _actor_safe of 0 cannot overflow it (_act_every's test for its NaN)
+        grow, add = 1.0, 0.0
+        for W, b in self.actor_layers:
+            r, c = float(np.abs(W).sum(axis=1).max()), float(np.abs(b).max())
+            grow, add = grow * r, add * r + c
+        self._actor_safe = (1e300 - add) / max(grow, 1e-300)
         self._build_bounds()
         if name:
             self.name = name
 
     def _build_bounds(self) -> None:
         """:meth:`_act_bounded`'s group bounds (2^n / GROUP, H) from the action
-        table, where they pay: k = 2^n >= BOUND_FROM and one hidden layer after
-        the action term; else None."""
+        table, where they pay: k = 2^n >= BOUND_FROM and the action term in the
+        critic's last hidden layer (three layers); else None."""
         self._bound_rows = self._table_max = None
         A = len(self.action_table)
         if self.k == A >= self.BOUND_FROM and len(self.critic_layers) == 3 and A % self.GROUP == 0:
@@ -105,18 +112,19 @@ class WolpertingerPolicy(Policy):
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         s = (obs - self.obs_offset) / self.obs_scale
-        if self.k == len(self.action_table) > 1:
+        if self.k == len(self.action_table) and self.k > 1:
             return self._act_every(s)
         return self._act_candidates(s)
 
-    def _act_candidates(self, s: np.ndarray) -> np.ndarray:
-        """The decision as the module says: the actor's k nearest, scored."""
+    def _act_candidates(self, s: np.ndarray, h1: Optional[np.ndarray] = None) -> np.ndarray:
+        """The decision as the module says: the actor's k nearest, scored
+        (``h1``: :meth:`_first_layers` of ``s``, if it was computed)."""
         z = mlp_forward(s, self.actor_layers, "tanh")[:, 0]
         cand = self.scheme(self.scheme.denormalise(z))          # (B, k)
         if self.k == 1:
             return cand[:, 0].astype(np.int64)
         B = cand.shape[0]
-        q = self.q_values(s, cand)
+        q = self.q_values(s, cand, h1)
         j = np.argmax(q, axis=1)
         return cand[np.arange(B), j].astype(np.int64)
 
@@ -125,62 +133,69 @@ class WolpertingerPolicy(Policy):
         cannot matter: the candidates are then every action, so the decision
         is the critic's best action, and the proto-action's order only picks
         among actions of exactly equal scores (the first in nearest-first
-        order). Each action's score has the bits :meth:`q_values` gives it;
-        a state whose best score is shared, NaN or not found by the bounds
-        (non-finite input makes all three) goes the whole way
-        (:meth:`_act_candidates`): its answer, or its error."""
+        order). Every action is scored as :meth:`q_values` scores it (the same
+        bits), and a state goes the whole way (:meth:`_act_candidates`, with
+        the same ``h1``: its answer, or its error) where its best score is
+        shared or NaN, where the bounds leave a near-tie, where ``h1`` is not
+        finite, or where its input is far enough from 0 (or NaN) that the
+        actor could overflow and the old path refuse its proto-action."""
         h1 = self._first_layers(s)
+        whole = ~(np.abs(s).max(axis=1, initial=0.0) < self._actor_safe) | ~np.isfinite(h1).all(axis=1)
         if self._bound_rows is not None:
-            return self._act_bounded(s, h1)
-        q = self._q(h1, None, len(self.action_table))
-        best = np.argmax(q, axis=1)
-        top = q[np.arange(len(q)), best]
-        tied = np.isnan(top) | (np.count_nonzero(q == top[:, None], axis=1) > 1)
+            best, tied = self._act_bounded(h1, whole)
+        else:
+            q = self._q(h1, None, len(self.action_table))
+            best = np.argmax(q, axis=1)
+            top = q[np.arange(len(q)), best]
+            tied = whole | np.isnan(top) | (np.count_nonzero(q == top[:, None], axis=1) > 1)
         if tied.any():
-            best[tied] = self._act_candidates(s[tied])
+            best[tied] = self._act_candidates(s[tied], h1[tied])
         return best.astype(np.int64)
 
-    def _act_bounded(self, s: np.ndarray, h1: np.ndarray) -> np.ndarray:
-        """:meth:`_act_every` with most actions ruled out by a bound.
+    def _act_bounded(self, h1: np.ndarray, skip: np.ndarray):
+        """``(best, undecided)`` of :meth:`_act_every` with most actions ruled out by a bound.
 
-        With one hidden layer after the action term, ``q(a) = w . relu(h1 + A[a]) + b``
+        With the action term in the last hidden layer, ``q(a) = w . relu(h1 + A[a]) + b``
         and each term is monotone in ``A[a, j]`` (the sign of ``w_j`` says
         which way), so for a group of actions ``w . relu(h1 + U) + b`` bounds
         every one of them, with ``U_j`` the group's largest ``A[., j]`` where
         ``w_j > 0`` and its least elsewhere (:attr:`GROUP` consecutive
         actions a group). The group with the highest bound is scored first;
-        every group whose bound is below that best score (less a margin far
-        above the rounding of either) cannot hold the best action, nor one
-        that ties it, and is skipped; the rest are scored exactly. (At n =
-        12, on the goal task's states, that leaves a few of the 256 groups:
+        every group whose bound is below that best score less a margin ``tol``
+        cannot hold the best action, nor one within ``tol`` of it, and is
+        skipped; the rest are scored exactly. ``tol`` is 8 times the most that
+        rounding moves one computed sum (an H + 2 term sum of terms whose
+        absolute values add up to at most ``S``: (H + 2) eps S), so a best
+        score more than ``tol`` above every other is the best in any order of
+        summation; a state with another score within ``tol`` of its best, or
+        in ``skip``, is left undecided (for the whole path). (At n = 12, on the
+        goal task's states, this leaves a few of the 256 groups:
         docs/performance.md.)"""
         W, b = self.critic_layers[-1]
         w, g = W[0], self.GROUP
         ub = self._q(h1, None, len(self._bound_rows), table=self._bound_rows)       # (B, groups)
-        # the margin: 1e-12 of the largest sum of |terms| any action could have, where rounding
-        # moves a 256-term sum by at most 256 * 2^-53 = 2.8e-14 of it (and a bound likewise)
-        tol = 1e-12 * (1.0 + np.maximum(h1 + self._table_max, 0.0) @ np.abs(w) + abs(b[0]))
-        out = np.empty(len(h1), dtype=np.int64)
-        fallback = ~np.isfinite(ub).all(axis=1) | ~np.isfinite(tol)
-        for i in np.flatnonzero(~fallback):
+        S = np.maximum(h1 + self._table_max, 0.0) @ np.abs(w) + abs(b[0])   # >= any action's |terms|
+        tol = 8.0 * (h1.shape[1] + 2) * np.finfo(np.float64).eps * (1.0 + S)
+        best = np.zeros(len(h1), dtype=np.int64)
+        undecided = skip | ~np.isfinite(ub).all(axis=1) | ~np.isfinite(tol)
+        for i in np.flatnonzero(~undecided):
             first = int(np.argmax(ub[i]))
             acts = np.arange(first * g, first * g + g)
             q = self._q(h1[i:i + 1], acts, g)[0]
             keep = np.flatnonzero(ub[i] >= q.max() - tol[i])
-            if len(keep) > 1:
+            if len(keep) > 1 or keep[0] != first:
                 acts = (keep[:, None] * g + np.arange(g)).ravel()
                 q = self._q(h1[i:i + 1], acts, len(acts))[0]
             j = int(np.argmax(q))
-            if np.isnan(q[j]) or np.count_nonzero(q == q[j]) > 1:
-                fallback[i] = True
+            if np.isnan(q[j]) or np.count_nonzero(q >= q[j] - tol[i]) > 1:
+                undecided[i] = True
             else:
-                out[i] = acts[j]
-        if fallback.any():
-            out[fallback] = self._act_candidates(s[fallback])
-        return out
+                best[i] = acts[j]
+        return best, undecided
 
-    def q_values(self, s: np.ndarray, cand: np.ndarray) -> np.ndarray:
-        """Critic on scaled states s (B, D) and candidate actions (B, k) -> (B, k).
+    def q_values(self, s: np.ndarray, cand: np.ndarray, h1: Optional[np.ndarray] = None) -> np.ndarray:
+        """Critic on scaled states s (B, D) and candidate actions (B, k) -> (B, k)
+        (``h1``: :meth:`_first_layers` of ``s``, if it was computed).
 
         The (B k, H) second layer is the big array (4096 x 256 at n = 12). It
         is built and reduced ``ROWS`` (state, candidate) rows at a time in one
@@ -189,12 +204,14 @@ class WolpertingerPolicy(Policy):
         array did not, and a fresh array a decision cost more than the
         arithmetic. So one policy object is for one thread at a time, as in
         policy_node. When k = 2^n, every action is scored in its own order
-        (no gather) and read back in the rows' order. The chunks give the same
-        bits as one product as long as the BLAS computes each row's dot
-        product alike whatever the number of rows (true of this build: the
-        shipped networks reproduce their recorded scores exactly)."""
+        (no gather) and read back in the rows' order. On this build a row's
+        score has the same bits in a chunk of any multiple of 4 rows (OpenBLAS
+        takes the last ``rows % 4`` of a product by another kernel), so the
+        shipped networks reproduce their recorded scores exactly; the first
+        layers' ``h1`` differs in its last bits between a batch and one
+        state."""
         k = cand.shape[1]
-        h1 = self._first_layers(s)
+        h1 = self._first_layers(s) if h1 is None else h1
         if k == len(self.action_table):        # each row is every action (in nearest-first order)
             return np.take_along_axis(self._q(h1, None, k), cand, axis=1)
         return self._q(h1, cand.ravel(), k)
