@@ -355,14 +355,15 @@ def test_wolpertinger_with_every_action_refuses_or_decides_on_non_finite_input_a
         for bad in (np.nan, np.inf, -np.inf, 1e308, 5e-324):
             o = obs.copy()
             o[0, -1] = bad
-            s = (o - pol.obs_offset) / pol.obs_scale
-            try:
-                want = pol._act_candidates(s)
-            except ValueError as e:
-                with pytest.raises(ValueError, match=re.escape(str(e))):
-                    pol.act_batch(o)
-            else:
-                assert np.array_equal(pol.act_batch(o), want)
+            with np.errstate(over="ignore", invalid="ignore"):       # numpy's warnings for these inputs
+                s = (o - pol.obs_offset) / pol.obs_scale
+                try:
+                    want = pol._act_candidates(s)
+                except ValueError as e:
+                    with pytest.raises(ValueError, match=re.escape(str(e))):
+                        pol.act_batch(o)
+                else:
+                    assert np.array_equal(pol.act_batch(o), want)
 
 
 @pytest.mark.parametrize("n", [10, 12])
@@ -382,5 +383,5 @@ def test_an_actor_that_can_overflow_sends_every_state_the_whole_way_with_its_err
     o = obs.copy()
     o[:, :2] = pol.obs_offset[:2] + 4.0 * pol.obs_scale[:2]          # scaled inputs of 4: inf - inf
     assert np.isfinite(pol._first_layers((o - pol.obs_offset) / pol.obs_scale)).all()
-    with pytest.raises(ValueError, match="proto-actions must be finite"):
+    with np.errstate(over="ignore", invalid="ignore"), pytest.raises(ValueError, match="proto-actions must be finite"):
         pol.act_batch(o)

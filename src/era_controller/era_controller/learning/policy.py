@@ -84,10 +84,13 @@ class WolpertingerPolicy(Policy):
         # the actor's growth: |each layer's output| <= R |its input| + c (max row sum of |W|, max |b|),
         # so an input within _actor_safe of 0 cannot overflow it (_act_every's test for its NaN)
         grow, add = 1.0, 0.0
-        for W, b in self.actor_layers:
-            r, c = float(np.abs(W).sum(axis=1).max()), float(np.abs(b).max())
-            grow, add = grow * r, add * r + c
-        self._actor_safe = (1e300 - add) / max(grow, 1e-300)
+        with np.errstate(over="ignore", invalid="ignore"):   # huge weights: inf growth, nothing is safe
+            for W, b in self.actor_layers:
+                r, c = float(np.abs(W).sum(axis=1).max()), float(np.abs(b).max())
+                grow, add = grow * r, add * r + c
+            self._actor_safe = (1e300 - add) / max(grow, 1e-300)
+        if not self._actor_safe > 0.0:                          # NaN (inf / inf): nothing is safe either
+            self._actor_safe = 0.0
         self._build_bounds()
         if name:
             self.name = name
