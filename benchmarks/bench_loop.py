@@ -54,6 +54,8 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 
 
 PING_TOPIC, PONG_TOPIC = "bench_ping", "bench_pong"
+#: where the bound two-process figures run: sim_node binding its controller (its default)
+BOUND_WHERE = "two processes, the simulator's side on a SingleThreadedExecutor with MessageInfo"
 
 
 def _messages():
@@ -541,17 +543,15 @@ def _least_greedy(n: int, decision: float, rtt: dict) -> None:
     trip plus the decision, in one and in two processes, and in two with the
     simulator's side on the SingleThreadedExecutor (``rtt["bound"]``, as
     sim_node binding its controller)."""
-    for two in (False, True, "bound"):
+    for two, tag, where in ((False, "one", "one process"), (True, "two", "two processes"),
+                            ("bound", "two_bound", BOUND_WHERE)):
         rate = ping_pong(bool(two), round_trips=2000, raw=True, work=True, n=n, policy="greedy",
                          bound=two == "bound")["round_trips_per_s"]
-        where = {False: "one process", True: "two processes",
-                 "bound": "two processes, the simulator's side on a SingleThreadedExecutor with MessageInfo"}[two]
         bound = rtt[two] + decision
         print(f"        the least greedy step, n = {n}, {where}: {1e6 / rate:.0f} us = x{1e6 / rate / bound:.2f} of "
               f"round trip {rtt[two]:.1f} + decision {decision:.1f} us (the floor under the x1.25 target)")
-        record(f"least_greedy_n{n}_{ {False: 'one', True: 'two', 'bound': 'two_bound'}[two]}",
-               f"the least a lockstep step does with greedy's "
-               f"decision (no checks, books or episode ends), n = {n}, {where}", 1e6 / rate, "us", baseline=bound,
+        record(f"least_greedy_n{n}_{tag}", f"the least a lockstep step does with greedy's decision (no checks, "
+               f"books or episode ends), n = {n}, {where}", 1e6 / rate, "us", baseline=bound,
                baseline_what=f"round trip {rtt[two]:.1f} us + decision {decision:.1f} us", ratio=1e6 / rate / bound,
                ratio_what="the round trip + decision")
 
@@ -604,13 +604,11 @@ def main() -> int:
           f"MessageInfo (as sim_node when it binds its controller, its default): {bound_ceiling:8.0f} round trips/s "
           f"({1e6 / bound_ceiling:.1f} us, x{bound_ceiling / ceiling[True]:.2f} the EventsExecutor's); the least "
           f"step there {bound_least:8.0f} (x{bound_least / bound_ceiling:.2f})")
-    record("pingpong_two_bound", "rclpy ping-pong (UInt64), two processes, one side on a SingleThreadedExecutor "
-           "with MessageInfo (sim_node's when it binds its controller)", bound_ceiling, "round trips/s",
+    record("pingpong_two_bound", f"rclpy ping-pong (UInt64), {BOUND_WHERE}", bound_ceiling, "round trips/s",
            baseline=ceiling[True], baseline_what="the EventsExecutor's", ratio=bound_ceiling / ceiling[True],
            ratio_what="the EventsExecutor's ping-pong")
     record("least_step_two_bound", "the least a lockstep step does (the nodes' codec, one model step, random draw; "
-           "no checks, books or episode ends), two processes, the simulator's side on a SingleThreadedExecutor "
-           "with MessageInfo", bound_least, "round trips/s", baseline=bound_ceiling,
+           f"no checks, books or episode ends), {BOUND_WHERE}", bound_least, "round trips/s", baseline=bound_ceiling,
            baseline_what="UInt64 ping-pong on the same executors", ratio=bound_least / bound_ceiling,
            ratio_what="that ping-pong")
     print(f"   the loop's own two messages as bytes, no work (its plumbing alone): one process "
@@ -683,8 +681,7 @@ def main() -> int:
             for controller, what in (("", "controller bound"), ("any", "controller:=any")):
                 r = two_processes(n, episodes, controller, policy)
                 # each against the ping-pong on its own executors: bound, sim_node's SingleThreadedExecutor
-                top, where = ((bound_ceiling, "two processes, one side on a SingleThreadedExecutor with "
-                               "MessageInfo") if controller == "" else (ceiling[True], "two processes"))
+                top, where = (bound_ceiling, BOUND_WHERE) if controller == "" else (ceiling[True], "two processes")
                 also = (f"; x{r['steps_per_s'] / ceiling[True]:.2f} of the EventsExecutor's ping-pong"
                         if controller == "" else "")
                 print(f"  n={n:2d} two processes ({what}): {r['steps_per_s']:8.0f} steps/s = "

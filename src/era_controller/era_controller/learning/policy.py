@@ -108,9 +108,11 @@ class WolpertingerPolicy(Policy):
 
     def proto(self, obs) -> np.ndarray:
         """(B,) proto-actions (proto space) for raw observations."""
-        s = (self._check_batch(obs) - self.obs_offset) / self.obs_scale
-        z = mlp_forward(s, self.actor_layers, "tanh")[:, 0]
-        return self.scheme.denormalise(z)
+        return self._proto_of((self._check_batch(obs) - self.obs_offset) / self.obs_scale)
+
+    def _proto_of(self, s: np.ndarray) -> np.ndarray:
+        """(B,) proto-actions for scaled observations ``s``: the actor's output, denormalised."""
+        return self.scheme.denormalise(mlp_forward(s, self.actor_layers, "tanh")[:, 0])
 
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
@@ -122,8 +124,7 @@ class WolpertingerPolicy(Policy):
     def _act_candidates(self, s: np.ndarray, h1: Optional[np.ndarray] = None) -> np.ndarray:
         """The decision as the module says: the actor's k nearest, scored
         (``h1``: :meth:`_first_layers` of ``s``, if it was computed)."""
-        z = mlp_forward(s, self.actor_layers, "tanh")[:, 0]
-        cand = self.scheme(self.scheme.denormalise(z))          # (B, k)
+        cand = self.scheme(self._proto_of(s))                   # (B, k)
         if self.k == 1:
             return cand[:, 0].astype(np.int64)
         B = cand.shape[0]
@@ -186,9 +187,11 @@ class WolpertingerPolicy(Policy):
             acts = np.arange(first * g, first * g + g)
             q = self._q(h1[i:i + 1], acts, g)[0]
             keep = np.flatnonzero(ub[i] >= q.max() - tol[i])
-            if len(keep) > 1 or keep[0] != first:
-                acts = (keep[:, None] * g + np.arange(g)).ravel()
-                q = self._q(h1[i:i + 1], acts, len(acts))[0]
+            rest = keep[keep != first]              # the first group is scored already
+            if len(rest):
+                more = (rest[:, None] * g + np.arange(g)).ravel()
+                acts = np.concatenate([acts, more])
+                q = np.concatenate([q, self._q(h1[i:i + 1], more, len(more))[0]])
             j = int(np.argmax(q))
             if np.isnan(q[j]) or np.count_nonzero(q >= q[j] - tol[i]) > 1:
                 undecided[i] = True
