@@ -2,7 +2,9 @@
 
 Goal task: ``lock:pretrained`` (the shipped network and the goal lock) on the
 report's test starts, one observation a call, rolled out so the states are the
-ones it meets; tracking task: ``learned``, ``rollout:learned``, ``rollout+greedy:learned`` (and ``beam``
+ones it meets, and where k = 2^n the same network deciding as written out
+(``every_shortcut`` off: the actor's candidates, scored), with the same
+decisions asserted; tracking task: ``learned``, ``rollout:learned``, ``rollout+greedy:learned`` (and ``beam``
 where it runs) on the test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
 max in ms and p50 / p99 as multiples of the greedy decision of the same task
 and n timed in the same run (interleaved rounds, so a busy spell hits both).
@@ -103,11 +105,27 @@ def main(argv=None) -> int:
     for n in args.goal_n:
         states = goal_states(n, count)
         lock, greedy = load_policy("lock:pretrained", n=n), load_policy("greedy", n=n)
-        ms_lock, ms_greedy = timed([lock.act, greedy.act], states, rounds)
+        # the same network deciding as written out (the actor's candidates, scored), where k = 2^n
+        # lets it skip the actor: the same decisions (asserted), the shortcut's before and after
+        written = load_policy("lock:pretrained", n=n)
+        written.inner.every_shortcut = False
+        every = written.inner.k == 2 ** n
+        if every:
+            assert all(lock.act(s) == written.act(s) for s in states), f"n = {n}: the shortcut decided otherwise"
+        calls = [lock.act] + ([written.act] if every else []) + [greedy.act]
+        out = timed(calls, states, rounds)
+        ms_lock, ms_greedy = out[0], out[-1]
         print(f" n = {n}")
         print(line("lock:pretrained", ms_lock, ms_greedy))
         _record(f"goal_lock_n{n}", f"lock:pretrained decision, goal task, n = {n}", ms_lock, ms_greedy,
                 target_ms=1.0 if n <= 10 else LARGE_N_MS if n in (12, 16) else None, readme=n in (10, 12, 16))
+        if every:
+            p99, p99w = np.percentile(ms_lock, 99), np.percentile(out[1], 99)
+            print(line("  as written out", out[1], ms_greedy) + f"; the shortcut's p99 x{p99 / p99w:.2f} of it")
+            record(f"goal_lock_n{n}_vs_written", f"lock:pretrained decision, goal task, n = {n}, p99, against the "
+                   "same network deciding as written out (every_shortcut off)", p99, "ms", baseline=p99w,
+                   baseline_what="as written out, p99, same states", ratio=p99 / p99w,
+                   ratio_what="the decision as written out")
     print("tracking task (era energy's test episodes):")
     specs = [(n, "learned") for n in args.track_n]
     for item in args.track_artifact:

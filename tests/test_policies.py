@@ -385,3 +385,15 @@ def test_an_actor_that_can_overflow_sends_every_state_the_whole_way_with_its_err
     assert np.isfinite(pol._first_layers((o - pol.obs_offset) / pol.obs_scale)).all()
     with np.errstate(over="ignore", invalid="ignore"), pytest.raises(ValueError, match="proto-actions must be finite"):
         pol.act_batch(o)
+
+
+def test_with_the_shortcut_off_every_decision_goes_the_candidates_path():
+    pol = _wolpertinger(10)
+    obs = _met_states(pol, 5, np.random.default_rng(6))[:5]
+    want = pol.act_batch(obs)
+
+    def refuse(s):
+        raise AssertionError("the shortcut ran with every_shortcut off")
+    pol._act_every = refuse
+    pol.every_shortcut = False
+    assert np.array_equal(pol.act_batch(obs), want)

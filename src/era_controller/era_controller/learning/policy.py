@@ -63,6 +63,9 @@ class WolpertingerPolicy(Policy):
     #: consecutive actions a group in :meth:`_act_bounded`, and the 2^n from which it is used
     #: (at n = 10 the shipped network's bounds rule out too few actions to pay: docs/performance.md)
     GROUP, BOUND_FROM = 16, 2048
+    #: k = 2^n: decide without the actor where it cannot matter (:meth:`_act_every`, the same
+    #: decisions); False: always the candidates path, the decision as written out (for comparison)
+    every_shortcut = True
 
     def __init__(self, params, actor_layers, critic_layers, critic_action_w, obs_offset, obs_scale,
                  scheme: str, k: int, encoding: str, name: Optional[str] = None):
@@ -117,7 +120,7 @@ class WolpertingerPolicy(Policy):
     def act_batch(self, obs) -> np.ndarray:
         obs = self._check_batch(obs)
         s = (obs - self.obs_offset) / self.obs_scale
-        if self.k == len(self.action_table) and self.k > 1:
+        if self.every_shortcut and self.k == len(self.action_table) and self.k > 1:
             return self._act_every(s)
         return self._act_candidates(s)
 
