@@ -2,7 +2,12 @@
 
     source env.sh && python benchmarks/bench_loop.py [--quick] [--typed] [--wake]
 
-Prints, first, the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
+Prints, first, what one spin of rclpy's SingleThreadedExecutor costs with
+nothing ready (sim_node's executor when it binds its controller: one spin a
+lockstep step) for sim_node, for sim_node with rclpy's default QoS-event
+handlers (one Python Waitable per publisher and subscription, tested on every
+spin; sim_node leaves them out: era_sim.rosutil.GraphQosEvents) and for a
+bare node. Then the ceiling: a minimal rclpy ping-pong (``std_msgs/UInt64``
 both ways, the nodes' executor and QoS) in one process and across two, round
 trips/s, and across two with the ping's side (the simulator's) on rclpy's
 SingleThreadedExecutor taking each pong with its MessageInfo (what sim_node
@@ -404,6 +409,64 @@ def two_processes(n: int, episodes: int, controller: str = "", policy: str = "gr
             "latency": lat}
 
 
+def spin_cost(n: int = 5, spins: int = 2000) -> dict:
+    """us per ``spin_once(timeout_sec=0)`` with nothing ready, on rclpy's
+    SingleThreadedExecutor (sim_node's when it binds its controller: one such
+    spin a lockstep step): sim_node as it is (no QoS-event Waitables,
+    rosutil.GraphQosEvents), sim_node with rclpy's default event handlers on
+    every publisher and subscription (as before), and a bare node with one
+    subscription (the ping-pong's). Interleaved, 5 rounds; the medians."""
+    import statistics
+
+    import rclpy
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import UInt64
+
+    from era_sim.sim_node import SimNode
+
+    class DefaultEvents(SimNode):
+        """sim_node with rclpy's default QoS-event handlers (explicit callbacks are kept as given)."""
+
+        def create_publisher(self, *args, event_callbacks=None, **kwargs):
+            return super().create_publisher(*args, event_callbacks=event_callbacks or PublisherEventCallbacks(),
+                                            **kwargs)
+
+        def create_subscription(self, *args, event_callbacks=None, **kwargs):
+            return super().create_subscription(
+                *args, event_callbacks=event_callbacks or SubscriptionEventCallbacks(), **kwargs)
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    over = [Parameter("n", value=n), Parameter("episodes", value=0)]
+    nodes = {"sim_node": SimNode("spin_sim", message_info=True, context=ctx, parameter_overrides=over),
+             "defaults": DefaultEvents("spin_sim_defaults", message_info=True, context=ctx,
+                                       parameter_overrides=over),
+             "bare": rclpy.create_node("spin_bare", context=ctx)}
+    nodes["bare"].create_subscription(UInt64, "spin_bare", lambda m: None, 10)
+    executors = {}
+    for key, node in nodes.items():
+        executors[key] = SingleThreadedExecutor(context=ctx)
+        executors[key].add_node(node)
+    got = {key: [] for key in nodes}
+    try:
+        for _ in range(6):                   # the first round: warm-up
+            for key, ex in executors.items():
+                t = time.perf_counter()
+                for _ in range(spins // 5):
+                    ex.spin_once(timeout_sec=0)
+                got[key].append(1e6 * (time.perf_counter() - t) / (spins // 5))
+        waitables = {key: len(list(node.waitables)) for key, node in nodes.items()}
+    finally:
+        for ex in executors.values():
+            ex.shutdown()
+        for node in nodes.values():
+            node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    return {key: statistics.median(v[1:]) for key, v in got.items()} | {"waitables": waitables}
+
+
 def realtime(n: int, rate: float, seconds: float) -> dict:
     import rclpy
     from rclpy.parameter import Parameter
@@ -589,6 +652,18 @@ def main() -> int:
         r = publish_cost()
         print(f"== publish() to a reader in another process (p50): its CPU busy {r['busy']} us, "
               f"idle (after a 2 ms pause) {r['idle']} us")
+    sc = spin_cost()
+    print(f"== rclpy's SingleThreadedExecutor, one spin_once with nothing ready (sim_node's, binding its "
+          f"controller, once a lockstep step): sim_node {sc['sim_node']:.1f} us ({sc['waitables']['sim_node']} "
+          f"QoS-event Waitables), with rclpy's default QoS-event handlers {sc['defaults']:.1f} us "
+          f"({sc['waitables']['defaults']}), a bare node with one subscription {sc['bare']:.1f} us")
+    record("spin_sim_node", "one SingleThreadedExecutor spin_once with nothing ready, sim_node (n = 5, binding)",
+           sc["sim_node"], "us", baseline=sc["defaults"], baseline_what="the same with rclpy's default QoS-event "
+           f"handlers ({sc['waitables']['defaults']} Waitables)", ratio=sc["sim_node"] / sc["defaults"],
+           ratio_what="with rclpy's default handlers")
+    record("spin_bare", "one SingleThreadedExecutor spin_once with nothing ready, a bare node with one "
+           "subscription", sc["bare"], "us", baseline=sc["sim_node"], baseline_what="sim_node's",
+           ratio=sc["bare"] / sc["sim_node"], ratio_what="sim_node's")
     ceiling = {two: ping_pong(two)["round_trips_per_s"] for two in (False, True)}
     floor = {two: ping_pong(two, raw=True)["round_trips_per_s"] for two in (False, True)}
     least = {two: ping_pong(two, raw=True, work=True)["round_trips_per_s"] for two in (False, True)}

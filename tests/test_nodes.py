@@ -334,6 +334,34 @@ def test_joint_states_is_volatile_and_reaches_a_default_and_a_sensor_data_subscr
     assert default[-1].name == ["era_joint"]
 
 
+def test_sim_node_has_no_per_spin_qos_handlers_and_reports_a_mismatched_listener(ros):
+    """sim_node's publishers and subscription carry no QoS-event Waitable
+    (rosutil.GraphQosEvents: the SingleThreadedExecutor tests each one on
+    every spin); an actuator_state subscriber whose QoS cannot match (it asks
+    for a deadline the publisher does not offer) is counted on /diagnostics
+    (``qos_mismatches``) instead, from the graph."""
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    sim = ros.add(SimNode(context=ros.context, message_info=True,
+                          parameter_overrides=[P("n", 3), P("episodes", 0), P("seed", 0)]))
+    assert sim.binding and list(sim.waitables) == []
+    node = ros.node("mismatched_listener")
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: diags.extend({kv.key: kv.value for kv in st.values}
+                                                    for st in m.status if st.name == "/sim_node"), 10)
+    ros.spin_until(lambda: diags, what="sim_node's diagnostics")
+    assert diags[-1]["qos_mismatches"] == "0"
+    node.create_subscription(ActuatorState, "/actuator_state", lambda m: None,
+                             QoSProfile(depth=1, deadline=Duration(seconds=1)))
+    ros.spin_until(lambda: diags[-1]["qos_mismatches"] == "1", timeout=15, what="the mismatch on /diagnostics")
+    assert any("mismatched_listener on '/actuator_state'" in line and "deadline" in line
+               for line in sim.qos_mismatches), sim.qos_mismatches
+
+
 def test_two_namespaced_lockstep_arms_publish_their_own_clocks(ros):
     from rosgraph_msgs.msg import Clock
 

@@ -74,3 +74,158 @@ def test_a_node_whose_init_raises_is_destroyed_before_the_error_goes_on(ros):
     assert ok.pub.get_subscription_count() == 0 and ok.own_destroys == 0
     ok.destroy_node()
     assert build_node(lambda: "not a node") == "not a node"
+
+
+def _other_context():
+    """A second rclpy context: another DDS participant, as another process is
+    (one participant refuses a second message type on a topic)."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    return ctx
+
+
+def test_graph_qos_events_nodes_have_no_default_event_handlers_but_keep_explicit_ones(ros):
+    """GraphQosEvents: rclpy's default QoS-event handlers (one Python Waitable
+    each, tested on every spin of the SingleThreadedExecutor) are not made;
+    explicit event_callbacks are kept as given."""
+    from rclpy.event_handler import PublisherEventCallbacks
+    from rclpy.node import Node
+
+    from era_msgs.msg import ClutchCommand
+    from era_sim.rosutil import COMMAND_QOS, GraphQosEvents
+
+    class Quiet(GraphQosEvents, Node):
+        pass
+
+    plain = ros.node("plain_events")
+    plain.create_publisher(UInt64, "/events_a", 10)
+    plain_count = len(list(plain.waitables))
+    assert plain_count >= 2          # rclpy's defaults: what the mixin leaves out (else this test proves nothing)
+    quiet = ros.add(Quiet("quiet_events", context=ros.context))
+    quiet.create_publisher(UInt64, "/events_a", 10)
+    quiet.create_subscription(ClutchCommand, "/events_b", lambda m: None, COMMAND_QOS)
+    assert list(quiet.waitables) == []   # not even /parameter_events' publisher (made in Node.__init__)
+    quiet.create_publisher(UInt64, "/events_c", 10, event_callbacks=PublisherEventCallbacks())
+    assert len(list(quiet.waitables)) >= 1
+
+
+def test_qos_watch_warns_once_of_each_endpoint_that_cannot_match_and_forgets_those_gone(ros):
+    import time
+
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from era_msgs.msg import ClutchCommand, Transition
+    from era_sim.rosutil import COMMAND_QOS, STREAM_QOS, UNKNOWN_NODE, GraphQosEvents, QosWatch
+
+    class Quiet(GraphQosEvents, Node):
+        pass
+
+    node = ros.add(Quiet("watched", context=ros.context))
+    node.create_publisher(Transition, "/qw_stream", STREAM_QOS)
+    node.create_subscription(ClutchCommand, "/qw_command", lambda m: None, COMMAND_QOS)
+    watch = QosWatch(node)
+    ctx, ctx_typed = _other_context(), _other_context()
+    try:
+        other = rclpy.create_node("other_end", context=ctx)
+        latched = other.create_subscription(Transition, "/qw_stream", lambda m: None,
+                                            QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        other.create_subscription(Transition, "/qw_stream", lambda m: None, STREAM_QOS)     # matches
+        typed = rclpy.create_node("other_type", context=ctx_typed)   # a participant of its own (its own type)
+        typed.create_subscription(String, "/qw_stream", lambda m: None, 10)
+        other.create_publisher(ClutchCommand, "/qw_command",
+                               QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        other.create_publisher(ClutchCommand, "/qw_command", COMMAND_QOS)                    # matches
+        def named(infos, count):           # the graph knows an endpoint before it knows its node's name
+            return len(infos) == count and all(i.node_name != UNKNOWN_NODE for i in infos)
+        ros.spin_until(lambda: named(node.get_subscriptions_info_by_topic("/qw_stream"), 3)
+                       and named(node.get_publishers_info_by_topic("/qw_command"), 2), what="the other ends")
+        said = sorted(watch.check())
+        assert len(said) == 3, said
+        assert "publisher /other_end on '/qw_command'" in said[0] and "Best effort publisher" in said[0]
+        assert "subscription /other_end on '/qw_stream' has a QoS incompatible" in said[1]
+        assert "transient local subscription" in said[1]
+        assert "subscription /other_type on '/qw_stream' has type std_msgs/msg/String, this node's " \
+               "era_msgs/msg/Transition" in said[2]
+        assert watch.check() == [] and sorted(watch.mismatched) == said      # once each, still counted
+        other.destroy_subscription(latched)
+        deadline = time.monotonic() + 10
+        while len(watch.mismatched) != 2 and time.monotonic() < deadline:
+            ros.spin_for(0.05)
+            watch.check()
+        assert len(watch.mismatched) == 2 and not any("transient local" in line for line in watch.mismatched)
+        other.destroy_node()
+        typed.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+        rclpy.shutdown(context=ctx_typed)
+
+
+def test_qos_watch_looks_at_its_topics_in_turn_and_refuses_a_bad_share(ros):
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+
+    from era_sim.rosutil import GraphQosEvents, QosWatch
+
+    for bad in (0, -1, True, 1.5, "2", None.__class__, 10 ** 100 * -1):
+        with pytest.raises(ValueError, match="topics_per_check"):
+            QosWatch(None, topics_per_check=bad)
+
+    class Quiet(GraphQosEvents, Node):
+        pass
+
+    node = ros.add(Quiet("in_turn", context=ros.context))
+    node.create_publisher(UInt64, "/turn_a", 10)
+    node.create_publisher(UInt64, "/turn_b", 10)
+    ctx = _other_context()
+    try:
+        other = rclpy.create_node("turn_other", context=ctx)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        for topic in ("/turn_a", "/turn_b"):
+            other.create_subscription(UInt64, topic, lambda m: None, latched)
+        ros.spin_until(lambda: all(node.get_subscriptions_info_by_topic(t) for t in ("/turn_a", "/turn_b")),
+                       what="the subscribers")
+        # 3 topics (/parameter_events too, first in their order), one a check, then round again
+        watch = QosWatch(node, topics_per_check=1)
+        said = [watch.check() for _ in range(4)]
+        assert ["/turn_a" in "".join(s) for s in said] == [False, True, False, False]
+        assert ["/turn_b" in "".join(s) for s in said] == [False, False, True, False]
+        assert len(watch.mismatched) == 2
+        other.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_qos_watch_names_an_endpoint_the_graph_cannot_name_and_waits_for_its_own_end():
+    """A fake graph: an endpoint of a participant outside ROS (the graph has
+    no node name for it) is still warned of; a topic whose own end the graph
+    does not show yet is looked at again later, not judged."""
+    from types import SimpleNamespace as NS
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+
+    from era_msgs.msg import Transition
+    from era_sim.rosutil import STREAM_QOS, UNKNOWN_NODE, QosWatch
+
+    warned = []
+    own_end = NS(node_name="me", node_namespace="/", qos_profile=STREAM_QOS, topic_type="era_msgs/msg/Transition")
+    stranger = NS(node_name=UNKNOWN_NODE, node_namespace=UNKNOWN_NODE, endpoint_gid=[7] * 16,
+                  topic_type="era_msgs/msg/Transition",
+                  qos_profile=QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    graph = {"own": []}
+    node = NS(publishers=[NS(topic_name="/t", msg_type=Transition)], subscriptions=[],
+              get_name=lambda: "me", get_namespace=lambda: "/",
+              get_publishers_info_by_topic=lambda topic: graph["own"],
+              get_subscriptions_info_by_topic=lambda topic: [stranger],
+              get_logger=lambda: NS(warning=warned.append))
+    watch = QosWatch(node)
+    assert watch.check() == [] and watch.mismatched == []      # its own end not in the graph yet
+    graph["own"] = [own_end]
+    said = watch.check()
+    assert said == warned and len(said) == 1
+    assert said[0].startswith("subscription of a node the graph does not name (yet) on '/t' has a QoS incompatible")

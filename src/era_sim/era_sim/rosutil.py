@@ -13,7 +13,9 @@ import time
 from typing import Callable, Mapping, Optional
 
 import rclpy
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
+                       qos_check_compatible)
 
 # The latest arm state: reliable, and latched (transient local) so a
 # controller or recorder that joins late still gets the state it must answer.
@@ -99,6 +101,123 @@ def handle_calls(publisher) -> tuple:
     """
     h = publisher.handle
     return h.publish_raw, h.get_subscription_count
+
+
+def type_name(msg_type) -> str:
+    """``pkg/msg/Name`` (or ``pkg/srv/...``) of a generated message class, as the ROS graph names it."""
+    pkg, kind = msg_type.__module__.split(".")[:2]
+    return f"{pkg}/{kind}/{msg_type.__name__}"
+
+
+class GraphQosEvents:
+    """A Node mixin: its publishers and subscriptions are made without rclpy's
+    default QoS-event handlers (an incompatible QoS or type on the other end
+    logged as it is discovered), and :class:`QosWatch` reports the same
+    mismatches from the ROS graph instead, when its owner asks (sim_node: two
+    of its topics each second, with /diagnostics).
+
+    Why: each default handler is a Python Waitable that rclpy's
+    SingleThreadedExecutor (the one that gives a subscription its MessageInfo:
+    sim_node binding its controller) adds to and tests in a new wait set on
+    every spin. With 8 publishers and 1 subscription that was 18 handlers and
+    about 75 us of a 220 us ``spin_once`` here, once per lockstep step
+    (``python benchmarks/bench_loop.py`` prints the spin's cost both ways). An
+    explicit ``event_callbacks`` is kept as given.
+    """
+
+    def create_publisher(self, msg_type, topic, qos_profile, *, event_callbacks=None, **kwargs):
+        if event_callbacks is None:
+            event_callbacks = PublisherEventCallbacks(use_default_callbacks=False)
+        return super().create_publisher(msg_type, topic, qos_profile, event_callbacks=event_callbacks, **kwargs)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, *, event_callbacks=None, **kwargs):
+        if event_callbacks is None:
+            event_callbacks = SubscriptionEventCallbacks(use_default_callbacks=False)
+        return super().create_subscription(msg_type, topic, callback, qos_profile, event_callbacks=event_callbacks,
+                                           **kwargs)
+
+
+#: rmw's name for an endpoint whose node the graph does not know (yet, or a DDS participant outside ROS)
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+class QosWatch:
+    """What rclpy's default QoS-event handlers say, from the ROS graph: each
+    endpoint on one of ``node``'s topics that cannot talk to it (a QoS that
+    ``rclpy.qos.qos_check_compatible`` calls incompatible, or another message
+    type), warned of once, at the first :meth:`check` that looks at its topic.
+
+    Each check looks at ``topics_per_check`` of the node's topics in turn (all
+    when None): a topic's two graph queries cost 20 to 60 us here, and a
+    1 kHz node cannot spend a millisecond on them at once.
+    """
+
+    def __init__(self, node, topics_per_check: Optional[int] = None) -> None:
+        if topics_per_check is not None and (type(topics_per_check) is not int or topics_per_check < 1):
+            raise ValueError(f"QosWatch: topics_per_check must be a positive int or None, not {topics_per_check!r}")
+        self._node = node
+        self._per_check = topics_per_check
+        self._next = 0
+        self._seen: dict = {}        # (role, topic) -> endpoint GIDs seen at its last look
+        self._found: dict = {}       # (role, topic) -> its mismatches at its last look, one line each
+
+    @property
+    def mismatched(self) -> list:
+        """Every mismatch found at each topic's last look, one line each."""
+        return [line for lines in self._found.values() for line in lines]
+
+    def _ends(self) -> list:
+        """(role of the other end, topic, message type) of each of the node's topics, in a fixed order."""
+        node = self._node
+        return sorted({("subscription", e.topic_name, type_name(e.msg_type)) for e in list(node.publishers)}
+                      | {("publisher", e.topic_name, type_name(e.msg_type)) for e in list(node.subscriptions)})
+
+    def check(self) -> list:
+        """Look at the next topics in the graph; warn of each mismatch not seen before, and return those warnings."""
+        ends = self._ends()
+        if not ends:
+            return []
+        count = len(ends) if self._per_check is None else min(self._per_check, len(ends))
+        first, self._next = self._next % len(ends), (self._next + count) % len(ends)
+        new = []
+        for role, topic, kind in (ends + ends)[first:first + count]:
+            new += self._look(role, topic, kind)
+        return new
+
+    def _look(self, role: str, topic: str, kind: str) -> list:
+        node = self._node
+        pubs, subs = node.get_publishers_info_by_topic, node.get_subscriptions_info_by_topic
+        mine, others = (pubs, subs) if role == "subscription" else (subs, pubs)
+        # this node's own end as the graph has it: each QoS policy read the
+        # same way as the other end's (a profile as created reads "no
+        # deadline" another way, which the check takes for a deadline)
+        own = [i for i in mine(topic) if i.node_name == node.get_name() and i.node_namespace == node.get_namespace()]
+        if not own:
+            return []          # not in the graph yet: its next look
+        before = self._seen.get((role, topic), set())
+        seen, found, new = set(), [], []
+        for info in others(topic):
+            gid = bytes(info.endpoint_gid)
+            seen.add(gid)
+            who = (f"{info.node_namespace.rstrip('/')}/{info.node_name}" if info.node_name != UNKNOWN_NODE
+                   else "of a node the graph does not name (yet)")
+            if info.topic_type != kind:
+                line = (f"{role} {who} on '{topic}' has type {info.topic_type}, this node's {kind}: "
+                        "no messages pass between them")
+            else:
+                pub_qos, sub_qos = ((own[0].qos_profile, info.qos_profile) if role == "subscription"
+                                    else (info.qos_profile, own[0].qos_profile))
+                compatible, reason = qos_check_compatible(pub_qos, sub_qos)
+                if compatible != QoSCompatibility.ERROR:
+                    continue
+                line = (f"{role} {who} on '{topic}' has a QoS incompatible with this node's "
+                        f"({reason.strip().rstrip(';')}): no messages pass between them")
+            found.append(line)
+            if gid not in before:
+                new.append(line)
+                node.get_logger().warning(line)
+        self._seen[(role, topic)], self._found[(role, topic)] = seen, found
+        return new
 
 
 def make_executor(context=None, kind: Optional[str] = None):

@@ -20,7 +20,9 @@ name               type                             when
 ``markers``        visualization_msgs/MarkerArray   every state, while subscribed: the arm,
                                                     goal, springs (era_sim.markers; RViz
                                                     fixed frame ``era_base``)
-``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters
+``/diagnostics``   diagnostic_msgs/DiagnosticArray  1 Hz: counters; ``qos_mismatches``: the
+                                                    endpoints on its topics whose QoS or type
+                                                    cannot match (each warned of once)
 ``clutch_command`` era_msgs/ClutchCommand           subscribed (``motor_torque``: the tracking task)
 ``reference``      trajectory_msgs/JointTrajectory  subscribed, task:=track: positions of joint
                                                     ``era_joint`` (or the only joint) replace the
@@ -116,8 +118,8 @@ from .follow import CANCELED, EPISODE_ENDED, MAX_TRAJECTORY_S, REFUSED, REPLACED
 from .layout import action_of_bools
 from .model import Outcome
 from .params import LIMITS, load_params
-from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, RtParameters, choice_descriptor,
-                      diagnostic_array, handle_calls, spin_node_main)
+from .rosutil import (CLOCK_QOS, COMMAND_QOS, JOINT_QOS, STATE_QOS, STREAM_QOS, GraphQosEvents, QosWatch,
+                      RtParameters, choice_descriptor, diagnostic_array, handle_calls, spin_node_main)
 from .plant import DISSIPATION_KEYS
 from .session import STARTS, TASKS, ArmSession, CommandRejected
 
@@ -130,8 +132,11 @@ def _ro(description: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=description, read_only=True)
 
 
-class SimNode(Node):
-    """The ERA arm simulator node (see the module docstring)."""
+class SimNode(GraphQosEvents, Node):
+    """The ERA arm simulator node (see the module docstring). Endpoints whose
+    QoS or type cannot match its own are warned of from the graph, two of its
+    topics a second (rosutil.GraphQosEvents: rclpy's per-entity event handlers
+    cost its executor's every spin)."""
 
     def __init__(self, node_name: str = "sim_node", message_info: bool = False, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
@@ -282,6 +287,7 @@ class SimNode(Node):
             self._action = ActionServer(self, FollowTrajectory, "follow_trajectory",
                                         execute_callback=self._execute_follow,
                                         cancel_callback=self._on_cancel_follow)
+        self._qos_watch = QosWatch(self, topics_per_check=2)    # each topic every 5 s or less
         self.create_timer(1.0, self._timed(self._publish_diagnostics, 0))
         self._rt_timer = None
         if self.mode == "lockstep":
@@ -532,6 +538,12 @@ class SimNode(Node):
         self._allowed = frozenset(g for fq, g in self._command_publishers()
                                   if name == fq or name == fq.rsplit("/", 1)[-1])
         return gid in self._allowed
+
+    @property
+    def qos_mismatches(self) -> list:
+        """The endpoints on this node's topics whose QoS or type cannot match
+        its own, one line each, as its QosWatch found them last."""
+        return self._qos_watch.mismatched
 
     def bound_controller(self) -> str:
         """The node whose commands steer now ('' if none yet; ``any`` for anyone)."""
@@ -969,6 +981,7 @@ class SimNode(Node):
 
     def _publish_diagnostics(self) -> None:
         self._log_rejects()
+        self._qos_watch.check()
         values = dict(self.counters)
         values.update({f"refused_{k}": v for k, v in sorted(self.rejects.items())})
         if self.mode == "realtime":
@@ -979,7 +992,8 @@ class SimNode(Node):
             self._diag_ticks = ticks
         values.update(mode=self.mode, episode=self.session.episode, step=self.session.step_index,
                       waiting_for_recorders=self.waiting_for_recorders,
-                      controller=self.bound_controller(), **self.rt.status())
+                      controller=self.bound_controller(), qos_mismatches=len(self.qos_mismatches),
+                      **self.rt.status())
         self.pub_diag.publish(diagnostic_array(self, self.get_fully_qualified_name(), values))
 
     def wind_down(self) -> bool:
