@@ -284,3 +284,37 @@ def test_a_large_batch_and_the_callers_shortcuts_give_the_same_bits(scheme):
         assert np.array_equal(r.x, o.x) and np.array_equal(r.theta, o.theta) and np.array_equal(r.omega, o.omega)
         stored = {k: s.energy[k] for k in ("elastic", "kinetic", "gravitational")}
         x, th, om, prev = s.x, s.theta, s.omega, a
+
+
+def _bits(a) -> bytes:
+    """An array's exact bytes (np.array_equal calls -0.0 and 0.0 equal)."""
+    return np.ascontiguousarray(a).tobytes()
+
+
+@pytest.mark.parametrize("scheme", ["report", "rk4"])
+@pytest.mark.parametrize("B,load,motor", [(1, "none", True), (64, "held", True), (64, "stages", False),
+                                          (300, "stages", True)])
+def test_a_step_without_its_books_is_the_same_state_and_electrical_energy_bit_for_bit(scheme, B, load, motor):
+    """books=False (the controllers' models): the state, outcome, torque and
+    every field of CONTROL_ENERGY_KEYS have the same bytes as the booked step,
+    and only those fields are there; on random arms, actions, motors, loads."""
+    from era_sim.plant import CONTROL_ENERGY_KEYS
+
+    p = load_params(5)
+    plant = Plant(p, scheme=scheme)
+    rng, x, th, om = _start(p, B, 11)
+    prev = np.zeros(B, dtype=np.int64)
+    S = len(plant.load_offsets)
+    for _ in range(15):
+        a = rng.integers(0, 32, B)
+        mot = rng.uniform(-1, 1, B) if motor else 0.0
+        ld = {"none": None, "held": rng.uniform(-3, 3, B), "stages": rng.uniform(-3, 3, (B, S))}[load]
+        full = plant.step(x, th, om, prev, a, mot, ld)
+        lean = plant.step(x, th, om, prev, a, mot, ld, books=False)
+        assert sorted(lean.energy) == sorted(CONTROL_ENERGY_KEYS)
+        for name in ("x", "theta", "omega", "outcome", "torque", "motor_torque"):
+            assert _bits(getattr(lean, name)) == _bits(getattr(full, name)), name
+        for k in CONTROL_ENERGY_KEYS:
+            assert _bits(lean.energy[k]) == _bits(full.energy[k]), k
+        assert _bits(lean.electrical) == _bits(full.electrical)
+        x, th, om, prev = full.x, full.theta, full.omega, a

@@ -145,7 +145,7 @@ class TrackGreedy(TrackingController):
         prev = bits_to_action(f.clutches > 0.5)
         rep = lambda v: np.repeat(v, C, axis=0)   # noqa: E731 - each state once per candidate
         res = self.plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
-                              np.tile(self._cand_a, B), np.tile(self._cand_m, B))
+                              np.tile(self._cand_a, B), np.tile(self._cand_m, B), books=False)
         target = rep(f.reference[:, 1] if f.reference.shape[1] > 1 else f.reference[:, 0])
         err = target - res.theta
         cost = err * err + self.params.plant.tracking.energy_weight * res.electrical
@@ -212,7 +212,7 @@ class LoadObserver:
         already); with ``obs`` (the raw (B, width) observation), :meth:`recall` gives it back."""
         if predicted is None:
             nxt = self.plant.step(f.spring_displacement, f.angle, f.velocity, bits_to_action(f.clutches > 0.5),
-                                  actions, motor, load)
+                                  actions, motor, load, books=False)
             predicted = (nxt.theta, nxt.omega, nxt.x)
         self._expect = (*predicted, np.array(actions))
         self._last = None if obs is None else (np.array(obs, dtype=np.float64), (np.array(actions), np.array(motor)))
@@ -307,7 +307,7 @@ class TrackBeam(TrackingController):
             a = np.tile(self._cand_a, len(arm))
             m = np.tile(self._cand_m, len(arm))
             res = self.plant.step(rep(x), rep(th), rep(om), rep(prev), a, m,
-                                  None if load is None else np.repeat(load[arm], C))
+                                  None if load is None else np.repeat(load[arm], C), books=False)
             err = f.reference[np.repeat(arm, C), d + 1] - res.theta
             c = rep(cost) + err * err + weight * res.electrical
             if d == 0:
@@ -442,7 +442,7 @@ class TrackRollout(TrackingController):
             rows = (e - s) * A
             rep = lambda v: np.repeat(v[s:e], A, axis=0)  # noqa: E731 - each state once per action
             res = plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
-                             np.tile(np.arange(A, dtype=np.int64), e - s), np.zeros(rows), np.zeros(rows))
+                             np.tile(np.arange(A, dtype=np.int64), e - s), np.zeros(rows), np.zeros(rows), books=False)
             err = rep(f.reference[:, 1]) - res.theta
             # every step out of range: the least cost anyway (the rollouts then decide)
             out[s:e] = _cheapest_first_step(err * err + weight * res.electrical, res.outcome, e - s, A)
@@ -478,7 +478,7 @@ class TrackRollout(TrackingController):
             # the root's inputs are checked; past it they are the plant's own states, the scheme's
             # actions and the actor's tanh (finite unless its input was not: then checked, to fail)
             trusted = d > 0 and np.isfinite(m).all()
-            res = plant.step(x, th, om, prev, a, m, held_stages if trusted else held, checked=trusted)
+            res = plant.step(x, th, om, prev, a, m, held_stages if trusted else held, checked=trusted, books=False)
             err = ref[:, d + 1] - res.theta
             cost = cost + err * err + weight * res.electrical
             if d == 0:

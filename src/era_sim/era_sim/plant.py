@@ -59,7 +59,7 @@ import numpy as np
 from .model import ERAModel, Outcome
 from .params import ActuatorParams, load_params
 
-__all__ = ["Plant", "PlantStep", "ENERGY_KEYS", "DISSIPATION_KEYS", "SCHEMES"]
+__all__ = ["Plant", "PlantStep", "ENERGY_KEYS", "DISSIPATION_KEYS", "CONTROL_ENERGY_KEYS", "SCHEMES"]
 
 #: integrators: the report's explicit Euler (bit-identical to era_sim.model when
 #: everything is off) and classical Runge-Kutta (the energy figures' default)
@@ -70,6 +70,10 @@ ENERGY_KEYS = ("motor_electrical", "clutch_electrical", "motor_work", "load_work
                "coulomb", "copper", "braking", "clutch", "elastic", "kinetic", "gravitational", "residual")
 #: the dissipation mechanisms among them
 DISSIPATION_KEYS = ("hysteresis", "viscous", "coulomb", "copper", "braking", "clutch")
+#: the energy fields of a step without its books (``Plant.step(books=False)``): the
+#: electrical energy and its parts, and the new state's elastic energy: what a controller's model reads
+CONTROL_ENERGY_KEYS = ("motor_electrical", "clutch_electrical", "motor_work", "copper", "braking", "clutch",
+                       "elastic")
 
 
 class PlantStep:
@@ -77,7 +81,8 @@ class PlantStep:
     ``outcome`` (ANGLE_/SPRING_OUT_OF_RANGE or RUNNING: the plant knows no
     goal), ``torque`` (net joint torque at the start of the step, motor and
     load included), ``motor_torque`` (N m), and ``energy``: a dict of (B,)
-    arrays over :data:`ENERGY_KEYS`."""
+    arrays over :data:`ENERGY_KEYS` (:data:`CONTROL_ENERGY_KEYS` for a step
+    without its books)."""
 
     __slots__ = ("x", "theta", "omega", "outcome", "torque", "motor_torque", "energy")
 
@@ -229,7 +234,7 @@ class Plant:
             om += tmp                                          # omega' = omega + dt tau / J
         return th, om, S, torque0
 
-    def _rk4(self, T0, K, D, tau_m, p_copper, theta0, omega0, load, W):
+    def _rk4(self, T0, K, D, tau_m, p_copper, theta0, omega0, load, W, books: bool = True):
         """Classical Runge-Kutta on (theta, omega) with ``rk4_substeps`` steps of
         h, the load sampled at the stage times (``load_offsets``), and every
         energy flow the same method's quadrature of its power over the stages:
@@ -237,11 +242,14 @@ class Plant:
         injects energy at first order). The power integrals share the stage
         velocities: ``motor_work`` = tau_m (theta - theta0) exactly (the RK4
         theta increment is the quadrature of omega), ``hysteresis`` and
-        ``viscous`` one quadrature of omega^2 times D and c_v."""
+        ``viscous`` one quadrature of omega^2 times D and c_v. Without
+        ``books``, only the electrical flows (motor work, copper, braking):
+        the dissipation and load quadratures feed nothing else."""
         L, M = self.losses, self.motor
         cv, tc, wc = L.joint_viscous, L.joint_coulomb, L.coulomb_velocity
         h, gml, inv_j = self._h, self._gml, 1.0 / self._J
         coulomb, motor_on = tc != 0.0, bool(np.any(tau_m != 0.0))
+        booked_load = books and load is not None
         inv_wc = 1.0 / wc
         Dv = D + cv                                   # elastomer + viscous damping, N m s/rad
         # tau = T0 - K (theta - theta0) - g m L cos(theta) + tau_m - Dv omega [- tau_c tanh(omega / w)] [+ ext]
@@ -290,9 +298,9 @@ class Plant:
             np.multiply(t, inv_j, out=a)                        # a = t / J
 
         torque0 = None
-        q_om2 = np.zeros(shape)                            # weighted (1, 2, 2, 1) stage sums of the powers
-        q_fc = np.zeros(shape) if coulomb else 0.0
-        q_ext = np.zeros(shape) if load is not None else 0.0
+        q_om2 = np.zeros(shape) if books else 0.0          # weighted (1, 2, 2, 1) stage sums of the powers
+        q_fc = np.zeros(shape) if coulomb and books else 0.0
+        q_ext = np.zeros(shape) if booked_load else 0.0
         q_brake = np.zeros(shape) if motor_on and not M.regenerative else 0.0
         half = 0.5 * h
         for s in range(self.rk4_steps):
@@ -306,13 +314,13 @@ class Plant:
             stage(o1, a1, half, e1, o2, t2, f2, a2)
             stage(o2, a2, half, e1, o3, t3, f3, a3)
             stage(o3, a3, h, e2, o4, t4, f4, a4)
-            # q_om2 += o1^2 + 2 (o2^2 + o3^2) + o4^2
-            q_om2 += weighted(np.multiply(o1, o1, out=tmp), np.multiply(o2, o2, out=tmp2),
-                              np.multiply(o3, o3, out=tmp3), np.multiply(o4, o4, out=ths), tmp2)
-            if coulomb:                                     # q_fc += f1 o1 + 2 (f2 o2 + f3 o3) + f4 o4
+            if books:                                       # q_om2 += o1^2 + 2 (o2^2 + o3^2) + o4^2
+                q_om2 += weighted(np.multiply(o1, o1, out=tmp), np.multiply(o2, o2, out=tmp2),
+                                  np.multiply(o3, o3, out=tmp3), np.multiply(o4, o4, out=ths), tmp2)
+            if coulomb and books:                           # q_fc += f1 o1 + 2 (f2 o2 + f3 o3) + f4 o4
                 q_fc += weighted(np.multiply(f1, o1, out=tmp), np.multiply(f2, o2, out=tmp2),
                                  np.multiply(f3, o3, out=tmp3), np.multiply(f4, o4, out=ths), tmp2)
-            if load is not None:                            # q_ext += e0 o1 + 2 e1 (o2 + o3) + e2 o4
+            if booked_load:                                 # q_ext += e0 o1 + 2 e1 (o2 + o3) + e2 o4
                 np.add(o2, o3, out=tmp)
                 np.multiply(e1, 2.0, out=tmp2)
                 tmp2 *= tmp
@@ -329,17 +337,18 @@ class Plant:
         S = th - theta0
         zeros = np.zeros(theta0.shape)
         W["motor_work"] = tau_m * S
-        W["hysteresis"] = D * (w * q_om2)
-        W["viscous"] = cv * (w * q_om2)
-        W["coulomb"] = zeros + w * q_fc
-        W["load_work"] = zeros + w * q_ext
+        if books:
+            W["hysteresis"] = D * (w * q_om2)
+            W["viscous"] = cv * (w * q_om2)
+            W["coulomb"] = zeros + w * q_fc
+            W["load_work"] = zeros + w * q_ext
         W["copper"] = p_copper * (h * self.rk4_steps)
         W["braking"] = zeros + w * q_brake
         W["motor_electrical"] = W["motor_work"] + W["copper"] + W["braking"]
         return th, om, S, torque0
 
     def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None, *,
-             stored: Optional[Dict[str, np.ndarray]] = None, checked: bool = False) -> PlantStep:
+             stored: Optional[Dict[str, np.ndarray]] = None, checked: bool = False, books: bool = True) -> PlantStep:
         """Step B arms one control step.
 
         ``x`` (B, n); ``theta``, ``omega`` (B,); ``prev_action`` (the clutches
@@ -355,6 +364,12 @@ class Plant:
         computed again; ``checked=True`` skips the checks of the arguments,
         which must then be float64 (B, n) and (B,) arrays, int64 actions in
         range, (B,) motor commands in [-1, 1] and None or a (B, S) load.
+
+        ``books=False`` (a controller's model): the energy of
+        :data:`CONTROL_ENERGY_KEYS` only, without the dissipation and load
+        quadratures, the state energies before and the balance; the state,
+        outcome, torque and those fields are the same bits as with the books
+        (RK4; the report's Euler books everything and returns those fields).
         """
         if checked:
             theta0, omega0, prev, act, cmd = theta, omega, prev_action, action, motor
@@ -365,8 +380,9 @@ class Plant:
         u = np.take(model.action_bits, act, axis=0)          # (np.take: as indexing, cheaper)
         c0 = model.spring_forces_torque(x, self._constants(x))
         T0 = np.zeros(theta0.shape, dtype=np.float64)
-        for i in range(self.n):               # spring order, as ERAModel.step
-            T0 = T0 + u[:, i] * c0[:, i]
+        uc = np.multiply(u, c0, out=c0).T     # each product as u[:, i] * c0[:, i]: the same bits, one call
+        for i in range(self.n):               # summed in spring order, as ERAModel.step
+            T0 += uc[i]
         K = np.take(model.stiffness_table, act)
         D = np.take(self.damping_table, act)
         tau_m = cmd * M.torque_limit
@@ -379,7 +395,7 @@ class Plant:
             th, om, S, torque0 = self._euler(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
         else:
             W = {}
-            th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
+            th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W, books)
         moved = np.take(model.engaged_radius, act, axis=0)
         moved *= np.repeat(S, self.n).reshape(moved.shape)        # u r S (S repeated: a full-width product)
         x_new = np.subtract(x, moved, out=moved)                  # x - u r S
@@ -392,6 +408,11 @@ class Plant:
                            np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
                                     np.int8(Outcome.RUNNING))).astype(np.int8)
         clutch = L.clutch_switch_energy * self._popcount[prev ^ act]
+        if not books:
+            return PlantStep(x_new, th, om, outcome, torque0, tau_m, {
+                "motor_electrical": W["motor_electrical"], "clutch_electrical": clutch, "motor_work": W["motor_work"],
+                "copper": W["copper"], "braking": W["braking"], "clutch": clutch.copy(),
+                "elastic": self.model.elastic_energy(x_new, self._constants(x_new))})
         before = self.state_energy(x, theta0, omega0) if stored is None else stored
         after = self.state_energy(x_new, th, om)
         stored = sum(after[k] - before[k] for k in after)

@@ -161,7 +161,7 @@ class TrackLearned(TrackingController):
             rep = lambda v: np.repeat(v, k, axis=0)  # noqa: E731 - each state once per candidate
             res = self.load_observer.plant.step(
                 rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(bits_to_action(f.clutches > 0.5)),
-                cand.ravel(), rep(motor), rep(load))
+                cand.ravel(), rep(motor), rep(load), books=False)
             out_of_range = res.outcome.reshape(B, k) != 0
             q = np.where(out_of_range & ~out_of_range.all(axis=1, keepdims=True), -np.inf, q)
         best = np.argmax(q, axis=1)
