@@ -360,6 +360,14 @@ def test_sim_node_has_no_per_spin_qos_handlers_and_reports_a_mismatched_listener
     ros.spin_until(lambda: diags[-1]["qos_mismatches"] == "1", timeout=15, what="the mismatch on /diagnostics")
     assert any("mismatched_listener on '/actuator_state'" in line and "deadline" in line
                for line in sim.qos_mismatches), sim.qos_mismatches
+    # the graph query failing (as during a shutdown): one error logged, the diagnostics and the node go on
+
+    def broken(topic):
+        raise RuntimeError("graph gone")
+    sim.get_subscriptions_info_by_topic = sim.get_publishers_info_by_topic = broken
+    seen = len(diags)
+    ros.spin_until(lambda: len(diags) >= seen + 2, timeout=15, what="diagnostics with the graph failing")
+    assert diags[-1]["qos_mismatches"] == "1"
 
 
 def test_two_namespaced_lockstep_arms_publish_their_own_clocks(ros):

@@ -15,6 +15,11 @@ OFF = dict(spring_loss_factor=0.0, clutch_switch_energy=0.0, joint_viscous=0.0, 
            torque_limit=0.0)
 
 
+def _bits(a) -> bytes:
+    """An array's exact bytes (np.array_equal calls -0.0 and 0.0 equal)."""
+    return np.ascontiguousarray(a).tobytes()
+
+
 def _start(p, B, seed):
     rng = np.random.default_rng(seed)
     th = rng.uniform(0.4 * p.angle_min, 0.4 * p.angle_max, B)
@@ -37,8 +42,8 @@ def test_with_everything_off_the_plant_is_the_report_model_bit_for_bit(n, seed):
             a = rng.integers(0, 1 << n, 64)
             r = model.step(x, th, om, np.zeros(64), a)
             s = plant.step(x, th, om, prev, a, 0.0, np.zeros(64) if q is cases[0] else None)
-            assert np.array_equal(r.x, s.x) and np.array_equal(r.theta, s.theta)
-            assert np.array_equal(r.omega, s.omega) and np.array_equal(r.torque, s.torque)
+            assert _bits(r.x) == _bits(s.x) and _bits(r.theta) == _bits(s.theta)       # signed zeros too
+            assert _bits(r.omega) == _bits(s.omega) and _bits(r.torque) == _bits(s.torque)
             assert np.array_equal(np.isin(r.outcome, [2, 3]), s.outcome != Outcome.RUNNING)
             x, th, om, prev = s.x, s.theta, s.omega, a
 
@@ -284,11 +289,6 @@ def test_a_large_batch_and_the_callers_shortcuts_give_the_same_bits(scheme):
         assert np.array_equal(r.x, o.x) and np.array_equal(r.theta, o.theta) and np.array_equal(r.omega, o.omega)
         stored = {k: s.energy[k] for k in ("elastic", "kinetic", "gravitational")}
         x, th, om, prev = s.x, s.theta, s.omega, a
-
-
-def _bits(a) -> bytes:
-    """An array's exact bytes (np.array_equal calls -0.0 and 0.0 equal)."""
-    return np.ascontiguousarray(a).tobytes()
 
 
 @pytest.mark.parametrize("scheme", ["report", "rk4"])

@@ -143,7 +143,9 @@ def test_qos_watch_warns_once_of_each_endpoint_that_cannot_match_and_forgets_tho
         def named(infos, count):           # the graph knows an endpoint before it knows its node's name
             return len(infos) == count and all(i.node_name != UNKNOWN_NODE for i in infos)
         ros.spin_until(lambda: named(node.get_subscriptions_info_by_topic("/qw_stream"), 3)
-                       and named(node.get_publishers_info_by_topic("/qw_command"), 2), what="the other ends")
+                       and named(node.get_publishers_info_by_topic("/qw_command"), 2)
+                       and node.get_publishers_info_by_topic("/qw_stream")          # and its own ends
+                       and node.get_subscriptions_info_by_topic("/qw_command"), what="the other ends")
         said = sorted(watch.check())
         assert len(said) == 3, said
         assert "publisher /other_end on '/qw_command'" in said[0] and "Best effort publisher" in said[0]
@@ -188,8 +190,8 @@ def test_qos_watch_looks_at_its_topics_in_turn_and_refuses_a_bad_share(ros):
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         for topic in ("/turn_a", "/turn_b"):
             other.create_subscription(UInt64, topic, lambda m: None, latched)
-        ros.spin_until(lambda: all(node.get_subscriptions_info_by_topic(t) for t in ("/turn_a", "/turn_b")),
-                       what="the subscribers")
+        ros.spin_until(lambda: all(node.get_subscriptions_info_by_topic(t) and node.get_publishers_info_by_topic(t)
+                                   for t in ("/turn_a", "/turn_b")), what="the subscribers and its own ends")
         # 3 topics (/parameter_events too, first in their order), one a check, then round again
         watch = QosWatch(node, topics_per_check=1)
         said = [watch.check() for _ in range(4)]
@@ -203,8 +205,10 @@ def test_qos_watch_looks_at_its_topics_in_turn_and_refuses_a_bad_share(ros):
 
 def test_qos_watch_names_an_endpoint_the_graph_cannot_name_and_waits_for_its_own_end():
     """A fake graph: an endpoint of a participant outside ROS (the graph has
-    no node name for it) is still warned of; a topic whose own end the graph
-    does not show yet is looked at again later, not judged."""
+    no node name for it) is still warned of, and once more, named, when the
+    graph learns its node's name; a topic whose own end the graph does not
+    show yet is looked at again later, not judged; a topic the node no longer
+    has is forgotten."""
     from types import SimpleNamespace as NS
 
     from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -229,3 +233,10 @@ def test_qos_watch_names_an_endpoint_the_graph_cannot_name_and_waits_for_its_own
     said = watch.check()
     assert said == warned and len(said) == 1
     assert said[0].startswith("subscription of a node the graph does not name (yet) on '/t' has a QoS incompatible")
+    assert watch.check() == []                                # once
+    stranger.node_name, stranger.node_namespace = "late", "/"  # the graph learns its node's name
+    said = watch.check()
+    assert len(said) == 1 and said[0].startswith("subscription /late on '/t'") and len(warned) == 2
+    assert watch.check() == [] and watch.mismatched == said
+    node.publishers.clear()                                   # its own end destroyed: nothing left to count
+    assert watch.check() == [] and watch.mismatched == []

@@ -119,10 +119,12 @@ class GraphQosEvents:
     Why: each default handler is a Python Waitable that rclpy's
     SingleThreadedExecutor (the one that gives a subscription its MessageInfo:
     sim_node binding its controller) adds to and tests in a new wait set on
-    every spin. With 8 publishers and 1 subscription that was 18 handlers and
-    about 75 us of a 220 us ``spin_once`` here, once per lockstep step
-    (``python benchmarks/bench_loop.py`` prints the spin's cost both ways). An
-    explicit ``event_callbacks`` is kept as given.
+    every spin. With 8 publishers and 1 subscription that was 18 handlers: a
+    ``spin_once`` with nothing ready took 212 to 221 us with them and 132 to
+    134 us without (``python benchmarks/bench_loop.py`` prints both), once per
+    lockstep step. An explicit ``event_callbacks`` is kept as given. The
+    trade-off: a mismatch is reported when the watch next looks at its topic,
+    not the moment DDS discovers it.
     """
 
     def create_publisher(self, msg_type, topic, qos_profile, *, event_callbacks=None, **kwargs):
@@ -145,11 +147,15 @@ class QosWatch:
     """What rclpy's default QoS-event handlers say, from the ROS graph: each
     endpoint on one of ``node``'s topics that cannot talk to it (a QoS that
     ``rclpy.qos.qos_check_compatible`` calls incompatible, or another message
-    type), warned of once, at the first :meth:`check` that looks at its topic.
+    type), warned of once, at the first :meth:`check` that looks at its topic
+    (and once more when the graph learns the name of a node it could not
+    name then).
 
     Each check looks at ``topics_per_check`` of the node's topics in turn (all
     when None): a topic's two graph queries cost 20 to 60 us here, and a
-    1 kHz node cannot spend a millisecond on them at once.
+    1 kHz node cannot spend a millisecond on them at once. Each other end is
+    judged against the node's first end of the same role on the topic (the
+    ERA nodes have one).
     """
 
     def __init__(self, node, topics_per_check: Optional[int] = None) -> None:
@@ -158,7 +164,7 @@ class QosWatch:
         self._node = node
         self._per_check = topics_per_check
         self._next = 0
-        self._seen: dict = {}        # (role, topic) -> endpoint GIDs seen at its last look
+        self._seen: dict = {}        # (role, topic) -> {endpoint GID: named} seen at its last look
         self._found: dict = {}       # (role, topic) -> its mismatches at its last look, one line each
 
     @property
@@ -175,6 +181,9 @@ class QosWatch:
     def check(self) -> list:
         """Look at the next topics in the graph; warn of each mismatch not seen before, and return those warnings."""
         ends = self._ends()
+        for gone in (set(self._found) | set(self._seen)) - {(role, topic) for role, topic, _ in ends}:
+            self._found.pop(gone, None)     # an end of the node's destroyed: forgotten
+            self._seen.pop(gone, None)
         if not ends:
             return []
         count = len(ends) if self._per_check is None else min(self._per_check, len(ends))
@@ -192,14 +201,15 @@ class QosWatch:
         # same way as the other end's (a profile as created reads "no
         # deadline" another way, which the check takes for a deadline)
         own = [i for i in mine(topic) if i.node_name == node.get_name() and i.node_namespace == node.get_namespace()]
-        if not own:
-            return []          # not in the graph yet: its next look
-        before = self._seen.get((role, topic), set())
-        seen, found, new = set(), [], []
+        if not own:            # not in the graph yet: its next look
+            self._found.pop((role, topic), None)
+            return []
+        before = self._seen.get((role, topic), {})
+        seen, found, new = {}, [], []
         for info in others(topic):
-            gid = bytes(info.endpoint_gid)
-            seen.add(gid)
-            who = (f"{info.node_namespace.rstrip('/')}/{info.node_name}" if info.node_name != UNKNOWN_NODE
+            gid, named = bytes(info.endpoint_gid), info.node_name != UNKNOWN_NODE
+            seen[gid] = named
+            who = (f"{info.node_namespace.rstrip('/')}/{info.node_name}" if named
                    else "of a node the graph does not name (yet)")
             if info.topic_type != kind:
                 line = (f"{role} {who} on '{topic}' has type {info.topic_type}, this node's {kind}: "
@@ -213,7 +223,7 @@ class QosWatch:
                 line = (f"{role} {who} on '{topic}' has a QoS incompatible with this node's "
                         f"({reason.strip().rstrip(';')}): no messages pass between them")
             found.append(line)
-            if gid not in before:
+            if gid not in before or (named and not before[gid]):
                 new.append(line)
                 node.get_logger().warning(line)
         self._seen[(role, topic)], self._found[(role, topic)] = seen, found

@@ -287,7 +287,7 @@ class SimNode(GraphQosEvents, Node):
             self._action = ActionServer(self, FollowTrajectory, "follow_trajectory",
                                         execute_callback=self._execute_follow,
                                         cancel_callback=self._on_cancel_follow)
-        self._qos_watch = QosWatch(self, topics_per_check=2)    # each topic every 5 s or less
+        self._qos_watch = QosWatch(self, topics_per_check=2)    # each topic every ceil(topics / 2) s
         self.create_timer(1.0, self._timed(self._publish_diagnostics, 0))
         self._rt_timer = None
         if self.mode == "lockstep":
@@ -981,7 +981,10 @@ class SimNode(GraphQosEvents, Node):
 
     def _publish_diagnostics(self) -> None:
         self._log_rejects()
-        self._qos_watch.check()
+        try:
+            self._qos_watch.check()
+        except Exception as exc:  # noqa: BLE001 - a warning's graph query must never stop the simulator
+            self.get_logger().error(f"QoS check of the graph failed: {exc}", throttle_duration_sec=60.0)
         values = dict(self.counters)
         values.update({f"refused_{k}": v for k, v in sorted(self.rejects.items())})
         if self.mode == "realtime":
