@@ -150,7 +150,7 @@ def main(argv=None) -> int:
             key = name.split()[0].replace(":", "_")
             _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
                     target_ms=LARGE_N_MS if n == 12 and name != "beam" else None,
-                    readme=name == "learned" and n == 5)
+                    readme=(name, n) in (("learned", 5), ("rollout:learned", 12)))
     return 0
 
 

@@ -586,17 +586,19 @@ def _record_loop(key: str, what: str, rate: float, ceiling: float, where: str, p
            met=bool(ratio >= 0.5) if policy == "random" else None, readme=readme)
 
 
-def _print_step_parts(key: str, step_us: float, rtt_us: float, decision: "float | None") -> None:
+def _print_step_parts(key: str, what: str, step_us: float, rtt_us: float, decision: "float | None",
+                      readme: bool = False) -> None:
     """The greedy target: a step costs at most the round trip plus the decision plus 25%."""
     if decision is None:
         return
     bound = rtt_us + decision
     print(f"        step {step_us:.0f} us = x{step_us / bound:.2f} of round trip {rtt_us:.1f} + decision "
           f"{decision:.1f} us (means, same run; target <= x1.25)")
-    record(f"{key}_step_parts", "its step against the round trip + greedy's decision (timed alone)", step_us,
+    record(f"{key}_step_parts", f"{what}: its step against the round trip + greedy's decision (timed alone)",
+           step_us,
            "us", baseline=bound, baseline_what=f"round trip {rtt_us:.1f} us + decision {decision:.1f} us",
            ratio=step_us / bound, ratio_what="the round trip + decision", target="<= x1.25",
-           met=bool(step_us / bound <= 1.25))
+           met=bool(step_us / bound <= 1.25), readme=readme)
 
 
 def _least_greedy(n: int, decision: float, rtt: dict) -> None:
@@ -725,8 +727,10 @@ def main() -> int:
                       f"{r['cpu_us_per_step']:.0f} us CPU a step; latency p50 {r['latency']['p50_us']} us, "
                       f"p99 {r['latency']['p99_us']} us)")
                 if not typed:
+                    # the README's rows: random's steps against the ping-pong, greedy's step parts
                     _record_loop(f"{policy}_n{n}_one", f"lockstep loop, {policy}, one process, n = {n}",
-                                 r["steps_per_s"], ceiling[False], "one process", policy, readme=n == 5)
+                                 r["steps_per_s"], ceiling[False], "one process", policy,
+                                 readme=n == 5 and policy == "random")
                     if policy == "random":
                         extra = 1e6 / r["steps_per_s"] - 1e6 / least_now
                         left = 2 * rtt[False] - 1e6 / least_now
@@ -743,7 +747,8 @@ def main() -> int:
                                "process, just before the loop", least_now, "round trips/s", baseline=ceiling[False],
                                baseline_what="UInt64 ping-pong", ratio=least_now / ceiling[False],
                                ratio_what="the UInt64 ping-pong")
-                    _print_step_parts(f"{policy}_n{n}_one", 1e6 / r["steps_per_s"], rtt[False], dec)
+                    _print_step_parts(f"{policy}_n{n}_one", f"lockstep loop, {policy}, one process, n = {n}",
+                                      1e6 / r["steps_per_s"], rtt[False], dec, readme=n == 5)
             os.environ["ERA_FAST_CDR"] = "1"
             parts = callback_parts(n, episodes, policy)
             print(f"        where a one-process step goes (a run of its own, {parts['step_us']:.0f} us a step): "
@@ -765,13 +770,15 @@ def main() -> int:
                       f"p99 {r['latency']['p99_us']} us)")
                 tag = f"{policy}_n{n}_two_{'bound' if controller == '' else 'any'}"
                 _record_loop(tag, f"lockstep loop, {policy}, two processes ({what}), n = {n}", r["steps_per_s"],
-                             top, where, policy, readme=n == 5 and controller == "")
+                             top, where, policy, readme=n == 5 and controller == "" and policy == "random")
                 if controller == "":          # and against the EventsExecutor's, for the record
                     record(f"{tag}_events", f"lockstep loop, {policy}, two processes ({what}), n = {n}, against "
                            "the EventsExecutor's ping-pong", r["steps_per_s"], "steps/s", baseline=ceiling[True],
                            baseline_unit="round trips/s", baseline_what="UInt64 ping-pong, two processes, "
                            "EventsExecutor", ratio=r["steps_per_s"] / ceiling[True], ratio_what="that ping-pong")
-                _print_step_parts(tag, 1e6 / r["steps_per_s"], rtt["bound" if controller == "" else True], dec)
+                _print_step_parts(tag, f"lockstep loop, {policy}, two processes ({what}), n = {n}",
+                                  1e6 / r["steps_per_s"], rtt["bound" if controller == "" else True], dec,
+                                  readme=controller == "")
     print("== realtime, greedy, one process; beside each, a bare timer at the same rate (same executor, "
           "this process, nothing else to do)")
     for n in (5,):
