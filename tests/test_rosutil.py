@@ -9,7 +9,13 @@ pytest.importorskip("rclpy", reason="needs the built workspace: source env.sh")
 from rclpy.serialization import serialize_message  # noqa: E402
 from std_msgs.msg import UInt64  # noqa: E402
 
-from era_sim.rosutil import handle_calls  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
+from era_sim.rosutil import GraphQosEvents, handle_calls  # noqa: E402
+
+
+class Quiet(GraphQosEvents, Node):
+    """A node made as sim_node makes its entities (without rclpy's default QoS-event handlers)."""
 
 
 def test_handle_calls_publish_and_count_as_the_publisher_does_and_fail_cleanly_once_destroyed(ros):
@@ -38,8 +44,6 @@ def test_a_node_whose_init_raises_is_destroyed_before_the_error_goes_on(ros):
     (Node.destroy_node, not the subclass's, which may read what __init__ never
     set) before the error reaches the caller; anything else is just called."""
     import functools
-
-    from rclpy.node import Node
 
     from era_sim.rosutil import build_node
 
@@ -91,13 +95,9 @@ def test_graph_qos_events_nodes_have_no_default_event_handlers_but_keep_explicit
     each, tested on every spin of the SingleThreadedExecutor) are not made;
     explicit event_callbacks are kept as given."""
     from rclpy.event_handler import PublisherEventCallbacks
-    from rclpy.node import Node
 
     from era_msgs.msg import ClutchCommand
-    from era_sim.rosutil import COMMAND_QOS, GraphQosEvents
-
-    class Quiet(GraphQosEvents, Node):
-        pass
+    from era_sim.rosutil import COMMAND_QOS
 
     plain = ros.node("plain_events")
     plain.create_publisher(UInt64, "/events_a", 10)
@@ -115,15 +115,11 @@ def test_qos_watch_warns_once_of_each_endpoint_that_cannot_match_and_forgets_tho
     import time
 
     import rclpy
-    from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from era_msgs.msg import ClutchCommand, Transition
-    from era_sim.rosutil import COMMAND_QOS, STREAM_QOS, UNKNOWN_NODE, GraphQosEvents, QosWatch
-
-    class Quiet(GraphQosEvents, Node):
-        pass
+    from era_sim.rosutil import COMMAND_QOS, STREAM_QOS, UNKNOWN_NODE, QosWatch
 
     node = ros.add(Quiet("watched", context=ros.context))
     node.create_publisher(Transition, "/qw_stream", STREAM_QOS)
@@ -169,17 +165,13 @@ def test_qos_watch_warns_once_of_each_endpoint_that_cannot_match_and_forgets_tho
 
 def test_qos_watch_looks_at_its_topics_in_turn_and_refuses_a_bad_share(ros):
     import rclpy
-    from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile
 
-    from era_sim.rosutil import GraphQosEvents, QosWatch
+    from era_sim.rosutil import QosWatch
 
     for bad in (0, -1, True, 1.5, "2", None.__class__, 10 ** 100 * -1):
         with pytest.raises(ValueError, match="topics_per_check"):
             QosWatch(None, topics_per_check=bad)
-
-    class Quiet(GraphQosEvents, Node):
-        pass
 
     node = ros.add(Quiet("in_turn", context=ros.context))
     node.create_publisher(UInt64, "/turn_a", 10)

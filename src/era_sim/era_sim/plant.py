@@ -408,17 +408,17 @@ class Plant:
                            np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
                                     np.int8(Outcome.RUNNING))).astype(np.int8)
         clutch = L.clutch_switch_energy * self._popcount[prev ^ act]
+        # the electrical energy and its parts: every step's (CONTROL_ENERGY_KEYS less the elastic energy)
+        energy = {"motor_electrical": W["motor_electrical"], "clutch_electrical": clutch,
+                  "motor_work": W["motor_work"], "copper": W["copper"], "braking": W["braking"],
+                  "clutch": clutch.copy()}
         if not books:
-            return PlantStep(x_new, th, om, outcome, torque0, tau_m, {
-                "motor_electrical": W["motor_electrical"], "clutch_electrical": clutch, "motor_work": W["motor_work"],
-                "copper": W["copper"], "braking": W["braking"], "clutch": clutch.copy(),
-                "elastic": self.model.elastic_energy(x_new, self._constants(x_new))})
+            energy["elastic"] = self.model.elastic_energy(x_new, self._constants(x_new))
+            return PlantStep(x_new, th, om, outcome, torque0, tau_m, energy)
         before = self.state_energy(x, theta0, omega0) if stored is None else stored
         after = self.state_energy(x_new, th, om)
         stored = sum(after[k] - before[k] for k in after)
         flows = W["motor_work"] + W["load_work"] - W["hysteresis"] - W["viscous"] - W["coulomb"]
-        energy = {"motor_electrical": W["motor_electrical"], "clutch_electrical": clutch,
-                  "motor_work": W["motor_work"], "load_work": W["load_work"], "hysteresis": W["hysteresis"],
-                  "viscous": W["viscous"], "coulomb": W["coulomb"], "copper": W["copper"],
-                  "braking": W["braking"], "clutch": clutch.copy(), **after, "residual": stored - flows}
+        energy.update(load_work=W["load_work"], hysteresis=W["hysteresis"], viscous=W["viscous"],
+                      coulomb=W["coulomb"], **after, residual=stored - flows)
         return PlantStep(x_new, th, om, outcome, torque0, tau_m, energy)

@@ -164,13 +164,13 @@ class QosWatch:
         self._node = node
         self._per_check = topics_per_check
         self._next = 0
-        self._seen: dict = {}        # (role, topic) -> {endpoint GID: named} seen at its last look
-        self._found: dict = {}       # (role, topic) -> its mismatches at its last look, one line each
+        # (role, topic) -> its last look: ({endpoint GID: whether the graph named its node}, mismatch lines)
+        self._looks: dict = {}
 
     @property
     def mismatched(self) -> list:
         """Every mismatch found at each topic's last look, one line each."""
-        return [line for lines in self._found.values() for line in lines]
+        return [line for _, lines in self._looks.values() for line in lines]
 
     def _ends(self) -> list:
         """(role of the other end, topic, message type) of each of the node's topics, in a fixed order."""
@@ -181,9 +181,8 @@ class QosWatch:
     def check(self) -> list:
         """Look at the next topics in the graph; warn of each mismatch not seen before, and return those warnings."""
         ends = self._ends()
-        for gone in (set(self._found) | set(self._seen)) - {(role, topic) for role, topic, _ in ends}:
-            self._found.pop(gone, None)     # an end of the node's destroyed: forgotten
-            self._seen.pop(gone, None)
+        for gone in set(self._looks) - {(role, topic) for role, topic, _ in ends}:
+            del self._looks[gone]           # an end of the node's destroyed: forgotten
         if not ends:
             return []
         count = len(ends) if self._per_check is None else min(self._per_check, len(ends))
@@ -202,9 +201,9 @@ class QosWatch:
         # deadline" another way, which the check takes for a deadline)
         own = [i for i in mine(topic) if i.node_name == node.get_name() and i.node_namespace == node.get_namespace()]
         if not own:            # not in the graph yet: its next look
-            self._found.pop((role, topic), None)
+            self._looks.pop((role, topic), None)
             return []
-        before = self._seen.get((role, topic), {})
+        before = self._looks.get((role, topic), ({}, []))[0]
         seen, found, new = {}, [], []
         for info in others(topic):
             gid, named = bytes(info.endpoint_gid), info.node_name != UNKNOWN_NODE
@@ -226,7 +225,7 @@ class QosWatch:
             if gid not in before or (named and not before[gid]):
                 new.append(line)
                 node.get_logger().warning(line)
-        self._seen[(role, topic)], self._found[(role, topic)] = seen, found
+        self._looks[(role, topic)] = (seen, found)
         return new
 
 
