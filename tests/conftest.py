@@ -57,3 +57,18 @@ def ros():
         yield harness
     finally:
         harness.close()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_pytest_tmp(tmp_path_factory):
+    """Stable-Baselines3's ``learn`` makes a log folder even when it logs
+    nothing: ``$SB3_LOGDIR``, or else a new ``/tmp/SB3-<date>`` each call,
+    left behind. The suite's go under pytest's own temporary folder."""
+    if "SB3_LOGDIR" in os.environ:
+        yield
+        return
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
+    try:
+        yield
+    finally:
+        del os.environ["SB3_LOGDIR"]
