@@ -49,22 +49,29 @@ def _valid_trajectory(v) -> bool:
 @example([0.0], math.inf)
 @example([0.0], 10**400)
 @example([], 0.0)
+@example(None, None)       # found by make fuzz: None is an option not given (a plain reset)
+@example([0.2, 0.1], None)
+@example(None, 0.0)
 def test_reset_options_are_refused_with_a_reason_and_nothing_moves(traj, torque):
     env = ERATrackEnv(n=N)
     env.reset(seed=0)
     env.step((1, np.array([0.1], np.float32)))
     before = _state(env)
-    torque_ok = (not isinstance(torque, bool) and isinstance(torque, (int, float)) and abs(torque) < 1e300
-                 and math.isfinite(torque) and abs(float(torque)) <= 1e6)
+    # an option given as None is not given: no trajectory is a plain reset, no torque is 0 N m
+    torque_ok = torque is None or (not isinstance(torque, bool) and isinstance(torque, (int, float))
+                                   and abs(torque) < 1e300 and math.isfinite(torque) and abs(float(torque)) <= 1e6)
+    accepted = (traj is None and torque is None) or (_valid_trajectory(traj) and torque_ok)
     try:
         obs, info = env.reset(options={"reference_trajectory": traj, "load_torque": torque})
     except ValueError as exc:
         assert str(exc)
         assert _state(env) == before
-        assert not (_valid_trajectory(traj) and torque_ok)
+        assert not accepted
         return
-    assert _valid_trajectory(traj) and torque_ok
-    assert np.all(np.isfinite(obs)) and env.state["angle"] == float(np.asarray(traj, dtype=np.float64)[0])
+    assert accepted and np.all(np.isfinite(obs))
+    if traj is not None:
+        assert env.state["angle"] == float(np.asarray(traj, dtype=np.float64)[0])
+        assert (env.state["load_kind"] == "constant") == bool(torque)     # None: no load, as 0 N m
 
 
 actions = st.one_of(st.tuples(st.one_of(st.integers(-5, 40), floats, junk),

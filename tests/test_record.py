@@ -285,6 +285,17 @@ def test_foreign_corrupt_and_non_bags_are_refused_clearly(tmp_path):
     assert bag.read_transitions(tmp_path / "n3", n=3)["obs"].shape == (1, 9)
     with pytest.raises(BagError, match="width 9.*n=5"):
         bag.read_transitions(tmp_path / "n3", n=5)
+    # an episode number past int64 (a flipped bit of the uint64: found by make fuzz) is refused; the last
+    # one int64 holds is read
+    for episode, ok in ((2**63 - 1, True), (2**63, False), (2**64 - 1, False)):
+        t.episode = episode
+        write_bag(tmp_path / f"e{episode}", [("/transitions", "era_msgs/msg/Transition", t)])
+        if ok:
+            assert bag.read_transitions(tmp_path / f"e{episode}", n=3)["episode"].tolist() == [episode]
+        else:
+            with pytest.raises(BagError, match="episode number past 2\\^63 - 1"):
+                bag.read_transitions(tmp_path / f"e{episode}", n=3)
+    t.episode = 0
     # garbage where the MCAP was
     (tmp_path / "n3" / "n3_0.mcap").write_bytes(b"\x00not an mcap file at all" * 10)
     with pytest.raises(BagError, match="cannot read the bag"):

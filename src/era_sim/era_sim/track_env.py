@@ -30,7 +30,7 @@ At the reference's start, at rest: ``theta = reference(0)``, ``omega = 0``,
 clutches all locked, ``x = -r theta``. ``reset(options=...)``:
 ``reference_trajectory`` (rad per control step, a sequence; the last value
 holds past its end) replaces the drawn reference, with ``load_torque`` (N m,
-constant; default 0) as its load.
+constant; default 0) as its load. An option given as None is not given.
 
 Episode End
 -----------
@@ -130,7 +130,8 @@ class _TrackCore:
             if unknown:
                 raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {list(_OPTION_KEYS)}")
             if options.get("reference_trajectory") is not None:
-                tasks = self._given_reference(tasks, options["reference_trajectory"], options.get("load_torque", 0.0))
+                torque = options.get("load_torque")
+                tasks = self._given_reference(tasks, options["reference_trajectory"], 0.0 if torque is None else torque)
             elif options.get("load_torque") is not None:
                 raise ValueError("load_torque: only with reference_trajectory")
         if self.tasks is None:

@@ -161,6 +161,10 @@ def _require_topic(paths, msgtype: str, basename: str) -> None:
             b.close()
 
 
+#: the largest episode number the transition arrays (int64) hold
+_INT64_MAX = int(np.iinfo(np.int64).max)
+
+
 def read_transitions(paths, n: Optional[int] = None, topic: Optional[str] = None) -> Dict[str, np.ndarray]:
     """Every era_msgs/Transition of the bags as arrays: ``obs`` (N, width), ``action``,
     ``reward``, ``next_obs``, ``terminated``, ``truncated``, ``episode``, ``step``
@@ -194,6 +198,9 @@ def read_transitions(paths, n: Optional[int] = None, topic: Optional[str] = None
                 and np.isfinite(t.reward)):
             raise BagError(f"transition episode {t.episode} step {t.step} on {m.topic}: action {t.action} "
                            f"out of range [0, {actions}) or a non-finite value: a corrupt or foreign bag")
+        if not 0 <= int(t.episode) <= _INT64_MAX:      # uint64 on the wire; the arrays are int64
+            raise BagError(f"transition episode {t.episode} step {t.step} on {m.topic}: episode number past "
+                           f"2^63 - 1: a corrupt or foreign bag")
         if m.topic not in topics:
             topics.append(m.topic)
         cols["obs"].append(t.observation)
