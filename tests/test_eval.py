@@ -89,3 +89,17 @@ def test_observations_met_are_the_policy_s_own_episodes_on_the_report_starts():
     o, *_ = env.step(pol.act(o))
     assert np.array_equal(obs[1], o)
     assert len(set(obs[:, -1])) > 1                     # the goal: more than one episode
+
+
+@pytest.mark.parametrize("episodes", [0, -1, True, 1.0, 10**7 + 1, 10**400], ids=lambda v: f"{v!r:.12}")
+def test_no_episodes_is_refused_not_a_nan_row(episodes, capsys):
+    # found by a new user: --episodes 0 printed a row of NaN after numpy's empty-mean warnings
+    with pytest.raises(ValueError, match=r"episodes must be a whole number within \[1, 10000000\]"):
+        evaluate_policy(load_policy("greedy", n=3), episodes=episodes)
+    if isinstance(episodes, int) and not isinstance(episodes, bool):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(["eval", "--policy", "greedy", "--n", "3", "--episodes", str(episodes)])
+        assert exc.value.code == 2
+        assert "--episodes: must be a whole number within [1, " in capsys.readouterr().err
+    r = evaluate_policy(load_policy("greedy", n=3), episodes=1)
+    assert r.episodes == 1 and np.isfinite(r.mean_return) and r.stderr == 0.0

@@ -33,9 +33,10 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from era_sim.model import Outcome, report_test_starts
-from era_sim.rollout import BatchedArms, rest_starts
 from era_sim.params import ActuatorParams, load_params
+from era_sim.rollout import BatchedArms, rest_starts
 
+from .argtypes import BOUNDS, checked_int
 from .policies import Policy, load_policy
 
 __all__ = ["EvalResult", "run_episodes", "evaluate_policy", "evaluate_pair", "evaluate", "observations_met",
@@ -75,7 +76,10 @@ def run_episodes(policy: Policy, theta0, omega0, goal, params: Optional[Actuator
 def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 0,
                     params: Optional[ActuatorParams] = None,
                     max_episode_steps: Optional[int] = None) -> EvalResult:
-    """Evaluate ``policy`` on the test protocol (``episodes`` starts from ``seed``)."""
+    """Evaluate ``policy`` on the test protocol (``episodes`` starts from ``seed``, at least 1)."""
+    most = int(BOUNDS["eval_episodes"][1])
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or not 1 <= episodes <= most:
+        raise ValueError(f"episodes must be a whole number within [1, {most}], got {episodes!r:.40}")
     p = params if params is not None else policy.params
     theta, omega, goal = report_test_starts(episodes, seed, p)
     ret, steps, out = run_episodes(policy, theta, omega, goal, p, max_episode_steps)
@@ -161,7 +165,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                                description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", nargs="+", default=["greedy"], help="policy specs (greedy, pd, random, ...)")
     ap.add_argument("--n", nargs="+", type=int, default=[5], help="spring counts (presets)")
-    ap.add_argument("--episodes", type=int, default=100)
+    most = int(BOUNDS["eval_episodes"][1])
+    ap.add_argument("--episodes", type=checked_int(1, most), default=100,
+                    help=f"test starts per (policy, n) pair, within [1, {most:,}]")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-episode-steps", type=int, default=None)
     ap.add_argument("--params-file", default=None, help="YAML of the packaged file's shape")
