@@ -129,6 +129,10 @@ def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
     ("policy_node", ["-p", "n:=99"], "n: must be between 1 and 16, got 99"),
     ("record_node", ["-p", "storage:=foo"], "parameter storage must be one of"),
     ("trainer_node", ["-p", "n:=99"], "n: must be between 1 and 16, got 99"),
+    # found by a new user: these were taken, then the learner process stopped and the node idled
+    ("trainer_node", ["-p", "save_every:=0"], "save_every must be a whole number >= 1, got 0"),
+    ("trainer_node", ["-p", "warmup:=-5"], "warmup must be a whole number >= 1, got -5"),
+    ("trainer_node", ["-p", "updates_per_transition:=.nan"], "updates_per_transition must be a finite number > 0"),
 ])
 def test_a_bad_startup_parameter_gives_one_line_and_exit_2(exe, args, words, tmp_path):
     """One line naming the reason, status 2, no second traceback from a

@@ -14,6 +14,7 @@ in range); bad ones are counted and dropped, never trained on.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections import deque
@@ -57,6 +58,20 @@ def _checked_batch(n: int, obs, action, reward, next_obs, terminated) -> tuple:
             np.asarray(next_obs, np.float64), np.asarray(terminated, bool))
 
 
+def check_trainer_options(warmup=1000, save_every=2000, updates_per_transition=1.0, **_) -> None:
+    """Raise ``ValueError`` naming the option unless ``warmup`` and ``save_every``
+    are whole numbers >= 1 and ``updates_per_transition`` a finite number > 0
+    (:class:`OnlineTrainer`'s, checked by :class:`ProcessTrainer` before its
+    learner process starts, so a bad one is refused where it was given)."""
+    for name, v in (("warmup", warmup), ("save_every", save_every)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} must be a whole number >= 1, got {v!r:.40}")
+    u = updates_per_transition
+    if isinstance(u, bool) or not isinstance(u, (int, float, np.integer, np.floating)) or not (
+            math.isfinite(u) and u > 0):
+        raise ValueError(f"updates_per_transition must be a finite number > 0, got {u!r:.40}")
+
+
 class OnlineTrainer:
     """A Wolpertinger agent trained on handed-in data (one thread; see ProcessTrainer)."""
 
@@ -64,8 +79,7 @@ class OnlineTrainer:
                  save_every: int = 2000, updates_per_transition: float = 1.0,
                  on_better: Optional[Callable[[str, dict], None]] = None,
                  eval_episodes: Optional[int] = None, max_inbox: int = 1_000_000) -> None:
-        if warmup < 1 or save_every < 1 or updates_per_transition <= 0:
-            raise ValueError("warmup and save_every must be >= 1 and updates_per_transition > 0")
+        check_trainer_options(warmup, save_every, updates_per_transition)
         self.cfg = config
         self.agent = WolpertingerAgent(config)
         self.n = config.n
@@ -287,6 +301,7 @@ class ProcessTrainer:
                  on_better: Optional[Callable[[str, dict], None]] = None, **options) -> None:
         import multiprocessing as mp
 
+        check_trainer_options(**options)
         self.cfg = config
         self.n = config.n
         self.dir = os.path.abspath(checkpoint_dir)
