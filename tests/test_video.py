@@ -10,18 +10,25 @@ from era_sim.video import FrameState, annotate, write_video
 imageio = pytest.importorskip("imageio.v2", reason="imageio is in requirements.lock")
 
 
-def _session_bag(tmp_path, policy_spec="greedy", n=3, episodes=3):
+def _session_bag(tmp_path, policy_spec="greedy", n=3, episodes=3, seeds=(0,)):
     """A bag of actuator_state as sim_node publishes it (each state once, and
-    one state repeated, as a republish or the latched history gives it)."""
-    from era_sim import cdr
+    one state repeated, as a republish or the latched history gives it); one
+    run of the session for each of ``seeds``, recorded into the one bag."""
     from era_sim.bag import BagWriter
     from era_sim.session import ArmSession
     from era_controller.policies import load_policy
 
     pol = load_policy(policy_spec, n=n)
-    sess = ArmSession(n=n, seed=0, starts="report", episodes=episodes)
     w = BagWriter(tmp_path / "bag")
     w.add_topic("/actuator_state", "era_msgs/msg/ActuatorState")
+    for seed in seeds:
+        _record_session(w, ArmSession(n=n, seed=seed, starts="report", episodes=episodes), pol, policy_spec)
+    w.close()
+    return tmp_path / "bag"
+
+
+def _record_session(w, sess, pol, policy_spec):
+    from era_sim import cdr
 
     def put(s):
         w.write("/actuator_state", cdr.encode_state(0, 0, "era_joint", s.episode, s.step, s.angle, s.velocity,
@@ -38,8 +45,6 @@ def _session_bag(tmp_path, policy_spec="greedy", n=3, episodes=3):
             put(s)
             if rec.ended is not None:
                 break
-    w.close()
-    return tmp_path / "bag"
 
 
 def test_an_episode_and_its_bag_give_the_same_frames(tmp_path):
@@ -62,6 +67,35 @@ def test_an_episode_and_its_bag_give_the_same_frames(tmp_path):
     ret, steps, _ = run_episodes(pol, theta, omega, goal, p)
     assert live[-1].episode_return == pytest.approx(ret[2], abs=1e-9)
     assert len(live) == steps[2] + 1
+
+
+def test_a_bag_of_two_runs_draws_each_recording_of_an_episode_apart(tmp_path, capsys):
+    """Found by a new user: a bag that recorded two runs of sim_node holds
+    episode 0, 1, 2 twice, and the video stitched both runs' steps into one."""
+    from era_controller.cli import main
+    from era_controller.video_cli import bag_episode_runs, bag_states, episode_states
+    from era_sim.bag import BagError
+
+    bag = _session_bag(tmp_path, seeds=(0, 1))
+    for episode in (0, 2):
+        runs = bag_episode_runs(bag, episode)
+        assert len(runs) == 2
+        for seed, run in zip((0, 1), runs):
+            live = episode_states("greedy", 3, start=episode, seed=seed)
+            assert [f.step for f in run] == list(range(len(live)))
+            assert [f.angle for f in run] == [f.angle for f in live]
+            assert run[-1].episode_return == pytest.approx(live[-1].episode_return, abs=1e-9)
+        assert bag_states(bag, episode) == runs[0] and bag_states(bag, episode, recording=2) == runs[1]
+    for bad in (0, 3, True):
+        with pytest.raises(BagError, match=r"recorded 2 time\(s\).*within \[1, 2\]"):
+            bag_states(bag, 1, recording=bad)
+    # one run: one recording, the same states as before
+    assert len(bag_episode_runs(_session_bag(tmp_path / "one"), 1)) == 1
+    out = tmp_path / "second.gif"
+    assert main(["video", "--bag", str(bag), "--episode", "2", "--recording", "2", "--out", str(out)]) == 0
+    assert len(imageio.mimread(out)) == len(bag_episode_runs(bag, 2)[1])
+    assert main(["video", "--bag", str(bag), "--episode", "2", "--out", str(tmp_path / "first.gif")]) == 0
+    assert "episode 2 was recorded 2 times" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
