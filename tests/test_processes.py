@@ -91,6 +91,22 @@ def test_policy_node_with_a_bad_initial_policy_says_so_and_runs_its_fallback():
     assert "unknown policy spec 'bogus'" in proc.stderr
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--policy", "bogus"], "cannot load policy 'bogus': unknown policy spec 'bogus'"),
+    (["--policy", "/nonexistent/art"], "cannot load policy '/nonexistent/art': no artifact at"),
+])
+def test_closed_loop_with_a_policy_that_does_not_load_fails_instead_of_running_the_fallback(args, words):
+    """Found by a new user: closed_loop / era run with a misspelled policy ran
+    greedy and exited 0. A run made for a policy fails without it (policy_node
+    alone still runs its fallback, above)."""
+    proc = subprocess.run([_exe("closed_loop"), "--n", "3", "--episodes", "1", *args], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    errors = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(errors) == 1 and errors[0].startswith("closed_loop: ") and words in errors[0], errors
+    assert "episode" not in proc.stdout.replace("episodes=1", "")     # nothing ran
+
+
 @pytest.mark.fault
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):

@@ -126,7 +126,8 @@ def run_loop(n: int = 5, policy: str = "greedy", episodes: int = 10, seed: int =
             nodes += list(extra_nodes(context, namespaces))
         for arm, ns in enumerate(namespaces):
             # the controller first, so the first state finds it listening
-            pol = PolicyNode(namespace=ns, context=context, parameter_overrides=[
+            # strict: a policy that does not load fails the run (the user asked for it), no fallback
+            pol = PolicyNode(namespace=ns, context=context, strict=True, parameter_overrides=[
                 _param("n", n), _param("params_file", params_file), _param("policy", policy),
                 _param("checkpoint", checkpoint), _param("k", k)])
             overrides = [_param("n", n), _param("params_file", params_file), _param("mode", mode),

@@ -142,7 +142,10 @@ class PolicyNode(Node):
     # past this many, no new load starts (each may hold memory or a file)
     MAX_ABANDONED_LOADS = 2
 
-    def __init__(self, node_name: str = "policy_node", **kwargs) -> None:
+    def __init__(self, node_name: str = "policy_node", *, strict: bool = False, **kwargs) -> None:
+        """``strict``: a ``policy`` that does not load at start raises
+        :class:`PolicySpecError` (for a command a user ran for that policy:
+        ``closed_loop``, ``era run``) instead of running the fallback."""
         super().__init__(node_name, **kwargs)
         self.declare_parameter("n", 5, ParameterDescriptor(description="number of springs", read_only=True))
         self.declare_parameter("params_file", "", ParameterDescriptor(
@@ -193,6 +196,8 @@ class PolicyNode(Node):
                                        self.n, self.params_file, self.task)
             self.policy_label = self._label_for(self._spec, self.policy)
         except PolicySpecError as exc:
+            if strict:
+                raise
             self.get_logger().error(f"{exc}; running the fallback {self._spec['fallback']!r} instead")
             self.policy = self.fallback
             self.policy_label = self._spec["fallback"]
