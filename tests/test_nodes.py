@@ -194,7 +194,11 @@ def test_policy_swap_takes_effect_at_a_step_boundary_and_bad_swaps_are_refused(r
                                ("policy", "checkpoint", "checkpoint parameter is empty"),
                                ("fallback", "nope", "unknown policy"),
                                ("policy", "lock:nope", "unknown policy"),
-                               ("policy", "lock:", "needs one policy spec")]:
+                               ("policy", "lock:", "needs one policy spec"),
+                               # rclpy's own refusals, in words (a new user met "expected '2' got '4'")
+                               ("k", "abc", "k takes an integer, got a string ('abc')"),
+                               ("load_wait", "nan", "load_wait takes a double, got a string ('nan')"),
+                               ("nosuchparam", 1, "/policy_node has no parameter 'nosuchparam'")]:
         ok, reason = set_parameter(client_node, ros.executor, "/policy_node", name, value)
         assert not ok and words in reason, reason
     assert get_parameter(client_node, ros.executor, "/policy_node", "policy") == "greedy"
@@ -212,7 +216,7 @@ def test_policy_swap_takes_effect_at_a_step_boundary_and_bad_swaps_are_refused(r
     assert sim.counters["states_republished"] == 0
     keys = [(c.episode, c.step) for c in rec.commands]
     assert len(set(keys)) == len(keys)
-    assert pol.counters["swaps"] == 1 and pol.counters["swaps_rejected"] == 6
+    assert pol.counters["swaps"] == 1 and pol.counters["swaps_rejected"] == 6   # rclpy refused the last 3
 
 
 def test_lock_spec_runs_in_the_node_and_labels_its_commands(ros):

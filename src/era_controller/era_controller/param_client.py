@@ -12,6 +12,7 @@ rest strings).
 from __future__ import annotations
 
 import os
+import re
 import sys
 import time
 from typing import Any
@@ -49,8 +50,33 @@ def _spin_for(executor, seconds: float) -> None:
         executor.spin_once(timeout_sec=0.02)
 
 
+_WRONG_TYPE = re.compile(r"Wrong parameter type, expected '(\d+)' got '(\d+)'")
+
+
+def readable_reason(reason: str, target: str, name: str, value: Any) -> str:
+    """rclpy's refusals in words: its type mismatch names the types by number
+    ("expected '2' got '4'"), its undeclared parameter lists nothing."""
+    from rclpy.parameter import Parameter
+
+    def type_name(code: str) -> str:
+        try:
+            return Parameter.Type(int(code)).name.lower().replace("_", " ")
+        except ValueError:
+            return f"type {code}"
+    def a(word: str) -> str:
+        return f"{'an' if word[:1] in 'aeiou' else 'a'} {word}"
+    m = _WRONG_TYPE.match(reason)
+    if m:
+        return (f"{name} takes {a(type_name(m.group(1)))}, got {a(type_name(m.group(2)))} ({value!r:.60}) "
+                f"[{reason}]")
+    if reason.startswith("Invalid access to undeclared parameter"):
+        return f"{target} has no parameter {name!r} [{reason}]"
+    return reason
+
+
 def set_parameter(node, executor, target: str, name: str, value: Any, timeout: float = 10.0):
-    """Set ``name`` on node ``target``; return (successful, reason).
+    """Set ``name`` on node ``target``; return (successful, reason), rclpy's
+    refusals in words (:func:`readable_reason`).
 
     ``node`` is any node of ours spun by ``executor`` (it hosts the client).
     """
@@ -64,7 +90,8 @@ def set_parameter(node, executor, target: str, name: str, value: Any, timeout: f
         future = client.set_parameters([Parameter(name, value=value)])
         response = _wait(executor, future, timeout, f"set {target} {name}")
         result = response.results[0]
-        return bool(result.successful), result.reason
+        ok = bool(result.successful)
+        return ok, result.reason if ok else readable_reason(result.reason, target, name, value)
     finally:
         client.destroy() if hasattr(client, "destroy") else None
 
