@@ -60,6 +60,7 @@ from era_msgs.msg import ActuatorState, ClutchCommand
 from era_sim import cdr
 from era_sim.layout import action_of_bools, bit_list, observation_layout
 from era_sim.model import Outcome
+from era_sim.params import check_spring_count
 from era_sim.rosutil import (COMMAND_QOS, STATE_LISTENER_QOS, RtParameters, choice_descriptor, diagnostic_array,
                              handle_calls, spin_node_main)
 
@@ -173,7 +174,7 @@ class PolicyNode(Node):
             "goal: the report's goal task; track: the tracking task (policies: "
             f"{tracking_specs_text(for_node=True)}; the command carries a motor torque)",
             ["goal", "track"]))
-        self.n = int(self.get_parameter("n").value)
+        self.n = check_spring_count(self.get_parameter("n").value)   # refused as n, before any policy loads
         self.task = self.get_parameter("task").value
         if self.task not in ("goal", "track"):
             raise ValueError(f"parameter task must be one of ['goal', 'track'], got {self.task!r}")
@@ -190,7 +191,10 @@ class PolicyNode(Node):
             self._torque_limit = tp.plant.motor.torque_limit
         self._spec = {name: self.get_parameter(name).value for name in ("policy", "checkpoint", "k", "fallback")}
 
-        self.fallback = build_policy(self._spec["fallback"], "", 0, self.n, self.params_file, self.task)
+        try:
+            self.fallback = build_policy(self._spec["fallback"], "", 0, self.n, self.params_file, self.task)
+        except PolicySpecError as exc:
+            raise PolicySpecError(f"fallback: {exc}") from exc
         try:
             self.policy = build_policy(self._spec["policy"], self._spec["checkpoint"], self._spec["k"],
                                        self.n, self.params_file, self.task)
