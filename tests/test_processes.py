@@ -75,7 +75,9 @@ def test_policy_node_executable_stops_cleanly_on_sigterm_and_logs_its_latency():
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert "decisions, latency p50" in proc.stdout.read()
+    # no state came, so no decision: the count without a latency ("nan us" before)
+    out = proc.stdout.read()
+    assert "policy greedy: 0 decisions\n" in out and "nan" not in out, out
 
 
 def test_policy_node_with_a_bad_initial_policy_says_so_and_runs_its_fallback():

@@ -297,8 +297,9 @@ def run_command(args) -> int:
     if res.interrupted:
         print(f"interrupted after {s['episodes']} of {args.episodes * args.arms} episodes")
     policy_names = sorted({e["policy"] for e in res.episodes})
+    spread = f"+- {s['stderr']:.3f} s.e." if math.isfinite(s["stderr"]) else "one episode: no s.e."
     print(f"summary: {s['episodes']} episodes  mean return {s['mean_return']:.3f} "
-          f"(+- {s['stderr']:.3f} s.e.)  success {100 * s['success_rate']:.1f}%  "
+          f"({spread})  success {100 * s['success_rate']:.1f}%  "
           f"mean steps {s['mean_steps']:.1f}  policy {', '.join(policy_names)}")
     print(f"         {s['steps']} control steps in {s['wall_s']:.2f} s ({s['steps_per_s']:.0f} steps/s); "
           f"decision latency p50 {lat['p50_us']} us, p99 {lat['p99_us']} us, max {lat['max_us']} us")

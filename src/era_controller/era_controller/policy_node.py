@@ -510,9 +510,9 @@ class PolicyNode(Node):
         if not getattr(self, "_constructed", False):  # __init__ refused its parameters
             return super().destroy_node()
         s = self.latency_summary()
-        self.get_logger().info(
-            f"policy {self.policy_label}: {s['decisions']} decisions, latency p50 {s['p50_us']} us, "
-            f"p99 {s['p99_us']} us, max {s['max_us']} us")
+        timed = (f", latency p50 {s['p50_us']} us, p99 {s['p99_us']} us, max {s['max_us']} us"
+                 if s["decisions"] else "")                  # no decision: no latency to give (not "nan us")
+        self.get_logger().info(f"policy {self.policy_label}: {s['decisions']} decisions{timed}")
         self.rt.release()
         return super().destroy_node()
 
