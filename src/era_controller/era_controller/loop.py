@@ -306,7 +306,7 @@ def run_command(args) -> int:
     rec = holder.get("node")
     if rec is not None:
         w = rec.writer
-        print(f"recorded: {w.message_count} messages ({w.counters_total_bytes()} B) in {rec.path} "
+        print(f"recorded: {w.message_count} messages ({w.counters_total_bytes()} B of messages) in {rec.path} "
               f"({w.storage}, {len(w.files)} file(s)); read it with `era bag episodes {rec.path}`")
     return 130 if res.interrupted else 0
 

@@ -249,7 +249,7 @@ class RecordNode(Node):
         w.close()
         size = sum((self.path / f.path).stat().st_size for f in w.files if (self.path / f.path).exists())
         self.get_logger().info(
-            f"bag {self.path}: {w.message_count} messages, {len(w.files)} file(s), {size} B "
+            f"bag {self.path}: {w.message_count} messages, {len(w.files)} file(s), {size} B on disk "
             f"({w.storage}); {self.counters_line()}")
 
     def destroy_node(self):
