@@ -332,6 +332,12 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
             load_tracking_controller(bad, n=5)
         with pytest.raises(PolicySpecError):
             build_policy(bad, "", 0, 5, None, task="track")
+    # a path that is not there is said to be missing, not answered with the list of names
+    for bad, words in (("/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
+                       ("rollout:/no/such/art.json", "no era-hybrid artifact at '/no/such/art.json'"),
+                       ("nosuch", "one of beam, greedy")):
+        with pytest.raises(argparse.ArgumentTypeError, match=words):
+            tracking_spec(bad)
     with pytest.raises(ValueError, match="no learned tracking controller shipped"):
         load_tracking_controller("rollout:learned", n=3)
     goal = os.path.join(pretrained_dir(), "n5")            # a goal-task artifact

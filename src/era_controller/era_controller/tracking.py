@@ -617,6 +617,9 @@ def tracking_spec(text: str) -> str:
                 return text
         except ValueError:
             pass
+    inner = _rollout_of(text)[1] if _rollout_of(text) else text
+    if "/" in inner or inner.lower().endswith((".json", ".safetensors")):       # meant as an artifact path
+        raise argparse.ArgumentTypeError(f"{text!r}: no era-hybrid artifact at {inner!r} (no such file)")
     raise argparse.ArgumentTypeError(f"{text!r}: one of {tracking_specs_text()}, or motor-only:WN (rad/s)")
 
 
