@@ -334,7 +334,7 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
             build_policy(bad, "", 0, 5, None, task="track")
     # a path that is not there is said to be missing, not answered with the list of names
     for bad, words in (("/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
-                       ("rollout:/no/such/art.json", "no era-hybrid artifact at '/no/such/art.json'"),
+                       ("rollout:/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
                        ("nosuch", "one of beam, greedy")):
         with pytest.raises(argparse.ArgumentTypeError, match=words):
             tracking_spec(bad)
