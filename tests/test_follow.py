@@ -132,6 +132,10 @@ def test_bad_goals_are_aborted_at_once_with_the_reason_and_the_episode_goes_on(r
             before.episode, before.step, before.reference, before.reference_ahead), what
     assert "past the episode's last step" in res.result.message or "at most" in res.result.message
     assert sim.counters["goals_refused"] == len(bad) and sim.counters["goals_succeeded"] == 0
+    # era follow's line for it: the reason alone (a new user read zeros first, the reason last)
+    from era_controller.follow_client import result_dict, summary_line
+    assert summary_line("aborted", result_dict("aborted", res.result), res.result.message) == \
+        f"aborted: {res.result.message}"
     make_policy(ros, n=n, policy="greedy", task="track")
     ros.spin_until(lambda: sim.session.step_index > before.step + 3, what="the episode going on")
 
@@ -249,7 +253,7 @@ def test_era_follow_parses_points_and_refuses_bad_ones_with_status_2(capsys):
 
 
 def test_the_follow_client_gets_the_result_and_times_out_cleanly_without_a_server(ros):
-    from era_controller.follow_client import follow, result_dict, trajectory_msg
+    from era_controller.follow_client import follow, result_dict, summary_line, trajectory_msg
 
     node = ros.node("follower")
     with pytest.raises(TimeoutError, match="no /nobody/follow_trajectory action server"):
@@ -263,4 +267,5 @@ def test_the_follow_client_gets_the_result_and_times_out_cleanly_without_a_serve
                             on_feedback=seen.append)
     d = result_dict(status, result)
     assert status == "succeeded" and d["steps"] == 21 == len(seen), d
+    assert summary_line(status, d, result.message).startswith("succeeded: rms error ")
     assert d["rms_error_deg"] == pytest.approx(math.degrees(d["rms_error_rad"])) and d["electrical_energy_j"] >= 0

@@ -149,6 +149,16 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run_follow)
 
 
+def summary_line(status: str, d: dict, message: str) -> str:
+    """``era follow``'s closing line for a :func:`result_dict` ``d``; a goal
+    that ended before any step (refused, aborted at once) gives its reason
+    alone, not a row of zeros before it."""
+    if d["steps"] == 0 and status != "succeeded":
+        return f"{status}: {message}"
+    return (f"{status}: rms error {d['rms_error_deg']:.3f} deg over {d['steps']} steps, electrical "
+            f"{d['electrical_energy_j']:.4f} J, dissipated {d['dissipated_energy_j']:.4f} J ({message})")
+
+
 def run_follow(args) -> int:
     try:
         points = [parse_point(text, args.degrees) for text in args.points]
@@ -187,6 +197,5 @@ def run_follow(args) -> int:
     if args.json:
         print(json.dumps(d))
     else:
-        print(f"{status}: rms error {d['rms_error_deg']:.3f} deg over {d['steps']} steps, electrical "
-              f"{d['electrical_energy_j']:.4f} J, dissipated {d['dissipated_energy_j']:.4f} J ({result.message})")
+        print(summary_line(status, d, result.message))
     return 0 if status == "succeeded" else 1
