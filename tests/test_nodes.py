@@ -825,3 +825,15 @@ def test_commands_known_by_their_bytes_are_judged_as_decoding_them_would(ros, mo
     assert (a._bound is not None and a._bound[0] == bytes(range(16))) if via == "identified" else a._bound is None
     assert a.rejects["foreign"] > 0 if via == "identified" else "foreign" not in a.rejects
     assert decoded[0] < decoded[1] / 2 and len(a._matcher) > 0       # the short path did most of the work
+
+
+
+def test_a_strict_policy_node_whose_policy_does_not_load_raises(ros):
+    """closed_loop's policy node (strict): a policy that does not load is an
+    error for the run; not strict (policy_node alone), the fallback runs."""
+    from era_controller.policy_node import PolicySpecError
+
+    with pytest.raises(PolicySpecError, match="unknown policy spec 'bogus'"):
+        PolicyNode(context=ros.context, strict=True, parameter_overrides=[Parameter("policy", value="bogus")])
+    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("policy", value="bogus")]))
+    assert pol.policy_label == "greedy"

@@ -152,6 +152,7 @@ def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
     ("trainer_node", ["-p", "save_every:=0"], "save_every must be a whole number >= 1, got 0"),
     ("trainer_node", ["-p", "warmup:=-5"], "warmup must be a whole number >= 1, got -5"),
     ("trainer_node", ["-p", "updates_per_transition:=.nan"], "updates_per_transition must be a finite number > 0"),
+    ("trainer_node", ["-p", "eval_episodes:=0"], "eval_episodes must be a whole number within [1, 10000000], got 0"),
 ])
 def test_a_bad_startup_parameter_gives_one_line_and_exit_2(exe, args, words, tmp_path):
     """One line naming the reason, status 2, no second traceback from a

@@ -335,6 +335,7 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
     # a path that is not there is said to be missing, not answered with the list of names
     for bad, words in (("/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
                        ("rollout:/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
+                       (os.path.abspath(__file__), "test_track_rollout.py' is not an era-hybrid artifact"),
                        ("nosuch", "one of beam, greedy")):
         with pytest.raises(argparse.ArgumentTypeError, match=words):
             tracking_spec(bad)

@@ -10,39 +10,41 @@ from era_sim.video import FrameState, annotate, write_video
 imageio = pytest.importorskip("imageio.v2", reason="imageio is in requirements.lock")
 
 
-def _session_bag(tmp_path, policy_spec="greedy", n=3, episodes=3, seeds=(0,)):
+def _session_bag(tmp_path, policy_spec="greedy", n=3, episodes=3, seeds=(0,), policies=None):
     """A bag of actuator_state as sim_node publishes it (each state once, and
-    one state repeated, as a republish or the latched history gives it); one
-    run of the session for each of ``seeds``, recorded into the one bag."""
+    one state repeated, as a republish gives it); one run of the session for
+    each of ``seeds`` (with ``policies``' spec each, default ``policy_spec``),
+    recorded into the one bag."""
     from era_sim.bag import BagWriter
-    from era_sim.session import ArmSession
-    from era_controller.policies import load_policy
 
-    pol = load_policy(policy_spec, n=n)
     w = BagWriter(tmp_path / "bag")
     w.add_topic("/actuator_state", "era_msgs/msg/ActuatorState")
-    for seed in seeds:
-        _record_session(w, ArmSession(n=n, seed=seed, starts="report", episodes=episodes), pol, policy_spec)
+    for seed, spec in zip(seeds, policies or [policy_spec] * len(seeds)):
+        for topic, msg in _session_messages(n, seed, episodes, spec):
+            w.write(topic, msg)
     w.close()
     return tmp_path / "bag"
 
 
-def _record_session(w, sess, pol, policy_spec):
+def _session_messages(n, seed, episodes, policy_spec, topic="/actuator_state"):
+    """(topic, CDR bytes) of one session's states, in order, the first of each episode twice."""
     from era_sim import cdr
+    from era_sim.session import ArmSession
+    from era_controller.policies import load_policy
+
+    pol, sess = load_policy(policy_spec, n=n), ArmSession(n=n, seed=seed, starts="report", episodes=episodes)
 
     def put(s):
-        w.write("/actuator_state", cdr.encode_state(0, 0, "era_joint", s.episode, s.step, s.angle, s.velocity,
-                                                    s.goal, s.torque, s.spring_displacement,
-                                                    s.spring_force, s.clutches, s.reward,
-                                                    s.outcome))
+        return topic, cdr.encode_state(0, 0, "era_joint", s.episode, s.step, s.angle, s.velocity, s.goal, s.torque,
+                                       s.spring_displacement, s.spring_force, s.clutches, s.reward, s.outcome)
     while not sess.done:
         s = sess.start()
-        put(s)
-        put(s)                    # republished: drawn once
+        yield put(s)
+        yield put(s)              # republished: drawn once
         while True:
             rec = sess.apply(pol.act(s.observation), policy_spec)
             s = rec.state
-            put(s)
+            yield put(s)
             if rec.ended is not None:
                 break
 
@@ -91,11 +93,41 @@ def test_a_bag_of_two_runs_draws_each_recording_of_an_episode_apart(tmp_path, ca
             bag_states(bag, 1, recording=bad)
     # one run: one recording, the same states as before
     assert len(bag_episode_runs(_session_bag(tmp_path / "one"), 1)) == 1
+    # two runs from the same starts under other policies: step 0's state is the same, and it is not
+    # taken for a republish (the reviewer's case)
+    same = _session_bag(tmp_path / "same", seeds=(0, 0), policies=("greedy", "pd"))
+    for spec, run in zip(("greedy", "pd"), bag_episode_runs(same, 0)):
+        live = episode_states(spec, 3, start=0, seed=0)
+        assert [(f.step, f.angle) for f in run] == [(f.step, f.angle) for f in live]
     out = tmp_path / "second.gif"
     assert main(["video", "--bag", str(bag), "--episode", "2", "--recording", "2", "--out", str(out)]) == 0
     assert len(imageio.mimread(out)) == len(bag_episode_runs(bag, 2)[1])
     assert main(["video", "--bag", str(bag), "--episode", "2", "--out", str(tmp_path / "first.gif")]) == 0
     assert "episode 2 was recorded 2 times" in capsys.readouterr().err
+
+
+def test_a_bag_of_two_arms_draws_each_arms_episode_apart(tmp_path):
+    """era run --arms 2 --record: /arm0 and /arm1 states interleaved in one bag;
+    each arm's episode is one recording of its own, not a split every step."""
+    import itertools
+
+    from era_controller.video_cli import bag_episode_runs, episode_states
+    from era_sim.bag import BagWriter
+
+    w = BagWriter(tmp_path / "bag")
+    arms = [list(_session_messages(3, seed, 2, "greedy", topic=f"/arm{seed}/actuator_state")) for seed in (0, 1)]
+    for arm in range(2):
+        w.add_topic(f"/arm{arm}/actuator_state", "era_msgs/msg/ActuatorState")
+    for pair in itertools.zip_longest(*arms):
+        for item in pair:
+            if item is not None:
+                w.write(*item)
+    w.close()
+    runs = bag_episode_runs(tmp_path / "bag", 1)
+    assert len(runs) == 2
+    for seed, run in zip((0, 1), runs):
+        live = episode_states("greedy", 3, start=1, seed=seed)
+        assert [(f.step, f.angle) for f in run] == [(f.step, f.angle) for f in live]
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])

@@ -297,12 +297,14 @@ def run_command(args) -> int:
     if res.interrupted:
         print(f"interrupted after {s['episodes']} of {args.episodes * args.arms} episodes")
     policy_names = sorted({e["policy"] for e in res.episodes})
-    spread = f"+- {s['stderr']:.3f} s.e." if math.isfinite(s["stderr"]) else "one episode: no s.e."
+    spread = (f"+- {s['stderr']:.3f} s.e." if math.isfinite(s["stderr"])
+              else f"{'one episode' if s['episodes'] == 1 else 'no episode'}: no s.e.")
     print(f"summary: {s['episodes']} episodes  mean return {s['mean_return']:.3f} "
           f"({spread})  success {100 * s['success_rate']:.1f}%  "
           f"mean steps {s['mean_steps']:.1f}  policy {', '.join(policy_names)}")
-    print(f"         {s['steps']} control steps in {s['wall_s']:.2f} s ({s['steps_per_s']:.0f} steps/s); "
-          f"decision latency p50 {lat['p50_us']} us, p99 {lat['p99_us']} us, max {lat['max_us']} us")
+    timed = (f"decision latency p50 {lat['p50_us']} us, p99 {lat['p99_us']} us, max {lat['max_us']} us"
+             if lat["decisions"] else "no decision")
+    print(f"         {s['steps']} control steps in {s['wall_s']:.2f} s ({s['steps_per_s']:.0f} steps/s); {timed}")
     rec = holder.get("node")
     if rec is not None:
         w = rec.writer

@@ -201,6 +201,7 @@ class PolicyNode(Node):
             self.policy_label = self._label_for(self._spec, self.policy)
         except PolicySpecError as exc:
             if strict:
+                self.destroy_node()              # half made (destroy_node knows): nothing left in the context
                 raise
             self.get_logger().error(f"{exc}; running the fallback {self._spec['fallback']!r} instead")
             self.policy = self.fallback

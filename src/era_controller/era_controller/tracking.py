@@ -609,6 +609,7 @@ def tracking_spec(text: str) -> str:
     ``motor-only:WN`` with WN a number."""
     import argparse
     import math
+    import os
     if is_tracking_spec(text) or text == "motor-ideal":   # era energy's computed baseline
         return text
     if text.startswith("motor-only:"):
@@ -618,7 +619,9 @@ def tracking_spec(text: str) -> str:
         except ValueError:
             pass
     inner = _rollout_of(text)[1] if _rollout_of(text) else text
-    if "/" in inner or inner.lower().endswith((".json", ".safetensors")):       # meant as an artifact path
+    if os.sep in inner:                      # meant as a path (a name with a suffix is taken as one above)
+        if os.path.exists(inner):
+            raise argparse.ArgumentTypeError(f"{text!r}: {inner!r} is not an era-hybrid artifact")
         raise argparse.ArgumentTypeError(f"{text!r}: no era-hybrid artifact at {inner!r} (no such file)")
     raise argparse.ArgumentTypeError(f"{text!r}: one of {tracking_specs_text()}, or motor-only:WN (rad/s)")
 

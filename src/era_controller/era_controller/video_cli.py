@@ -6,8 +6,8 @@
 Episode mode runs ``--policy`` from report test start ``--start`` of ``--seed``
 (what ``era eval --seed`` scores as episode ``--start``). Bag mode draws the
 ``actuator_state`` messages of one episode (``--episode``; default the first
-in the bag), once per step; in a bag of more than one run, its first
-recording (``--recording`` for the others). Frames: :func:`era_sim.video.annotate` (arm, goal,
+in the bag), once per step; in a bag of more than one arm or more than one
+run, its first recording (``--recording`` for the others). Frames: :func:`era_sim.video.annotate` (arm, goal,
 springs; angle, goal, step, return); the file: :func:`era_sim.video.write_video`
 (``.mp4`` through imageio-ffmpeg's bundled ffmpeg, or ``.gif``).
 """
@@ -23,7 +23,7 @@ from era_sim.video import FrameState
 
 from .argtypes import checked_float, checked_int
 
-__all__ = ["add_parser", "episode_states", "bag_states", "bag_episode_runs"]
+__all__ = ["add_parser", "episode_states", "bag_states", "bag_episode_runs", "pick_recording"]
 
 
 def episode_states(policy_spec: str, n: int, start: int = 0, seed: int = 0, params_file=None,
@@ -55,17 +55,19 @@ def episode_states(policy_spec: str, n: int, start: int = 0, seed: int = 0, para
 
 
 def bag_episode_runs(paths, episode: Optional[int] = None) -> List[List[FrameState]]:
-    """Every recording of one episode in the bags' ``actuator_state`` (``episode``;
-    default the first in the bags), in the bags' order, each step once.
+    """Every recording of one episode in the bags' ``actuator_state`` topics
+    (``episode``; default the first in the bags), each step once: one per arm
+    (``/arm0/actuator_state``, ...), in the order they first appear, and one
+    per run of sim_node that the bags recorded.
 
-    A bag that recorded more than one run of sim_node holds each run's episode
-    0, 1, ... again: a state of the episode whose step is not past the last
-    one drawn (and which is not that step's state again, republished or from
-    the latched history) starts another recording of it."""
+    A run holds each episode number once, but a bag that recorded more than
+    one run holds each run's episode 0, 1, ... again: a state of the episode
+    whose step is not past the last one drawn on its topic starts another
+    recording of it, unless it is that last state again (republished)."""
     from era_sim.bag import BagError, iter_messages
 
     runs: List[List[FrameState]] = []
-    seen: dict = {}             # step -> its state's key, in the recording being read
+    current: dict = {}           # topic -> (its recording being read, the key of its last state)
     chosen = episode
     for m in iter_messages(paths, topics=["actuator_state"]):
         s = m.msg
@@ -75,33 +77,38 @@ def bag_episode_runs(paths, episode: Optional[int] = None) -> List[List[FrameSta
             continue
         step = int(s.step)
         # the arm's state: republished after a new reference, its goal may differ
-        key = (tuple(bool(c) for c in s.clutches), tuple(float(x) for x in s.spring_displacement), float(s.angle),
-               float(s.velocity))
-        if step in seen and seen[step] == key:
-            continue                                   # the same state again
-        if not runs or step <= runs[-1][-1].step:      # a recording of the episode starts
-            runs.append([])
-            seen = {}
-        seen[step] = key
-        ret = (runs[-1][-1].episode_return if runs[-1] else 0.0) + (float(s.reward) if step > 0 else 0.0)
-        runs[-1].append(FrameState(action_of_bools(s.clutches), list(s.spring_displacement), float(s.angle),
-                                   float(s.goal), step, ret, episode=chosen))
+        key = (step, tuple(bool(c) for c in s.clutches), tuple(float(x) for x in s.spring_displacement),
+               float(s.angle), float(s.velocity))
+        run, last = current.get(m.topic, (None, None))
+        if key == last:
+            continue                                   # the state just drawn, again
+        if run is None or step <= run[-1].step:       # a recording of the episode starts
+            run = []
+            runs.append(run)
+        current[m.topic] = (run, key)
+        ret = (run[-1].episode_return if run else 0.0) + (float(s.reward) if step > 0 else 0.0)
+        run.append(FrameState(action_of_bools(s.clutches), list(s.spring_displacement), float(s.angle),
+                              float(s.goal), step, ret, episode=chosen))
     if not runs:
         raise BagError(f"no actuator_state of episode {episode if episode is not None else '(any)'} "
                        f"in {paths}")
     return runs
 
 
+def pick_recording(runs: List[List[FrameState]], recording: int = 1, where="the bags") -> List[FrameState]:
+    """The ``recording``-th (from 1) of :func:`bag_episode_runs`' recordings, or a BagError."""
+    from era_sim.bag import BagError
+
+    if isinstance(recording, bool) or not isinstance(recording, int) or not 1 <= recording <= len(runs):
+        raise BagError(f"episode {runs[0][0].episode} was recorded {len(runs)} time(s) in {where}; "
+                       f"recording must be within [1, {len(runs)}], got {recording!r:.40}")
+    return runs[recording - 1]
+
+
 def bag_states(paths, episode: Optional[int] = None, recording: int = 1) -> List[FrameState]:
     """One episode's states from the bags' ``actuator_state`` (each step once):
     its ``recording``-th recording (1: the first; see :func:`bag_episode_runs`)."""
-    from era_sim.bag import BagError
-
-    runs = bag_episode_runs(paths, episode)
-    if isinstance(recording, bool) or not isinstance(recording, int) or not 1 <= recording <= len(runs):
-        raise BagError(f"episode {runs[0][0].episode} was recorded {len(runs)} time(s) in {paths}; "
-                       f"recording must be within [1, {len(runs)}], got {recording!r:.40}")
-    return runs[recording - 1]
+    return pick_recording(bag_episode_runs(paths, episode), recording, paths)
 
 
 def _params_of_states(states: List[FrameState], n: Optional[int], params_file) -> ActuatorParams:
@@ -113,11 +120,11 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.bag:
         runs = bag_episode_runs(args.bag, args.episode)
-        states = bag_states(args.bag, args.episode, args.recording) if len(runs) > 1 else runs[0]
+        states = pick_recording(runs, args.recording, args.bag)
         if len(runs) > 1 and args.recording == 1:
             print(f"note: episode {states[0].episode} was recorded {len(runs)} times in these bags (more than one "
-                  f"run of sim_node); drawing the first, --recording 2 to {len(runs)} for the others",
-                  file=sys.stderr)
+                  f"arm, or more than one run of sim_node); drawing the first, --recording 2 to {len(runs)} for "
+                  f"the others", file=sys.stderr)
         params = _params_of_states(states, None, args.params_file)
     else:
         states = episode_states(args.policy, args.n, args.start, args.seed, args.params_file,
@@ -140,7 +147,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--episode", type=checked_int(0, 2**63 - 1), default=None,
                     help="bag mode: the episode number (default: the first in the bag)")
     ap.add_argument("--recording", type=checked_int(1, 2**31 - 1), default=1,
-                    help="bag mode: which recording of the episode, for bags of more than one run (default 1)")
+                    help="bag mode: which recording of the episode, for bags of more than one arm or run (default 1)")
     ap.add_argument("--max-episode-steps", type=checked_int(1, 10**6), default=None)
     ap.add_argument("--params-file", default=None)
     ap.add_argument("--fps", type=checked_float(0.1, 1000.0), default=20.0,

@@ -58,18 +58,27 @@ def _checked_batch(n: int, obs, action, reward, next_obs, terminated) -> tuple:
             np.asarray(next_obs, np.float64), np.asarray(terminated, bool))
 
 
-def check_trainer_options(warmup=1000, save_every=2000, updates_per_transition=1.0, **_) -> None:
-    """Raise ``ValueError`` naming the option unless ``warmup`` and ``save_every``
-    are whole numbers >= 1 and ``updates_per_transition`` a finite number > 0
-    (:class:`OnlineTrainer`'s, checked by :class:`ProcessTrainer` before its
-    learner process starts, so a bad one is refused where it was given)."""
-    for name, v in (("warmup", warmup), ("save_every", save_every)):
+def check_trainer_options(config: WolpertingerConfig, warmup=1000, save_every=2000, updates_per_transition=1.0,
+                          eval_episodes=None, max_inbox=1_000_000) -> None:
+    """Raise ``ValueError`` naming the option unless ``warmup``, ``save_every``
+    and ``max_inbox`` are whole numbers >= 1, ``updates_per_transition`` a
+    finite number > 0 and the episodes each checkpoint is scored on
+    (``eval_episodes``, else the config's) within :func:`era_controller.evaluate.evaluate_policy`'s
+    range: :class:`OnlineTrainer`'s options, checked by :class:`ProcessTrainer`
+    before its learner process starts, so a bad one is refused where it was
+    given (a name it does not take: ``TypeError``, there too)."""
+    from ..argtypes import BOUNDS
+
+    for name, v in (("warmup", warmup), ("save_every", save_every), ("max_inbox", max_inbox)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be a whole number >= 1, got {v!r:.40}")
     u = updates_per_transition
     if isinstance(u, bool) or not isinstance(u, (int, float, np.integer, np.floating)) or not (
             math.isfinite(u) and u > 0):
         raise ValueError(f"updates_per_transition must be a finite number > 0, got {u!r:.40}")
+    e, most = config.eval_episodes if eval_episodes is None else eval_episodes, int(BOUNDS["eval_episodes"][1])
+    if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 1 <= e <= most:
+        raise ValueError(f"eval_episodes must be a whole number within [1, {most}], got {e!r:.40}")
 
 
 class OnlineTrainer:
@@ -79,7 +88,7 @@ class OnlineTrainer:
                  save_every: int = 2000, updates_per_transition: float = 1.0,
                  on_better: Optional[Callable[[str, dict], None]] = None,
                  eval_episodes: Optional[int] = None, max_inbox: int = 1_000_000) -> None:
-        check_trainer_options(warmup, save_every, updates_per_transition)
+        check_trainer_options(config, warmup, save_every, updates_per_transition, eval_episodes, max_inbox)
         self.cfg = config
         self.agent = WolpertingerAgent(config)
         self.n = config.n
@@ -89,7 +98,7 @@ class OnlineTrainer:
         self.save_every = int(save_every)
         self.ratio = float(updates_per_transition)
         self.on_better = on_better
-        self.eval_episodes = int(eval_episodes or config.eval_episodes)
+        self.eval_episodes = int(config.eval_episodes if eval_episodes is None else eval_episodes)
         self._inbox: deque = deque(maxlen=max_inbox)
         self.received = 0
         self.rejected = 0
@@ -301,7 +310,7 @@ class ProcessTrainer:
                  on_better: Optional[Callable[[str, dict], None]] = None, **options) -> None:
         import multiprocessing as mp
 
-        check_trainer_options(**options)
+        check_trainer_options(config, **options)
         self.cfg = config
         self.n = config.n
         self.dir = os.path.abspath(checkpoint_dir)
