@@ -109,6 +109,16 @@ def test_closed_loop_with_a_policy_that_does_not_load_fails_instead_of_running_t
     assert "episode" not in proc.stdout.replace("episodes=1", "")     # nothing ran
 
 
+def test_closed_loop_summary_of_one_episode_has_no_nan():
+    """One episode has no standard error: said so, not "+- nan" (a new user's report)."""
+    proc = subprocess.run([_exe("closed_loop"), "--n", "3", "--episodes", "1", "--quiet"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    (line,) = [ln for ln in proc.stdout.splitlines() if ln.startswith("summary:")]
+    assert line.startswith("summary: 1 episode  mean return ") and "(one episode: no s.e.)" in line, line
+    assert "nan" not in proc.stdout and "decision latency p50 " in proc.stdout
+
+
 @pytest.mark.fault
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):

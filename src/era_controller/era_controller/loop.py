@@ -299,7 +299,7 @@ def run_command(args) -> int:
     policy_names = sorted({e["policy"] for e in res.episodes})
     spread = (f"+- {s['stderr']:.3f} s.e." if math.isfinite(s["stderr"])
               else f"{'one episode' if s['episodes'] == 1 else 'no episode'}: no s.e.")
-    print(f"summary: {s['episodes']} episodes  mean return {s['mean_return']:.3f} "
+    print(f"summary: {s['episodes']} episode{'' if s['episodes'] == 1 else 's'}  mean return {s['mean_return']:.3f} "
           f"({spread})  success {100 * s['success_rate']:.1f}%  "
           f"mean steps {s['mean_steps']:.1f}  policy {', '.join(policy_names)}")
     timed = (f"decision latency p50 {lat['p50_us']} us, p99 {lat['p99_us']} us, max {lat['max_us']} us"
