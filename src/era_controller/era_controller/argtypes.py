@@ -56,6 +56,7 @@ def checked_int(lo: int, hi: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"must be a whole number within [{lo}, {hi}], got {_show(text)}")
         return value
     parse.__name__ = "int"  # argparse names the type in its messages
+    parse.checked_range = (lo, hi)
     return parse
 
 
@@ -72,6 +73,7 @@ def checked_float(lo: float, hi: float) -> Callable[[str], float]:
                 f"must be a finite number within [{lo:g}, {hi:g}] (not subnormal), got {_show(text)}")
         return value
     parse.__name__ = "float"
+    parse.checked_range = (lo, hi)
     return parse
 
 
@@ -107,5 +109,6 @@ class ArgumentParser(argparse.ArgumentParser):
                 args[0].lstrip("-").replace("-", "_") if args else "")
             lo, hi = BOUNDS.get(dest, DEFAULT_INT if typ is int else DEFAULT_FLOAT)
             kwargs["type"] = checked_int(int(lo), int(hi)) if typ is int else checked_float(float(lo), float(hi))
+        if getattr(kwargs.get("type"), "checked_range", None) is not None:     # ours, or given as checked_*
             self.checked_options.append(next((a for a in args if a.startswith("--")), args[0]))
         return super().add_argument(*args, **kwargs)
