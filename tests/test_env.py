@@ -365,3 +365,16 @@ def test_a_plain_training_reset_is_the_general_one():
         assert (a._c, a._xs, a._th, a._om, a._goal_f) == (b._c, b._xs, b._th, b._om, b._goal_f)
         assert type(a._c) is int and all(type(v) is float for v in a._xs)
     assert a.np_random.random() == b.np_random.random()
+
+
+@pytest.mark.parametrize("bad", [-5, -1, True, 1.5, "10", 10**400, 2 * 10**9])
+def test_a_bad_max_episode_steps_is_refused_by_every_env(bad):
+    """Found by a new user: -5 was taken and every episode ended after one step;
+    0 and None are the YAML's (documented), anything else in range is its own."""
+    from era_sim.track_env import ERATrackEnv, ERATrackVectorEnv
+
+    for make in (ERAEnv, ERATrackEnv, lambda **kw: ERAVectorEnv(2, **kw), lambda **kw: ERATrackVectorEnv(2, **kw)):
+        with pytest.raises(ValueError, match="max_episode_steps: expected a whole number within"):
+            make(max_episode_steps=bad)
+        assert make(max_episode_steps=0).max_episode_steps == make(max_episode_steps=None).max_episode_steps
+        assert make(max_episode_steps=7).max_episode_steps == 7

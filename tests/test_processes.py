@@ -154,6 +154,8 @@ def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
     ("sim_node", ["-p", "mode:=foo"], "parameter mode must be one of"),
     ("sim_node", ["-p", "control_rate:=-1.0"], "control_rate out of range"),
     ("sim_node", ["-p", "wait_for_recorders:=-1"], "wait_for_recorders out of range"),
+    # found by a new user: a negative one ran every episode for one step
+    ("sim_node", ["-p", "max_episode_steps:=-5"], "max_episode_steps: expected a whole number within [1, "),
     ("policy_node", ["-p", "n:=99"], "policy_node: n: must be between 1 and 16, got 99"),
     ("policy_node", ["-p", "fallback:=foo"], "policy_node: fallback: cannot load policy 'foo'"),
     ("record_node", ["-p", "storage:=foo"], "parameter storage must be one of"),

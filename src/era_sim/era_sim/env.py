@@ -75,7 +75,7 @@ except ImportError:  # pragma: no cover
 
 from .layout import bits_to_action, observation_layout
 from .model import ERAModel, OneStep, Outcome, report_test_starts, start_from_uniforms, start_one
-from .params import ActuatorParams, load_params
+from .params import ActuatorParams, episode_steps_arg, load_params
 
 __all__ = ["Advance", "ERAEnv", "ERAVectorEnv", "ENV_ID", "INFO_KEYS", "STARTS"]
 
@@ -337,7 +337,7 @@ class ERAEnv(_StateMixin, gym.Env):
         self.params = params if params is not None else load_params(n, params_file)
         self.model = ERAModel(self.params)
         self.n = self.params.n
-        self._max_steps_arg = int(max_episode_steps) if max_episode_steps else None
+        self._max_steps_arg = episode_steps_arg(max_episode_steps)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -525,7 +525,7 @@ class ERAVectorEnv(_StateMixin, VectorEnv):
         self.num_envs = int(num_envs)
         if self.num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.max_episode_steps = int(max_episode_steps or self.params.max_episode_steps)
+        self.max_episode_steps = int(episode_steps_arg(max_episode_steps) or self.params.max_episode_steps)
         mode = AutoresetMode(autoreset_mode) if not isinstance(autoreset_mode, AutoresetMode) else autoreset_mode
         if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED):
             raise ValueError(f"autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got {mode}")

@@ -469,6 +469,18 @@ def _count_keys(table: Mapping, where: str, hi: int) -> dict:
     return out
 
 
+def episode_steps_arg(value: Any, where: str = "max_episode_steps") -> Optional[int]:
+    """A constructor's or a node's ``max_episode_steps``: None or 0 (the YAML's:
+    None), else a whole number within :data:`LIMITS`' range, or a ParamsError."""
+    if value is None or (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value == 0):
+        return None
+    lo, hi = LIMITS["max_episode_steps"][:2]
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ParamsError(f"{where}: expected a whole number within [{lo:.0f}, {hi:.0f}] control steps "
+                          f"(0 or None: the actuator YAML's), got {value!r:.40}")
+    return int(value)
+
+
 def check_spring_count(n: Any) -> int:
     """``n`` as a spring count in [1, MAX_SPRINGS], or a ParamsError."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):

@@ -64,7 +64,7 @@ except ImportError:  # pragma: no cover
 
 from .layout import tracking_layout
 from .model import Outcome
-from .params import ActuatorParams, ParamsError, load_params
+from .params import ActuatorParams, ParamsError, episode_steps_arg, load_params
 from .plant import ENERGY_KEYS, Plant
 from .tasks import LOAD_KINDS, MIXED, PAIRED, REFERENCE_KINDS, TaskBatch, check_kinds, draw_tasks
 
@@ -95,7 +95,7 @@ class _TrackCore:
         check_kinds(reference, load)
         self.lookahead = tr.lookahead
         self.layout = tracking_layout(params.n, tr.lookahead)
-        self.max_steps = int(max_episode_steps or tr.episode_steps)
+        self.max_steps = int(episode_steps_arg(max_episode_steps) or tr.episode_steps)
         # references cover `episodes_covered` episodes (a single env made by gymnasium.make
         # cannot see its TimeLimit, so it covers 4); past that the last value holds
         self.horizon = max(episodes_covered * tr.episode_steps, self.max_steps) + tr.lookahead
@@ -239,7 +239,7 @@ class ERATrackEnv(gym.Env):
         check_kinds(reference, load)
         self.params = _tracking_params(n, params_file, params)
         self.n = self.params.n
-        self._max_steps_arg = int(max_episode_steps) if max_episode_steps else None
+        self._max_steps_arg = episode_steps_arg(max_episode_steps)
         self._core = _TrackCore(self.params, 1, reference, load, max_episode_steps, episodes_covered=4)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
