@@ -57,3 +57,16 @@ def test_in_range_numbers_pass_as_they_are():
     p.add_argument("--rate", type=float)
     a = p.parse_args(["--episodes", "100000000", "--rate", "2.2250738585072014e-308"])
     assert a.episodes == 10**8 and a.rate == 2.2250738585072014e-308
+
+
+@pytest.mark.parametrize("path", [["frontier", "--tasks", "sine"], ["fig-energy"], ["fig3"], ["video"]],
+                         ids=lambda p: p[0])
+def test_an_output_file_in_no_folder_is_refused_before_the_run(capsys, tmp_path, path):
+    """Found by a new user: era frontier --out /nonexistent/dir/x.png ran, then
+    ended in matplotlib's FileNotFoundError traceback; now one line, exit 2."""
+    for out, words in ((str(tmp_path / "no" / "x.png"), "no folder"), (str(tmp_path), "expected a file name")):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(path + ["--out", out])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith(f"era {path[0]}: error: argument --out: {words}"), err

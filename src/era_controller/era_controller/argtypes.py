@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from typing import Callable, Dict, Tuple
 
@@ -75,6 +76,17 @@ def checked_float(lo: float, hi: float) -> Callable[[str], float]:
     parse.__name__ = "float"
     parse.checked_range = (lo, hi)
     return parse
+
+
+def output_file(text: str) -> str:
+    """argparse type: a file to write, in a folder that exists (refused at
+    once, before a run whose result it would lose)."""
+    folder = os.path.dirname(os.path.abspath(text)) if text else ""
+    if not text or os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"expected a file name, got {_show(text)}")
+    if not os.path.isdir(folder):
+        raise argparse.ArgumentTypeError(f"no folder {folder!r} to write {_show(text)} in")
+    return text
 
 
 def _show(text: str) -> str:

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from .argtypes import output_file
+
 __all__ = ["add_parser"]
 
 
@@ -17,7 +19,7 @@ def _run(args: argparse.Namespace) -> int:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     ap = subparsers.add_parser("fig3", help="plot torque range against action number (report Fig. 3)")
     ap.add_argument("--n", type=int, default=5)
-    ap.add_argument("--out", default=None, help="PNG path (default fig3_n<N>.png)")
+    ap.add_argument("--out", type=output_file, default=None, help="PNG path (default fig3_n<N>.png)")
     ap.add_argument("--params-file", default=None)
     ap.set_defaults(func=_run)
     return ap

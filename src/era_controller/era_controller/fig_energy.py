@@ -110,7 +110,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from .argtypes import checked_int
+    from .argtypes import checked_int, output_file
     ap = subparsers.add_parser("fig-energy", help="one tracking episode: angle, clutches, torques, energy")
     ap.add_argument("--task", default="gait", choices=list(TASKS))
     ap.add_argument("--controller", default="greedy", type=tracking_spec,
@@ -118,6 +118,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000)
     ap.add_argument("--params-file", default=None)
-    ap.add_argument("--out", default=None, help="PNG path (default energy_<task>_<controller>_n<N>.png)")
+    ap.add_argument("--out", type=output_file, default=None,
+                    help="PNG path (default energy_<task>_<controller>_n<N>.png)")
     ap.set_defaults(func=_run)
     return ap

@@ -228,7 +228,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from .argtypes import checked_float, checked_int
+    from .argtypes import checked_float, checked_int, output_file
     ap = subparsers.add_parser("frontier", help="tracking error against electrical power: ERA vs motor only")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--tasks", nargs="+", default=["sine"], choices=list(TASKS))
@@ -250,7 +250,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000)
     ap.add_argument("--params-file", default=None)
     add_scale_argument(ap)
-    ap.add_argument("--out", default=None, help="write the plot (PNG) here")
+    ap.add_argument("--out", type=output_file, default=None, help="write the plot (PNG) here")
     ap.add_argument("--json", action="store_true")
     ap.set_defaults(func=_run)
     return ap

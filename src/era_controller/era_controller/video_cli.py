@@ -21,7 +21,7 @@ from era_sim.layout import action_of_bools
 from era_sim.params import ActuatorParams, load_params
 from era_sim.video import FrameState
 
-from .argtypes import checked_float, checked_int
+from .argtypes import checked_float, checked_int, output_file
 
 __all__ = ["add_parser", "episode_states", "bag_states", "bag_episode_runs", "pick_recording"]
 
@@ -152,6 +152,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--params-file", default=None)
     ap.add_argument("--fps", type=checked_float(0.1, 1000.0), default=20.0,
                     help="frames per second (default 20, the control rate)")
-    ap.add_argument("--out", required=True, help="output file: .mp4 or .gif")
+    ap.add_argument("--out", type=output_file, required=True, help="output file: .mp4 or .gif")
     ap.set_defaults(func=_run)
     return ap
