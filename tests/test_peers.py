@@ -199,3 +199,17 @@ def test_cli_registered():
     args = build_parser("peers").parse_args(["peers", "train", "--method", "bdq", "dqn", "--seed", "1", "2",
                                              "--out", "/tmp/x"])
     assert args.method == ["bdq", "dqn"] and args.seed == [1, 2] and args.ray is None
+
+
+def test_peers_train_quiet_prints_only_the_summary(tmp_path, capsys):
+    """Found by a new user: --quiet ("no progress bar") still printed a progress line per evaluation."""
+    from era_controller.cli import main
+
+    base = ["peers", "train", "--method", "dqn", "--n", "3", "--steps", "256", "--set", "num_envs=8",
+            "hidden=16,16", "learning_starts=128", "eval_every=64", "eval_episodes=2"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    loud = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("[dqn n=3] steps=") for line in loud)
+    assert main(base + ["--out", str(tmp_path / "b"), "--quiet"]) == 0
+    (line,) = capsys.readouterr().out.splitlines()
+    assert json.loads(line)["method"] == "dqn"

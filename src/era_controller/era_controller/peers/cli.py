@@ -61,9 +61,16 @@ SUMMARY_KEYS = ("method", "n", "seed", "env_steps", "budget_steps", "hit_wall_li
                 "best_mean_return", "best_env_steps")
 
 
+def _silent(*_args, **_kwargs) -> None:
+    """The runs' log with ``--quiet``: their progress lines left out (a module name, so Ray can send it)."""
+
+
 def _train(args) -> int:
+    import functools
+
     from . import train, train_files
     from ..distributed import pool_of
+    log = _silent if getattr(args, "quiet", False) else print
     runs = [(m, s) for m in dict.fromkeys(args.method) for s in dict.fromkeys(args.seed)]
     cfgs = [_config(args, m, s) for m, s in runs]
     # one run: --out is its directory (as it always was); several: OUT/<method>_s<seed>
@@ -71,12 +78,12 @@ def _train(args) -> int:
     with pool_of(args) as pool:
         if not pool.on_ray:
             for cfg, out in zip(cfgs, outs):
-                print(json.dumps({k: train(cfg, out)[k] for k in SUMMARY_KEYS}))
+                print(json.dumps({k: train(cfg, out, log)[k] for k in SUMMARY_KEYS}))
             return 0
         # on Ray a worker may be another machine: it trains in a temporary
         # directory and sends the run's files back, written here
         with pool.progress(0, "peers train", "run") as bar:
-            for i, (summary, files) in pool.imap(train_files, cfgs, bar=bar):
+            for i, (summary, files) in pool.imap(functools.partial(train_files, log=log), cfgs, bar=bar):
                 os.makedirs(outs[i], exist_ok=True)
                 for name, data in files.items():
                     with open(os.path.join(outs[i], name), "wb") as fh:
