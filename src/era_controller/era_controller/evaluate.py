@@ -33,7 +33,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from era_sim.model import Outcome, report_test_starts
-from era_sim.params import ActuatorParams, load_params
+from era_sim.params import ActuatorParams, is_whole, load_params
 from era_sim.rollout import BatchedArms, rest_starts
 
 from .argtypes import BOUNDS, checked_int
@@ -78,7 +78,7 @@ def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 0,
                     max_episode_steps: Optional[int] = None) -> EvalResult:
     """Evaluate ``policy`` on the test protocol (``episodes`` starts from ``seed``, at least 1)."""
     most = int(BOUNDS["eval_episodes"][1])
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or not 1 <= episodes <= most:
+    if not is_whole(episodes, 1, most):
         raise ValueError(f"episodes must be a whole number within [1, {most}], got {episodes!r:.40}")
     p = params if params is not None else policy.params
     theta, omega, goal = report_test_starts(episodes, seed, p)

@@ -618,7 +618,8 @@ def tracking_spec(text: str) -> str:
                 return text
         except ValueError:
             pass
-    inner = _rollout_of(text)[1] if _rollout_of(text) else text
+    rollout = _rollout_of(text)
+    inner = rollout[1] if rollout else text
     if os.sep in inner:                      # meant as a path (a name with a suffix is taken as one above)
         if os.path.exists(inner):
             raise argparse.ArgumentTypeError(f"{text!r}: {inner!r} is not an era-hybrid artifact")

@@ -469,13 +469,18 @@ def _count_keys(table: Mapping, where: str, hi: int) -> dict:
     return out
 
 
+def is_whole(value: Any, lo: float, hi: float) -> bool:
+    """Whether ``value`` is an integer (Python's or numpy's, not a bool) within [``lo``, ``hi``]."""
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and lo <= value <= hi
+
+
 def episode_steps_arg(value: Any, where: str = "max_episode_steps") -> Optional[int]:
     """A constructor's or a node's ``max_episode_steps``: None or 0 (the YAML's:
     None), else a whole number within :data:`LIMITS`' range, or a ParamsError."""
-    if value is None or (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value == 0):
+    if value is None or is_whole(value, 0, 0):
         return None
     lo, hi = LIMITS["max_episode_steps"][:2]
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+    if not is_whole(value, lo, hi):
         raise ParamsError(f"{where}: expected a whole number within [{lo:.0f}, {hi:.0f}] control steps "
                           f"(0 or None: the actuator YAML's), got {value!r:.40}")
     return int(value)

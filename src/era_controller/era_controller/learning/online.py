@@ -23,6 +23,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from era_sim.layout import observation_width
+from era_sim.params import is_whole
 
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint
@@ -70,14 +71,14 @@ def check_trainer_options(config: WolpertingerConfig, warmup=1000, save_every=20
     from ..argtypes import BOUNDS
 
     for name, v in (("warmup", warmup), ("save_every", save_every), ("max_inbox", max_inbox)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+        if not is_whole(v, 1, math.inf):
             raise ValueError(f"{name} must be a whole number >= 1, got {v!r:.40}")
     u = updates_per_transition
     if isinstance(u, bool) or not isinstance(u, (int, float, np.integer, np.floating)) or not (
             math.isfinite(u) and u > 0):
         raise ValueError(f"updates_per_transition must be a finite number > 0, got {u!r:.40}")
     e, most = config.eval_episodes if eval_episodes is None else eval_episodes, int(BOUNDS["eval_episodes"][1])
-    if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 1 <= e <= most:
+    if not is_whole(e, 1, most):
         raise ValueError(f"eval_episodes must be a whole number within [1, {most}], got {e!r:.40}")
 
 
