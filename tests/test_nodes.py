@@ -572,6 +572,23 @@ def test_a_reference_trajectory_topic_replaces_the_reference_and_bad_ones_are_re
     assert sim.counters["references_accepted"] == 1
 
 
+def test_a_policy_node_of_the_other_task_holds_the_clutches_and_counts_it(ros):
+    """Found by a new user: a goal-task policy_node driving a track-task sim_node
+    decided as if the reference were a goal, with no word (the reverse pairing
+    held and said so). Both now hold the clutches, count it and log why."""
+    pols, sims, recs = {}, {}, {}
+    for ns, policy_task, sim_task in (("arm0", "goal", "track"), ("arm1", "track", "goal")):
+        recs[ns] = Recorder(ros, ns)
+        pols[ns] = make_policy(ros, ns=ns, n=3, policy="greedy", task=policy_task)
+        sims[ns] = make_sim(ros, ns=ns, n=3, episodes=0, seed=1, task=sim_task)
+    ros.spin_until(lambda: all(p.counters["held_invalid_state"] >= 3 for p in pols.values()),
+                   what="both controllers holding")
+    for ns, pol in pols.items():
+        assert {c.policy for c in recs[ns].commands} == {"hold"}, ns
+        assert all(c.motor_torque == 0.0 for c in recs[ns].commands)
+        assert sims[ns].counters["commands_rejected"] == 0
+
+
 def test_the_goal_task_refuses_a_motor_torque_and_the_tracking_task_one_past_its_limit(ros):
     from era_sim.session import ArmSession, CommandRejected
 

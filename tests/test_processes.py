@@ -176,6 +176,24 @@ def test_a_bad_startup_parameter_gives_one_line_and_exit_2(exe, args, words, tmp
     assert len(lines) == 1 and lines[0].startswith(f"{exe}: ") and words in lines[0], lines
 
 
+@pytest.mark.parametrize("exe", ["sim_node", "policy_node", "record_node", "trainer_node"])
+def test_a_node_executable_answers_help_and_a_malformed_command_line_without_starting(exe, tmp_path):
+    """Found by a new user: ``trainer_node --help`` started the node, and
+    ``-p target_node:=`` ended in rcl's traceback."""
+    import time
+
+    t0 = time.monotonic()
+    helped = subprocess.run([_exe(exe), "--help"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert helped.returncode == 0 and helped.stdout.startswith(f"{exe}: ") and "ros2 run" in helped.stdout, helped
+    assert helped.stderr == "" and time.monotonic() - t0 < 30
+    bad = subprocess.run([_exe(exe), "--ros-args", "-p", "n:="], capture_output=True, text=True, timeout=60,
+                         cwd=tmp_path)
+    assert bad.returncode == 2, (bad.returncode, bad.stderr)
+    lines = [ln for ln in (bad.stdout + bad.stderr).splitlines() if ln.strip()]
+    assert lines == [f"{exe}: bad --ros-args: Couldn't parse parameter override rule: '-p n:='"], lines
+    assert list(tmp_path.iterdir()) == []       # nothing started, nothing written
+
+
 def test_two_arms_of_closed_loop_get_different_starts():
     """arm i draws its starts with seed + i: two arms are not one arm twice."""
     from era_controller.loop import run_loop

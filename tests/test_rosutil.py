@@ -232,3 +232,38 @@ def test_qos_watch_names_an_endpoint_the_graph_cannot_name_and_waits_for_its_own
     assert watch.check() == [] and watch.mismatched == said
     node.publishers.clear()                                   # its own end destroyed: nothing left to count
     assert watch.check() == [] and watch.mismatched == []
+
+
+@pytest.mark.parametrize("argv, status, words", [
+    (["sim_node"], None, None),
+    (["sim_node", "--ros-args", "-p", "n:=3", "-r", "__ns:=/arm0"], None, None),
+    # found by a new user: --help started the node; a malformed override gave rcl's traceback
+    (["trainer_node", "--help"], 0, "trainer_node: learns from live transitions"),
+    (["trainer_node", "--ros-args", "-p", "n:=3", "--", "-h"], 0, "Parameters: ``n`` (5)"),
+    (["trainer_node", "--ros-args", "-p", "target_node:="], 2,
+     "bad --ros-args: Couldn't parse parameter override rule: '-p target_node:='"),
+    (["trainer_node", "--ros-args", "-p"], 2,
+     "bad --ros-args: Couldn't parse trailing -p flag. No parameter override rule found."),
+    (["trainer_node", "--n", "5"], 2, "unexpected argument '--n': settings are parameters, after --ros-args"),
+    (["trainer_node", ""], 2, "unexpected argument ''"),
+])
+def test_a_node_command_line_is_judged_before_anything_starts(argv, status, words):
+    from era_controller.trainer_node import TrainerNode
+    from era_sim.rosutil import command_line_verdict
+
+    verdict = command_line_verdict(argv, TrainerNode)
+    if status is None:
+        assert verdict is None
+        return
+    assert verdict[0] == status and words in verdict[1], verdict
+    assert "arguments.c" not in verdict[1] and "\n" not in verdict[1] or status == 0
+
+
+def test_node_help_reads_the_module_docstring_through_a_partial():
+    import functools
+
+    from era_sim.rosutil import node_help
+    from era_sim.sim_node import SimNode
+
+    text = node_help(functools.partial(SimNode, message_info=True))
+    assert text.startswith("sim_node: the simulated ERA arm") and "mode" in text

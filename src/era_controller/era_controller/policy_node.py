@@ -280,6 +280,13 @@ class PolicyNode(Node):
         if self.task == "track":
             self._decide_tracking(msg, clutches, t0)
             return
+        if msg.reference_ahead:   # only a tracking sim_node sends a reference ahead (the reverse: _decide_tracking)
+            self.counters["held_invalid_state"] += 1
+            self.get_logger().error(
+                "actuator_state carries a reference trajectory (a sim_node with task:=track), this controller "
+                "is for the goal task: holding (run policy_node with -p task:=track)", throttle_duration_sec=1.0)
+            self._send(msg, action_of_bools(clutches), "hold", motor, t0)
+            return
         obs = np.array(self._layout.values(clutches, msg.spring_displacement, msg.angle, msg.velocity, msg.goal),
                        dtype=np.float64)
         label = self.policy_label

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import signal
 import sys
 import time
@@ -382,6 +383,40 @@ def build_node(node_factory: Callable[[], object]):
     return node
 
 
+HELP_FLAGS = ("-h", "--help")
+
+
+def command_line_verdict(argv, node_factory) -> Optional[tuple]:
+    """What a node's command line decides before rclpy starts: None (go on),
+    ``(0, help text)`` for ``-h`` / ``--help``, or ``(2, reason)`` for a
+    ``--ros-args`` section rcl cannot parse or an argument outside it.
+    ``argv[0]`` is the program. Starts nothing (no context, no DDS)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _impl
+    from rclpy.utilities import remove_ros_args
+
+    try:
+        own = remove_ros_args(argv)[1:]
+    except _impl.RCLError as exc:
+        # rcl's message ends with its own source position (". Error: error not set, at .../arguments.c:352"
+        # or ", at .../arguments.c:356")
+        reason = re.sub(r"(\. Error: .*|, at \S+:\d+)$", "", str(exc).strip())
+        reason = reason.removeprefix("Failed to parse ROS arguments: ")
+        return 2, f"bad --ros-args: {reason}"
+    if any(a in HELP_FLAGS for a in own):
+        return 0, node_help(node_factory)
+    if own:
+        return 2, (f"unexpected argument {own[0]!r}: settings are parameters, after --ros-args "
+                   f"(--ros-args -p name:=value); --help lists them")
+    return None
+
+
+def node_help(node_factory) -> str:
+    """The node's module docstring (its usage and parameters), for ``--help``."""
+    cls = node_factory.func if isinstance(node_factory, functools.partial) else node_factory
+    doc = (sys.modules[cls.__module__].__doc__ if isinstance(cls, type) else None) or cls.__doc__ or ""
+    return doc.strip() or f"{getattr(cls, '__name__', 'node')}: no description"
+
+
 def spin_node_main(node_factory: Callable[[], object], args=None,
                    until: Optional[Callable[[object], bool]] = None, executor_kind: Optional[str] = None) -> int:
     """``main()`` of a console-script node: init, spin, clean shutdown.
@@ -390,7 +425,11 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
     has run its episodes). Ctrl-C exits cleanly with status 0. A node that
     refuses its startup parameters (a ValueError or an rclpy parameter error
     from its ``__init__``) gets one line on stderr naming the reason, and
-    status 2, as a bad command-line option would.
+    status 2, as a bad command-line option would. So does a ``--ros-args``
+    section rcl cannot parse (``-p name:=`` without a value) and an argument
+    outside it (the nodes take their settings as parameters only), before
+    anything starts; ``-h`` / ``--help`` prints the node's module docstring
+    (what it does, its parameters) and exits 0 without starting it.
     """
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
@@ -398,12 +437,18 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
 
     from era_sim.dds import prepare_process
 
+    argv = list(args if args is not None else sys.argv)
+    name = os.path.basename(argv[0]) if argv and argv[0] else "node"
+    early = command_line_verdict(argv, node_factory)
+    if early is not None:
+        status, text = early
+        print(text if status == 0 else f"{name}: {text}", file=sys.stdout if status == 0 else sys.stderr)
+        return status
     prepare_process()  # DDS on loopback, before our participant exists
     # Our own Ctrl-C / SIGTERM handling (a flag, see StopSignals), so the
     # context is still valid while the node logs its summary and finishes
     # what it was writing.
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = restore_warnings = None
     stop = StopSignals()
     try:
