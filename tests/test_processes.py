@@ -158,6 +158,9 @@ def test_closed_loop_ctrl_c_prints_what_ran_and_exits_130(sig):
     ("sim_node", ["-p", "max_episode_steps:=-5"], "max_episode_steps: expected a whole number within [1, "),
     ("policy_node", ["-p", "n:=99"], "policy_node: n: must be between 1 and 16, got 99"),
     ("policy_node", ["-p", "fallback:=foo"], "policy_node: fallback: cannot load policy 'foo'"),
+    # the tracking task's reason names the parameter it is for (it said "policy" for the fallback)
+    ("policy_node", ["-p", "task:=track", "-p", "fallback:=foo"],
+     "policy_node: fallback: task track: 'foo': one of beam, greedy,"),
     ("record_node", ["-p", "storage:=foo"], "parameter storage must be one of"),
     ("trainer_node", ["-p", "n:=99"], "n: must be between 1 and 16, got 99"),
     # found by a new user: these were taken, then the learner process stopped and the node idled

@@ -339,6 +339,10 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
                        ("nosuch", "one of beam, greedy")):
         with pytest.raises(argparse.ArgumentTypeError, match=words):
             tracking_spec(bad)
+        # policy_node's task:=track says the same (a new user got the list of specs for a missing path)
+        with pytest.raises(PolicySpecError, match=words) as got:
+            build_policy(bad, "", 0, 5, None, task="track")
+        assert "motor-only" not in str(got.value)        # what the node runs, less the other plant's baseline
     with pytest.raises(ValueError, match="no learned tracking controller shipped"):
         load_tracking_controller("rollout:learned", n=3)
     goal = os.path.join(pretrained_dir(), "n5")            # a goal-task artifact

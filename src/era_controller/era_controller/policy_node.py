@@ -84,12 +84,11 @@ def build_policy(policy: str, checkpoint: str, k: int, n: int, params_file: Opti
     ``task="track"``: a tracking controller (:mod:`era_controller.tracking`)."""
     spec = policy.strip()
     if task == "track":
-        from .tracking import is_tracking_spec, load_tracking_controller, tracking_specs_text
+        from .tracking import is_tracking_spec, load_tracking_controller, tracking_spec_problem
         if spec == "checkpoint":
             spec = checkpoint.strip()
-        if not is_tracking_spec(spec):
-            raise PolicySpecError(f"task track: policy must be one of {tracking_specs_text(for_node=True)}, "
-                                  f"got {spec!r}")
+        if not is_tracking_spec(spec):   # the caller names the parameter (fallback: ...)
+            raise PolicySpecError(f"task track: {spec!r}: {tracking_spec_problem(spec, for_node=True)}")
         try:
             ctl = load_tracking_controller(spec, n=n, params_file=params_file)
         except Exception as exc:  # noqa: BLE001 - a refusal with its reason

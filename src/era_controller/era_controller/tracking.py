@@ -609,7 +609,6 @@ def tracking_spec(text: str) -> str:
     ``motor-only:WN`` with WN a number."""
     import argparse
     import math
-    import os
     if is_tracking_spec(text) or text == "motor-ideal":   # era energy's computed baseline
         return text
     if text.startswith("motor-only:"):
@@ -618,13 +617,21 @@ def tracking_spec(text: str) -> str:
                 return text
         except ValueError:
             pass
+    raise argparse.ArgumentTypeError(f"{text!r}: {tracking_spec_problem(text)}")
+
+
+def tracking_spec_problem(text: str, for_node: bool = False) -> str:
+    """Why ``text`` (not :func:`is_tracking_spec`) names no tracking controller, in
+    words: a path that does not exist or is not an artifact, or else the specs
+    there are (``for_node``: those policy_node runs)."""
+    import os
     rollout = _rollout_of(text)
     inner = rollout[1] if rollout else text
-    if os.sep in inner:                      # meant as a path (a name with a suffix is taken as one above)
+    if os.sep in inner:                      # meant as a path (a name with a suffix is taken as one)
         if os.path.exists(inner):
-            raise argparse.ArgumentTypeError(f"{text!r}: {inner!r} is not an era-hybrid artifact")
-        raise argparse.ArgumentTypeError(f"{text!r}: no era-hybrid artifact at {inner!r} (no such file)")
-    raise argparse.ArgumentTypeError(f"{text!r}: one of {tracking_specs_text()}, or motor-only:WN (rad/s)")
+            return f"{inner!r} is not an era-hybrid artifact"
+        return f"no era-hybrid artifact at {inner!r} (no such file)"
+    return f"one of {tracking_specs_text(for_node)}" + ("" if for_node else ", or motor-only:WN (rad/s)")
 
 
 def load_tracking_controller(spec: str, n: int = 5, params_file=None,
