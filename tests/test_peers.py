@@ -213,3 +213,35 @@ def test_peers_train_quiet_prints_only_the_summary(tmp_path, capsys):
     assert main(base + ["--out", str(tmp_path / "b"), "--quiet"]) == 0
     (line,) = capsys.readouterr().out.splitlines()
     assert json.loads(line)["method"] == "dqn"
+
+
+@pytest.mark.parametrize("kv, words", [
+    # found by a new user: "could not convert string to float: 'abc'" named no key
+    ("lr=abc", "--set lr: must be a finite number within [0, 1e+12]"),
+    ("lr=nan", "--set lr: must be a finite number"), ("lr=-1", "--set lr: "), ("lr=5e-324", "not subnormal"),
+    ("num_envs=nan", "--set num_envs: must be a whole number within [1, "), ("num_envs=1e308", "--set num_envs"),
+    ("num_envs=0", "--set num_envs"), ("num_envs=" + "9" * 400, "--set num_envs"),
+    ("batch_size=2.5", "--set batch_size"), ("gamma=1.5", "--set gamma: must be a finite number within [0, 1]"),
+    # a bool took any word as false
+    ("huber=maybe", "--set huber: must be true or false, got 'maybe'"), ("huber=", "--set huber"),
+    ("hidden=,", "--set hidden: must be whole numbers separated by commas"), ("hidden=64,abc", "--set hidden"),
+    ("hidden=64,0", "--set hidden"), ("nosuch=1", "unknown or reserved key 'nosuch'"), ("n=3", "reserved key 'n'"),
+    ("lr", "--set expects key=value"),
+])
+def test_peers_set_refuses_a_bad_value_naming_its_key(kv, words, capsys):
+    from era_controller.cli import main
+
+    assert main(["peers", "train", "--method", "dqn", "--n", "3", "--steps", "64", "--out", "/nonexistent/x",
+                 "--set", kv]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and words in err[0], err
+
+
+def test_peers_set_takes_good_values_as_their_fields_types():
+    import argparse
+
+    from era_controller.peers.cli import _config
+
+    cfg = _config(argparse.Namespace(n=3, steps=64, set=["lr=1e-3", "huber=off", "hidden=64, 32", "gamma=1",
+                                                         "num_envs=8"]), "dqn", 0)
+    assert (cfg.lr, cfg.huber, cfg.hidden, cfg.gamma, cfg.num_envs) == (1e-3, False, [64, 32], 1.0, 8)

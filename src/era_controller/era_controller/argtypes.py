@@ -78,6 +78,13 @@ def checked_float(lo: float, hi: float) -> Callable[[str], float]:
     return parse
 
 
+def checker_for(name: str, typ: type) -> Callable[[str], float]:
+    """The checked parser of a number named ``name`` (``int`` or ``float``): its
+    range from :data:`BOUNDS`, else the defaults."""
+    lo, hi = BOUNDS.get(name, DEFAULT_INT if typ is int else DEFAULT_FLOAT)
+    return checked_int(int(lo), int(hi)) if typ is int else checked_float(float(lo), float(hi))
+
+
 def output_file(text: str) -> str:
     """argparse type: a file to write, in a folder that exists (refused at
     once, before a run whose result it would lose)."""
@@ -119,8 +126,7 @@ class ArgumentParser(argparse.ArgumentParser):
             dest = kwargs.get("dest") or next(
                 (a.lstrip("-").replace("-", "_") for a in args if a.startswith("--")),
                 args[0].lstrip("-").replace("-", "_") if args else "")
-            lo, hi = BOUNDS.get(dest, DEFAULT_INT if typ is int else DEFAULT_FLOAT)
-            kwargs["type"] = checked_int(int(lo), int(hi)) if typ is int else checked_float(float(lo), float(hi))
+            kwargs["type"] = checker_for(dest, typ)
         if getattr(kwargs.get("type"), "checked_range", None) is not None:     # ours, or given as checked_*
             self.checked_options.append(next((a for a in args if a.startswith("--")), args[0]))
         return super().add_argument(*args, **kwargs)

@@ -29,16 +29,30 @@ import sys
 __all__ = ["add_parser", "main"]
 
 
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
 def _coerce(field, value: str):
+    """``--set KEY=VALUE``'s value as the PeerConfig field's type, checked as
+    the CLI's own numbers are (:func:`era_controller.argtypes.checker_for`:
+    range by name, no NaN, inf or subnormal); one ValueError naming the key."""
+    from ..argtypes import checker_for
+
     default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
-    if isinstance(default, bool):
-        return value.lower() in ("1", "true", "yes", "on")
-    if isinstance(default, int):
-        return int(float(value))
-    if isinstance(default, float):
-        return float(value)
-    if isinstance(default, list):
-        return [int(v) for v in value.split(",") if v]
+    try:
+        if isinstance(default, bool):
+            if value.strip().lower() not in _TRUE + _FALSE:
+                raise argparse.ArgumentTypeError(f"must be true or false, got {value!r}")
+            return value.strip().lower() in _TRUE
+        if isinstance(default, (int, float)):
+            return checker_for(field.name, type(default))(value)
+        if isinstance(default, list):
+            items = [checker_for(field.name, int)(v) for v in value.split(",") if v.strip()]
+            if not items:
+                raise argparse.ArgumentTypeError(f"must be whole numbers separated by commas, got {value!r}")
+            return items
+    except argparse.ArgumentTypeError as exc:
+        raise ValueError(f"--set {field.name}: {exc}") from None
     return value
 
 
