@@ -107,3 +107,49 @@ def test_era_distill_refuses_an_unknown_scheme_with_the_choices(flag, value, cap
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert f"invalid choice: '{value}'" in err and flag in err
+
+
+def _npz_cases(tmp_path):
+    """Files that are not labels files, each with the words of its refusal."""
+    text = tmp_path / "labels.txt"
+    text.write_text("hello\n")                   # numpy took it for a pickle and advised loading it unsafely
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    cut = tmp_path / "cut.npz"
+    np.savez(cut, obs=np.zeros((3, 9)), labels=np.zeros(3, np.int64))
+    cut.write_bytes(cut.read_bytes()[:60])        # a zip's head, the rest lost
+    other = tmp_path / "other.npz"
+    np.savez(other, obs=np.zeros((3, 9)))
+    objects = tmp_path / "objects.npz"
+    np.savez(objects, obs=np.array([{"a": 1}], dtype=object), labels=np.zeros(1, np.int64),  # both kinds' keys
+             load=np.zeros(1), actions=np.zeros(1, np.int64), motor=np.zeros(1))
+    return [(text, "not an .npz archive"), (empty, "not an .npz archive"), (cut, "not a labels file"),
+            (other, "missing the arrays "), (other, "; it holds ['obs']"), (objects, "it holds Python objects"),
+            (tmp_path / "missing.npz", "no such file"), (tmp_path, "no such file")]
+
+
+def test_distill_data_that_is_not_a_labels_file_is_one_clear_error_before_anything_is_written(tmp_path):
+    """Found by a new user (distill-track): a text file as --data gave numpy's
+    pickle message; ``era distill`` also let a missing key out as a KeyError
+    and wrote its folder first."""
+    from era_controller.learning.track_distill import distill_track
+
+    for path, words in _npz_cases(tmp_path):
+        for run, kind in ((lambda p, out: distill(3, out, iterations=1, episodes=2, data=[p], log=lambda *_: None),
+                           "era distill"),
+                          (lambda p, out: distill_track(3, out, start_from=[p], log=lambda *_: None),
+                           "era distill-track")):
+            out = tmp_path / "out"
+            with pytest.raises(ValueError) as got:
+                run(str(path), str(out))
+            msg = str(got.value)
+            assert msg.startswith(f"{path}: not a labels file of {kind} (") and words in msg, msg
+            assert "pickle" not in msg and "\n" not in msg
+            assert not out.exists(), kind
+
+
+def test_distill_refuses_non_finite_labelled_states(tmp_path):
+    bad = tmp_path / "nan.npz"
+    np.savez(bad, obs=np.full((2, 9), np.nan), labels=np.zeros(2, np.int64))
+    with pytest.raises(ValueError, match="non-finite states"):
+        distill(3, str(tmp_path / "d"), iterations=1, episodes=2, data=[str(bad)], log=lambda *_: None)

@@ -45,6 +45,7 @@ from era_sim.rollout import BatchedArms
 
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint, versions
+from .npzfile import read_arrays
 
 __all__ = ["distill", "add_parser"]
 
@@ -154,6 +155,17 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
                           candidates=planner_candidates)
     model = agent.model
     rng = np.random.default_rng(seed + 10)
+    # the labels to start from, read (and refused) before anything is written
+    X = np.zeros((0, observation_width(n)))
+    Y = np.zeros(0, dtype=np.int64)
+    for f in data:
+        z = read_arrays(f, {"obs": np.float64, "labels": np.int64}, "a labels file of era distill")
+        if z["obs"].ndim != 2 or z["obs"].shape[1] != observation_width(n) or z["labels"].shape != (len(z["obs"]),):
+            raise ValueError(f"{f}: labelled states for another n (obs {z['obs'].shape}), expected n={n}")
+        if len(z["labels"]) and not (0 <= z["labels"].min() and z["labels"].max() < A
+                                     and np.all(np.isfinite(z["obs"]))):
+            raise ValueError(f"{f}: labels outside [0, 2^{n}) or non-finite states")
+        X, Y = np.concatenate([X, z["obs"]]), np.concatenate([Y, z["labels"]])
     os.makedirs(out_dir, exist_ok=True)
     method = {"method": "DAgger imitation of the beam-search planner (era distill)",
               "planner": {"width": planner_width, "horizon": planner_horizon,
@@ -164,15 +176,6 @@ def distill(n: int, out_dir: str, k: Optional[int] = None, iterations: int = 6, 
         json.dump({"config": cfg.to_dict(), "distill": method, "versions": versions(),
                    "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, fh, indent=2)
     t0 = time.time()
-    X = np.zeros((0, observation_width(n)))
-    Y = np.zeros(0, dtype=np.int64)
-    for f in data:
-        with np.load(f) as z:
-            if z["obs"].ndim != 2 or z["obs"].shape[1] != observation_width(n) or len(z["obs"]) != len(z["labels"]):
-                raise ValueError(f"{f}: labelled states for another n (obs {z['obs'].shape}), expected n={n}")
-            if len(z["labels"]) and not (0 <= z["labels"].min() and z["labels"].max() < A):
-                raise ValueError(f"{f}: labels outside [0, 2^{n})")
-            X, Y = np.concatenate([X, z["obs"]]), np.concatenate([Y, z["labels"].astype(np.int64)])
     if len(Y):
         fit_labels(agent, X, Y, epochs, batch, rng, max_candidates)
         log(f"started from {len(Y)} labelled states in {len(data)} file(s)")

@@ -40,6 +40,7 @@ from era_sim.track_env import ERATrackVectorEnv
 
 from ..argtypes import checked_int
 from ..tracking import LoadObserver, TrackBeam
+from .npzfile import read_arrays
 from .hybrid import TrackLearned, critic_inputs, network_inputs, save_hybrid, sizes_of
 
 __all__ = ["distill_track", "collect_labels", "read_labels", "HybridNets", "TRAIN_SEED_BASE", "add_parser"]
@@ -82,13 +83,9 @@ def collect_labels(params, task: str, episodes: int, seed: int, beam: TrackBeam,
 
 def read_labels(path, n: int, width: int):
     """(obs, load, actions, motor) of a labels.npz that distill_track wrote, checked."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            out = [np.asarray(z[k], dtype=t) for k, t in (("obs", np.float64), ("load", np.float64),
-                                                          ("actions", np.int64), ("motor", np.float64))]
-    except (OSError, KeyError, ValueError, EOFError) as exc:
-        raise ValueError(f"{path}: not a labels file of era distill-track ({exc})") from None
-    X, L, A, M = out
+    z = read_arrays(path, {"obs": np.float64, "load": np.float64, "actions": np.int64, "motor": np.float64},
+                    "a labels file of era distill-track")
+    out = X, L, A, M = [z[k] for k in ("obs", "load", "actions", "motor")]
     N = len(A)
     if X.shape != (N, width) or L.shape != (N,) or M.shape != (N,):
         raise ValueError(f"{path}: labelled states for another actuator (obs {X.shape}), expected n={n}, "
@@ -199,6 +196,10 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
     from .neighbours import make_neighbours
     scheme = make_neighbours(neighbours, n, k, params)
     rng = np.random.default_rng(seed + 10)
+    # the labels to start from, read (and refused) before anything is written
+    data = [np.zeros((0, beam.layout.width)), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0)]
+    for f in start_from:
+        data = [np.concatenate([d, v]) for d, v in zip(data, read_labels(f, n, beam.layout.width))]
     os.makedirs(out_dir, exist_ok=True)
     config = {"method": "DAgger imitation of the beam planner (era distill-track)", "n": n, "k": k,
               "iterations": iterations, "episodes": episodes, "tasks": list(tasks), "epochs": epochs,
@@ -207,9 +208,6 @@ def distill_track(n: int, out_dir: str, k: Optional[int] = None, iterations: int
                        "margin_weight": beam.margin_weight, "store_weight": beam.store_weight},
               "seed": seed, "train_seed_base": TRAIN_SEED_BASE, "val_seed": val_seed, "val_episodes": val_episodes}
     t0 = time.time()
-    data = [np.zeros((0, beam.layout.width)), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0)]
-    for f in start_from:
-        data = [np.concatenate([d, v]) for d, v in zip(data, read_labels(f, n, beam.layout.width))]
     scaling = []            # (offset, scale): fixed by the first states trained on
 
     def fit(data):
