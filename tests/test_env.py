@@ -378,3 +378,21 @@ def test_a_bad_max_episode_steps_is_refused_by_every_env(bad):
             make(max_episode_steps=bad)
         assert make(max_episode_steps=0).max_episode_steps == make(max_episode_steps=None).max_episode_steps
         assert make(max_episode_steps=7).max_episode_steps == 7
+
+
+def test_era_sim_submodules_are_attributes_without_importing_ros():
+    """Found by a new user: ``import era_sim; era_sim.env.ERAEnv`` raised
+    AttributeError until something else had imported era_sim.env."""
+    import subprocess
+    import sys
+
+    code = ("import sys, era_sim\n"
+            "assert 'era_sim.env' not in sys.modules\n"          # lazy: not imported by import era_sim
+            "for name in era_sim.LAZY_SUBMODULES:\n"
+            "    assert getattr(era_sim, name).__name__ == 'era_sim.' + name\n"
+            "assert era_sim.env.ERAEnv and era_sim.track_env.ERATrackEnv\n"
+            "assert 'rclpy' not in sys.modules and 'torch' not in sys.modules, 'a submodule pulled ROS or torch'\n"
+            "try:\n    era_sim.nosuch\nexcept AttributeError as e:\n    print('REFUSED', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "REFUSED module 'era_sim' has no attribute 'nosuch'"

@@ -39,6 +39,18 @@ def _register() -> None:
 
 _register()
 
+#: the submodules without ROS that ``era_sim.<name>`` imports on first use (PEP 562), so
+#: ``import era_sim; era_sim.env.ERAEnv`` works as it reads; the ROS ones are imported by name
+LAZY_SUBMODULES = ("env", "track_env", "plant", "layout", "rollout", "tasks", "session", "figures", "render",
+                   "video", "bag")
+
+
+def __getattr__(name: str):
+    if name in LAZY_SUBMODULES:
+        import importlib
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 __all__ = ["ActuatorParams", "ParamsError", "load_params", "available_presets", "ERAModel",
            "Outcome", "StepResult", "reference_step", "training_start", "report_test_starts",
            "ENV_ID", "TRACK_ENV_ID"]
