@@ -6,7 +6,8 @@ import argparse
 import numpy as np
 import pytest
 
-from era_sim.layout import action_bits
+from era_sim.layout import action_bits, bits_to_action
+from era_sim.model import Outcome
 from era_sim.track_env import ERATrackVectorEnv
 from era_controller.energy import run_energy
 from era_controller.learning.hybrid import TrackLearned
@@ -293,12 +294,85 @@ def test_at_n_12_rollouts_keep_stair_episodes_the_network_alone_loses():
     assert rows["rollout:learned"].residual_j < 1e-4
 
 
+def test_the_braking_check_picks_the_springs_against_the_motion_and_knows_a_lost_state():
+    """The springs' torque r (k x + b) is positive over their whole travel (the
+    preload b holds the arm up), so braking an arm that rises locks every spring
+    and braking one that falls connects them all; an arm just under the upper
+    limit at 20 rad/s cannot be kept in range, one at rest can."""
+    ctl = load_tracking_controller("rollout+brake:learned", n=5)
+    p = ctl.params
+    assert ctl.stop_steps == 8 and ctl.greedy_root and ctl.name == "rollout+brake"
+    mid = np.full((4, 5), 0.5 * (p.x_min + p.x_max))
+    assert np.all(np.asarray(p.k) * p.x_min + np.asarray(p.b) > 0)
+    th = np.array([0.0, 0.0, p.angle_max - 0.05, -0.3])
+    om = np.array([1.0, -1.0, 20.0, 0.0])
+    prev = np.array([0b10101, 0b10101, 31, 31])
+    ok, action, motor, (th1, om1, x1) = ctl.brakes(ctl.load_observer.plant, mid, th, om, prev, np.zeros(4))
+    assert ok.tolist() == [True, True, False, True]
+    assert motor.tolist() == [-1.0, 1.0, -1.0, -1.0]         # at its limit against the velocity (0: as rising)
+    # the first braking step, as the plant takes it
+    r = ctl.load_observer.plant.step(mid, th, om, prev, action, motor, np.zeros(4), books=False)
+    assert np.array_equal(th1, r.theta) and np.array_equal(om1, r.omega) and np.array_equal(x1, r.x)
+    opposing = [int(bits_to_action((np.asarray(p.k) * mid[i] + np.asarray(p.b)) * np.sign(om[i] or 1.0) < 0))
+                for i in range(4)]
+    assert opposing == [0, 31, 0, 0]
+    # falling near the lower limit with every spring locked and compressed (x < 0): only connecting
+    # them all (their torque is still upward) stops it in range
+    low = np.full((1, 5), 0.8 * p.x_min)
+    fall = ctl.brakes(ctl.load_observer.plant, low, np.array([p.angle_min + 0.4]), np.array([-3.0]),
+                      np.array([0]), np.zeros(1))
+    assert fall[0][0] and fall[1][0] == 31 and fall[2][0] == 1.0
+    # each is one of the three, the first that works: the clutches as they are, the opposing springs, none
+    for i in range(4):
+        tried = [int(prev[i]), opposing[i], 0]
+        assert int(action[i]) in tried
+        if ok[i]:
+            first = tried.index(int(action[i]))
+            for earlier in tried[:first]:       # an earlier one that works would have been taken
+                one = ctl.brakes(ctl.load_observer.plant, mid[i:i + 1], th[i:i + 1], om[i:i + 1],
+                                 np.array([earlier]), np.zeros(1))
+                assert one[1][0] != earlier or not one[0][0]
+
+
+def test_the_braking_check_keeps_the_gait_episode_that_rollouts_lose_at_n_12():
+    """Gait episode 1 of seed 1000 at n = 12 (docs/energy.md): rollout+greedy
+    speeds the arm into the swing and leaves the range at step 17 (the angle
+    past its upper limit at 5.5 rad/s); with the braking check it runs its 200
+    steps."""
+    steps = {}
+    for spec in ("rollout+greedy:learned", "rollout+brake:learned"):
+        ctl = load_tracking_controller(spec, n=12)
+        ctl.reset()
+        env = ERATrackVectorEnv(1, params=ctl.params, reference="gait", load="task", autoreset_mode="Disabled")
+        obs, _ = env.reset(seed=1001)        # episode 1 of a batch reset with seed 1000
+        for s in range(env.max_episode_steps):
+            obs, _, term, trunc, info = env.step(ctl.act_batch(obs))
+            if term[0] or trunc[0]:
+                break
+        steps[spec] = (s + 1, int(info["outcome"][0]))
+    assert steps == {"rollout+greedy:learned": (18, int(Outcome.ANGLE_OUT_OF_RANGE)),
+                     "rollout+brake:learned": (200, int(Outcome.TIMEOUT))}
+
+
+def test_at_n_12_the_braking_check_keeps_every_held_out_gait_and_stair_episode():
+    """The figures docs/energy.md quotes (seed 1000, 8 episodes a task with their
+    load, n = 12): rollout+brake:learned 8/8 gait at 28.23 deg RMS and 8/8 stair
+    (rollout+greedy:learned: 4/8 and 6/8)."""
+    gait = run_energy("rollout+brake:learned", "gait", n=12, episodes=8, seed=1000, timing_calls=0)
+    stair = run_energy("rollout+brake:learned", "stair", n=12, episodes=8, seed=1000, timing_calls=0)
+    assert gait.completed == 8 and stair.completed == 8
+    assert gait.rms_error_deg == pytest.approx(28.23, abs=0.5) and stair.cost == pytest.approx(0.439, abs=0.05)
+    assert gait.residual_j < 1e-4 and stair.residual_j < 1e-4
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"depth": 0}, "depth"), ({"depth": 6}, "depth"), ({"depth": True}, "depth"), ({"depth": 2.0}, "depth"),
     ({"margin_weight": float("nan")}, "margin_weight"), ({"margin_weight": -1.0}, "margin_weight"),
     ({"store_weight": float("inf")}, "store_weight"), ({"store_weight": 1e308}, "store_weight"),
     ({"greedy_root": 1}, "greedy_root"), ({"greedy_root": "yes"}, "greedy_root"),
     ({"greedy_root": None}, "greedy_root"),
+    ({"stop_steps": -1}, "stop_steps"), ({"stop_steps": 101}, "stop_steps"), ({"stop_steps": True}, "stop_steps"),
+    ({"stop_steps": 8.0}, "stop_steps"), ({"stop_steps": None}, "stop_steps"), ({"stop_steps": 2**70}, "stop_steps"),
 ])
 def test_bad_rollout_settings_are_refused_with_their_name(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -323,9 +397,12 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
     assert greedy.name == "rollout+greedy" and isinstance(greedy.base, TrackLearned)
     assert tracking_spec("rollout+greedy:learned") == "rollout+greedy:learned"
     assert build_policy("rollout+greedy:learned", "", 0, 5, None, task="track").greedy_root
+    brake = build_policy("rollout+brake:learned", "", 0, 5, None, task="track")
+    assert brake.greedy_root and brake.stop_steps == 8 and tracking_spec("rollout+brake:learned")
     for bad in ("rollout:", "rollout:beam", "rollout:rollout:learned", "rollout:/no/such/artifact",
                 "rollout:learned:3", "rollout+greedy:", "rollout+greedy:greedy", "rollout+greedy:rollout:learned",
-                "rollout:rollout+greedy:learned", "rollout+greedy:/no/such/artifact"):
+                "rollout:rollout+greedy:learned", "rollout+greedy:/no/such/artifact", "rollout+brake:",
+                "rollout+brake:beam", "rollout+brake:rollout:learned", "rollout:rollout+brake:learned"):
         with pytest.raises(argparse.ArgumentTypeError):
             tracking_spec(bad)
         with pytest.raises(ValueError):

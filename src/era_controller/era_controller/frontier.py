@@ -42,13 +42,13 @@ from era_sim.params import load_params, with_plant
 
 from .energy import (TASKS, EnergyRow, add_scale_argument, ideal_motor_only, params_of_args, preload_controllers,
                      run_energy)
-from .tracking import LEARNED, ROLLOUT, ROLLOUT_GREEDY
+from .tracking import LEARNED, ROLLOUT, ROLLOUT_BRAKE, ROLLOUT_GREEDY
 
 __all__ = ["frontier", "matched_ratios", "add_parser", "WEIGHTS", "BANDWIDTHS"]
 
 WEIGHTS = (0.0, 0.001, 0.01, 0.1, 1.0, 10.0)
 #: the learned controllers, which run at the one weight their networks were trained for
-LEARNED_SPECS = (LEARNED, ROLLOUT + LEARNED, ROLLOUT_GREEDY + LEARNED)
+LEARNED_SPECS = (LEARNED, ROLLOUT + LEARNED, ROLLOUT_GREEDY + LEARNED, ROLLOUT_BRAKE + LEARNED)
 BANDWIDTHS = (3.0, 5.0, 8.0, 12.0, 15.0, 20.0, 30.0)
 
 

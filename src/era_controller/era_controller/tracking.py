@@ -70,7 +70,8 @@ from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
-           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "OTHER_PLANT", "tracking_specs_text"]
+           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "ROLLOUT_BRAKE",
+           "OTHER_PLANT", "tracking_specs_text"]
 
 
 class TrackingController:
@@ -152,6 +153,13 @@ class TrackGreedy(TrackingController):
         cost = np.where(res.outcome != 0, cost + 1e6, cost).reshape(B, C)
         best = np.argmin(cost, axis=1)
         return self._cand_a[best], self._cand_m[best]
+
+
+#: added to the cost of a rollout that ends where no braking keeps the arm in range
+#: (:meth:`TrackRollout.brakes`): larger than any in-range rollout's cost, finite
+UNSTOPPABLE = 1e6
+#: ``stop_steps`` of ``rollout+brake:`` (chosen on the validation episodes, seed 500: docs/energy.md)
+BRAKE_STEPS = 8
 
 
 def spring_margin(params: ActuatorParams, x) -> np.ndarray:
@@ -388,6 +396,18 @@ class TrackRollout(TrackingController):
     load estimate in the search too, it kept 0 of 8 validation gait episodes
     at n = 8, against 8 of 8 with it taken as zero: docs/energy.md.)
 
+    ``stop_steps`` > 0 (``rollout+brake:``, with ``greedy_root``): a braking
+    check (:meth:`brakes`) at the end of every rollout that stayed in range:
+    can the arm still be kept in range for ``stop_steps`` more steps (or
+    brought to rest) by holding one of three braking actions, the motor at its
+    limit against the velocity? Rollouts that end where it cannot are ranked
+    after all that end where it can (:data:`UNSTOPPABLE` is added to their
+    cost), before those out of range; and where no rollout ends where it can,
+    the braking action is taken now, if it keeps the arm in range from here.
+    At n = 12 on the 16 test gait episodes it kept 16 (``rollout+greedy:`` 11)
+    and 16 stair episodes (10); at n = 8 it lost gait episodes that
+    ``rollout+greedy:`` keeps, so it is not the default (docs/energy.md).
+
     The defaults (``depth`` 4, ``margin_weight`` 0.3, ``store_weight`` 0) were
     chosen at n = 5 on the validation episodes of distill-track (seed 500, 8 per
     task), never on the test seeds ``era energy`` quotes (1000 on), and
@@ -400,7 +420,7 @@ class TrackRollout(TrackingController):
     name = "rollout"
 
     def __init__(self, base: TrackingController, depth: int = 4, margin_weight: float = 0.3,
-                 store_weight: float = 0.0, greedy_root: bool = False) -> None:
+                 store_weight: float = 0.0, greedy_root: bool = False, stop_steps: int = 0) -> None:
         if not callable(getattr(base, "propose", None)) or not isinstance(getattr(base, "load_observer", None),
                                                                           LoadObserver):
             raise ValueError(f"rollout needs a learned tracking controller (an era-hybrid artifact) as its base, "
@@ -418,6 +438,11 @@ class TrackRollout(TrackingController):
         self.greedy_root = bool(greedy_root)
         if self.greedy_root:
             self.name = "rollout+greedy"
+        if isinstance(stop_steps, bool) or not isinstance(stop_steps, (int, np.integer)) or not 0 <= stop_steps <= 100:
+            raise ValueError(f"stop_steps must be an integer within [0, 100], got {stop_steps!r}")
+        self.stop_steps = int(stop_steps)
+        if self.stop_steps:
+            self.name = "rollout+brake"
         self.reset()
 
     @property
@@ -447,6 +472,43 @@ class TrackRollout(TrackingController):
             # every step out of range: the least cost anyway (the rollouts then decide)
             out[s:e] = _cheapest_first_step(err * err + weight * res.electrical, res.outcome, e - s, A)
         return out
+
+    def brakes(self, plant, x, th, om, prev, load):
+        """Whether each state can be kept in range for ``stop_steps`` control
+        steps, or brought to rest in range before, by one of three braking
+        actions held over them, each with the motor at its limit against the
+        velocity: the clutches as they are; connected exactly the springs whose
+        torque ``r (k x + b)`` opposes the velocity, the others locked; every
+        spring locked. On ``plant`` (the rollouts' model) under ``load`` held.
+        Returns ``(ok (R,), the first braking action that works (R,), its motor
+        command (R,), its first step's (theta, omega, x))`` (the clutches as
+        they are where none works)."""
+        R, K = len(th), 3
+        sgn = np.where(om >= 0.0, 1.0, -1.0)
+        k, b = np.asarray(self.params.k), np.asarray(self.params.b)
+        opposing = (k * x + b) * sgn[:, None] < 0.0        # spring i's torque r (k x + b) against the velocity
+        acts = np.stack([prev, bits_to_action(opposing), np.zeros(R, dtype=np.int64)], axis=1)
+        rep = lambda v: np.repeat(v, K, axis=0)  # noqa: E731 - each state once per braking action
+        bx, bth, bom, bprev, bl, bs = rep(x), rep(th), rep(om), rep(prev), rep(load), rep(sgn)
+        ba, bm = acts.ravel(), -bs
+        ok = np.zeros(R * K, dtype=bool)
+        alive = np.ones(R * K, dtype=bool)       # in range, still moving
+        first = None
+        for j in range(self.stop_steps):
+            i = np.arange(R * K) if j == 0 else np.flatnonzero(alive)
+            if not len(i):
+                break
+            res = plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], bl[i], books=False)
+            if j == 0:
+                first = (res.theta, res.omega, res.x)
+            stopped = (res.outcome == 0) & (res.omega * bs[i] <= 0.0)
+            ok[i[stopped]] = True
+            alive[i[(res.outcome != 0) | stopped]] = False
+            bx[i], bth[i], bom[i], bprev[i] = res.x, res.theta, res.omega, ba[i]
+        ok = (ok | alive).reshape(R, K)      # at rest in range, or still moving but in range all along
+        pick = np.argmax(ok, axis=1)             # the first that works (the clutches as they are first)
+        row = np.arange(R) * K + pick
+        return ok.any(axis=1), ba[row], bm[row], tuple(v[row] for v in first)
 
     def act_batch(self, obs):
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
@@ -492,6 +554,11 @@ class TrackRollout(TrackingController):
             if d == self.depth - 1:
                 cost = cost + self.margin_weight * spring_margin(self.params, x) \
                     + self.store_weight * res.energy["elastic"]
+                if self.stop_steps:
+                    # a rollout that ends where no braking keeps the arm in range comes after every one
+                    # that ends where braking does, before those out of range
+                    cost = np.where(np.isfinite(cost) & ~self.brakes(plant, x, th, om, prev, held)[0],
+                                    cost + UNSTOPPABLE, cost)
                 break
             window = np.concatenate([ref[:, d + 1:], np.repeat(ref[:, -1:], d + 1, axis=1)], axis=1)
             o = self.layout.build(self._bits[prev], x, th, om, window)
@@ -499,10 +566,21 @@ class TrackRollout(TrackingController):
             a = near[:, 0]
         per = cost.reshape(B, C)
         best = np.argmin(per, axis=1)
-        best = np.where(np.isfinite(per[np.arange(B), best]), best, fallback)
+        least = per[np.arange(B), best]
+        best = np.where(np.isfinite(least), best, fallback)
         row = np.arange(B) * C + best
         actions, motors = first_a[row], first_m[row]
-        observer.expect(f, actions, motors, load, obs=obs2, predicted=tuple(v[row] for v in predicted))
+        predicted = tuple(v[row] for v in predicted)
+        if self.stop_steps and (least >= UNSTOPPABLE).any():
+            # no rollout ends where braking keeps the arm in range: brake now, where that does
+            i = np.flatnonzero(least >= UNSTOPPABLE)
+            ok, ba, bm, bp = self.brakes(plant, f.spring_displacement[i], f.angle[i], f.velocity[i],
+                                         bits_to_action(f.clutches[i] > 0.5), load[i])
+            j = i[ok]
+            actions[j], motors[j] = ba[ok], bm[ok]           # (fancy-indexed above: copies)
+            for v, w in zip(predicted, bp):
+                v[j] = w[ok]
+        observer.expect(f, actions, motors, load, obs=obs2, predicted=predicted)
         return actions, motors
 
 
@@ -562,7 +640,11 @@ ROLLOUT = "rollout:"
 #: ``rollout+greedy:learned`` / ``rollout+greedy:<artifact>``: the same, with the one-step
 #: greedy clutch action among the root candidates (``TrackRollout(greedy_root=True)``)
 ROLLOUT_GREEDY = "rollout+greedy:"
-_ROLLOUTS = {ROLLOUT: False, ROLLOUT_GREEDY: True}       # prefix -> greedy_root
+#: ``rollout+brake:learned`` / ``rollout+brake:<artifact>``: the same as ``rollout+greedy:``, with
+#: the braking check (``TrackRollout(greedy_root=True, stop_steps=BRAKE_STEPS)``)
+ROLLOUT_BRAKE = "rollout+brake:"
+_ROLLOUTS = {ROLLOUT: {}, ROLLOUT_GREEDY: {"greedy_root": True},        # prefix -> TrackRollout's settings
+             ROLLOUT_BRAKE: {"greedy_root": True, "stop_steps": BRAKE_STEPS}}
 
 
 def _rollout_of(text: str):
@@ -581,7 +663,7 @@ def _is_learned_spec(text: str) -> bool:
 
 def is_tracking_spec(text: str) -> bool:
     """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path,
-    or ``rollout:`` / ``rollout+greedy:`` and one of the last two)."""
+    or ``rollout:`` / ``rollout+greedy:`` / ``rollout+brake:`` and one of the last two)."""
     rollout = _rollout_of(text)
     if rollout is not None:
         return _is_learned_spec(rollout[1])
@@ -601,7 +683,7 @@ def tracking_specs_text(for_node: bool = False) -> str:
     the names that define them."""
     names = ", ".join(k for k in sorted(TRACKING_CONTROLLERS) if not (for_node and k in OTHER_PLANT))
     return (f"{names}, {LEARNED}, an era-hybrid artifact path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH, "
-            f"{ROLLOUT_GREEDY}{LEARNED} or {ROLLOUT_GREEDY}PATH")
+            f"{ROLLOUT_GREEDY}{LEARNED} or {ROLLOUT_GREEDY}PATH, {ROLLOUT_BRAKE}{LEARNED} or {ROLLOUT_BRAKE}PATH")
 
 
 def tracking_spec(text: str) -> str:
@@ -650,7 +732,7 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         prefix, inner = rollout
         if not is_tracking_spec(spec):
             raise ValueError(f"{spec!r}: {prefix} takes {LEARNED} or an era-hybrid artifact path")
-        return TrackRollout(load_tracking_controller(inner, params=p), greedy_root=_ROLLOUTS[prefix])
+        return TrackRollout(load_tracking_controller(inner, params=p), **_ROLLOUTS[prefix])
     if spec not in TRACKING_CONTROLLERS and _is_learned_spec(spec):
         import os
 
