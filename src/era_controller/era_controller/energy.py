@@ -392,7 +392,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                          "era-hybrid artifact path, rollout:learned or rollout:PATH (that controller improved by "
                          "rollouts on the plant model), rollout+greedy:learned or rollout+greedy:PATH (the same "
                          "with the one-step greedy clutch action among the rollouts), rollout+brake:learned or "
-                         "rollout+brake:PATH (that with a braking check: at n = 12 it keeps the gait), or motor-only:WN "
+                         "rollout+brake:PATH (that with a braking check: at n = 12 it keeps the gait), or "
+                         "motor-only:WN "
                          "(bandwidth, rad/s)")
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     ap.add_argument("--episodes", type=checked_int(1, 100_000), default=8)
