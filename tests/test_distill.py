@@ -125,7 +125,7 @@ def _npz_cases(tmp_path):
              load=np.zeros(1), actions=np.zeros(1, np.int64), motor=np.zeros(1))
     return [(text, "not an .npz archive"), (empty, "not an .npz archive"), (cut, "not a labels file"),
             (other, "missing the arrays "), (other, "; it holds ['obs']"), (objects, "it holds Python objects"),
-            (tmp_path / "missing.npz", "no such file"), (tmp_path, "no such file")]
+            (tmp_path / "missing.npz", "No such file or directory"), (tmp_path, "a folder")]
 
 
 def test_distill_data_that_is_not_a_labels_file_is_one_clear_error_before_anything_is_written(tmp_path):

@@ -259,3 +259,7 @@ def test_distill_track_starts_from_an_earlier_runs_labels_and_refuses_a_bad_file
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a labels file"):
         distill_track(5, str(tmp_path / "y"), start_from=[str(tmp_path / "junk.npz")], log=lambda *_: None)
+    scalar = tmp_path / "scalar.npz"            # a review's find: len() of a 0-d array was a TypeError
+    np.savez(str(scalar), obs=np.zeros((1, 7)), load=np.zeros(1), actions=np.int64(3), motor=np.zeros(1))
+    with pytest.raises(ValueError, match=r"actions of shape \(\), expected one per labelled state"):
+        distill_track(5, str(tmp_path / "z"), start_from=[str(scalar)], log=lambda *_: None)

@@ -240,8 +240,8 @@ def test_peers_set_refuses_a_bad_value_naming_its_key(kv, words, capsys):
 def test_peers_set_takes_good_values_as_their_fields_types():
     import argparse
 
-    from era_controller.peers.cli import _config
+    from era_controller.peers.cli import peer_config
 
-    cfg = _config(argparse.Namespace(n=3, steps=64, set=["lr=1e-3", "huber=off", "hidden=64, 32", "gamma=1",
+    cfg = peer_config(argparse.Namespace(n=3, steps=64, set=["lr=1e-3", "huber=off", "hidden=64, 32", "gamma=1",
                                                          "num_envs=8"]), "dqn", 0)
     assert (cfg.lr, cfg.huber, cfg.hidden, cfg.gamma, cfg.num_envs) == (1e-3, False, [64, 32], 1.0, 8)

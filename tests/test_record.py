@@ -367,9 +367,11 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(ros, tmp_path, storage):
     try:
         tr = bag.read_transitions(path, n=N)
     except bag.BagError as exc:
-        # the kill landed inside a flush's one write (the module doc): the
-        # error says so, and reindex recovers every complete chunk
-        assert storage == "mcap" and "era bag reindex" in str(exc), exc
+        # the kill landed inside a flush's one write (MCAP, the module doc) or inside its
+        # checkpoint (sqlite3: rosbags reads the .db3 ignoring its write-ahead log; seen once
+        # in a fresh-clone make test): the error says so, and reindex recovers every complete
+        # chunk, or replays the log (test_a_torn_sqlite_checkpoint_... below, deterministically)
+        assert "era bag reindex" in str(exc), exc
         bag.reindex(path)
         tr = bag.read_transitions(path, n=N)
     k = len(tr["step"])
@@ -386,6 +388,57 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(ros, tmp_path, storage):
     trans = [d for topic, _, _, _, d in mcap_messages(files) if topic == "/transitions"]
     assert len(trans) >= k and [d.step for d in trans[:k]] == tr["step"].tolist()
     assert "bag " not in proc.stdout.read()  # no clean shutdown happened
+
+
+def test_a_torn_sqlite_checkpoint_is_named_and_reindex_replays_the_log(tmp_path):
+    """A recorder killed inside a flush's checkpoint leaves a .db3 whose pages are
+    half copied from its write-ahead log; rosbags opens a .db3 immutable, ignoring
+    the log, so the bag cannot be read. Made here on purpose: 50 messages flushed,
+    70 more committed to the log, the process gone without a checkpoint, and every
+    page the log holds overwritten with junk in the .db3 (a checkpoint torn at its
+    worst). The error names `era bag reindex`, which replays the log: all 120."""
+    import struct
+    import textwrap
+
+    path = tmp_path / "torn"
+    db = path / "torn_0.db3"
+    code = textwrap.dedent(f"""
+        import os, sqlite3
+        from rclpy.serialization import serialize_message
+        from era_msgs.msg import Transition
+        from era_sim.bag import BagWriter
+        from era_sim.layout import observation_width
+        w = observation_width({N})
+        msg = lambda i: serialize_message(Transition(episode=0, step=i, observation=[0.0] * w, action=1,
+                                                     reward=-0.5, next_observation=[0.0] * w))
+        b = BagWriter({str(path)!r}, storage="sqlite3")
+        b.add_topic("/transitions", "era_msgs/msg/Transition", [])
+        for i in range(50):
+            b.write("/transitions", msg(i), timestamp=i + 1)
+        b.flush()
+        con = sqlite3.connect({str(db)!r})          # a second writer of the same file
+        (tid,), = con.execute("SELECT id FROM topics").fetchall()
+        con.executemany("INSERT INTO messages(topic_id, timestamp, data) VALUES(?, ?, ?)",
+                        [(tid, i + 1, msg(i)) for i in range(50, 120)])
+        con.commit()
+        os._exit(0)                                  # as a SIGKILL: no close, no checkpoint
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    log = (path / "torn_0.db3-wal").read_bytes()
+    page = struct.unpack(">I", log[8:12])[0]
+    pages = {struct.unpack(">I", log[o:o + 4])[0] for o in range(32, len(log) - 24 - page + 1, 24 + page)}
+    assert 1 in pages and len(pages) > 3
+    with open(db, "r+b") as fh:
+        for pg in pages:
+            fh.seek((pg - 1) * page)
+            fh.write(b"\xa5" * page)
+    with pytest.raises(bag.BagError, match=r"killed inside a flush's checkpoint\? `era bag reindex` replays"):
+        bag.read_transitions(path, n=N)
+    info = bag.reindex(path)
+    assert info["message_count"] == 120 and info["recovered"] == ["torn_0.db3"]
+    assert sorted(p.name for p in path.iterdir()) == ["metadata.yaml", "torn_0.db3"]     # one plain file
+    assert bag.read_transitions(path, n=N)["step"].tolist() == list(range(120))
 
 
 @pytest.mark.fault

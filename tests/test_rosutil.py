@@ -245,6 +245,12 @@ def test_qos_watch_names_an_endpoint_the_graph_cannot_name_and_waits_for_its_own
     (["trainer_node", "--ros-args", "-p"], 2,
      "bad --ros-args: Couldn't parse trailing -p flag. No parameter override rule found."),
     (["trainer_node", "--n", "5"], 2, "unexpected argument '--n': settings are parameters, after --ros-args"),
+    # found by a review: rcl's own "unknown ROS argument" was still a traceback, --help inside --ros-args too
+    (["trainer_node", "--ros-args", "-p", "n:=3", "--help"], 0, "trainer_node: learns from live transitions"),
+    (["trainer_node", "--ros-args", "--log_level", "debug"], 2,
+     "bad --ros-args: unknown ROS argument(s) '--log_level', 'debug' (-p name:=value sets a parameter"),
+    (["trainer_node", "--ros-args", "--params-file", "/nonexistent/p.yaml"], 2,
+     "bad --ros-args: Couldn't parse params file: '--params-file /nonexistent/p.yaml'. Error: Error opening YAML"),
     (["trainer_node", ""], 2, "unexpected argument ''"),
 ])
 def test_a_node_command_line_is_judged_before_anything_starts(argv, status, words):
@@ -256,7 +262,19 @@ def test_a_node_command_line_is_judged_before_anything_starts(argv, status, word
         assert verdict is None
         return
     assert verdict[0] == status and words in verdict[1], verdict
-    assert "arguments.c" not in verdict[1] and "\n" not in verdict[1] or status == 0
+    assert "arguments.c" not in verdict[1] and "error not set" not in verdict[1] and "\n" not in verdict[1] \
+        or status == 0
+
+
+def test_a_malformed_params_file_keeps_the_parser_s_reason_on_one_line(tmp_path):
+    from era_controller.trainer_node import TrainerNode
+    from era_sim.rosutil import command_line_verdict
+
+    bad = tmp_path / "p.yaml"
+    bad.write_text("a: [unclosed\n")
+    status, text = command_line_verdict(["trainer_node", "--ros-args", "--params-file", str(bad)], TrainerNode)
+    assert status == 2 and text.startswith(f"bad --ros-args: Couldn't parse params file: '--params-file {bad}'")
+    assert "Error: " in text and "parse.c" not in text and "\n" not in text, text
 
 
 def test_node_help_reads_the_module_docstring_through_a_partial():

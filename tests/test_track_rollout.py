@@ -204,29 +204,37 @@ def test_when_every_first_step_leaves_the_range_the_cheapest_one_is_taken(greedy
     assert a[0] == cand[int(np.argmin(raw))] and np.isfinite(m[0])
 
 
-@pytest.mark.parametrize("spec, n, reference", [("rollout:learned", 5, "stair"),
-                                                ("rollout+greedy:learned", 8, "gait")])
-def test_the_load_estimate_follows_the_state_the_chosen_rollout_predicts(spec, n, reference):
+@pytest.mark.parametrize("spec, n, reference, arms, seed, steps", [
+    ("rollout:learned", 5, "stair", 4, 21, 8), ("rollout+greedy:learned", 8, "gait", 4, 21, 8),
+    # gait episode 1 of seed 1000 at n = 12, where the braking check brakes now at step 12
+    ("rollout+brake:learned", 12, "gait", 1, 1001, 16)])
+def test_the_load_estimate_follows_the_state_the_chosen_rollout_predicts(spec, n, reference, arms, seed, steps):
     """The first step's prediction handed to the load observer is the chosen
-    candidate's (a greedy root one too): the next estimate equals one from an
-    observer that steps the model on the decision itself."""
+    candidate's (a greedy root one, and a braking action taken now, too): the
+    next estimate equals one from an observer that steps the model on the
+    decision itself."""
     ctl = load_tracking_controller(spec, n=n)
     twin = LoadObserver(ctl.params, ctl.load_observer.plant)
-    env = ERATrackVectorEnv(4, params=ctl.params, reference=reference, load="task", autoreset_mode="Disabled")
-    obs, _ = env.reset(seed=21)
+    env = ERATrackVectorEnv(arms, params=ctl.params, reference=reference, load="task", autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=seed)
     ctl.reset()
     root = 0            # decisions that are not an actor's neighbour with its motor command
-    for step in range(8):
+    braked = 0          # decisions at the motor's limit: braking now (the actor's tanh stays inside)
+    largest = 0.0
+    for step in range(steps):
         a, m = ctl.act_batch(obs)
         f = ctl.layout.split(obs)
         load = twin.observe(f)
         assert np.array_equal(load, ctl.load_observer.estimate)
         _, motor, cand = ctl.base.propose(obs, load)
         root += sum(not (a[i] in cand[i] and m[i] == motor[i]) for i in range(len(a)))
+        braked += int(np.sum(np.abs(m) == 1.0))
+        largest = max(largest, float(np.max(np.abs(load))))
         twin.expect(f, a, m, load)
         obs, *_ = env.step((a, m))
-    assert np.any(np.abs(load) > 0.1)
+    assert largest > 0.1                  # a load was estimated (the gait's is 0 in its swing)
     assert (root > 0) == ctl.greedy_root
+    assert (braked > 0) == (ctl.stop_steps > 0)
 
 
 def test_a_rollout_decision_is_in_range_deterministic_and_the_same_for_a_republished_state(rollout):

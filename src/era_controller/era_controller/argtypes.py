@@ -78,6 +78,17 @@ def checked_float(lo: float, hi: float) -> Callable[[str], float]:
     return parse
 
 
+def checked_bool(text: str) -> bool:
+    """argparse type: a switch's value, ``1``/``true``/``yes``/``on`` or
+    ``0``/``false``/``no``/``off`` (any case); anything else refused."""
+    word = str(text).strip().lower()
+    if word in ("1", "true", "yes", "on"):
+        return True
+    if word in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"must be true or false, got {_show(text)}")
+
+
 def checker_for(name: str, typ: type) -> Callable[[str], float]:
     """The checked parser of a number named ``name`` (``int`` or ``float``): its
     range from :data:`BOUNDS`, else the defaults."""

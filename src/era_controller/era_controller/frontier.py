@@ -6,7 +6,7 @@
 The ERA's controller (``--controller``: ``beam``, the default, the
 receding-horizon search over clutches x motor levels, the one-step
 ``greedy``, or the learned ``rollout:learned`` / ``rollout+greedy:learned`` /
-``learned``, which run only
+``rollout+brake:learned`` / ``learned``, which run only
 at the weight their networks were trained for; all minimise ``error^2 +
 energy_weight * electrical J``) is run at each ``--weights`` value of the
 YAML's ``tracking.energy_weight`` (``--also``: more ERA controllers beside

@@ -44,7 +44,10 @@ the clutch action and the motor command in [-1, 1].
                    and once with the actor's motor command (the k
                    neighbours of the actor's proto-action appear to miss
                    the actions that keep the gait in range at n = 8 and
-                   12; ``greedy_root``)
+                   12; ``greedy_root``); ``rollout+brake:NAME``: that, with
+                   a braking check (``stop_steps``: rollouts that end where
+                   no braking keeps the arm in range come last, and where
+                   every one does, it brakes now; it keeps the n = 12 gait)
 ``motor-only``     the baseline: the springs locked and the YAML's
                    ``motor_only`` motor (sized for the whole task) under
                    computed torque: ``J (a_ref + wn^2 e + 2 wn de) + m g L
@@ -71,7 +74,7 @@ from era_sim.plant import Plant
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
            "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "ROLLOUT_BRAKE",
-           "OTHER_PLANT", "tracking_specs_text"]
+           "OTHER_PLANT", "tracking_spec_problem", "tracking_specs_text"]
 
 
 class TrackingController:
@@ -155,9 +158,6 @@ class TrackGreedy(TrackingController):
         return self._cand_a[best], self._cand_m[best]
 
 
-#: added to the cost of a rollout that ends where no braking keeps the arm in range
-#: (:meth:`TrackRollout.brakes`): larger than any in-range rollout's cost, finite
-UNSTOPPABLE = 1e6
 #: ``stop_steps`` of ``rollout+brake:`` (chosen on the validation episodes, seed 500: docs/energy.md)
 BRAKE_STEPS = 8
 
@@ -401,8 +401,7 @@ class TrackRollout(TrackingController):
     can the arm still be kept in range for ``stop_steps`` more steps (or
     brought to rest) by holding one of three braking actions, the motor at its
     limit against the velocity? Rollouts that end where it cannot are ranked
-    after all that end where it can (:data:`UNSTOPPABLE` is added to their
-    cost), before those out of range; and where no rollout ends where it can,
+    after all that end where it can, before those out of range; and where no rollout ends where it can,
     the braking action is taken now, if it keeps the arm in range from here.
     At n = 12 on the 16 test gait episodes it kept 16 (``rollout+greedy:`` 11)
     and 16 stair episodes (10); at n = 8 it lost gait episodes that
@@ -441,8 +440,8 @@ class TrackRollout(TrackingController):
         if isinstance(stop_steps, bool) or not isinstance(stop_steps, (int, np.integer)) or not 0 <= stop_steps <= 100:
             raise ValueError(f"stop_steps must be an integer within [0, 100], got {stop_steps!r}")
         self.stop_steps = int(stop_steps)
-        if self.stop_steps:
-            self.name = "rollout+brake"
+        if self.stop_steps:          # the spec rollout+brake: is the greedy root and the check
+            self.name = "rollout+brake" if self.greedy_root else "rollout+stop-check"
         self.reset()
 
     @property
@@ -535,6 +534,7 @@ class TrackRollout(TrackingController):
         a, m = cand.ravel(), motors.ravel()
         first_a, first_m = a, m
         cost = np.zeros(B * C)
+        lost = np.zeros(B * C, dtype=bool)      # in range, but no braking keeps it so from the rollout's end
         held_stages = np.broadcast_to(held[:, None], (B * C, len(plant.load_offsets)))
         for d in range(self.depth):
             # the root's inputs are checked; past it they are the plant's own states, the scheme's
@@ -555,25 +555,26 @@ class TrackRollout(TrackingController):
                 cost = cost + self.margin_weight * spring_margin(self.params, x) \
                     + self.store_weight * res.energy["elastic"]
                 if self.stop_steps:
-                    # a rollout that ends where no braking keeps the arm in range comes after every one
-                    # that ends where braking does, before those out of range
-                    cost = np.where(np.isfinite(cost) & ~self.brakes(plant, x, th, om, prev, held)[0],
-                                    cost + UNSTOPPABLE, cost)
+                    lost = np.isfinite(cost) & ~self.brakes(plant, x, th, om, prev, held)[0]
                 break
             window = np.concatenate([ref[:, d + 1:], np.repeat(ref[:, -1:], d + 1, axis=1)], axis=1)
             o = self.layout.build(self._bits[prev], x, th, om, window)
             _, m, near = self.base.propose(o, held, 1)
             a = near[:, 0]
         per = cost.reshape(B, C)
-        best = np.argmin(per, axis=1)
-        least = per[np.arange(B), best]
-        best = np.where(np.isfinite(least), best, fallback)
+        # the cheapest rollout that ends where braking keeps the arm in range; else (stop_steps) the
+        # cheapest in range, braking now instead where that keeps it in range; else the fallback
+        safe = np.where(lost.reshape(B, C), np.inf, per)
+        best = np.argmin(safe, axis=1)
+        none_safe = ~np.isfinite(safe[np.arange(B), best])
+        best = np.where(none_safe, np.argmin(per, axis=1), best)
+        best = np.where(np.isfinite(per[np.arange(B), best]), best, fallback)
         row = np.arange(B) * C + best
         actions, motors = first_a[row], first_m[row]
         predicted = tuple(v[row] for v in predicted)
-        if self.stop_steps and (least >= UNSTOPPABLE).any():
+        if self.stop_steps and none_safe.any():
             # no rollout ends where braking keeps the arm in range: brake now, where that does
-            i = np.flatnonzero(least >= UNSTOPPABLE)
+            i = np.flatnonzero(none_safe)
             ok, ba, bm, bp = self.brakes(plant, f.spring_displacement[i], f.angle[i], f.velocity[i],
                                          bits_to_action(f.clutches[i] > 0.5), load[i])
             j = i[ok]

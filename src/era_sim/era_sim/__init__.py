@@ -39,8 +39,9 @@ def _register() -> None:
 
 _register()
 
-#: the submodules without ROS that ``era_sim.<name>`` imports on first use (PEP 562), so
-#: ``import era_sim; era_sim.env.ERAEnv`` works as it reads; the ROS ones are imported by name
+#: the submodules of the Python API (none imports ROS) that ``era_sim.<name>`` imports on
+#: first use (PEP 562), so ``import era_sim; era_sim.env.ERAEnv`` works as it reads; the
+#: others (the nodes, their DDS and wire helpers) are imported by name
 LAZY_SUBMODULES = ("env", "track_env", "plant", "layout", "rollout", "tasks", "session", "figures", "render",
                    "video", "bag")
 

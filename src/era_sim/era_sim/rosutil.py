@@ -396,11 +396,17 @@ def command_line_verdict(argv, node_factory) -> Optional[tuple]:
 
     try:
         own = remove_ros_args(argv)[1:]
+    except _impl.UnknownROSArgsError as exc:           # its text: the list of them, "['--help']"
+        unknown = re.findall(r"'((?:[^'\\]|\\.)*)'", str(exc)) or [str(exc)]
+        if any(a in HELP_FLAGS for a in unknown):
+            return 0, node_help(node_factory)
+        return 2, (f"bad --ros-args: unknown ROS argument(s) {', '.join(repr(a) for a in unknown)} "
+                   f"(-p name:=value sets a parameter; --help lists them)")
     except _impl.RCLError as exc:
-        # rcl's message ends with its own source position (". Error: error not set, at .../arguments.c:352"
-        # or ", at .../arguments.c:356")
-        reason = re.sub(r"(\. Error: .*|, at \S+:\d+)$", "", str(exc).strip())
-        reason = reason.removeprefix("Failed to parse ROS arguments: ")
+        # rcl's message carries its own source positions (", at .../arguments.c:352") and, where it has
+        # no more to say, ". Error: error not set"; what the parser said (a YAML error) is kept
+        reason = re.sub(r",? at /\S+:\d+|\. Error: error not set", "", str(exc))
+        reason = " ".join(reason.split()).removeprefix("Failed to parse ROS arguments: ")
         return 2, f"bad --ros-args: {reason}"
     if any(a in HELP_FLAGS for a in own):
         return 0, node_help(node_factory)

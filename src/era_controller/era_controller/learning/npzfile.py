@@ -21,19 +21,24 @@ def read_arrays(path, dtypes: Mapping[str, type], what: str) -> Dict[str, np.nda
     def refuse(why: str) -> ValueError:
         return ValueError(f"{os.fspath(path)}: not {what} ({why})")
 
-    if not os.path.isfile(path):
-        raise refuse("no such file")
+    if os.path.isdir(path):
+        raise refuse("a folder")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as exc:                              # missing, unreadable
+        raise refuse(exc.strerror or type(exc).__name__) from None
     if not zipfile.is_zipfile(path):                     # before numpy, which reads text as a pickle
         raise refuse("not an .npz archive")
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in dtypes if k not in z.files]
-            if missing:
-                raise refuse(f"missing the arrays {', '.join(missing)}; it holds {sorted(z.files) or 'none'}")
-            return {k: np.asarray(z[k], dtype=t) for k, t in dtypes.items()}
+            held = sorted(z.files)
+            arrays = {} if missing else {k: np.asarray(z[k], dtype=t) for k, t in dtypes.items()}
     except (OSError, ValueError, EOFError, TypeError, zipfile.BadZipFile) as exc:
-        if str(exc).startswith(f"{os.fspath(path)}: not "):
-            raise
         if "pickle" in str(exc):                          # numpy's words for an object array
             raise refuse("it holds Python objects, which are not read: plain arrays only") from None
         raise refuse(f"{type(exc).__name__}: {exc}") from None
+    if missing:
+        raise refuse(f"missing the arrays {', '.join(missing)}; it holds {held or 'none'}")
+    return arrays

@@ -86,6 +86,8 @@ def read_labels(path, n: int, width: int):
     z = read_arrays(path, {"obs": np.float64, "load": np.float64, "actions": np.int64, "motor": np.float64},
                     "a labels file of era distill-track")
     out = X, L, A, M = [z[k] for k in ("obs", "load", "actions", "motor")]
+    if A.ndim != 1:
+        raise ValueError(f"{path}: actions of shape {A.shape}, expected one per labelled state")
     N = len(A)
     if X.shape != (N, width) or L.shape != (N,) or M.shape != (N,):
         raise ValueError(f"{path}: labelled states for another actuator (obs {X.shape}), expected n={n}, "

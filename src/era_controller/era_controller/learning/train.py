@@ -56,7 +56,7 @@ import torch
 from era_sim.model import ERAModel, Outcome
 from era_sim.rollout import BatchedArms
 
-from ..argtypes import ArgumentParser
+from ..argtypes import ArgumentParser, checked_bool
 from .agent import WolpertingerAgent, WolpertingerConfig
 from .checkpoint import save_checkpoint, versions
 
@@ -235,14 +235,6 @@ _CLI_FIELDS = {  # config field -> (type, help)
 }
 
 
-def _bool(s: str) -> bool:
-    if s.lower() in ("1", "true", "yes", "on"):
-        return True
-    if s.lower() in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean, got {s!r}")
-
-
 def add_train_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``era train`` on an argparse subparsers object."""
     ap = subparsers.add_parser("train", help="train a DDPG + Wolpertinger controller",
@@ -253,11 +245,11 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                     help="base config: tuned defaults, or the report's code settings")
     for name, (typ, hlp) in _CLI_FIELDS.items():
         ap.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=hlp)
-    ap.add_argument("--twin-critics", dest="twin_critics", type=_bool, default=None)
-    ap.add_argument("--grad-inverter", dest="grad_inverter", type=_bool, default=None)
-    ap.add_argument("--eval-target-networks", dest="eval_target_networks", type=_bool, default=None,
+    ap.add_argument("--twin-critics", dest="twin_critics", type=checked_bool, default=None)
+    ap.add_argument("--grad-inverter", dest="grad_inverter", type=checked_bool, default=None)
+    ap.add_argument("--eval-target-networks", dest="eval_target_networks", type=checked_bool, default=None,
                     help="evaluate and checkpoint the target (Polyak-averaged) networks")
-    ap.add_argument("--model-targets", dest="model_targets", type=_bool, default=None,
+    ap.add_argument("--model-targets", dest="model_targets", type=checked_bool, default=None,
                     help="simulator all-action backups (see WolpertingerConfig)")
     ap.add_argument("--hidden", type=int, nargs="+", default=None, help="actor and critic hidden sizes")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")

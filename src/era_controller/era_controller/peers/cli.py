@@ -29,21 +29,16 @@ import sys
 __all__ = ["add_parser", "main"]
 
 
-_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
-
-
 def _coerce(field, value: str):
     """``--set KEY=VALUE``'s value as the PeerConfig field's type, checked as
     the CLI's own numbers are (:func:`era_controller.argtypes.checker_for`:
     range by name, no NaN, inf or subnormal); one ValueError naming the key."""
-    from ..argtypes import checker_for
+    from ..argtypes import checked_bool, checker_for
 
     default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
     try:
         if isinstance(default, bool):
-            if value.strip().lower() not in _TRUE + _FALSE:
-                raise argparse.ArgumentTypeError(f"must be true or false, got {value!r}")
-            return value.strip().lower() in _TRUE
+            return checked_bool(value)
         if isinstance(default, (int, float)):
             return checker_for(field.name, type(default))(value)
         if isinstance(default, list):
@@ -56,7 +51,9 @@ def _coerce(field, value: str):
     return value
 
 
-def _config(args, method: str, seed: int):
+def peer_config(args, method: str, seed: int):
+    """The PeerConfig of one ``era peers train`` run: ``args.n``, ``args.steps``
+    and ``args.set``'s ``KEY=VALUE`` overrides (each checked; ValueError names it)."""
     from .runner import PeerConfig
     cfg = PeerConfig(method=method, n=args.n, steps=args.steps, seed=seed)
     fields = {f.name: f for f in dataclasses.fields(PeerConfig)}
@@ -86,7 +83,7 @@ def _train(args) -> int:
     from ..distributed import pool_of
     log = _silent if getattr(args, "quiet", False) else print
     runs = [(m, s) for m in dict.fromkeys(args.method) for s in dict.fromkeys(args.seed)]
-    cfgs = [_config(args, m, s) for m, s in runs]
+    cfgs = [peer_config(args, m, s) for m, s in runs]
     # one run: --out is its directory (as it always was); several: OUT/<method>_s<seed>
     outs = [args.out] if len(runs) == 1 else [os.path.join(args.out, f"{m}_s{s}") for m, s in runs]
     with pool_of(args) as pool:

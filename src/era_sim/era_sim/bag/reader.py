@@ -64,7 +64,11 @@ class _Bag:
             raise
         except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds
             hint = (" (a recorder killed inside a flush? `era bag reindex` recovers every complete chunk)"
-                    if any(path.glob("*.mcap")) else "")
+                    if any(path.glob("*.mcap")) else
+                    # rosbags opens a .db3 immutable, ignoring its write-ahead log: a kill inside a flush's
+                    # checkpoint leaves the .db3 torn, and the log holds what recovers it
+                    " (a recorder killed inside a flush's checkpoint? `era bag reindex` replays its "
+                    "write-ahead log)" if any(path.glob("*.db3-wal")) else "")
             raise BagError(f"{path}: cannot read the bag: {exc}{hint}") from exc
 
     def close(self) -> None:

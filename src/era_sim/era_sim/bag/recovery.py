@@ -91,9 +91,18 @@ def reindex(path: PathLike) -> dict:
             per_file.append((f.name, [(chan_topic[c], ts, len(d)) for c, ts, d in msgs]))
         else:
             try:
-                # a read-write open rolls back a killed writer's hot journal (the unflushed part)
+                # a read-write open rolls back a killed writer's hot journal (the unflushed part) and
+                # replays its write-ahead log (what a checkpoint torn by the kill had not copied)
+                wal = f.with_name(f.name + "-wal")
+                logged = wal.exists() and wal.stat().st_size > 0
                 con = sqlite3.connect(f"file:{f}", uri=True)
                 con.execute("SELECT count(*) FROM sqlite_master").fetchall()
+                if logged:
+                    # everything committed into the .db3 itself, one plain file again: rosbags reads
+                    # it immutable, ignoring any log
+                    con.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
+                    con.execute("PRAGMA journal_mode=DELETE").fetchall()
+                    recovered.append(f.name)
                 trows = con.execute("SELECT id, name, type, offered_qos_profiles FROM topics").fetchall()
                 tmap = {}
                 for tid, name, typ, qos in trows:
