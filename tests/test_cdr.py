@@ -235,11 +235,38 @@ def test_truncated_or_corrupted_state_bytes_raise_cdr_error_or_decode(f, data):
     # a flipped byte either still reads as some ActuatorState or is refused; nothing else
     i = data.draw(st.integers(0, len(raw) - 1))
     raw[i] ^= data.draw(st.integers(1, 255))
+    _flipped_state_reads_as_rclpy_reads_it(bytes(raw), n)
+
+
+def _flipped_state_reads_as_rclpy_reads_it(raw: bytes, n: int) -> None:
+    """The oracle: what decode_state makes of damaged bytes is what rclpy makes of
+    them, field by field. A flip may leave a valid message with other lengths
+    (a sequence's length byte): rclpy reads those too, and so must we."""
     try:
-        v = cdr.decode_state(bytes(raw), n)
+        v = cdr.decode_state(raw, n)
     except cdr.CdrError:
         return
-    assert len(v.spring_displacement) == len(v.spring_force) or not isinstance(v, cdr.StateView)
+    assert isinstance(v, cdr.StateView)
+    try:
+        ref = state_fields(deserialize_message(raw, ActuatorState))
+    except Exception:  # noqa: BLE001 - rclpy refuses it; our fast path took it (a flip in padding)
+        return
+    assert same(list(view_fields(v, ref).values()), list(ref.values()))
+
+
+def test_a_flipped_length_byte_reads_as_a_state_with_its_own_lengths():
+    """Found by `make fuzz` (seed 4826884417555237530): n = 15, spring_displacement's
+    length byte 15 flipped to 14. The bytes then read as a valid ActuatorState with
+    14 displacements and no force (the old oracle wanted equal lengths, which the
+    message type does not promise); decode_state reads what rclpy reads."""
+    f = dict(sec=0, nanosec=0, frame_id="0000", episode=0, step=0, angle=0.0, velocity=0.0, goal=0.0, torque=0.0,
+             spring_displacement=[0.0] * 15, spring_force=[0.0] * 15, clutches=[False] * 15, reward=0.0, outcome=0)
+    raw = bytearray(serialize_message(typed_state(f)))
+    assert raw[76] == 15                                        # spring_displacement's length
+    raw[76] ^= 1
+    v = cdr.decode_state(bytes(raw), 15)
+    assert (len(v.spring_displacement), len(v.spring_force)) == (14, 0)
+    _flipped_state_reads_as_rclpy_reads_it(bytes(raw), 15)
 
 
 @settings(max_examples=examples(200))
