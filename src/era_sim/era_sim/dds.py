@@ -19,6 +19,16 @@ calls :func:`configure_loopback` before it creates a participant, and
   files in ``/dev/shm`` per pair of participants) and open send sockets on
   0.0.0.0 and on the machine's other address.
 
+The profile also turns Fast DDS's XTypes type propagation off
+(``fastdds.type_propagation``: disabled): ROS matches endpoints on the type
+name and its own type hash, and without it no participant offers the
+TypeLookup service, so no peer can send it a type request. Fast DDS 3.2.3
+answered such a request while a sim_node that refused ``n:=99`` was deleting
+its participant, and died of a segmentation fault in ``WriterHistory`` (a
+fresh-clone CI run; under load, 4 of 600 such starts without the setting and
+0 of 400 with it: docs/reliability.md). tests/test_security.py reads the
+announcements.
+
 Why no shared memory: our fault tests SIGKILL node processes, which leaves
 their Fast DDS segments and ports in ``/dev/shm``; a participant that later
 opens such a port can crash inside Fast DDS (eProsima/Fast-DDS#6501), and the

@@ -26,6 +26,15 @@
           <transport_id>era_udp_loopback</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
+        <!-- no XTypes type information in discovery, so no peer ever asks this participant for a
+             type (ROS matches on the type name and its own type hash): Fast DDS 3.2.3 answered such a
+             TypeLookup request while the participant was being deleted and died of a segmentation
+             fault (a sim_node refusing n:=99: 4 of 600 starts under load; see era_sim/dds.py) -->
+        <propertiesPolicy>
+          <properties>
+            <property><name>fastdds.type_propagation</name><value>disabled</value></property>
+          </properties>
+        </propertiesPolicy>
       </rtps>
     </participant>
   </profiles>
