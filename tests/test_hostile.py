@@ -127,9 +127,12 @@ def test_only_the_bound_controller_steers(ros, controller):
                               lambda m: diags.extend(s for s in m.status if s.name == "/sim_node"), 10)
     watch.create_subscription(ActuatorState, "/actuator_state", states.append, STATE_LISTENER_QOS)
     flooder = ros.node("flooder").create_publisher(ClutchCommand, "/clutch_command", COMMAND_QOS)
-    # controller_timeout 5 s: a stall of this test process must not release the binding
+    # controller_timeout 5 s: a stall of this test process must not release the binding; command_timeout
+    # 5 s: nor make sim_node hold a tick, which labels an episode that ends on it "hold" (a fresh-clone CI
+    # run on a loaded machine failed so, ['hold', 'greedy', ...], with the binding intact)
     sim = subprocess.Popen([shutil.which("sim_node"), "--ros-args", "-p", "n:=3", "-p", "mode:=realtime",
-                            "-p", "control_rate:=50.0", "-p", "seed:=0", "-p", "controller_timeout:=5.0"]
+                            "-p", "control_rate:=50.0", "-p", "seed:=0", "-p", "controller_timeout:=5.0",
+                            "-p", "command_timeout:=5.0"]
                            + (["-p", f"controller:={controller}"] if controller else []),
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
