@@ -8,9 +8,14 @@ decisions asserted; tracking task: ``learned``, ``rollout:learned``, ``rollout+g
 where it runs) on the test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
 max in ms and p50 / p99 as multiples of the greedy decision of the same task
 and n timed in the same run (interleaved rounds, so a busy spell hits both).
+Every decision runs as policy_node runs it: numpy's BLAS on
+``era_sim.rt.BLAS_THREADS_DEFAULT`` (1) thread. Last, on a busy machine (one
+CPU-bound process per core beside the benchmark): ``rollout:learned`` at
+n = 12 and ``lock:pretrained`` at n = 10 with 1 BLAS thread against the
+library's own count (one per core), interleaved.
 
     python benchmarks/bench_decide.py [--quick] [--goal-n 5 10 12 16] [--track-n 5 8 12]
-        [--track-artifact N=PATH ...]
+        [--track-artifact N=PATH ...] [--no-busy]
 """
 from __future__ import annotations
 
@@ -19,6 +24,8 @@ import gc
 import os
 import sys
 import time
+
+import subprocess
 
 import numpy as np
 from benchlib import record
@@ -33,6 +40,7 @@ from era_controller.energy import TASKS  # noqa: E402
 from era_controller.evaluate import observations_met  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
 from era_controller.tracking import ROLLOUT, ROLLOUT_GREEDY, load_tracking_controller  # noqa: E402
+from era_sim import rt  # noqa: E402
 from era_sim.track_env import ERATrackVectorEnv  # noqa: E402
 
 
@@ -98,9 +106,13 @@ def main(argv=None) -> int:
     ap.add_argument("--track-n", type=int, nargs="*", default=[5, 8, 12])
     ap.add_argument("--track-artifact", nargs="*", default=[], metavar="N=PATH",
                     help="an era-hybrid artifact to time too (e.g. a trained n = 12)")
+    ap.add_argument("--no-busy", action="store_true", help="leave out the busy-machine comparison")
     args = ap.parse_args(argv)
     count, rounds = (40, 2) if args.quick else (200, 3)
-    print(f"decision times, one observation a call, {rounds} interleaved rounds of {count} states")
+    library = rt.set_blas_threads(0)
+    threads = rt.set_blas_threads(rt.BLAS_THREADS_DEFAULT)
+    print(f"decision times, one observation a call, {rounds} interleaved rounds of {count} states, "
+          f"BLAS on {threads} thread(s) as in policy_node (the library's own: {library})")
     print("goal task (report starts):")
     for n in args.goal_n:
         states = goal_states(n, count)
@@ -151,7 +163,46 @@ def main(argv=None) -> int:
             _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
                     target_ms=LARGE_N_MS if n == 12 and name != "beam" else None,
                     readme=(name, n) in (("learned", 5), ("rollout:learned", 12)))
+    if not args.no_busy:
+        busy(count, rounds, library)
     return 0
+
+
+def busy(count: int, rounds: int, library: int) -> None:
+    """The decisions beside one CPU-bound process per core, BLAS on 1 thread
+    against the library's ``library`` threads, interleaved by round."""
+    cores = len(os.sched_getaffinity(0))
+    print(f"on a busy machine ({cores} CPU-bound process(es) beside, one per core): BLAS 1 thread "
+          f"against the library's {library}")
+    cases = [("rollout:learned", 12, load_tracking_controller(ROLLOUT + "learned", n=12), None),
+             ("lock:pretrained", 10, load_policy("lock:pretrained", n=10), None)]
+    cases = [(name, n, pol, track_states(load_tracking_controller(ROLLOUT + "learned", n=n), count)
+              if name.startswith("rollout") else goal_states(n, count)) for name, n, pol, _ in cases]
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores)]
+    try:
+        time.sleep(0.5)
+        for name, n, pol, states in cases:
+            ms = {1: [], library: []}
+            for _ in range(rounds):
+                for threads in ms:
+                    rt.set_blas_threads(threads)
+                    ms[threads].append(timed([pol.act], states, 1)[0])
+            one, lib = np.concatenate(ms[1]), np.concatenate(ms[library])
+            print(f" {name}, n = {n}:")
+            print(line("BLAS 1 thread", one, lib).replace("of greedy", f"of BLAS {library} threads"))
+            print(line(f"BLAS {library} threads", lib, lib).replace("of greedy", f"of BLAS {library} threads"))
+            for q in (50, 99):
+                fig, b = np.percentile(one, q), np.percentile(lib, q)
+                record(f"busy_{name.split(':')[0]}_n{n}_p{q}", f"{name} decision, n = {n}, p{q}, beside {cores} "
+                       "CPU-bound process(es), BLAS on 1 thread", fig, "ms", baseline=b,
+                       baseline_what=f"the same with the library's {library} BLAS threads, interleaved",
+                       ratio=fig / b, ratio_what=f"the library's {library} BLAS threads")
+    finally:
+        for p in burners:
+            p.kill()
+        for p in burners:
+            p.wait()
+        rt.set_blas_threads(rt.BLAS_THREADS_DEFAULT)
 
 
 if __name__ == "__main__":

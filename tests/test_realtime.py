@@ -210,7 +210,10 @@ BAD = [("rt_gc", "bogus", "rt_gc must be one of"), ("rt_gc", 3, "rt_gc must be o
        ("cpu_affinity", 1.0, "must be a string"),
        ("sched_fifo", -1, "out of range"), ("sched_fifo", 1000, "out of range"),
        ("sched_fifo", float("nan"), "sched_fifo must be an integer"), ("sched_fifo", "high", "sched_fifo must be"),
-       ("sched_fifo", 2.5, "sched_fifo must be an integer")]
+       ("sched_fifo", 2.5, "sched_fifo must be an integer"),
+       ("blas_threads", -1, "out of range"), ("blas_threads", 10**20, "out of range"),
+       ("blas_threads", float("nan"), "blas_threads must be an integer"), ("blas_threads", "two", "blas_threads"),
+       ("blas_threads", True, "blas_threads must be an integer"), ("blas_threads", 2.5, "blas_threads must be")]
 
 
 def test_sim_node_refuses_bad_rt_values_and_keeps_ticking(ros, gc_restored):
@@ -218,7 +221,8 @@ def test_sim_node_refuses_bad_rt_values_and_keeps_ticking(ros, gc_restored):
 
     sim = _sim(ros)
     ros.spin_until(lambda: sim.counters["steps"] > 5, what="ticks")
-    before = {name: sim.get_parameter(name).value for name in ("rt_gc", "cpu_affinity", "sched_fifo")}
+    before = {name: sim.get_parameter(name).value for name in ("rt_gc", "cpu_affinity", "sched_fifo",
+                                                                "blas_threads")}
     affinity = os.sched_getaffinity(0)
     for name, value, why in BAD:
         res = sim.set_parameters([Parameter(name, value=value)])[0]
@@ -244,6 +248,48 @@ def test_policy_node_refuses_bad_rt_values(ros, gc_restored):
     assert pol.get_parameter("rt_gc").value == "default" and gc.isenabled()
     res = pol.set_parameters([Parameter("rt_gc", value="manual")])[0]
     assert res.successful and not gc.isenabled() and pol.rt.status()["rt_gc"] == "manual"
+
+
+@pytest.mark.parametrize("bad", [-1, 257, 2**70, True, 1.5, float("nan"), float("inf"), 5e-324, "1", None, []])
+def test_blas_threads_refuses(bad):
+    with pytest.raises(ValueError, match=r"blas_threads must be an integer 1..256, or 0 for the library's default"):
+        rt.parse_blas_threads(bad)
+
+
+def _blas_threads_now() -> int:
+    from threadpoolctl import threadpool_info
+
+    return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+
+@pytest.fixture
+def blas_restored():
+    """The process's BLAS thread count as it was, whatever a node set."""
+    before = _blas_threads_now()
+    try:
+        yield
+    finally:
+        rt.set_blas_threads(before)
+
+
+def test_blas_threads_applied_at_start_and_at_runtime(ros, gc_restored, blas_restored):
+    """policy_node's process runs numpy's BLAS on one thread by default (its
+    spinning workers made decision p99s x9 to x15 slower beside busy processes:
+    era_sim.rt), a set changes it at once, and 0 gives back the library's own
+    count (what this process had before any node changed it)."""
+    from rclpy.parameter import Parameter
+
+    from era_controller.policy_node import PolicyNode
+
+    rt.set_blas_threads(2)
+    pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=3)]))
+    assert _blas_threads_now() == 1 == pol.rt.status()["blas_threads"]
+    assert pol.set_parameters([Parameter("blas_threads", value=3)])[0].successful
+    assert _blas_threads_now() == 3 == pol.rt.status()["blas_threads"]
+    assert pol.set_parameters([Parameter("blas_threads", value=0)])[0].successful
+    assert _blas_threads_now() == rt.set_blas_threads(0) == pol.rt.status()["blas_threads"] >= 1
+    assert not pol.set_parameters([Parameter("blas_threads", value=-1)])[0].successful
+    assert _blas_threads_now() == pol.rt.status()["blas_threads"]
 
 
 def test_freeze_at_start_is_in_effect(ros, gc_restored):

@@ -19,8 +19,9 @@ Parameters
 ``load_wait``  seconds the set-parameters answer waits for a load (0.05)
 ``load_timeout`` seconds a background load may take before it is abandoned (30)
 ``n``, ``params_file``  the actuator (read-only)
-``rt_gc``, ``cpu_affinity``, ``sched_fifo``  real-time options of the process
-               (era_sim.rosutil.RtParameters; ``default``, '', 0)
+``rt_gc``, ``cpu_affinity``, ``sched_fifo``, ``blas_threads``  real-time options of the
+               process (era_sim.rosutil.RtParameters; ``default``, '', 0, 1: one BLAS thread,
+               as a decision beside other busy processes needs; 0: the library's one per core)
 
 Every change is validated by building the new policy (on a thread of its
 own, below): one that fails to load, or was made for another n, is rejected

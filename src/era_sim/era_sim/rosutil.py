@@ -484,15 +484,17 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
 class RtParameters:
     """The real-time parameters a node declares (era_sim.rt): ``rt_gc``
     (``default`` | ``freeze`` | ``manual``), ``cpu_affinity`` ('' leaves it
-    alone; '0', '0,1', '0-1': every thread of the process on those cores) and
-    ``sched_fifo`` (0: off; 1..99: every thread at that SCHED_FIFO priority).
+    alone; '0', '0,1', '0-1': every thread of the process on those cores),
+    ``sched_fifo`` (0: off; 1..99: every thread at that SCHED_FIFO priority)
+    and ``blas_threads`` (numpy's BLAS threads; 1 by default, 0: the
+    library's own, one per core: see era_sim.rt).
     Each is checked (:meth:`check`, from the node's set-parameters callback:
     a bad value is refused with its reason and nothing changes) and applied
     at once. A refused SCHED_FIFO (no CAP_SYS_NICE) logs one warning and the
     node carries on at the normal policy (``fifo_refused`` says why). All
-    three act on the whole process."""
+    four act on the whole process."""
 
-    NAMES = ("rt_gc", "cpu_affinity", "sched_fifo")
+    NAMES = ("rt_gc", "cpu_affinity", "sched_fifo", "blas_threads")
 
     def __init__(self, node) -> None:
         from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
@@ -502,9 +504,10 @@ class RtParameters:
         self._node = node
         self.gc = rt.GcControl()
         self.fifo_refused = ""
-        self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0}
+        self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0, "blas_threads": None}
         self._started_on = os.sched_getaffinity(0)   # where cpu_affinity '' puts the threads back
         self.affinity_refused = ""
+        self.blas_in_effect = 0           # BLAS threads now (0: no BLAS library loaded)
         # dynamic typing: a value of the wrong type gets this class's reason, not rclpy's type codes
         gc_desc = choice_descriptor(
             "garbage collection: default (automatic); freeze (collect, then gc.freeze() what is alive); "
@@ -519,6 +522,12 @@ class RtParameters:
             description="SCHED_FIFO priority for every thread of this process (1..99); 0: the normal policy. "
                         "Refused without CAP_SYS_NICE: one warning, and the node carries on",
             integer_range=[IntegerRange(from_value=0, to_value=rt.FIFO_MAX, step=1)], dynamic_typing=True))
+        node.declare_parameter("blas_threads", rt.BLAS_THREADS_DEFAULT, ParameterDescriptor(
+            description="threads of numpy's BLAS (the networks' matrix products) in this process; 0: the "
+                        "library's own (one per core: beside other busy processes its spinning workers made "
+                        "rollout:learned's n = 12 decision p99 x9 to x15 slower: era_sim.rt)",
+            integer_range=[IntegerRange(from_value=0, to_value=rt.BLAS_THREADS_MAX, step=1)],
+            dynamic_typing=True))
         start = {name: node.get_parameter(name).value for name in self.NAMES}
         reason = self.check_values(start)
         if reason is not None:
@@ -531,7 +540,7 @@ class RtParameters:
         from . import rt
 
         parse = {"rt_gc": rt.parse_gc_mode, "cpu_affinity": rt.parse_cpu_list,
-                 "sched_fifo": rt.parse_fifo_priority}
+                 "sched_fifo": rt.parse_fifo_priority, "blas_threads": rt.parse_blas_threads}
         for name, value in values.items():
             if name in parse:
                 try:
@@ -577,11 +586,14 @@ class RtParameters:
             else:
                 self.fifo_refused = why
                 log.warning(why)
+        if "blas_threads" in values and values["blas_threads"] != self._applied["blas_threads"]:
+            self.blas_in_effect = rt.set_blas_threads(int(values["blas_threads"]))
+            self._applied["blas_threads"] = values["blas_threads"]
 
     def status(self) -> dict:
         """For /diagnostics: what is in effect."""
         return {"rt_gc": self.gc.mode, "cpu_affinity": self._applied["cpu_affinity"] or "as started",
-                "sched_fifo": self._applied["sched_fifo"],
+                "sched_fifo": self._applied["sched_fifo"], "blas_threads": self.blas_in_effect,
                 **({"sched_fifo_refused": self.fifo_refused} if self.fifo_refused else {}),
                 **({"cpu_affinity_refused": self.affinity_refused} if self.affinity_refused else {})}
 

@@ -15,8 +15,19 @@ What a node may ask of its process (sim_node's and policy_node's ``rt_gc``,
   real-time priority (0: back to SCHED_OTHER); refused without CAP_SYS_NICE,
   which the caller reports and carries on from.
 
-All three are process-wide (a gc mode, an affinity and a policy belong to the
-process, not to one node in it).
+- **BLAS threads** (:func:`parse_blas_threads`, :func:`set_blas_threads`):
+  the threads numpy's OpenBLAS uses for a matrix product (the networks'
+  layers); :data:`BLAS_THREADS_DEFAULT`, 1, is the nodes' default. OpenBLAS
+  starts one worker per core, and they spin waiting for work: beside two
+  other CPU-bound processes on this machine's 2 cores, ``rollout:learned``'s
+  n = 12 decision p99 went from 6.8 to 7.6 ms with 1 thread to 65 to 104 ms
+  with the library's 2, x9 to x15 (the same states, interleaved; a one-off
+  script, then ``python benchmarks/bench_decide.py --quick``, which prints its
+  own run's); on an idle machine the two were the same to within the
+  run-to-run spread (p50 2.6, p99 2.9 to 3.7 ms).
+
+All four are process-wide (a gc mode, an affinity, a policy and a thread pool
+belong to the process, not to one node in it).
 
 And the instruments of the 1 kHz benchmark (benchmarks/bench_realtime.py):
 :class:`TickTrace` (each timer tick's start, end, scheduled time, thread CPU
@@ -89,6 +100,35 @@ def parse_fifo_priority(value) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= FIFO_MAX:
         raise ValueError(f"sched_fifo must be an integer priority 1..{FIFO_MAX}, or 0 for off, got {value!r}")
     return value
+
+
+#: OpenBLAS threads of a node's process unless its ``blas_threads`` says otherwise (module docstring)
+BLAS_THREADS_DEFAULT = 1
+BLAS_THREADS_MAX = 256
+_blas_original = []            # the library's own thread count, read before the first change
+
+
+def parse_blas_threads(value) -> int:
+    """1..256 threads, or 0 for the library's own default (one per core)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= BLAS_THREADS_MAX:
+        raise ValueError(f"blas_threads must be an integer 1..{BLAS_THREADS_MAX}, or 0 for the library's "
+                         f"default, got {value!r}")
+    return value
+
+
+def set_blas_threads(threads: int) -> int:
+    """The BLAS libraries numpy has loaded (threadpoolctl) at ``threads``
+    threads each (0: what they had when this process first changed them).
+    Returns the count now in effect (0 where no BLAS library is loaded)."""
+    from threadpoolctl import ThreadpoolController
+
+    blas = ThreadpoolController().select(user_api="blas")
+    if not _blas_original:
+        _blas_original.append(max([lib.num_threads for lib in blas.lib_controllers] or [0]))
+    want = int(threads) or _blas_original[0]
+    if want:
+        blas.limit(limits=want)
+    return max([lib.num_threads for lib in ThreadpoolController().select(user_api="blas").lib_controllers] or [0])
 
 
 def _threads() -> list:
