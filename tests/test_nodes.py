@@ -539,7 +539,8 @@ def test_policy_node_swaps_to_the_learned_tracking_controller_at_runtime_and_ref
 
     swap("learned", 1, "TrackLearned")
     refused(pretrained_path(n), "not the track task", 1, "learned")
-    refused("/no/such/artifact.json", "cannot load", 2, "learned")
+    refused("/no/such/artifact.json", "no era-hybrid artifact at '/no/such/artifact.json' (no such file)", 2,
+            "learned")
     controls("control going on")
     swap("rollout:learned", 2, "TrackRollout")
     refused("rollout:beam", "rollout:beam", 3, "rollout:learned")

@@ -421,6 +421,9 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
     for bad, words in (("/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
                        ("rollout:/no/such/art", "no era-hybrid artifact at '/no/such/art'"),
                        (os.path.abspath(__file__), "test_track_rollout.py' is not an era-hybrid artifact"),
+                       # a name with an artifact's suffix, not on disk: refused by the check, not at the load
+                       ("no_such_art.json", "no era-hybrid artifact at 'no_such_art.json'"),
+                       ("rollout+brake:no_such_art.safetensors", "no era-hybrid artifact at 'no_such_art.safetensors'"),
                        ("nosuch", "one of beam, greedy")):
         with pytest.raises(argparse.ArgumentTypeError, match=words):
             tracking_spec(bad)

@@ -662,13 +662,22 @@ def _is_learned_spec(text: str) -> bool:
     return text == LEARNED or looks_like_artifact(text)
 
 
+def _on_disk(path: str) -> bool:
+    """An artifact path that is there (the file or folder, or its ``.json`` / ``.safetensors``)."""
+    import os
+    return any(os.path.exists(path + suffix) for suffix in ("", ".json", ".safetensors"))
+
+
 def is_tracking_spec(text: str) -> bool:
-    """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path,
-    or ``rollout:`` / ``rollout+greedy:`` / ``rollout+brake:`` and one of the last two)."""
+    """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path
+    that is on disk, or ``rollout:`` / ``rollout+greedy:`` / ``rollout+brake:`` and one of
+    the last two). An artifact name that is not there (``x.json``) is not one: the
+    arguments' and parameters' checks say so (:func:`tracking_spec_problem`), not the load."""
     rollout = _rollout_of(text)
-    if rollout is not None:
-        return _is_learned_spec(rollout[1])
-    return text in TRACKING_CONTROLLERS or _is_learned_spec(text)
+    if rollout is None and text in TRACKING_CONTROLLERS:
+        return True
+    inner = text if rollout is None else rollout[1]
+    return inner == LEARNED or (_is_learned_spec(inner) and _on_disk(inner))
 
 
 #: the controllers of :data:`TRACKING_CONTROLLERS` that drive another plant than the arm's (the
@@ -708,9 +717,11 @@ def tracking_spec_problem(text: str, for_node: bool = False) -> str:
     words: a path that does not exist or is not an artifact, or else the specs
     there are (``for_node``: those policy_node runs)."""
     import os
+
+    from .artifacts import looks_like_artifact
     rollout = _rollout_of(text)
     inner = rollout[1] if rollout else text
-    if os.sep in inner:                      # meant as a path (a name with a suffix is taken as one)
+    if os.sep in inner or looks_like_artifact(inner):     # meant as a path (a name with a suffix is one)
         if os.path.exists(inner):
             return f"{inner!r} is not an era-hybrid artifact"
         return f"no era-hybrid artifact at {inner!r} (no such file)"
