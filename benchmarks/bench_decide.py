@@ -22,10 +22,9 @@ from __future__ import annotations
 import argparse
 import gc
 import os
+import subprocess
 import sys
 import time
-
-import subprocess
 
 import numpy as np
 from benchlib import record
@@ -163,7 +162,11 @@ def main(argv=None) -> int:
             _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
                     target_ms=LARGE_N_MS if n == 12 and name != "beam" else None,
                     readme=(name, n) in (("learned", 5), ("rollout:learned", 12)))
-    if not args.no_busy:
+    if args.no_busy:
+        pass
+    elif library <= 1:
+        print(f"on a busy machine: left out (the library's own BLAS count is {library}: nothing to compare)")
+    else:
         busy(count, rounds, library)
     return 0
 
@@ -178,8 +181,11 @@ def busy(count: int, rounds: int, library: int) -> None:
              ("lock:pretrained", 10, load_policy("lock:pretrained", n=10), None)]
     cases = [(name, n, pol, track_states(load_tracking_controller(ROLLOUT + "learned", n=n), count)
               if name.startswith("rollout") else goal_states(n, count)) for name, n, pol, _ in cases]
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores)]
+    # each ends by itself after 15 minutes, should this process be killed before its finally
+    burn = "import time\nt = time.monotonic() + 900\nwhile time.monotonic() < t: pass"
+    burners = []
     try:
+        burners += [subprocess.Popen([sys.executable, "-c", burn]) for _ in range(cores)]
         time.sleep(0.5)
         for name, n, pol, states in cases:
             ms = {1: [], library: []}

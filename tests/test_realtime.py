@@ -274,22 +274,51 @@ def blas_restored():
 
 def test_blas_threads_applied_at_start_and_at_runtime(ros, gc_restored, blas_restored):
     """policy_node's process runs numpy's BLAS on one thread by default (its
-    spinning workers made decision p99s x9 to x15 slower beside busy processes:
-    era_sim.rt), a set changes it at once, and 0 gives back the library's own
-    count (what this process had before any node changed it)."""
+    spinning workers slowed decisions beside busy processes: era_sim.rt), a
+    set changes it at once, 0 gives back the library's own count, and the
+    status reads what is in effect (process-wide: another node's change shows)."""
     from rclpy.parameter import Parameter
 
     from era_controller.policy_node import PolicyNode
 
+    library = rt.blas_threads_library()
+    assert library >= 1
     rt.set_blas_threads(2)
     pol = ros.add(PolicyNode(context=ros.context, parameter_overrides=[Parameter("n", value=3)]))
     assert _blas_threads_now() == 1 == pol.rt.status()["blas_threads"]
     assert pol.set_parameters([Parameter("blas_threads", value=3)])[0].successful
     assert _blas_threads_now() == 3 == pol.rt.status()["blas_threads"]
     assert pol.set_parameters([Parameter("blas_threads", value=0)])[0].successful
-    assert _blas_threads_now() == rt.set_blas_threads(0) == pol.rt.status()["blas_threads"] >= 1
+    assert _blas_threads_now() == library == pol.rt.status()["blas_threads"]
     assert not pol.set_parameters([Parameter("blas_threads", value=-1)])[0].successful
-    assert _blas_threads_now() == pol.rt.status()["blas_threads"]
+    assert _blas_threads_now() == library
+    rt.set_blas_threads(4)                                    # someone else in the process
+    assert pol.rt.status()["blas_threads"] == 4
+    assert pol.set_parameters([Parameter("blas_threads", value=0)])[0].successful   # the same value: applied
+    assert _blas_threads_now() == library and "blas_threads_refused" not in pol.rt.status()
+    # more than the library was built for (this numpy's OpenBLAS: MAX_THREADS=64): it caps the count,
+    # and the node says so instead of reporting a count it does not run
+    assert pol.set_parameters([Parameter("blas_threads", value=256)])[0].successful
+    now = _blas_threads_now()
+    assert now < 256 and pol.rt.status()["blas_threads"] == now
+    assert pol.rt.status()["blas_threads_refused"] == f"blas_threads 256: the BLAS library runs {now} thread(s)"
+    assert pol.set_parameters([Parameter("blas_threads", value=1)])[0].successful
+    assert _blas_threads_now() == 1 and "blas_threads_refused" not in pol.rt.status()
+
+
+def test_blas_threads_set_from_another_thread_takes_effect(blas_restored):
+    """threadpoolctl lets only the thread that first changed OpenBLAS's count
+    change it again, and says nothing to the others: a set from a second
+    thread (a node built off the main thread) must still take effect."""
+    import threading
+
+    rt.set_blas_threads(1)                       # this thread takes control
+    got = []
+    t = threading.Thread(target=lambda: got.append(rt.set_blas_threads(3)))
+    t.start()
+    t.join()
+    assert got == [3] and _blas_threads_now() == 3
+    assert rt.set_blas_threads(2) == 2 == _blas_threads_now()      # and back here
 
 
 def test_freeze_at_start_is_in_effect(ros, gc_restored):

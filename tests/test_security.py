@@ -96,34 +96,61 @@ def test_a_node_binds_every_socket_to_loopback_and_uses_no_shared_memory(exe):
 #: RTPS 2.x: the participant's builtin-endpoint set (PID_BUILTIN_ENDPOINT_SET) and, in it, the four
 #: XTypes TypeLookup service endpoints (request/reply, writer/reader: bits 12 to 15)
 _PID_BUILTIN_ENDPOINT_SET, _PID_SENTINEL, _TYPE_LOOKUP_BITS = 0x0058, 0x0001, 0xF000
+_SPDP_WRITER = b"\x00\x01\x00\xc2"            # ENTITYID_SPDP_BUILTIN_RTPSParticipant_WRITER
+_DATA, _PAD, _INFO_TS = 0x15, 0x01, 0x09
+
+
+def _parameters(buf: bytes, k: int, order: str):
+    """(pid, value) of a parameter list from ``buf[k:]`` to its sentinel or the end, and where it ended."""
+    out = []
+    while k + 4 <= len(buf):
+        pid, plen = struct.unpack(order + "HH", buf[k:k + 4])
+        if pid == _PID_SENTINEL:
+            return out, k + 4
+        out.append((pid, buf[k + 4:k + 4 + plen]))
+        k += 4 + plen
+    return out, k
 
 
 def _spdp_endpoint_sets(data: bytes):
-    """The builtin-endpoint sets announced in one RTPS datagram's DATA submessages."""
+    """(participant GUID prefix, builtin-endpoint set) of each participant
+    announcement (a DATA of the SPDP writer) in one RTPS datagram; anything
+    else, and anything cut short, is skipped."""
     out = []
-    if data[:4] != b"RTPS":
+    if len(data) < 20 or data[:4] != b"RTPS":
         return out
-    i = 20                                           # the RTPS header
+    prefix, i = data[8:20], 20                      # the RTPS header
     while i + 4 <= len(data):
         sid, flags = data[i], data[i + 1]
         order = "<" if flags & 1 else ">"
         length = struct.unpack(order + "H", data[i + 2:i + 4])[0]
-        body = data[i + 4:i + 4 + length] if length else data[i + 4:]
-        if sid == 0x15 and flags & 0x04:             # DATA with a serialized payload
-            payload = body[4 + struct.unpack(order + "H", body[2:4])[0]:]
+        last = length == 0 and sid not in (_PAD, _INFO_TS)   # 0: to the end of the message
+        body = data[i + 4:] if last else data[i + 4:i + 4 + length]
+        if sid == _DATA and flags & 0x04 and len(body) >= 20 and body[8:12] == _SPDP_WRITER:
+            k = 4 + struct.unpack(order + "H", body[2:4])[0]
+            if flags & 0x02:                               # inline QoS first
+                _, k = _parameters(body, k, order)
+            payload = body[k:]
             plist = "<" if payload[:2] in (b"\x00\x03", b"\x00\x01") else ">"
-            k = 4                                    # after the encapsulation header
-            while k + 4 <= len(payload):
-                pid, plen = struct.unpack(plist + "HH", payload[k:k + 4])
-                if pid == _PID_SENTINEL:
-                    break
-                if pid == _PID_BUILTIN_ENDPOINT_SET:
-                    out.append(struct.unpack(plist + "I", payload[k + 4:k + 8])[0])
-                k += 4 + plen
-        if not length:
+            for pid, value in _parameters(payload, 4, plist)[0]:   # after the encapsulation header
+                if pid == _PID_BUILTIN_ENDPOINT_SET and len(value) >= 4:
+                    out.append((prefix, struct.unpack(plist + "I", value[:4])[0]))
+        if last:
             break
         i += 4 + length
     return out
+
+
+def _announcements(sock, seconds: float, until=lambda got: False):
+    got = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not until(got):
+        try:
+            data, _ = sock.recvfrom(65536)
+        except socket.timeout:
+            continue
+        got += _spdp_endpoint_sets(data)
+    return got
 
 
 def test_a_node_announces_no_type_lookup_service():
@@ -131,40 +158,38 @@ def test_a_node_announces_no_type_lookup_service():
     (``fastdds.type_propagation``: disabled), so a participant announces no
     TypeLookup endpoints and no peer can send it a type request: Fast DDS 3.2.3
     answered one while a sim_node that refused ``n:=99`` was deleting its
-    participant and died of a segmentation fault (a fresh-clone CI run; under
-    load 4 of 600 such starts without the setting, 0 of 400 with it). Read
+    participant and died of a segmentation fault (docs/reliability.md). Read
     from the node's own discovery announcements (SPDP, on the domain's
-    multicast port, loopback): sim_node's set is 0xfc3f without the setting
-    (the bits there), 0xc3f with it."""
+    multicast port, loopback: a participant not heard before it started):
+    sim_node's set is 0xfc3f without the setting (the bits there), 0xc3f with it."""
     path = shutil.which("sim_node")
     assert path, "sim_node not on PATH: source env.sh"
     port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"])
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-    sock.bind(("239.255.0.1", port))
-    sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
-                    socket.inet_aton("239.255.0.1") + socket.inet_aton("127.0.0.1"))
-    sock.settimeout(0.5)
-    proc = subprocess.Popen([path, "--ros-args", "-p", "n:=3"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    sets = []
     try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and len(sets) < 3:
-            try:
-                data, _ = sock.recvfrom(65536)
-            except socket.timeout:
-                continue
-            sets += _spdp_endpoint_sets(data)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        sock.bind(("239.255.0.1", port))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                        socket.inet_aton("239.255.0.1") + socket.inet_aton("127.0.0.1"))
+        sock.settimeout(0.2)
+        before = {p for p, _ in _announcements(sock, 1.0)}    # whoever is on the domain already
+        proc = subprocess.Popen([path, "--ros-args", "-p", "n:=3"], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        try:
+            sets = _announcements(sock, 20.0, until=lambda got: sum(p not in before for p, _ in got) >= 2)
+            assert proc.poll() is None, f"sim_node exited ({proc.returncode}) while it was heard"
+        finally:
+            proc.kill()
+            proc.wait(timeout=30)
     finally:
-        proc.kill()
-        proc.wait(timeout=30)
         sock.close()
-    assert sets, "no participant announcement seen on the domain's discovery port"
-    # every participant of the suite's domain runs the profile: none offers the TypeLookup service
-    assert not [hex(m) for m in sets if m & _TYPE_LOOKUP_BITS], [hex(m) for m in sets]
-    assert all(m & 0x3 for m in sets), [hex(m) for m in sets]     # and they are participants (SPDP bits)
+    node = [m for p, m in sets if p not in before]
+    assert node, f"no announcement from the new participant (heard {[(p.hex(), hex(m)) for p, m in sets]})"
+    assert all(m & 0x3 for m in node), [hex(m) for m in node]       # a participant's (the SPDP bits)
+    assert not [hex(m) for m in node if m & _TYPE_LOOKUP_BITS], [hex(m) for m in node]
+    # and every other participant of the suite's domain runs the profile too
+    assert not [hex(m) for _, m in sets if m & _TYPE_LOOKUP_BITS], [hex(m) for _, m in sets]
 
 
 def _fastdds_files(shm_dir="/dev/shm"):

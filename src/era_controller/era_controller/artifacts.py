@@ -517,6 +517,13 @@ def looks_like_artifact(spec: str) -> bool:
             or os.path.exists(s + ".json") or os.path.exists(s + ".safetensors"))
 
 
+def artifact_on_disk(spec: str) -> bool:
+    """Whether the artifact ``spec`` names is there: the file or folder itself, or its
+    ``.json`` / ``.safetensors`` (the names :func:`looks_like_artifact` takes)."""
+    s = os.fspath(spec)
+    return os.path.exists(s) or os.path.exists(s + ".json") or os.path.exists(s + ".safetensors")
+
+
 def resolve_spec(spec: str, n: int = 5, params_file=None, k: Optional[int] = None, **kw):
     """Policy specs of artifacts (an ``era_controller.policy_specs`` entry point):
     ``pretrained`` (the shipped artifact for ``n``), ``pretrained:<N>``, or an

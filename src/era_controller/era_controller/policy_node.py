@@ -21,7 +21,7 @@ Parameters
 ``n``, ``params_file``  the actuator (read-only)
 ``rt_gc``, ``cpu_affinity``, ``sched_fifo``, ``blas_threads``  real-time options of the
                process (era_sim.rosutil.RtParameters; ``default``, '', 0, 1: one BLAS thread,
-               as a decision beside other busy processes needs; 0: the library's one per core)
+               as a decision beside other busy processes needs; 0: the library's own count)
 
 Every change is validated by building the new policy (on a thread of its
 own, below): one that fails to load, or was made for another n, is rejected

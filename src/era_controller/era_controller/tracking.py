@@ -662,12 +662,6 @@ def _is_learned_spec(text: str) -> bool:
     return text == LEARNED or looks_like_artifact(text)
 
 
-def _on_disk(path: str) -> bool:
-    """An artifact path that is there (the file or folder, or its ``.json`` / ``.safetensors``)."""
-    import os
-    return any(os.path.exists(path + suffix) for suffix in ("", ".json", ".safetensors"))
-
-
 def is_tracking_spec(text: str) -> bool:
     """Whether ``text`` names a tracking controller (a name, ``learned``, an artifact path
     that is on disk, or ``rollout:`` / ``rollout+greedy:`` / ``rollout+brake:`` and one of
@@ -677,7 +671,8 @@ def is_tracking_spec(text: str) -> bool:
     if rollout is None and text in TRACKING_CONTROLLERS:
         return True
     inner = text if rollout is None else rollout[1]
-    return inner == LEARNED or (_is_learned_spec(inner) and _on_disk(inner))
+    from .artifacts import artifact_on_disk
+    return inner == LEARNED or (_is_learned_spec(inner) and artifact_on_disk(inner))
 
 
 #: the controllers of :data:`TRACKING_CONTROLLERS` that drive another plant than the arm's (the
@@ -743,7 +738,8 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
     if rollout is not None:
         prefix, inner = rollout
         if not is_tracking_spec(spec):
-            raise ValueError(f"{spec!r}: {prefix} takes {LEARNED} or an era-hybrid artifact path")
+            raise ValueError(f"{spec!r}: {prefix} takes {LEARNED} or an era-hybrid artifact path: "
+                             f"{tracking_spec_problem(inner)}")
         return TrackRollout(load_tracking_controller(inner, params=p), **_ROLLOUTS[prefix])
     if spec not in TRACKING_CONTROLLERS and _is_learned_spec(spec):
         import os

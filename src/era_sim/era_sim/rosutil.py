@@ -487,7 +487,8 @@ class RtParameters:
     alone; '0', '0,1', '0-1': every thread of the process on those cores),
     ``sched_fifo`` (0: off; 1..99: every thread at that SCHED_FIFO priority)
     and ``blas_threads`` (numpy's BLAS threads; 1 by default, 0: the
-    library's own, one per core: see era_sim.rt).
+    library's own count: see era_sim.rt). A BLAS count the library does not
+    take (``blas_refused`` says why) is logged once, as a refused SCHED_FIFO.
     Each is checked (:meth:`check`, from the node's set-parameters callback:
     a bad value is refused with its reason and nothing changes) and applied
     at once. A refused SCHED_FIFO (no CAP_SYS_NICE) logs one warning and the
@@ -507,7 +508,7 @@ class RtParameters:
         self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0, "blas_threads": None}
         self._started_on = os.sched_getaffinity(0)   # where cpu_affinity '' puts the threads back
         self.affinity_refused = ""
-        self.blas_in_effect = 0           # BLAS threads now (0: no BLAS library loaded)
+        self.blas_refused = ""
         # dynamic typing: a value of the wrong type gets this class's reason, not rclpy's type codes
         gc_desc = choice_descriptor(
             "garbage collection: default (automatic); freeze (collect, then gc.freeze() what is alive); "
@@ -524,8 +525,8 @@ class RtParameters:
             integer_range=[IntegerRange(from_value=0, to_value=rt.FIFO_MAX, step=1)], dynamic_typing=True))
         node.declare_parameter("blas_threads", rt.BLAS_THREADS_DEFAULT, ParameterDescriptor(
             description="threads of numpy's BLAS (the networks' matrix products) in this process; 0: the "
-                        "library's own (one per core: beside other busy processes its spinning workers made "
-                        "rollout:learned's n = 12 decision p99 x9 to x15 slower: era_sim.rt)",
+                        "library's own count (one per core unless OPENBLAS_NUM_THREADS says otherwise), whose "
+                        "spinning workers slow a decision beside other busy processes (era_sim.rt)",
             integer_range=[IntegerRange(from_value=0, to_value=rt.BLAS_THREADS_MAX, step=1)],
             dynamic_typing=True))
         start = {name: node.get_parameter(name).value for name in self.NAMES}
@@ -536,7 +537,7 @@ class RtParameters:
 
     @staticmethod
     def check_values(values: Mapping[str, object]) -> Optional[str]:
-        """None if every value in ``values`` (of the three names) is usable, else the reason."""
+        """None if every value in ``values`` (of :data:`NAMES`) is usable, else the reason."""
         from . import rt
 
         parse = {"rt_gc": rt.parse_gc_mode, "cpu_affinity": rt.parse_cpu_list,
@@ -586,14 +587,22 @@ class RtParameters:
             else:
                 self.fifo_refused = why
                 log.warning(why)
-        if "blas_threads" in values and values["blas_threads"] != self._applied["blas_threads"]:
-            self.blas_in_effect = rt.set_blas_threads(int(values["blas_threads"]))
+        if "blas_threads" in values:       # process-wide: applied again even if this node set it last
+            want = int(values["blas_threads"]) or rt.blas_threads_library()
+            now = rt.set_blas_threads(int(values["blas_threads"]))
             self._applied["blas_threads"] = values["blas_threads"]
+            self.blas_refused = "" if now in (want, 0) else (
+                f"blas_threads {values['blas_threads']}: the BLAS library runs {now} thread(s)")
+            if self.blas_refused:
+                log.warning(self.blas_refused)
 
     def status(self) -> dict:
         """For /diagnostics: what is in effect."""
+        from . import rt
+
         return {"rt_gc": self.gc.mode, "cpu_affinity": self._applied["cpu_affinity"] or "as started",
-                "sched_fifo": self._applied["sched_fifo"], "blas_threads": self.blas_in_effect,
+                "sched_fifo": self._applied["sched_fifo"], "blas_threads": rt.blas_threads_now(),
+                **({"blas_threads_refused": self.blas_refused} if self.blas_refused else {}),
                 **({"sched_fifo_refused": self.fifo_refused} if self.fifo_refused else {}),
                 **({"cpu_affinity_refused": self.affinity_refused} if self.affinity_refused else {})}
 

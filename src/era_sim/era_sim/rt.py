@@ -1,7 +1,8 @@
 """Real-time practice for a Python control loop, without ROS.
 
 What a node may ask of its process (sim_node's and policy_node's ``rt_gc``,
-``cpu_affinity`` and ``sched_fifo`` parameters, era_sim.rosutil.RtParameters):
+``cpu_affinity``, ``sched_fifo`` and ``blas_threads`` parameters,
+era_sim.rosutil.RtParameters):
 
 - **garbage collection** (:data:`GC_MODES`): ``default`` (CPython's automatic
   collector); ``freeze`` (collect once, then ``gc.freeze()`` everything
@@ -17,14 +18,14 @@ What a node may ask of its process (sim_node's and policy_node's ``rt_gc``,
 
 - **BLAS threads** (:func:`parse_blas_threads`, :func:`set_blas_threads`):
   the threads numpy's OpenBLAS uses for a matrix product (the networks'
-  layers); :data:`BLAS_THREADS_DEFAULT`, 1, is the nodes' default. OpenBLAS
-  starts one worker per core, and they spin waiting for work: beside two
-  other CPU-bound processes on this machine's 2 cores, ``rollout:learned``'s
-  n = 12 decision p99 went from 6.8 to 7.6 ms with 1 thread to 65 to 104 ms
-  with the library's 2, x9 to x15 (the same states, interleaved; a one-off
-  script, then ``python benchmarks/bench_decide.py --quick``, which prints its
-  own run's); on an idle machine the two were the same to within the
-  run-to-run spread (p50 2.6, p99 2.9 to 3.7 ms).
+  layers); :data:`BLAS_THREADS_DEFAULT`, 1, is the nodes' default, and 0
+  gives back the count the library had before this process first changed it
+  (:func:`blas_threads_library`: one per core unless ``OPENBLAS_NUM_THREADS``
+  said otherwise). Its workers spin waiting for work, so beside other busy
+  processes they wait for a core: docs/performance.md has the figures
+  (``rollout:learned``'s decision p99 at n = 12 about x0.1 with one thread
+  there, the same on an idle machine), and ``python
+  benchmarks/bench_decide.py`` prints its own run's.
 
 All four are process-wide (a gc mode, an affinity, a policy and a thread pool
 belong to the process, not to one node in it).
@@ -105,30 +106,52 @@ def parse_fifo_priority(value) -> int:
 #: OpenBLAS threads of a node's process unless its ``blas_threads`` says otherwise (module docstring)
 BLAS_THREADS_DEFAULT = 1
 BLAS_THREADS_MAX = 256
-_blas_original = []            # the library's own thread count, read before the first change
+_blas_original: dict = {}      # each BLAS library's own thread count (by file), read before the first change
 
 
 def parse_blas_threads(value) -> int:
-    """1..256 threads, or 0 for the library's own default (one per core)."""
+    """1..256 threads, or 0 for the library's own count (:func:`blas_threads_library`)."""
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= BLAS_THREADS_MAX:
         raise ValueError(f"blas_threads must be an integer 1..{BLAS_THREADS_MAX}, or 0 for the library's "
                          f"default, got {value!r}")
     return value
 
 
-def set_blas_threads(threads: int) -> int:
-    """The BLAS libraries numpy has loaded (threadpoolctl) at ``threads``
-    threads each (0: what they had when this process first changed them).
-    Returns the count now in effect (0 where no BLAS library is loaded)."""
+def _blas():
+    """threadpoolctl's controllers of the BLAS libraries loaded now, each library's own count noted."""
     from threadpoolctl import ThreadpoolController
 
-    blas = ThreadpoolController().select(user_api="blas")
-    if not _blas_original:
-        _blas_original.append(max([lib.num_threads for lib in blas.lib_controllers] or [0]))
-    want = int(threads) or _blas_original[0]
-    if want:
-        blas.limit(limits=want)
-    return max([lib.num_threads for lib in ThreadpoolController().select(user_api="blas").lib_controllers] or [0])
+    libs = ThreadpoolController().select(user_api="blas").lib_controllers
+    for lib in libs:
+        _blas_original.setdefault(lib.filepath, lib.num_threads)
+    return libs
+
+
+def blas_threads_now() -> int:
+    """The BLAS threads in effect (the most of any library loaded; 0: none loaded)."""
+    return max([lib.num_threads for lib in _blas()] or [0])
+
+
+def blas_threads_library() -> int:
+    """The count the BLAS libraries had before this process first changed it (0: none loaded)."""
+    _blas()
+    return max(_blas_original.values() or [0])
+
+
+def set_blas_threads(threads: int) -> int:
+    """The BLAS libraries numpy has loaded (threadpoolctl) at ``threads``
+    threads each (0: each at its own count from before this process first
+    changed it). Returns the count now in effect (0 where none is loaded),
+    which the caller compares with what it asked for: threadpoolctl lets only
+    the thread that first changed an OpenBLAS count change it again (its
+    ``clear_controlling_thread`` is called first, so this thread may)."""
+    parse_blas_threads(threads)
+    for lib in _blas():
+        clear = getattr(type(lib), "clear_controlling_thread", None)
+        if clear is not None:
+            clear(force=True)
+        lib.set_num_threads(int(threads) or _blas_original[lib.filepath])
+    return blas_threads_now()
 
 
 def _threads() -> list:

@@ -51,8 +51,8 @@ the first state waits for that many ``transitions`` subscribers, so a
 recorder started first records from step 0), ``rt_trace`` (0: off; realtime:
 record that many ticks for :meth:`SimNode.tick_trace`), and the real-time
 options of era_sim.rosutil.RtParameters: ``rt_gc`` (``default``), ``cpu_affinity``
-(''), ``sched_fifo`` (0), ``blas_threads`` (1; 0: the library's one per
-core), process-wide (docs/performance.md has what each does at 1 kHz).
+(''), ``sched_fifo`` (0), ``blas_threads`` (1; 0: the library's own
+count), process-wide (docs/performance.md has what each does at 1 kHz).
 ``n``, ``params_file``, ``mode``, ``seed``, ``starts``,
 ``max_episode_steps``, ``controller``, ``wait_for_recorders`` and ``rt_trace`` are read-only once running.
 
