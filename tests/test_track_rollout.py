@@ -433,6 +433,9 @@ def test_rollout_specs_load_and_bad_ones_are_one_clear_error():
         assert "motor-only" not in str(got.value)        # what the node runs, less the other plant's baseline
     with pytest.raises(ValueError, match="no learned tracking controller shipped"):
         load_tracking_controller("rollout:learned", n=3)
+    # the loader says why too (it said only what rollout: takes)
+    with pytest.raises(ValueError, match="no era-hybrid artifact at 'no_such_art.json' \\(no such file\\)"):
+        load_tracking_controller("rollout:no_such_art.json", n=5)
     goal = os.path.join(pretrained_dir(), "n5")            # a goal-task artifact
     with pytest.raises(PolicySpecError, match="cannot load"):
         build_policy("rollout:" + goal, "", 0, 5, None, task="track")
