@@ -80,11 +80,11 @@ def timed(calls, states, rounds: int):
     return [np.asarray(t) * 1e3 for t in times]
 
 
-def line(name, ms, base):
+def line(name, ms, base, base_name="greedy"):
     p50, p99 = np.percentile(ms, 50), np.percentile(ms, 99)
     b50, b99 = np.percentile(base, 50), np.percentile(base, 99)
     return (f"  {name:<22} p50 {p50:8.3f}  p99 {p99:8.3f}  max {ms.max():8.3f} ms   "
-            f"= x{p50 / b50:5.2f} / x{p99 / b99:5.2f} of greedy (p50 {b50:.3f}, p99 {b99:.3f} ms)")
+            f"= x{p50 / b50:5.2f} / x{p99 / b99:5.2f} of {base_name} (p50 {b50:.3f}, p99 {b99:.3f} ms)")
 
 
 def _record(key, what, ms, base, target_ms=None, readme=False):
@@ -162,11 +162,9 @@ def main(argv=None) -> int:
             _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
                     target_ms=LARGE_N_MS if n == 12 and name != "beam" else None,
                     readme=(name, n) in (("learned", 5), ("rollout:learned", 12)))
-    if args.no_busy:
-        pass
-    elif library <= 1:
+    if not args.no_busy and library <= 1:
         print(f"on a busy machine: left out (the library's own BLAS count is {library}: nothing to compare)")
-    else:
+    elif not args.no_busy:
         busy(count, rounds, library)
     return 0
 
@@ -177,10 +175,10 @@ def busy(count: int, rounds: int, library: int) -> None:
     cores = len(os.sched_getaffinity(0))
     print(f"on a busy machine ({cores} CPU-bound process(es) beside, one per core): BLAS 1 thread "
           f"against the library's {library}")
-    cases = [("rollout:learned", 12, load_tracking_controller(ROLLOUT + "learned", n=12), None),
-             ("lock:pretrained", 10, load_policy("lock:pretrained", n=10), None)]
-    cases = [(name, n, pol, track_states(load_tracking_controller(ROLLOUT + "learned", n=n), count)
-              if name.startswith("rollout") else goal_states(n, count)) for name, n, pol, _ in cases]
+    # the states met by a second instance (a rollout controller has state: its load estimate)
+    cases = [("rollout:learned", 12, load_tracking_controller(ROLLOUT + "learned", n=12),
+              track_states(load_tracking_controller(ROLLOUT + "learned", n=12), count)),
+             ("lock:pretrained", 10, load_policy("lock:pretrained", n=10), goal_states(10, count))]
     # each ends by itself after 15 minutes, should this process be killed before its finally
     burn = "import time\nt = time.monotonic() + 900\nwhile time.monotonic() < t: pass"
     burners = []
@@ -195,8 +193,8 @@ def busy(count: int, rounds: int, library: int) -> None:
                     ms[threads].append(timed([pol.act], states, 1)[0])
             one, lib = np.concatenate(ms[1]), np.concatenate(ms[library])
             print(f" {name}, n = {n}:")
-            print(line("BLAS 1 thread", one, lib).replace("of greedy", f"of BLAS {library} threads"))
-            print(line(f"BLAS {library} threads", lib, lib).replace("of greedy", f"of BLAS {library} threads"))
+            print(line("BLAS 1 thread", one, lib, f"BLAS {library} threads"))
+            print(line(f"BLAS {library} threads", lib, lib, f"BLAS {library} threads"))
             for q in (50, 99):
                 fig, b = np.percentile(one, q), np.percentile(lib, q)
                 record(f"busy_{name.split(':')[0]}_n{n}_p{q}", f"{name} decision, n = {n}, p{q}, beside {cores} "

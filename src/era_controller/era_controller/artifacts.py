@@ -513,15 +513,19 @@ def looks_like_artifact(spec: str) -> bool:
     """Whether ``spec`` names an artifact path (a suffix, a directory, a prefix on disk)."""
     s = os.fspath(spec)
     low = s.lower()
-    return (low.endswith((".safetensors", ".json") + PICKLE_SUFFIXES) or os.path.isdir(s)
-            or os.path.exists(s + ".json") or os.path.exists(s + ".safetensors"))
+    return low.endswith((".safetensors", ".json") + PICKLE_SUFFIXES) or os.path.isdir(s) or _prefix_on_disk(s)
+
+
+def _prefix_on_disk(s: str) -> bool:
+    """A prefix whose ``.json`` or ``.safetensors`` is there."""
+    return os.path.exists(s + ".json") or os.path.exists(s + ".safetensors")
 
 
 def artifact_on_disk(spec: str) -> bool:
     """Whether the artifact ``spec`` names is there: the file or folder itself, or its
     ``.json`` / ``.safetensors`` (the names :func:`looks_like_artifact` takes)."""
     s = os.fspath(spec)
-    return os.path.exists(s) or os.path.exists(s + ".json") or os.path.exists(s + ".safetensors")
+    return os.path.exists(s) or _prefix_on_disk(s)
 
 
 def resolve_spec(spec: str, n: int = 5, params_file=None, k: Optional[int] = None, **kw):

@@ -68,7 +68,7 @@ from typing import Callable, Dict, Tuple
 import numpy as np
 
 from era_sim.layout import action_bits, bits_to_action, tracking_layout
-from era_sim.params import ActuatorParams, load_params
+from era_sim.params import ActuatorParams, is_whole, load_params
 from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
@@ -437,7 +437,7 @@ class TrackRollout(TrackingController):
         self.greedy_root = bool(greedy_root)
         if self.greedy_root:
             self.name = "rollout+greedy"
-        if isinstance(stop_steps, bool) or not isinstance(stop_steps, (int, np.integer)) or not 0 <= stop_steps <= 100:
+        if not is_whole(stop_steps, 0, 100):
             raise ValueError(f"stop_steps must be an integer within [0, 100], got {stop_steps!r}")
         self.stop_steps = int(stop_steps)
         if self.stop_steps:          # the spec rollout+brake: is the greedy root and the check
@@ -554,8 +554,9 @@ class TrackRollout(TrackingController):
             if d == self.depth - 1:
                 cost = cost + self.margin_weight * spring_margin(self.params, x) \
                     + self.store_weight * res.energy["elastic"]
-                if self.stop_steps:
-                    lost = np.isfinite(cost) & ~self.brakes(plant, x, th, om, prev, held)[0]
+                fin = np.flatnonzero(np.isfinite(cost)) if self.stop_steps else ()
+                if len(fin):                    # only the rollouts still in range can be lost
+                    lost[fin] = ~self.brakes(plant, x[fin], th[fin], om[fin], prev[fin], held[fin])[0]
                 break
             window = np.concatenate([ref[:, d + 1:], np.repeat(ref[:, -1:], d + 1, axis=1)], axis=1)
             o = self.layout.build(self._bits[prev], x, th, om, window)

@@ -462,7 +462,7 @@ def spin_node_main(node_factory: Callable[[], object], args=None,
             try:
                 node = build_node(node_factory)
             except (ValueError, ParameterException) as exc:
-                print(f"{os.path.basename(sys.argv[0]) or 'node'}: {exc}", file=sys.stderr)
+                print(f"{name}: {exc}", file=sys.stderr)
                 return 2
             restore_warnings = route_warnings_to(node.get_logger())
             executor = make_executor(kind=executor_kind or getattr(node, "executor_kind", None))
@@ -505,7 +505,7 @@ class RtParameters:
         self._node = node
         self.gc = rt.GcControl()
         self.fifo_refused = ""
-        self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0, "blas_threads": None}
+        self._applied = {"rt_gc": "default", "cpu_affinity": "", "sched_fifo": 0}
         self._started_on = os.sched_getaffinity(0)   # where cpu_affinity '' puts the threads back
         self.affinity_refused = ""
         self.blas_refused = ""
@@ -590,7 +590,6 @@ class RtParameters:
         if "blas_threads" in values:       # process-wide: applied again even if this node set it last
             want = int(values["blas_threads"]) or rt.blas_threads_library()
             now = rt.set_blas_threads(int(values["blas_threads"]))
-            self._applied["blas_threads"] = values["blas_threads"]
             self.blas_refused = "" if now in (want, 0) else (
                 f"blas_threads {values['blas_threads']}: the BLAS library runs {now} thread(s)")
             if self.blas_refused:

@@ -46,6 +46,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from .params import is_whole
+
 GC_MODES = ("default", "freeze", "manual")
 #: a timer period longer than this many nominal periods is a missed deadline
 MISSED_FACTOR = 1.5
@@ -106,25 +108,30 @@ def parse_fifo_priority(value) -> int:
 #: OpenBLAS threads of a node's process unless its ``blas_threads`` says otherwise (module docstring)
 BLAS_THREADS_DEFAULT = 1
 BLAS_THREADS_MAX = 256
-_blas_original: dict = {}      # each BLAS library's own thread count (by file), read before the first change
+_blas_libs: list = []          # threadpoolctl's controllers of the BLAS libraries, found once
+_blas_original: dict = {}      # each one's own thread count (by file), read before the first change
 
 
 def parse_blas_threads(value) -> int:
     """1..256 threads, or 0 for the library's own count (:func:`blas_threads_library`)."""
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= BLAS_THREADS_MAX:
+    if not is_whole(value, 0, BLAS_THREADS_MAX):
         raise ValueError(f"blas_threads must be an integer 1..{BLAS_THREADS_MAX}, or 0 for the library's "
                          f"default, got {value!r}")
     return value
 
 
 def _blas():
-    """threadpoolctl's controllers of the BLAS libraries loaded now, each library's own count noted."""
-    from threadpoolctl import ThreadpoolController
+    """threadpoolctl's controllers of the BLAS libraries loaded at the first call (numpy's, at its
+    import), each one's own count noted then. Found once: a search of the loaded libraries costs
+    0.6 to 0.9 ms here, and a node's status (its /diagnostics, once a second at 1 kHz too) reads the
+    count; ``num_threads`` asks the library each time."""
+    if not _blas_libs:
+        from threadpoolctl import ThreadpoolController
 
-    libs = ThreadpoolController().select(user_api="blas").lib_controllers
-    for lib in libs:
-        _blas_original.setdefault(lib.filepath, lib.num_threads)
-    return libs
+        _blas_libs.extend(ThreadpoolController().select(user_api="blas").lib_controllers)
+        for lib in _blas_libs:
+            _blas_original.setdefault(lib.filepath, lib.num_threads)
+    return _blas_libs
 
 
 def blas_threads_now() -> int:
