@@ -248,6 +248,46 @@ def test_split_by_size_and_truncated_file_refused(tmp_path):
     assert 0 < len(steps) < 300 and steps == sorted(steps)
 
 
+def test_a_flush_cut_anywhere_is_recovered_by_reindex(tmp_path):
+    """A SIGKILL can cut a flush's one pwrite short at any page boundary: the file is
+    then the new chunk, summary and footer up to the cut, and the old summary's bytes
+    beyond it. Every such file is read, or reindex recovers the first flush or both
+    (every cut in the last 64 bytes, where the footer and closing magic lie, and one
+    cut in 97 before; seen in CI: the footer whole but its closing magic cut)."""
+    store = bag.typestore()
+    T, H, Tm = (store.types[k] for k in ("era_msgs/msg/Transition", "std_msgs/msg/Header",
+                                          "builtin_interfaces/msg/Time"))
+    w = BagWriter(tmp_path / "b")
+    w.add_topic("/transitions", "era_msgs/msg/Transition")
+    snaps = []
+    for i in range(40):
+        m = T(header=H(stamp=Tm(sec=0, nanosec=0), frame_id="j"), episode=0, step=i,
+              observation=np.full(9, float(i)), action=1, reward=0.5, next_observation=np.zeros(9),
+              terminated=False, truncated=False)
+        w.write("/transitions", bytes(store.serialize_cdr(m, "era_msgs/msg/Transition")), timestamp=i + 1)
+        if i % 20 == 19:
+            w.flush()
+            snaps.append(next((tmp_path / "b").glob("*.mcap")).read_bytes())
+    name = next((tmp_path / "b").glob("*.mcap")).name
+    meta = (tmp_path / "b" / "metadata.yaml").read_bytes()
+    w.close()
+    old, new = snaps
+    start = next(i for i, (a, b) in enumerate(zip(old, new)) if a != b)  # where the second flush wrote
+    cuts = sorted(set(range(start, len(new) - 64, 97)) | set(range(len(new) - 64, len(new))))
+    for cut in cuts:
+        d = tmp_path / f"cut{cut}"
+        d.mkdir()
+        (d / "metadata.yaml").write_bytes(meta)
+        (d / name).write_bytes(new[:cut] + old[cut:])
+        try:
+            steps = bag.read_transitions(d)["step"].tolist()
+        except BagError as exc:
+            assert "era bag reindex" in str(exc), exc
+            bag.reindex(d)
+            steps = bag.read_transitions(d)["step"].tolist()
+        assert steps in (list(range(20)), list(range(40))), (cut, len(steps))
+
+
 def write_bag(path, topics):
     store = bag.typestore()
     w = BagWriter(path)

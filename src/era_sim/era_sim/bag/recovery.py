@@ -24,13 +24,15 @@ from .storage import make_connection, mcap_file_class
 def _scan_mcap(path: Path) -> Tuple[dict, dict, List[Tuple[int, int, bytes]], bool]:
     """Linear scan of an MCAP file, stopping at the first incomplete record.
     Returns schemas {id: (name, encoding, data)}, channels {id: (topic, schema_id,
-    metadata)}, messages [(channel_id, log_time, data)], and whether it was complete."""
+    metadata)}, messages [(channel_id, log_time, data)], and whether it was complete:
+    its footer read and its closing magic whole (a kill can cut a flush's write in
+    the last 8 bytes, after the footer)."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Footer, Message, Schema
     from mcap.stream_reader import StreamReader
 
     schemas, channels, msgs = {}, {}, []
-    complete = False
+    footer = False
     with open(path, "rb") as fh:
         data = fh.read()
     try:
@@ -42,10 +44,11 @@ def _scan_mcap(path: Path) -> Tuple[dict, dict, List[Tuple[int, int, bytes]], bo
             elif isinstance(rec, Message):
                 msgs.append((rec.channel_id, rec.log_time, bytes(rec.data)))
             elif isinstance(rec, Footer):
-                complete = True
+                footer = True
     except (McapError, struct.error, ValueError, EOFError, IndexError):
-        pass  # the torn tail of a killed recorder's file: keep what came before
-    return schemas, channels, msgs, complete
+        # the torn tail of a killed recorder's file: keep what came before
+        return schemas, channels, msgs, False
+    return schemas, channels, msgs, footer
 
 
 def reindex(path: PathLike) -> dict:
