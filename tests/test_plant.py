@@ -192,6 +192,45 @@ def test_a_clutch_switch_costs_its_energy_per_spring_that_changes():
     np.testing.assert_allclose(s.energy["clutch_electrical"], [0.0, 2 * E, 5 * E])
 
 
+@pytest.mark.parametrize("scheme", ["report", "rk4"])
+@pytest.mark.parametrize("n, motor", [(3, 0.0), (5, 0.0), (5, np.linspace(-1.0, 1.0, 9)), (5, [0.3])])
+def test_every_action_at_once_is_each_action_stepped_alone_bit_for_bit(scheme, n, motor):
+    """step_every_action (the one-step searches' model): column c of state b is
+    step(books=False) of that state under clutch action c // L and command
+    motor[c % L], the same bytes for theta, omega, outcome and the electrical
+    energy; on states that leave the range both ways (the angle, a spring) and
+    that stay in it."""
+    p = load_params(n)
+    plant = Plant(p, scheme=scheme)
+    rng, x, th, om = _start(p, 6, 3)
+    th[:2], om[:2] = [p.angle_max - 0.02, p.angle_min + 0.02], [9.0, -9.0]      # the angle leaves for some actions
+    x[2] = p.x_max - 1e-4                                                        # a spring does
+    prev = rng.integers(0, 1 << n, 6)
+    lv = np.atleast_1d(np.asarray(motor, dtype=np.float64))
+    A, L = 1 << n, len(lv)
+    res = plant.step_every_action(x, th, om, prev, motor)
+    assert res.theta.shape == res.omega.shape == res.outcome.shape == res.electrical.shape == (6, A * L)
+    rep = lambda v: np.repeat(v, A * L, axis=0)  # noqa: E731
+    one = plant.step(rep(x), rep(th), rep(om), rep(prev), np.tile(np.repeat(np.arange(A), L), 6),
+                     np.tile(np.tile(lv, A), 6), books=False)
+    assert np.array_equal(res.theta.ravel(), one.theta) and np.array_equal(res.omega.ravel(), one.omega)
+    assert np.array_equal(res.outcome.ravel(), one.outcome)
+    assert np.array_equal(res.electrical.ravel(), one.electrical)
+    seen = set(res.outcome.ravel().tolist())
+    assert {int(Outcome.RUNNING), int(Outcome.ANGLE_OUT_OF_RANGE), int(Outcome.SPRING_OUT_OF_RANGE)} <= seen
+
+
+@pytest.mark.parametrize("bad", [dict(motor=1.5), dict(motor=math.nan), dict(motor=[]), dict(motor=[0.0, -math.inf]),
+                                 dict(motor="x"), dict(prev_action=32), dict(prev_action=-1), dict(theta=np.zeros(3)),
+                                 dict(x=np.zeros((2, 4)))])
+def test_bad_every_action_input_is_one_clear_error(bad):
+    plant = Plant(load_params(5))
+    args = dict(x=np.zeros((2, 5)), theta=np.zeros(2), omega=np.zeros(2), prev_action=0, motor=0.0)
+    args.update(bad)
+    with pytest.raises(ValueError):
+        plant.step_every_action(**args)
+
+
 @pytest.mark.parametrize("bad", [dict(motor=1.5), dict(motor=math.nan), dict(action=32), dict(prev_action=-1),
                                  dict(load=math.inf), dict(motor="x")])
 def test_bad_plant_input_is_one_clear_error(bad):

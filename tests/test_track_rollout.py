@@ -342,6 +342,36 @@ def test_the_braking_check_picks_the_springs_against_the_motion_and_knows_a_lost
                 assert one[1][0] != earlier or not one[0][0]
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_lazy_braking_search_is_the_cheapest_rollout_a_braking_check_of_all_keeps(seed):
+    """cheapest_kept checks the cheapest rollout first, then the rest: it must
+    pick what checking every rollout in range (brakes, every action stepped to
+    the end) and taking the cheapest kept one picks, the lowest column among
+    equal costs, and -1 where none is kept. On end states that braking keeps
+    and loses (rising fast near the upper limit), with tied and infinite costs."""
+    ctl = load_tracking_controller("rollout+brake:learned", n=5)
+    p, plant = ctl.params, ctl.load_observer.plant
+    rng = np.random.default_rng(seed)
+    B, C = 7, 6
+    R = B * C
+    x = rng.uniform(0.6 * p.x_min, 0.6 * p.x_max, (R, 5))
+    th = rng.uniform(p.angle_max - 0.5, p.angle_max - 0.05, R)
+    om = rng.uniform(-2.0, 25.0, R)
+    prev = rng.integers(0, 32, R)
+    held = rng.uniform(-1.0, 1.0, R)
+    per = rng.choice([0.5, 1.0, 2.0, np.inf], size=(B, C), p=[0.3, 0.3, 0.2, 0.2])   # ties and rollouts out
+    per[0] = np.inf                                       # a state with every rollout out of range
+    kept_all = ctl.brakes(plant, x, th, om, prev, held)[0].reshape(B, C)
+    assert kept_all.any() and not kept_all.all()
+    safe = np.where(kept_all, per, np.inf)
+    want = np.where(np.isfinite(safe.min(axis=1)), np.argmin(safe, axis=1), -1)
+    got = ctl.cheapest_kept(plant, per, x, th, om, prev, held)
+    assert got.tolist() == want.tolist()
+    assert got[0] == -1 and (got >= 0).any()
+    # the early stop of any_works gives the same answer as every braking action stepped to the end
+    assert np.array_equal(ctl.brakes(plant, x, th, om, prev, held, any_works=True)[0], kept_all.ravel())
+
+
 def test_the_braking_check_keeps_the_gait_episode_that_rollouts_lose_at_n_12():
     """Gait episode 1 of seed 1000 at n = 12 (docs/energy.md): rollout+greedy
     speeds the arm into the swing and leaves the range at step 17 (the angle

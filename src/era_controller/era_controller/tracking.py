@@ -144,16 +144,13 @@ class TrackGreedy(TrackingController):
 
     def act_batch(self, obs):
         f = self._split(obs)
-        B = len(f.angle)
-        C = len(self._cand_a)
         prev = bits_to_action(f.clutches > 0.5)
-        rep = lambda v: np.repeat(v, C, axis=0)   # noqa: E731 - each state once per candidate
-        res = self.plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
-                              np.tile(self._cand_a, B), np.tile(self._cand_m, B), books=False)
-        target = rep(f.reference[:, 1] if f.reference.shape[1] > 1 else f.reference[:, 0])
-        err = target - res.theta
+        # columns: every clutch action, each with every level (self._cand_a, self._cand_m)
+        res = self.plant.step_every_action(f.spring_displacement, f.angle, f.velocity, prev, self.levels)
+        target = f.reference[:, 1] if f.reference.shape[1] > 1 else f.reference[:, 0]
+        err = target[:, None] - res.theta
         cost = err * err + self.params.plant.tracking.energy_weight * res.electrical
-        cost = np.where(res.outcome != 0, cost + 1e6, cost).reshape(B, C)
+        cost = np.where(res.outcome != 0, cost + 1e6, cost)
         best = np.argmin(cost, axis=1)
         return self._cand_a[best], self._cand_m[best]
 
@@ -390,9 +387,10 @@ class TrackRollout(TrackingController):
     takes it, out-of-range steps last), once with the motor off and once with
     the actor's motor command; each is rolled out as the others, under the
     load estimate. It costs ``B 2^n`` more model steps a decision, searched
-    ``2^16 >> n`` states at a time (one state, a one-off on the day measured:
-    4.8 ms and 3 MB at n = 12, 64 ms and 60 MB at n = 16, more than a 20 Hz
-    loop's period). (With the
+    ``2^16 >> n`` states at a time by :meth:`era_sim.plant.Plant.step_every_action`
+    (one state, a one-off on the day measured: 1.1 ms and 1.3 MB at n = 12,
+    16 ms and 22 MB at n = 16, against 2.4 and 48 ms for the same rows as one
+    batch of ``Plant.step``). (With the
     load estimate in the search too, it kept 0 of 8 validation gait episodes
     at n = 8, against 8 of 8 with it taken as zero: docs/energy.md.)
 
@@ -403,6 +401,10 @@ class TrackRollout(TrackingController):
     limit against the velocity? Rollouts that end where it cannot are ranked
     after all that end where it can, before those out of range; and where no rollout ends where it can,
     the braking action is taken now, if it keeps the arm in range from here.
+    The check runs on the cheapest rollout first and on the others only where
+    that one is lost (:meth:`cheapest_kept`: the same decision as checking
+    them all; at n = 12 a decision's p50 went from 9.0 to 4.3 ms with the
+    greedy root's search above, on the day measured).
     At n = 12 on the 16 test gait episodes it kept 16 (``rollout+greedy:`` 11)
     and 16 stair episodes (10); at n = 8 it lost gait episodes that
     ``rollout+greedy:`` keeps, so it is not the default (docs/energy.md).
@@ -463,16 +465,14 @@ class TrackRollout(TrackingController):
         block = max(1, (1 << 16) >> self.n)          # states a call: at most 2^16 rows (about 0.1 GB)
         for s in range(0, B, block):
             e = min(B, s + block)
-            rows = (e - s) * A
-            rep = lambda v: np.repeat(v[s:e], A, axis=0)  # noqa: E731 - each state once per action
-            res = plant.step(rep(f.spring_displacement), rep(f.angle), rep(f.velocity), rep(prev),
-                             np.tile(np.arange(A, dtype=np.int64), e - s), np.zeros(rows), np.zeros(rows), books=False)
-            err = rep(f.reference[:, 1]) - res.theta
+            res = plant.step_every_action(f.spring_displacement[s:e], f.angle[s:e], f.velocity[s:e], prev[s:e])
+            err = f.reference[s:e, 1:2] - res.theta
             # every step out of range: the least cost anyway (the rollouts then decide)
-            out[s:e] = _cheapest_first_step(err * err + weight * res.electrical, res.outcome, e - s, A)
+            out[s:e] = _cheapest_first_step((err * err + weight * res.electrical).ravel(), res.outcome.ravel(),
+                                            e - s, A)
         return out
 
-    def brakes(self, plant, x, th, om, prev, load):
+    def brakes(self, plant, x, th, om, prev, load, any_works: bool = False):
         """Whether each state can be kept in range for ``stop_steps`` control
         steps, or brought to rest in range before, by one of three braking
         actions held over them, each with the motor at its limit against the
@@ -481,7 +481,9 @@ class TrackRollout(TrackingController):
         spring locked. On ``plant`` (the rollouts' model) under ``load`` held.
         Returns ``(ok (R,), the first braking action that works (R,), its motor
         command (R,), its first step's (theta, omega, x))`` (the clutches as
-        they are where none works)."""
+        they are where none works). ``any_works``: ``ok`` only (the rest is
+        None), a state's other actions no longer stepped once one has brought
+        it to rest."""
         R, K = len(th), 3
         sgn = np.where(om >= 0.0, 1.0, -1.0)
         k, b = np.asarray(self.params.k), np.asarray(self.params.b)
@@ -490,6 +492,7 @@ class TrackRollout(TrackingController):
         rep = lambda v: np.repeat(v, K, axis=0)  # noqa: E731 - each state once per braking action
         bx, bth, bom, bprev, bl, bs = rep(x), rep(th), rep(om), rep(prev), rep(load), rep(sgn)
         ba, bm = acts.ravel(), -bs
+        stages = np.repeat(bl[:, None], len(plant.load_offsets), axis=1)    # the load at every stage time
         ok = np.zeros(R * K, dtype=bool)
         alive = np.ones(R * K, dtype=bool)       # in range, still moving
         first = None
@@ -497,17 +500,49 @@ class TrackRollout(TrackingController):
             i = np.arange(R * K) if j == 0 else np.flatnonzero(alive)
             if not len(i):
                 break
-            res = plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], bl[i], books=False)
+            # past the first step the inputs are the plant's own states and the actions above
+            res = (plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], bl[i], books=False) if j == 0 else
+                   plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], stages[i], books=False, checked=True))
             if j == 0:
                 first = (res.theta, res.omega, res.x)
             stopped = (res.outcome == 0) & (res.omega * bs[i] <= 0.0)
             ok[i[stopped]] = True
             alive[i[(res.outcome != 0) | stopped]] = False
+            if any_works:
+                alive &= ~np.repeat(ok.reshape(R, K).any(axis=1), K)
             bx[i], bth[i], bom[i], bprev[i] = res.x, res.theta, res.omega, ba[i]
         ok = (ok | alive).reshape(R, K)      # at rest in range, or still moving but in range all along
+        if any_works:
+            return ok.any(axis=1), None, None, None
         pick = np.argmax(ok, axis=1)             # the first that works (the clutches as they are first)
         row = np.arange(R) * K + pick
         return ok.any(axis=1), ba[row], bm[row], tuple(v[row] for v in first)
+
+    def cheapest_kept(self, plant, per, x, th, om, prev, held) -> np.ndarray:
+        """(B,) for each state the cheapest of its rollouts (``per`` (B, C) costs,
+        inf out of range; their end states (B C, ...)) that ends where
+        :meth:`brakes` keeps the arm in range, -1 where none does: the lowest
+        column among equal costs, as ``argmin`` of the costs with the others
+        set to inf. Checked lazily: the cheapest first (kept nearly always:
+        one braking check on three rows), then all the others at once."""
+        B, C = per.shape
+        order = np.argsort(per, axis=1, kind="stable")     # cheapest first, ties by column
+        best = np.full(B, -1, dtype=np.int64)
+        for lo, hi in ((0, 1), (1, C)):
+            todo = np.flatnonzero(best < 0)
+            if not len(todo) or lo >= C:
+                break
+            cols = order[todo, lo:hi]
+            finite = np.isfinite(per[todo[:, None], cols])   # a rollout out of range is never kept
+            rows = (todo[:, None] * C + cols)[finite]
+            if not len(rows):
+                break                    # the rest are out of range too (sorted: inf last)
+            kept = np.zeros(cols.shape, dtype=bool)
+            kept[finite] = self.brakes(plant, x[rows], th[rows], om[rows], prev[rows], held[rows],
+                                       any_works=True)[0]
+            hit = kept.any(axis=1)
+            best[todo[hit]] = cols[hit, np.argmax(kept[hit], axis=1)]
+        return best
 
     def act_batch(self, obs):
         obs2 = np.atleast_2d(np.asarray(obs, dtype=np.float64))
@@ -534,7 +569,6 @@ class TrackRollout(TrackingController):
         a, m = cand.ravel(), motors.ravel()
         first_a, first_m = a, m
         cost = np.zeros(B * C)
-        lost = np.zeros(B * C, dtype=bool)      # in range, but no braking keeps it so from the rollout's end
         held_stages = np.broadcast_to(held[:, None], (B * C, len(plant.load_offsets)))
         for d in range(self.depth):
             # the root's inputs are checked; past it they are the plant's own states, the scheme's
@@ -554,9 +588,6 @@ class TrackRollout(TrackingController):
             if d == self.depth - 1:
                 cost = cost + self.margin_weight * spring_margin(self.params, x) \
                     + self.store_weight * res.energy["elastic"]
-                fin = np.flatnonzero(np.isfinite(cost)) if self.stop_steps else ()
-                if len(fin):                    # only the rollouts still in range can be lost
-                    lost[fin] = ~self.brakes(plant, x[fin], th[fin], om[fin], prev[fin], held[fin])[0]
                 break
             window = np.concatenate([ref[:, d + 1:], np.repeat(ref[:, -1:], d + 1, axis=1)], axis=1)
             o = self.layout.build(self._bits[prev], x, th, om, window)
@@ -565,9 +596,11 @@ class TrackRollout(TrackingController):
         per = cost.reshape(B, C)
         # the cheapest rollout that ends where braking keeps the arm in range; else (stop_steps) the
         # cheapest in range, braking now instead where that keeps it in range; else the fallback
-        safe = np.where(lost.reshape(B, C), np.inf, per)
-        best = np.argmin(safe, axis=1)
-        none_safe = ~np.isfinite(safe[np.arange(B), best])
+        if self.stop_steps:
+            best = self.cheapest_kept(plant, per, x, th, om, prev, held)
+            none_safe = best < 0
+        else:
+            best, none_safe = np.argmin(per, axis=1), np.zeros(B, dtype=bool)
         best = np.where(none_safe, np.argmin(per, axis=1), best)
         best = np.where(np.isfinite(per[np.arange(B), best]), best, fallback)
         row = np.arange(B) * C + best

@@ -52,14 +52,14 @@ arm gives back while braking feeds the copper loss and, the rest, the brake).
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional
+from typing import Dict, NamedTuple, Optional
 
 import numpy as np
 
 from .model import ERAModel, Outcome
 from .params import ActuatorParams, load_params
 
-__all__ = ["Plant", "PlantStep", "ENERGY_KEYS", "DISSIPATION_KEYS", "CONTROL_ENERGY_KEYS", "SCHEMES"]
+__all__ = ["Plant", "PlantStep", "EveryAction", "ENERGY_KEYS", "DISSIPATION_KEYS", "CONTROL_ENERGY_KEYS", "SCHEMES"]
 
 #: integrators: the report's explicit Euler (bit-identical to era_sim.model when
 #: everything is off) and classical Runge-Kutta (the energy figures' default)
@@ -94,6 +94,16 @@ class PlantStep:
     def electrical(self) -> np.ndarray:
         """Electrical energy drawn in the step: motor plus clutches (J)."""
         return self.energy["motor_electrical"] + self.energy["clutch_electrical"]
+
+
+class EveryAction(NamedTuple):
+    """:meth:`Plant.step_every_action`: (B, 2^n L) arrays, one row a state."""
+
+    theta: np.ndarray
+    omega: np.ndarray
+    outcome: np.ndarray
+    #: electrical energy drawn in the step: motor plus clutches (J), as :attr:`PlantStep.electrical`
+    electrical: np.ndarray
 
 
 class Plant:
@@ -347,6 +357,70 @@ class Plant:
         W["motor_electrical"] = W["motor_work"] + W["copper"] + W["braking"]
         return th, om, S, torque0
 
+    def _integrate(self, T0, K, D, cmd, theta0, omega0, load, books):
+        """The scheme's integration of rows with spring torque ``T0``, stiffness
+        ``K`` and damping ``D`` (the clutch action's), motor command ``cmd``:
+        ``(theta, omega, S, torque at the start, motor torque, energy flows)``."""
+        M = self.motor
+        tau_m = cmd * M.torque_limit
+        amps = tau_m * self._amps_per_nm
+        p_copper = amps * amps * M.winding_resistance
+        if self.scheme == "report":
+            zeros = np.zeros(theta0.shape)
+            W = {k: zeros.copy() for k in ("motor_work", "load_work", "hysteresis", "viscous", "coulomb",
+                                           "copper", "motor_electrical", "braking")}
+            th, om, S, torque0 = self._euler(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
+        else:
+            W = {}
+            th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W, books)
+        return th, om, S, torque0, tau_m, W
+
+    def _outcome(self, th, x_new) -> np.ndarray:
+        """(R,) int8 outcome of rows with angles ``th`` and displacements ``x_new`` (R, n)."""
+        p = self.params
+        angle_bad = (th < p.angle_min) | (th > p.angle_max)
+        out = (x_new > p.x_max) | (x_new < p.x_min)
+        spring_bad = out[:, 0].copy()
+        for i in range(1, self.n):            # any over the springs, a column at a time (np.any(axis=1) is slow)
+            spring_bad |= out[:, i]
+        return np.where(angle_bad, np.int8(Outcome.ANGLE_OUT_OF_RANGE),
+                        np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
+                                 np.int8(Outcome.RUNNING))).astype(np.int8)
+
+    def step_every_action(self, x, theta, omega, prev_action, motor=0.0) -> "EveryAction":
+        """Each of B states stepped one control step under every clutch action
+        and each motor command of ``motor`` (a number or (L,) in [-1, 1]), no
+        load: a one-step search's model. ``x`` (B, n); ``theta``, ``omega``,
+        ``prev_action`` (B,). Column ``c`` of the (B, 2^n L) results is clutch
+        action ``c // L`` with command ``motor[c % L]``; each entry is the same
+        bits as :meth:`step` (``books=False``) of that state, action and
+        command, but what does not depend on the action (the springs' torques,
+        the argument checks) is computed once a state, the springs' summed
+        torques for every action at once (:func:`era_sim.model.subset_sums`,
+        in spring order as :meth:`step` sums them), and neither the new
+        displacements nor their elastic energy are kept."""
+        from .model import subset_sums
+
+        x, theta0, omega0, prev, _, _, _ = self._check(x, theta, omega, prev_action, 0, 0.0, None)
+        lv = np.asarray(motor, dtype=np.float64).reshape(-1)
+        if not len(lv) or not np.all(np.isfinite(lv)) or np.any(np.abs(lv) > 1.0):
+            raise ValueError(f"plant: motor commands must be finite and within [-1, 1], got {motor!r}")
+        model = self.model
+        B, A, L = len(theta0), 1 << self.n, len(lv)
+        C = A * L
+        T0 = np.repeat(subset_sums(model.spring_forces_torque(x)), L, axis=1).ravel()
+        per = lambda table: np.tile(np.repeat(table, L), B)      # noqa: E731 - an action's, in each column
+        th, om, S, _, _, W = self._integrate(T0, per(model.stiffness_table), per(self.damping_table),
+                                             np.tile(lv, A * B), np.repeat(theta0, C), np.repeat(omega0, C),
+                                             None, False)
+        moved = np.repeat(model.engaged_radius, L, axis=0)[None] * S.reshape(B, C, 1)   # u r S
+        x_new = np.subtract(x[:, None, :], moved, out=moved)                             # x - u r S
+        outcome = self._outcome(th, x_new.reshape(B * C, self.n))
+        clutch = self.losses.clutch_switch_energy * self._popcount[prev[:, None] ^ np.repeat(np.arange(A), L)]
+        shape = (B, C)
+        return EveryAction(th.reshape(shape), om.reshape(shape), outcome.reshape(shape),
+                           W["motor_electrical"].reshape(shape) + clutch)
+
     def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None, *,
              stored: Optional[Dict[str, np.ndarray]] = None, checked: bool = False, books: bool = True) -> PlantStep:
         """Step B arms one control step.
@@ -375,8 +449,7 @@ class Plant:
             theta0, omega0, prev, act, cmd = theta, omega, prev_action, action, motor
         else:
             x, theta0, omega0, prev, act, cmd, load = self._check(x, theta, omega, prev_action, action, motor, load)
-        model, p = self.model, self.params
-        L, M = self.losses, self.motor
+        model = self.model
         u = np.take(model.action_bits, act, axis=0)          # (np.take: as indexing, cheaper)
         c0 = model.spring_forces_torque(x, self._constants(x))
         T0 = np.zeros(theta0.shape, dtype=np.float64)
@@ -385,29 +458,12 @@ class Plant:
             T0 += uc[i]
         K = np.take(model.stiffness_table, act)
         D = np.take(self.damping_table, act)
-        tau_m = cmd * M.torque_limit
-        amps = tau_m * self._amps_per_nm
-        p_copper = amps * amps * M.winding_resistance
-        if self.scheme == "report":
-            zeros = np.zeros(theta0.shape)
-            W = {k: zeros.copy() for k in ("motor_work", "load_work", "hysteresis", "viscous", "coulomb",
-                                           "copper", "motor_electrical", "braking")}
-            th, om, S, torque0 = self._euler(T0, K, D, tau_m, p_copper, theta0, omega0, load, W)
-        else:
-            W = {}
-            th, om, S, torque0 = self._rk4(T0, K, D, tau_m, p_copper, theta0, omega0, load, W, books)
+        th, om, S, torque0, tau_m, W = self._integrate(T0, K, D, cmd, theta0, omega0, load, books)
         moved = np.take(model.engaged_radius, act, axis=0)
         moved *= np.repeat(S, self.n).reshape(moved.shape)        # u r S (S repeated: a full-width product)
         x_new = np.subtract(x, moved, out=moved)                  # x - u r S
-        angle_bad = (th < p.angle_min) | (th > p.angle_max)
-        out = (x_new > p.x_max) | (x_new < p.x_min)
-        spring_bad = out[:, 0].copy()
-        for i in range(1, self.n):            # any over the springs, a column at a time (np.any(axis=1) is slow)
-            spring_bad |= out[:, i]
-        outcome = np.where(angle_bad, np.int8(Outcome.ANGLE_OUT_OF_RANGE),
-                           np.where(spring_bad, np.int8(Outcome.SPRING_OUT_OF_RANGE),
-                                    np.int8(Outcome.RUNNING))).astype(np.int8)
-        clutch = L.clutch_switch_energy * self._popcount[prev ^ act]
+        outcome = self._outcome(th, x_new)
+        clutch = self.losses.clutch_switch_energy * self._popcount[prev ^ act]
         # the electrical energy and its parts: every step's (CONTROL_ENERGY_KEYS less the elastic energy)
         energy = {"motor_electrical": W["motor_electrical"], "clutch_electrical": clutch,
                   "motor_work": W["motor_work"], "copper": W["copper"], "braking": W["braking"],
