@@ -321,6 +321,35 @@ def test_blas_threads_set_from_another_thread_takes_effect(blas_restored):
     assert rt.set_blas_threads(2) == 2 == _blas_threads_now()      # and back here
 
 
+def test_era_energy_times_its_decisions_on_one_blas_thread_and_gives_the_count_back(blas_restored, monkeypatch):
+    """run_energy's timed calls run as policy_node decides (rt.blas_threads: one
+    BLAS thread), its other work at the process's count, restored after, also
+    when the controller raises."""
+    from era_controller import energy
+    from era_controller.tracking import load_tracking_controller
+
+    rt.set_blas_threads(3)
+    ctl = load_tracking_controller("greedy", n=3)
+    seen = []
+    act = type(ctl).act
+
+    def timed(self, obs):
+        seen.append(_blas_threads_now())
+        return act(self, obs)
+
+    monkeypatch.setattr(type(ctl), "act", timed)
+    energy.run_energy(ctl, "sine", n=3, episodes=2, seed=1000, timing_calls=3)
+    assert seen == [1, 1, 1] and _blas_threads_now() == 3
+
+    def broken(self, obs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(type(ctl), "act", broken)
+    with pytest.raises(RuntimeError, match="boom"):
+        energy.run_energy(ctl, "sine", n=3, episodes=2, seed=1000, timing_calls=3)
+    assert _blas_threads_now() == 3
+
+
 def test_freeze_at_start_is_in_effect(ros, gc_restored):
     sim = _sim(ros, rt_gc="freeze")
     assert gc.isenabled() and gc.get_freeze_count() > 0 and sim.rt.gc.mode == "freeze"

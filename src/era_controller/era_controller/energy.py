@@ -23,7 +23,8 @@ their full length, and every figure covers the steps that were run.
 ``residual_j``      the largest |balance residual| of an episode (the integrator's error)
 ``motor-ideal``     (a controller name) the motor-only baseline at zero error,
                     computed by inverse dynamics (:func:`ideal_motor_only`)
-``decision_ms``     p50 / p99 of one controller call for one state
+``decision_ms``     p50 / p99 of one controller call for one state, on one
+                    BLAS thread (as policy_node's ``blas_threads`` default)
 ``cost``            minus the return per episode (mean): the task's own
                     objective, squared error + weight x electrical J + the
                     out-of-range penalty (motor-ideal: weight x its J)
@@ -43,6 +44,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from era_sim import rt
 from era_sim.params import load_params, plant_fields
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
@@ -132,9 +134,10 @@ def run_energy(controller, task: str, n: int = 5, episodes: int = 8, seed: int =
     while alive.any():
         if len(times) < timing_calls:
             one = obs[int(np.flatnonzero(alive)[0])]
-            t0 = time.perf_counter()
-            timer.act(one)
-            times.append(time.perf_counter() - t0)
+            with rt.blas_threads():          # as policy_node decides (its blas_threads default)
+                t0 = time.perf_counter()
+                timer.act(one)
+                times.append(time.perf_counter() - t0)
         a, m = ctl.act_batch(obs)
         obs, reward, term, trunc, info = env.step((a, m))
         e = lambda k: np.where(alive, info[k], 0.0)   # noqa: E731 - only the steps of running episodes

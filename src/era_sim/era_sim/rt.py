@@ -39,6 +39,7 @@ which names what overlapped each missed deadline.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 import time
@@ -159,6 +160,19 @@ def set_blas_threads(threads: int) -> int:
             clear(force=True)
         lib.set_num_threads(int(threads) or _blas_original[lib.filepath])
     return blas_threads_now()
+
+
+@contextlib.contextmanager
+def blas_threads(threads: int = BLAS_THREADS_DEFAULT):
+    """The BLAS libraries at ``threads`` threads inside the block (as a node
+    makes its decisions, :data:`BLAS_THREADS_DEFAULT`), at their count from
+    before it after (:func:`set_blas_threads`)."""
+    before = blas_threads_now()
+    set_blas_threads(threads)
+    try:
+        yield
+    finally:
+        set_blas_threads(before)
 
 
 def _threads() -> list:
