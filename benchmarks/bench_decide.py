@@ -4,7 +4,8 @@ Goal task: ``lock:pretrained`` (the shipped network and the goal lock) on the
 report's test starts, one observation a call, rolled out so the states are the
 ones it meets, and where k = 2^n the same network deciding as written out
 (``every_shortcut`` off: the actor's candidates, scored), with the same
-decisions asserted; tracking task: ``learned``, ``rollout:learned``, ``rollout+greedy:learned`` (and ``beam``
+decisions asserted; tracking task: ``learned``, ``rollout:learned``, ``rollout+greedy:learned``,
+``rollout+brake:learned`` (and ``beam``
 where it runs) on the test episodes of ``era energy`` (seed 1000, every task). Prints p50 / p99 /
 max in ms and p50 / p99 as multiples of the greedy decision of the same task
 and n timed in the same run (interleaved rounds, so a busy spell hits both).
@@ -38,7 +39,7 @@ for sub in ("era_sim", "era_controller"):
 from era_controller.energy import TASKS  # noqa: E402
 from era_controller.evaluate import observations_met  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
-from era_controller.tracking import ROLLOUT, ROLLOUT_GREEDY, load_tracking_controller  # noqa: E402
+from era_controller.tracking import ROLLOUT, ROLLOUT_BRAKE, ROLLOUT_GREEDY, load_tracking_controller  # noqa: E402
 from era_sim import rt  # noqa: E402
 from era_sim.track_env import ERATrackVectorEnv  # noqa: E402
 
@@ -142,13 +143,13 @@ def main(argv=None) -> int:
     for item in args.track_artifact:
         n, _, path = item.partition("=")
         specs.append((int(n), path))
-    # each again, rolled out, and rolled out with the greedy root candidate
-    specs += [(n, prefix + spec) for prefix in (ROLLOUT, ROLLOUT_GREEDY) for n, spec in list(specs)]
+    # each again, rolled out, rolled out with the greedy root candidate, and with the braking check
+    specs += [(n, prefix + spec) for prefix in (ROLLOUT, ROLLOUT_GREEDY, ROLLOUT_BRAKE) for n, spec in list(specs)]
     for j, (n, spec) in enumerate(specs):
         ctl = load_tracking_controller(spec, n=n)
         greedy = load_tracking_controller("greedy", n=n)
         states = track_states(load_tracking_controller(spec, n=n), count)
-        prefix = next((p for p in (ROLLOUT, ROLLOUT_GREEDY) if spec.startswith(p)), "")
+        prefix = next((p for p in (ROLLOUT, ROLLOUT_GREEDY, ROLLOUT_BRAKE) if spec.startswith(p)), "")
         name = spec if spec[len(prefix):] == "learned" else f"{prefix.rstrip(':') or 'learned'} (artifact)"
         calls, names = [ctl.act, greedy.act], [name]
         if n <= 8 and not prefix:
@@ -161,7 +162,7 @@ def main(argv=None) -> int:
             key = name.split()[0].replace(":", "_")
             _record(f"track_{j}_{key}_n{n}", f"{name} decision, tracking task, n = {n}", ms, out[-1],
                     target_ms=LARGE_N_MS if n == 12 and name != "beam" else None,
-                    readme=(name, n) in (("learned", 5), ("rollout:learned", 12)))
+                    readme=(name, n) in (("learned", 5), ("rollout:learned", 12), ("rollout+brake:learned", 12)))
     if not args.no_busy and library <= 1:
         print(f"on a busy machine: left out (the library's own BLAS count is {library}: nothing to compare)")
     elif not args.no_busy:
