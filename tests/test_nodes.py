@@ -18,7 +18,7 @@ from era_sim.layout import action_of_bools, observation_layout  # noqa: E402
 from era_sim.model import Outcome, report_test_starts  # noqa: E402
 from era_sim.rosutil import STREAM_QOS  # noqa: E402
 from era_sim.sim_node import SimNode  # noqa: E402
-from era_controller.param_client import get_parameter, set_parameter  # noqa: E402
+from era_controller.param_client import ParameterClient, get_parameter, set_parameter  # noqa: E402
 from era_controller.policies import load_policy  # noqa: E402
 from era_controller.policy_node import PolicyNode  # noqa: E402
 
@@ -299,6 +299,42 @@ def test_sim_node_takes_its_rate_and_episode_length_from_the_actuator_yaml(ros, 
     ros.remove(sim)
     sim = ros.add(SimNode(context=ros.context, parameter_overrides=[P("n", value=3)]))
     assert sim.control_rate == 20.0 and sim.session.max_episode_steps == 100  # the packaged YAML's
+
+
+def test_a_get_without_an_answer_is_sent_again_and_the_clients_are_destroyed(ros):
+    """A request or its reply can be lost while the server has not yet matched a
+    new client (era param set waited out 30 s on one in a stress run): the get
+    is sent again after ATTEMPT_S and answered; an unanswered request is
+    forgotten; set_parameter and get_parameter leave no client behind; a node
+    that is not there is one clear error after the timeout."""
+    from rclpy.task import Future
+
+    make_policy(ros, n=3, policy="greedy")
+    client_node = ros.node("param_client")
+    before = len(list(client_node.clients))
+    with ParameterClient(client_node, ros.executor, "/policy_node") as client:
+        client.ATTEMPT_S = 0.3
+        send, lost = client._get.call_async, []
+
+        def first_lost(request):
+            if not lost:                          # as if the request never reached the server
+                lost.append(Future())
+                client._get._pending_requests[-1] = lost[0]
+                return lost[0]
+            return send(request)
+
+        client._get.call_async = first_lost
+        assert client.get("policy", timeout=10.0) == "greedy"
+        assert client.attempts == 2 and lost and all(f is not lost[0] for f in client._get._pending_requests.values())
+        client._get.call_async = send
+        assert client.get("policy", timeout=10.0) == "greedy" and client.attempts == 1
+    for _ in range(3):
+        assert set_parameter(client_node, ros.executor, "/policy_node", "policy", "greedy")[0]
+        assert get_parameter(client_node, ros.executor, "/policy_node", "policy") == "greedy"
+    assert len(list(client_node.clients)) == before
+    with pytest.raises(TimeoutError, match=r"parameter services of /nobody_here not available after 0.3 s"):
+        get_parameter(client_node, ros.executor, "/nobody_here", "policy", timeout=0.3)
+    assert len(list(client_node.clients)) == before
 
 
 def test_after_a_checkpoint_swap_the_policy_parameter_reads_checkpoint(ros):

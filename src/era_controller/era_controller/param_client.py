@@ -35,15 +35,6 @@ def parse_value(text: str) -> Any:
     return text
 
 
-def _wait(executor, future, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while not future.done():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
-        executor.spin_once(timeout_sec=0.02)
-    return future.result()
-
-
 def _spin_for(executor, seconds: float) -> None:
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
@@ -74,39 +65,105 @@ def readable_reason(reason: str, target: str, name: str, value: Any) -> str:
     return reason
 
 
-def set_parameter(node, executor, target: str, name: str, value: Any, timeout: float = 10.0):
-    """Set ``name`` on node ``target``; return (successful, reason), rclpy's
-    refusals in words (:func:`readable_reason`).
+class ParameterClient:
+    """Another node's ``get_parameters`` and ``set_parameters`` services, from
+    ``node`` (any node of ours spun by ``executor``), one client each for as
+    long as it is open (:meth:`close` destroys them).
 
-    ``node`` is any node of ours spun by ``executor`` (it hosts the client).
-    """
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
+    A get that has no answer after :attr:`ATTEMPT_S` is sent again, until its
+    timeout: a request or its reply can be lost where the server has not yet
+    matched a new client's endpoints when it answers (rmw checks only that
+    the server is there: ros2/rmw_cyclonedds#74, the same race on every rmw),
+    and a stress run of `era param set` on a loaded machine waited out its
+    whole 30 s on one lost get (2 of 6 runs). A set is sent once: policy_node
+    refuses a second while the first is loading."""
 
-    client = AsyncParameterClient(node, target)
-    try:
-        if not client.wait_for_services(timeout_sec=timeout):
-            raise TimeoutError(f"parameter services of {target} not available after {timeout:.1f} s")
-        future = client.set_parameters([Parameter(name, value=value)])
-        response = _wait(executor, future, timeout, f"set {target} {name}")
+    #: seconds a get waits for its reply before it is sent again
+    ATTEMPT_S = 2.0
+
+    def __init__(self, node, executor, target: str) -> None:
+        from rcl_interfaces.srv import GetParameters, SetParameters
+
+        self.node, self.executor, self.target = node, executor, target
+        base = target.rstrip("/")
+        self._get = node.create_client(GetParameters, f"{base}/get_parameters")
+        self._set = node.create_client(SetParameters, f"{base}/set_parameters")
+        #: requests sent by the last :meth:`get` (2 or more: an earlier one had no answer)
+        self.attempts = 0
+
+    def close(self) -> None:
+        for c in (self._get, self._set):
+            self.node.destroy_client(c)
+
+    def __enter__(self) -> "ParameterClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _ready(self, client, deadline: float, timeout: float) -> None:
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"parameter services of {self.target} not available after {timeout:.1f} s")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def _answer(self, client, future, deadline: float):
+        """The reply, or None when ``deadline`` passes first (the request then forgotten)."""
+        while not future.done():
+            if time.monotonic() > deadline:
+                client.remove_pending_request(future)
+                return None
+            self.executor.spin_once(timeout_sec=0.02)
+        return future.result()
+
+    def set(self, name: str, value: Any, timeout: float = 10.0):
+        """Set ``name``; return (successful, reason), rclpy's refusals in words
+        (:func:`readable_reason`)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        deadline = time.monotonic() + timeout
+        self._ready(self._set, deadline, timeout)
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        response = self._answer(self._set, self._set.call_async(request), deadline)
+        if response is None:
+            raise TimeoutError(f"timed out after {timeout:.1f} s waiting for set {self.target} {name}")
         result = response.results[0]
         ok = bool(result.successful)
-        return ok, result.reason if ok else readable_reason(result.reason, target, name, value)
-    finally:
-        client.destroy() if hasattr(client, "destroy") else None
+        return ok, result.reason if ok else readable_reason(result.reason, self.target, name, value)
+
+    def get(self, name: str, timeout: float = 10.0):
+        """The value of ``name`` (KeyError where the node has none)."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        deadline = time.monotonic() + timeout
+        self._ready(self._get, deadline, timeout)
+        self.attempts = 0
+        response = None
+        while response is None:
+            now = time.monotonic()
+            if now > deadline:
+                raise TimeoutError(f"timed out after {timeout:.1f} s waiting for get {self.target} {name} "
+                                   f"({self.attempts} requests, none answered)")
+            self.attempts += 1
+            future = self._get.call_async(GetParameters.Request(names=[name]))
+            response = self._answer(self._get, future, min(deadline, now + self.ATTEMPT_S))
+        if not response.values:
+            raise KeyError(f"{self.target} has no parameter {name}")
+        return parameter_value_to_python(response.values[0])
+
+
+def set_parameter(node, executor, target: str, name: str, value: Any, timeout: float = 10.0):
+    """Set ``name`` on node ``target`` (:meth:`ParameterClient.set`)."""
+    with ParameterClient(node, executor, target) as client:
+        return client.set(name, value, timeout)
 
 
 def get_parameter(node, executor, target: str, name: str, timeout: float = 10.0):
-    from rclpy.parameter import parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-
-    client = AsyncParameterClient(node, target)
-    if not client.wait_for_services(timeout_sec=timeout):
-        raise TimeoutError(f"parameter services of {target} not available after {timeout:.1f} s")
-    response = _wait(executor, client.get_parameters([name]), timeout, f"get {target} {name}")
-    if not response.values:
-        raise KeyError(f"{target} has no parameter {name}")
-    return parameter_value_to_python(response.values[0])
+    """The value of ``name`` on node ``target`` (:meth:`ParameterClient.get`)."""
+    with ParameterClient(node, executor, target) as client:
+        return client.get(name, timeout)
 
 
 def add_parser(subparsers) -> None:
@@ -137,12 +194,13 @@ def run_param_command(args) -> int:
     node = Node(f"era_param_{os.getpid()}")
     executor = make_executor()
     executor.add_node(node)
+    client = ParameterClient(node, executor, args.node)
     try:
         if args.param_cmd == "set":
             from .policy_node import BACKGROUND_LOAD
 
             value = parse_value(args.value)
-            ok, reason = set_parameter(node, executor, args.node, args.name, value, args.timeout)
+            ok, reason = client.set(args.name, value, args.timeout)
             if ok:
                 print("Set parameter successful")
                 return 0
@@ -150,18 +208,19 @@ def run_param_command(args) -> int:
                 # policy_node sets it itself once the policy has loaded: wait for that
                 deadline = time.monotonic() + args.timeout
                 while time.monotonic() < deadline:
-                    if get_parameter(node, executor, args.node, args.name, args.timeout) == value:
+                    if client.get(args.name, max(deadline - time.monotonic(), 0.1)) == value:
                         print("Set parameter successful (loaded in the background)")
                         return 0
                     _spin_for(executor, 0.1)
                 reason = f"still loading after {args.timeout:g} s ({reason})"
             print(f"Setting parameter failed: {reason}", file=sys.stderr)
             return 1
-        print(get_parameter(node, executor, args.node, args.name, args.timeout))
+        print(client.get(args.name, args.timeout))
         return 0
     except (TimeoutError, KeyError) as exc:
         print(f"era param: {exc}", file=sys.stderr)
         return 1
     finally:
+        client.close()
         close_node(executor, node)
         rclpy.shutdown()
