@@ -304,9 +304,12 @@ def test_sim_node_takes_its_rate_and_episode_length_from_the_actuator_yaml(ros, 
 def test_a_get_without_an_answer_is_sent_again_and_the_clients_are_destroyed(ros):
     """A request or its reply can be lost while the server has not yet matched a
     new client (era param set waited out 30 s on one in a stress run): the get
-    is sent again after ATTEMPT_S and answered; an unanswered request is
-    forgotten; set_parameter and get_parameter leave no client behind; a node
-    that is not there is one clear error after the timeout."""
+    is sent again after ATTEMPT_S and answered, and no request stays pending; a
+    late answer to an earlier request counts too; set_parameter and
+    get_parameter leave no client behind; a node that is not there is one
+    clear error after the timeout."""
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters
     from rclpy.task import Future
 
     make_policy(ros, n=3, policy="greedy")
@@ -314,19 +317,31 @@ def test_a_get_without_an_answer_is_sent_again_and_the_clients_are_destroyed(ros
     before = len(list(client_node.clients))
     with ParameterClient(client_node, ros.executor, "/policy_node") as client:
         client.ATTEMPT_S = 0.3
-        send, lost = client._get.call_async, []
+        send, calls = client._get.call_async, []
 
-        def first_lost(request):
-            if not lost:                          # as if the request never reached the server
-                lost.append(Future())
-                client._get._pending_requests[-1] = lost[0]
-                return lost[0]
-            return send(request)
+        def first_lost(request):                  # the first request never reaches the server
+            calls.append(request)
+            return Future() if len(calls) == 1 else send(request)
 
         client._get.call_async = first_lost
         assert client.get("policy", timeout=10.0) == "greedy"
-        assert client.attempts == 2 and lost and all(f is not lost[0] for f in client._get._pending_requests.values())
-        client._get.call_async = send
+        assert client.attempts >= 2 and len(calls) == client.attempts
+        assert not client._get._pending_requests        # answered or given up: none waited for
+        # only the first request is answered, late (after three more were sent and lost)
+        late, calls[:] = Future(), []
+        answer = GetParameters.Response(values=[ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                               string_value="late")])
+        timer = client_node.create_timer(0.35, lambda: late.done() or late.set_result(answer))
+
+        def only_the_first_answered(request):
+            calls.append(request)
+            return late if len(calls) == 1 else Future()
+
+        client.ATTEMPT_S = 0.1
+        client._get.call_async = only_the_first_answered
+        assert client.get("policy", timeout=10.0) == "late" and client.attempts >= 2
+        client_node.destroy_timer(timer)
+        client._get.call_async, client.ATTEMPT_S = send, 30.0
         assert client.get("policy", timeout=10.0) == "greedy" and client.attempts == 1
     for _ in range(3):
         assert set_parameter(client_node, ros.executor, "/policy_node", "policy", "greedy")[0]

@@ -221,7 +221,8 @@ def test_every_action_at_once_is_each_action_stepped_alone_bit_for_bit(scheme, n
 
 
 @pytest.mark.parametrize("bad", [dict(motor=1.5), dict(motor=math.nan), dict(motor=[]), dict(motor=[0.0, -math.inf]),
-                                 dict(motor="x"), dict(prev_action=32), dict(prev_action=-1), dict(theta=np.zeros(3)),
+                                 dict(motor="x"), dict(motor=[[0.0, 0.5]]), dict(prev_action=32), dict(prev_action=-1),
+                                 dict(theta=np.zeros(3)),
                                  dict(x=np.zeros((2, 4)))])
 def test_bad_every_action_input_is_one_clear_error(bad):
     plant = Plant(load_params(5))

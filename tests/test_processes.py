@@ -246,6 +246,14 @@ def test_the_demo_launch_file_ends_when_sim_node_exits():
     assert "done" in ast.unparse(returned)  # the handler is in the LaunchDescription
 
 
+@pytest.mark.parametrize("cmd", [["get", "bad name", "policy"], ["set", "/no such/node", "policy", "pd"]])
+def test_era_param_with_a_node_name_no_service_can_have_is_one_line_and_exit_2(cmd):
+    out = subprocess.run([_exe("era"), "param", *cmd, "--timeout", "1"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"era param: {cmd[1]!r} is not a node name: Invalid service name")
+
+
 @pytest.mark.fault
 def test_era_param_set_waits_for_a_checkpoint_loaded_in_the_background():
     """policy_node with load_wait 0: every checkpoint goes on loading in the

@@ -368,6 +368,9 @@ def test_the_lazy_braking_search_is_the_cheapest_rollout_a_braking_check_of_all_
     got = ctl.cheapest_kept(plant, per, x, th, om, prev, held)
     assert got.tolist() == want.tolist()
     assert got[0] == -1 and (got >= 0).any()
+    # the second pass was needed somewhere: a state whose cheapest rollout is lost and a dearer one kept
+    cheapest = np.argsort(per, axis=1, kind="stable")[:, 0]
+    assert np.any((got >= 0) & (got != cheapest))
     # the early stop of any_works gives the same answer as every braking action stepped to the end
     assert np.array_equal(ctl.brakes(plant, x, th, om, prev, held, any_works=True)[0], kept_all.ravel())
 

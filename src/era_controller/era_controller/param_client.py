@@ -75,8 +75,9 @@ class ParameterClient:
     matched a new client's endpoints when it answers (rmw checks only that
     the server is there: ros2/rmw_cyclonedds#74, the same race on every rmw),
     and a stress run of `era param set` on a loaded machine waited out its
-    whole 30 s on one lost get (2 of 6 runs). A set is sent once: policy_node
-    refuses a second while the first is loading."""
+    whole 30 s on one lost get (2 of 6 runs). A late answer to an earlier
+    request is taken too. A set is sent once (it stays exposed to that race):
+    policy_node refuses a second while the first is loading."""
 
     #: seconds a get waits for its reply before it is sent again
     ATTEMPT_S = 2.0
@@ -107,14 +108,21 @@ class ParameterClient:
                 raise TimeoutError(f"parameter services of {self.target} not available after {timeout:.1f} s")
             self.executor.spin_once(timeout_sec=0.02)
 
-    def _answer(self, client, future, deadline: float):
-        """The reply, or None when ``deadline`` passes first (the request then forgotten)."""
-        while not future.done():
+    def _answer(self, client, futures: list, deadline: float):
+        """The first reply to any of ``futures`` (a slow answer to an earlier
+        request counts too), or None when ``deadline`` passes first."""
+        while True:
+            for f in futures:
+                if f.done():
+                    return f.result()
             if time.monotonic() > deadline:
-                client.remove_pending_request(future)
                 return None
             self.executor.spin_once(timeout_sec=0.02)
-        return future.result()
+
+    @staticmethod
+    def _forget(client, futures: list) -> None:
+        for f in futures:
+            client.remove_pending_request(f)
 
     def set(self, name: str, value: Any, timeout: float = 10.0):
         """Set ``name``; return (successful, reason), rclpy's refusals in words
@@ -125,7 +133,9 @@ class ParameterClient:
         deadline = time.monotonic() + timeout
         self._ready(self._set, deadline, timeout)
         request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        response = self._answer(self._set, self._set.call_async(request), deadline)
+        sent = [self._set.call_async(request)]
+        response = self._answer(self._set, sent, deadline)
+        self._forget(self._set, sent)
         if response is None:
             raise TimeoutError(f"timed out after {timeout:.1f} s waiting for set {self.target} {name}")
         result = response.results[0]
@@ -139,16 +149,19 @@ class ParameterClient:
 
         deadline = time.monotonic() + timeout
         self._ready(self._get, deadline, timeout)
-        self.attempts = 0
+        sent: list = []
         response = None
-        while response is None:
-            now = time.monotonic()
-            if now > deadline:
-                raise TimeoutError(f"timed out after {timeout:.1f} s waiting for get {self.target} {name} "
-                                   f"({self.attempts} requests, none answered)")
-            self.attempts += 1
-            future = self._get.call_async(GetParameters.Request(names=[name]))
-            response = self._answer(self._get, future, min(deadline, now + self.ATTEMPT_S))
+        try:
+            while response is None:
+                now = time.monotonic()
+                if now > deadline:
+                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for get {self.target} {name} "
+                                       f"({len(sent)} requests, none answered)")
+                sent.append(self._get.call_async(GetParameters.Request(names=[name])))
+                response = self._answer(self._get, sent, min(deadline, now + self.ATTEMPT_S))
+        finally:
+            self.attempts = len(sent)
+            self._forget(self._get, sent)       # answered or not: none is waited for any more
         if not response.values:
             raise KeyError(f"{self.target} has no parameter {name}")
         return parameter_value_to_python(response.values[0])
@@ -186,6 +199,7 @@ def run_param_command(args) -> int:
 
     prepare_process()  # DDS on loopback, before our participant exists
     import rclpy
+    from rclpy.exceptions import NameValidationException
     from rclpy.node import Node
 
     from era_sim.rosutil import close_node, make_executor
@@ -194,8 +208,9 @@ def run_param_command(args) -> int:
     node = Node(f"era_param_{os.getpid()}")
     executor = make_executor()
     executor.add_node(node)
-    client = ParameterClient(node, executor, args.node)
+    client = None
     try:
+        client = ParameterClient(node, executor, args.node)
         if args.param_cmd == "set":
             from .policy_node import BACKGROUND_LOAD
 
@@ -220,7 +235,11 @@ def run_param_command(args) -> int:
     except (TimeoutError, KeyError) as exc:
         print(f"era param: {exc}", file=sys.stderr)
         return 1
+    except NameValidationException as exc:      # a node name no service can have
+        print(f"era param: {args.node!r} is not a node name: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         close_node(executor, node)
         rclpy.shutdown()

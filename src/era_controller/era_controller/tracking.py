@@ -388,9 +388,7 @@ class TrackRollout(TrackingController):
     the actor's motor command; each is rolled out as the others, under the
     load estimate. It costs ``B 2^n`` more model steps a decision, searched
     ``2^16 >> n`` states at a time by :meth:`era_sim.plant.Plant.step_every_action`
-    (one state, a one-off on the day measured: 1.1 ms and 1.3 MB at n = 12,
-    16 ms and 22 MB at n = 16, against 2.4 and 48 ms for the same rows as one
-    batch of ``Plant.step``). (With the
+    (its time and memory: docs/performance.md, ninth stop). (With the
     load estimate in the search too, it kept 0 of 8 validation gait episodes
     at n = 8, against 8 of 8 with it taken as zero: docs/energy.md.)
 
@@ -403,8 +401,7 @@ class TrackRollout(TrackingController):
     the braking action is taken now, if it keeps the arm in range from here.
     The check runs on the cheapest rollout first and on the others only where
     that one is lost (:meth:`cheapest_kept`: the same decision as checking
-    them all; at n = 12 a decision's p50 went from 9.0 to 4.3 ms with the
-    greedy root's search above, on the day measured).
+    them all, in half the time at n = 12: docs/performance.md, ninth stop).
     At n = 12 on the 16 test gait episodes it kept 16 (``rollout+greedy:`` 11)
     and 16 stair episodes (10); at n = 8 it lost gait episodes that
     ``rollout+greedy:`` keeps, so it is not the default (docs/energy.md).
@@ -523,8 +520,10 @@ class TrackRollout(TrackingController):
         inf out of range; their end states (B C, ...)) that ends where
         :meth:`brakes` keeps the arm in range, -1 where none does: the lowest
         column among equal costs, as ``argmin`` of the costs with the others
-        set to inf. Checked lazily: the cheapest first (kept nearly always:
-        one braking check on three rows), then all the others at once."""
+        set to inf (for costs that are >= 0 or inf, as the rollouts' sums are:
+        a NaN is never kept here, where ``argmin`` would pick it). Checked
+        lazily: the cheapest first (kept nearly always: one braking check on
+        three rows), then all the others at once."""
         B, C = per.shape
         order = np.argsort(per, axis=1, kind="stable")     # cheapest first, ties by column
         best = np.full(B, -1, dtype=np.int64)

@@ -394,17 +394,21 @@ class Plant:
         ``prev_action`` (B,). Column ``c`` of the (B, 2^n L) results is clutch
         action ``c // L`` with command ``motor[c % L]``; each entry is the same
         bits as :meth:`step` (``books=False``) of that state, action and
-        command, but what does not depend on the action (the springs' torques,
-        the argument checks) is computed once a state, the springs' summed
+        command (for finite states: an infinite displacement spoils every
+        action in ``step``, 0 x inf, here only those that engage it), but
+        what does not depend on the action (the springs' torques, the
+        argument checks) is computed once a state, the springs' summed
         torques for every action at once (:func:`era_sim.model.subset_sums`,
         in spring order as :meth:`step` sums them), and neither the new
         displacements nor their elastic energy are kept."""
         from .model import subset_sums
 
         x, theta0, omega0, prev, _, _, _ = self._check(x, theta, omega, prev_action, 0, 0.0, None)
-        lv = np.asarray(motor, dtype=np.float64).reshape(-1)
-        if not len(lv) or not np.all(np.isfinite(lv)) or np.any(np.abs(lv) > 1.0):
-            raise ValueError(f"plant: motor commands must be finite and within [-1, 1], got {motor!r}")
+        lv = np.asarray(motor, dtype=np.float64)
+        if lv.ndim > 1 or not lv.size or not np.all(np.isfinite(lv)) or np.any(np.abs(lv) > 1.0):
+            raise ValueError(f"plant: motor commands must be a number or (L,) numbers, finite and within "
+                             f"[-1, 1] (every state gets each), got {motor!r}")
+        lv = lv.reshape(-1)
         model = self.model
         B, A, L = len(theta0), 1 << self.n, len(lv)
         C = A * L

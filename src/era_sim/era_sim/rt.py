@@ -155,11 +155,15 @@ def set_blas_threads(threads: int) -> int:
     ``clear_controlling_thread`` is called first, so this thread may)."""
     parse_blas_threads(threads)
     for lib in _blas():
-        clear = getattr(type(lib), "clear_controlling_thread", None)
-        if clear is not None:
-            clear(force=True)
-        lib.set_num_threads(int(threads) or _blas_original[lib.filepath])
+        _set_lib_threads(lib, int(threads) or _blas_original[lib.filepath])
     return blas_threads_now()
+
+
+def _set_lib_threads(lib, threads: int) -> None:
+    clear = getattr(type(lib), "clear_controlling_thread", None)
+    if clear is not None:
+        clear(force=True)
+    lib.set_num_threads(threads)
 
 
 @contextlib.contextmanager
@@ -167,12 +171,13 @@ def blas_threads(threads: int = BLAS_THREADS_DEFAULT):
     """The BLAS libraries at ``threads`` threads inside the block (as a node
     makes its decisions, :data:`BLAS_THREADS_DEFAULT`), at their count from
     before it after (:func:`set_blas_threads`)."""
-    before = blas_threads_now()
+    before = [(lib, lib.num_threads) for lib in _blas()]
     set_blas_threads(threads)
     try:
         yield
     finally:
-        set_blas_threads(before)
+        for lib, count in before:          # each library its own count again
+            _set_lib_threads(lib, count)
 
 
 def _threads() -> list:
