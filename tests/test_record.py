@@ -249,11 +249,15 @@ def test_split_by_size_and_truncated_file_refused(tmp_path):
 
 
 def test_a_flush_cut_anywhere_is_recovered_by_reindex(tmp_path):
-    """A SIGKILL can cut a flush's one pwrite short at any page boundary: the file is
-    then the new chunk, summary and footer up to the cut, and the old summary's bytes
-    beyond it. Every such file is read, or reindex recovers the first flush or both
-    (every cut in the last 64 bytes, where the footer and closing magic lie, and one
-    cut in 97 before; seen in CI: the footer whole but its closing magic cut)."""
+    """A SIGKILL can cut a flush's one pwrite short at any page boundary, after
+    the flush reserved its blocks (posix_fallocate): the file is then the new
+    chunk, summary and footer up to the cut, the old summary's bytes beyond it,
+    and zeros to the reserved end; a kill before the write leaves the last
+    complete file and then zeros. Every such file is read, or reindex gives back
+    a prefix of the messages holding at least the first flush's, intact (every
+    cut in the last 64 bytes, where the footer and closing magic lie, the cut
+    before the write, and one in 97 between; seen in CI and in make stress: the
+    footer whole but its closing magic cut, and the old file with zeros after)."""
     store = bag.typestore()
     T, H, Tm = (store.types[k] for k in ("era_msgs/msg/Transition", "std_msgs/msg/Header",
                                           "builtin_interfaces/msg/Time"))
@@ -273,19 +277,24 @@ def test_a_flush_cut_anywhere_is_recovered_by_reindex(tmp_path):
     w.close()
     old, new = snaps
     start = next(i for i, (a, b) in enumerate(zip(old, new)) if a != b)  # where the second flush wrote
-    cuts = sorted(set(range(start, len(new) - 64, 97)) | set(range(len(new) - 64, len(new))))
+    cuts = sorted(set(range(start, len(new) - 64, 97)) | set(range(len(new) - 64, len(new) + 1)) | {start})
+    kinds = set()
     for cut in cuts:
         d = tmp_path / f"cut{cut}"
         d.mkdir()
         (d / "metadata.yaml").write_bytes(meta)
-        (d / name).write_bytes(new[:cut] + old[cut:])
+        torn = new[:cut] + old[cut:]
+        (d / name).write_bytes(torn + bytes(len(new) - len(torn)))        # zeros to the reserved end
         try:
             steps = bag.read_transitions(d)["step"].tolist()
+            kinds.add("read")
         except BagError as exc:
             assert "era bag reindex" in str(exc), exc
             bag.reindex(d)
             steps = bag.read_transitions(d)["step"].tolist()
-        assert steps in (list(range(20)), list(range(40))), (cut, len(steps))
+            kinds.add("reindexed")
+        assert len(steps) >= 20 and steps == list(range(len(steps))), (cut, steps)
+    assert kinds == {"read", "reindexed"}
 
 
 def write_bag(path, topics):

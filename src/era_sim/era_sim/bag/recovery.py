@@ -25,30 +25,68 @@ def _scan_mcap(path: Path) -> Tuple[dict, dict, List[Tuple[int, int, bytes]], bo
     """Linear scan of an MCAP file, stopping at the first incomplete record.
     Returns schemas {id: (name, encoding, data)}, channels {id: (topic, schema_id,
     metadata)}, messages [(channel_id, log_time, data)], and whether it was complete:
-    its footer read and its closing magic whole (a kill can cut a flush's write in
-    the last 8 bytes, after the footer)."""
+    its footer read, its closing magic whole, and nothing after it.
+
+    A kill can cut a flush's one write anywhere (the file is then the write's
+    first part, the old summary's bytes beyond it, and zeros to the end of the
+    blocks the flush reserved), or land after the reservation and before the
+    write (the last complete file, then zeros). A chunk record read from such
+    a file can hold the write's first part and then old bytes or zeros, which
+    may still parse as messages. So a chunk's records count only once the
+    message index records the writer puts after every chunk have followed it,
+    one per channel with the chunk's timestamps (the write is a prefix, so the
+    chunk before them is whole); or, for a writer that leaves them out, once
+    the file has proved complete. A schema or channel seen again (the summary
+    repeats them) never replaces the first."""
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     schemas, channels, msgs = {}, {}, []
     footer = False
+    pending: list = []          # chunks read, not yet confirmed: (records, {channel: [log times]})
+    seen: dict = {}             # the message index records after the last chunk
     with open(path, "rb") as fh:
         data = fh.read()
-    try:
-        for rec in StreamReader(BytesIO(data), skip_magic=False, emit_chunks=False).records:
+    bio = BytesIO(data)
+
+    def take(records) -> None:
+        for rec in records:
             if isinstance(rec, Schema):
-                schemas[rec.id] = (rec.name, rec.encoding, rec.data)
+                schemas.setdefault(rec.id, (rec.name, rec.encoding, rec.data))
             elif isinstance(rec, Channel):
-                channels[rec.id] = (rec.topic, rec.schema_id, dict(rec.metadata))
-            elif isinstance(rec, Message):
+                channels.setdefault(rec.id, (rec.topic, rec.schema_id, dict(rec.metadata)))
+            elif isinstance(rec, Message) and rec.channel_id in channels:
                 msgs.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+
+    try:
+        for rec in StreamReader(bio, skip_magic=False, emit_chunks=True).records:
+            if isinstance(rec, Chunk):
+                inner = breakup_chunk(rec)
+                times: Dict[int, list] = defaultdict(list)
+                for r in inner:
+                    if isinstance(r, Message):
+                        times[r.channel_id].append(r.log_time)
+                pending.append((inner, dict(times)))
+                seen = {}
+            elif isinstance(rec, MessageIndex) and pending:
+                seen[rec.channel_id] = [t for t, _ in rec.records]
+                if seen == pending[-1][1]:          # the last chunk's index, whole: every chunk so far is
+                    for inner, _ in pending:
+                        take(inner)
+                    pending, seen = [], {}
+            elif isinstance(rec, (Schema, Channel)):
+                take([rec])
             elif isinstance(rec, Footer):
                 footer = True
-    except (McapError, struct.error, ValueError, EOFError, IndexError):
+    except (McapError, struct.error, ValueError, EOFError, IndexError, KeyError):
         # the torn tail of a killed recorder's file: keep what came before
         return schemas, channels, msgs, False
-    return schemas, channels, msgs, footer
+    complete = footer and bio.tell() == len(data)
+    if complete:                # a writer without message indexes: its chunks are whole if the file is
+        for inner, _ in pending:
+            take(inner)
+    return schemas, channels, msgs, complete
 
 
 def reindex(path: PathLike) -> dict:
