@@ -34,7 +34,7 @@ def _scan_mcap(path: Path) -> Tuple[dict, dict, List[Tuple[int, int, bytes]], bo
     a file can hold the write's first part and then old bytes or zeros, which
     may still parse as messages. So a chunk's records count only once the
     message index records the writer puts after every chunk have followed it,
-    one per channel with the chunk's timestamps (the write is a prefix, so the
+    one per channel with the chunk's timestamps, in any order (the write is a prefix, so the
     chunk before them is whole); or, for a writer that leaves them out, once
     the file has proved complete. A schema or channel seen again (the summary
     repeats them) never replaces the first."""
@@ -67,10 +67,10 @@ def _scan_mcap(path: Path) -> Tuple[dict, dict, List[Tuple[int, int, bytes]], bo
                 for r in inner:
                     if isinstance(r, Message):
                         times[r.channel_id].append(r.log_time)
-                pending.append((inner, dict(times)))
+                pending.append((inner, {c: sorted(t) for c, t in times.items()}))
                 seen = {}
             elif isinstance(rec, MessageIndex) and pending:
-                seen[rec.channel_id] = [t for t, _ in rec.records]
+                seen[rec.channel_id] = sorted(t for t, _ in rec.records)    # (an index may be in time order)
                 if seen == pending[-1][1]:          # the last chunk's index, whole: every chunk so far is
                     for inner, _ in pending:
                         take(inner)
