@@ -144,12 +144,13 @@ def main(argv=None) -> int:
         n, _, path = item.partition("=")
         specs.append((int(n), path))
     # each again, rolled out, rolled out with the greedy root candidate, and with the braking check
-    specs += [(n, prefix + spec) for prefix in (ROLLOUT, ROLLOUT_GREEDY, ROLLOUT_BRAKE) for n, spec in list(specs)]
+    prefixes = (ROLLOUT, ROLLOUT_GREEDY, ROLLOUT_BRAKE)
+    specs += [(n, prefix + spec) for prefix in prefixes for n, spec in list(specs)]
     for j, (n, spec) in enumerate(specs):
         ctl = load_tracking_controller(spec, n=n)
         greedy = load_tracking_controller("greedy", n=n)
         states = track_states(load_tracking_controller(spec, n=n), count)
-        prefix = next((p for p in (ROLLOUT, ROLLOUT_GREEDY, ROLLOUT_BRAKE) if spec.startswith(p)), "")
+        prefix = next((p for p in prefixes if spec.startswith(p)), "")
         name = spec if spec[len(prefix):] == "learned" else f"{prefix.rstrip(':') or 'learned'} (artifact)"
         calls, names = [ctl.act, greedy.act], [name]
         if n <= 8 and not prefix:

@@ -11,6 +11,7 @@ rest strings).
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import sys
@@ -89,7 +90,7 @@ class ParameterClient:
         base = target.rstrip("/")
         self._get = node.create_client(GetParameters, f"{base}/get_parameters")
         self._set = node.create_client(SetParameters, f"{base}/set_parameters")
-        #: requests sent by the last :meth:`get` (2 or more: an earlier one had no answer)
+        #: requests sent by the last set or get (2 or more: an earlier one had no answer)
         self.attempts = 0
 
     def close(self) -> None:
@@ -108,7 +109,7 @@ class ParameterClient:
                 raise TimeoutError(f"parameter services of {self.target} not available after {timeout:.1f} s")
             self.executor.spin_once(timeout_sec=0.02)
 
-    def _answer(self, client, futures: list, deadline: float):
+    def _answer(self, futures: list, deadline: float):
         """The first reply to any of ``futures`` (a slow answer to an earlier
         request counts too), or None when ``deadline`` passes first."""
         while True:
@@ -119,23 +120,34 @@ class ParameterClient:
                 return None
             self.executor.spin_once(timeout_sec=0.02)
 
-    @staticmethod
-    def _forget(client, futures: list) -> None:
-        for f in futures:
-            client.remove_pending_request(f)
+    def _call(self, client, request, timeout: float, attempt: float):
+        """The reply to ``request``, sent again after each ``attempt`` seconds
+        without one, or None after ``timeout``; no request stays pending."""
+        deadline = time.monotonic() + timeout
+        self._ready(client, deadline, timeout)
+        sent: list = []
+        try:
+            while True:
+                now = time.monotonic()
+                if now > deadline:
+                    return None
+                sent.append(client.call_async(request))
+                response = self._answer(sent, min(deadline, now + attempt))
+                if response is not None:
+                    return response
+        finally:
+            self.attempts = len(sent)
+            for f in sent:                        # answered or not: none is waited for any more
+                client.remove_pending_request(f)
 
     def set(self, name: str, value: Any, timeout: float = 10.0):
-        """Set ``name``; return (successful, reason), rclpy's refusals in words
-        (:func:`readable_reason`)."""
+        """Set ``name`` (one request); return (successful, reason), rclpy's
+        refusals in words (:func:`readable_reason`)."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        deadline = time.monotonic() + timeout
-        self._ready(self._set, deadline, timeout)
         request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        sent = [self._set.call_async(request)]
-        response = self._answer(self._set, sent, deadline)
-        self._forget(self._set, sent)
+        response = self._call(self._set, request, timeout, attempt=math.inf)
         if response is None:
             raise TimeoutError(f"timed out after {timeout:.1f} s waiting for set {self.target} {name}")
         result = response.results[0]
@@ -147,21 +159,10 @@ class ParameterClient:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
-        deadline = time.monotonic() + timeout
-        self._ready(self._get, deadline, timeout)
-        sent: list = []
-        response = None
-        try:
-            while response is None:
-                now = time.monotonic()
-                if now > deadline:
-                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for get {self.target} {name} "
-                                       f"({len(sent)} requests, none answered)")
-                sent.append(self._get.call_async(GetParameters.Request(names=[name])))
-                response = self._answer(self._get, sent, min(deadline, now + self.ATTEMPT_S))
-        finally:
-            self.attempts = len(sent)
-            self._forget(self._get, sent)       # answered or not: none is waited for any more
+        response = self._call(self._get, GetParameters.Request(names=[name]), timeout, attempt=self.ATTEMPT_S)
+        if response is None:
+            raise TimeoutError(f"timed out after {timeout:.1f} s waiting for get {self.target} {name} "
+                               f"({self.attempts} requests, none answered)")
         if not response.values:
             raise KeyError(f"{self.target} has no parameter {name}")
         return parameter_value_to_python(response.values[0])
