@@ -487,9 +487,9 @@ class TrackRollout(TrackingController):
         opposing = (k * x + b) * sgn[:, None] < 0.0        # spring i's torque r (k x + b) against the velocity
         acts = np.stack([prev, bits_to_action(opposing), np.zeros(R, dtype=np.int64)], axis=1)
         rep = lambda v: np.repeat(v, K, axis=0)  # noqa: E731 - each state once per braking action
-        bx, bth, bom, bprev, bl, bs = rep(x), rep(th), rep(om), rep(prev), rep(load), rep(sgn)
+        bx, bth, bom, bprev, bs = rep(x), rep(th), rep(om), rep(prev), rep(sgn)
         ba, bm = acts.ravel(), -bs
-        stages = np.repeat(bl[:, None], len(plant.load_offsets), axis=1)    # the load at every stage time
+        stages = np.repeat(rep(load)[:, None], len(plant.load_offsets), axis=1)    # the load at every stage time
         ok = np.zeros(R * K, dtype=bool)
         alive = np.ones(R * K, dtype=bool)       # in range, still moving
         first = None
@@ -498,8 +498,7 @@ class TrackRollout(TrackingController):
             if not len(i):
                 break
             # past the first step the inputs are the plant's own states and the actions above
-            res = (plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], bl[i], books=False) if j == 0 else
-                   plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], stages[i], books=False, checked=True))
+            res = plant.step(bx[i], bth[i], bom[i], bprev[i], ba[i], bm[i], stages[i], books=False, checked=j > 0)
             if j == 0:
                 first = (res.theta, res.omega, res.x)
             stopped = (res.outcome == 0) & (res.omega * bs[i] <= 0.0)
