@@ -9,7 +9,7 @@ import pytest
 
 from era_sim.model import ERAModel, Outcome
 from era_sim.params import Losses, Motor, ParamsError, load_params, load_yaml, params_from_dict, with_plant
-from era_sim.plant import DISSIPATION_KEYS, ENERGY_KEYS, Plant
+from era_sim.plant import DISSIPATION_KEYS, ENERGY_KEYS, EveryAction, Plant
 
 OFF = dict(spring_loss_factor=0.0, clutch_switch_energy=0.0, joint_viscous=0.0, joint_coulomb=0.0,
            torque_limit=0.0)
@@ -218,6 +218,51 @@ def test_every_action_at_once_is_each_action_stepped_alone_bit_for_bit(scheme, n
     assert np.array_equal(res.electrical.ravel(), one.electrical)
     seen = set(res.outcome.ravel().tolist())
     assert {int(Outcome.RUNNING), int(Outcome.ANGLE_OUT_OF_RANGE), int(Outcome.SPRING_OUT_OF_RANGE)} <= seen
+
+
+@pytest.mark.parametrize("n, motor", [(3, 0.0), (5, np.linspace(-1.0, 1.0, 9))])
+def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_of_the_key(n, motor):
+    """EveryAction.cheapest(cost) is argmin(cost + 1e6 (outcome != 0)) per
+    state, the same column: with ties, NaN and inf costs, states whose
+    cheapest columns take a spring out (more of them than ROUNDS: the check of
+    every column) and whose every column is out; and it does not compute the
+    full outcome where the first columns it reads decide."""
+    p = load_params(n)
+    plant = Plant(p)
+    rng, x, th, om = _start(p, 8, 5)
+    th[:2], om[:2] = [p.angle_max - 0.02, p.angle_min + 0.02], [0.5, -0.5]     # some actions leave by the angle
+    th[7], om[7] = p.angle_max - 0.02, 9.0                                    # every action does
+    x[2:5] = p.x_max - 1e-4                          # most actions take a spring out from these
+    x[5] = p.x_max + 1.0                             # every action, from this one (a locked spring is out too)
+    prev = rng.integers(0, 1 << n, 8)
+    res = plant.step_every_action(x, th, om, prev, motor)
+    B, C = res.theta.shape
+    costs = [rng.uniform(0.0, 1.0, (B, C)), np.round(rng.uniform(0.0, 1.0, (B, C)), 1),
+             np.zeros((B, C)), np.full((B, C), np.inf), rng.uniform(0.0, 2e6, (B, C))]
+    springs_out = (res.outcome == Outcome.SPRING_OUT_OF_RANGE).astype(np.float64)
+    angle_out = (res.outcome == Outcome.ANGLE_OUT_OF_RANGE).astype(np.float64)
+    assert ((angle_out[:2] == 1).any(axis=1) & (res.outcome[:2] == 0).any(axis=1)).all()
+    for out in (springs_out, angle_out):           # those out of range the cheapest
+        costs.append(1.0 - 0.5 * out + rng.uniform(0.0, 1e-3, (B, C)))
+    with_nan = rng.uniform(0.0, 1.0, (B, C))
+    with_nan[:, [3, 7]] = np.nan
+    costs.append(with_nan)
+    rounds = 0
+    for cost in costs:
+        fresh = plant.step_every_action(x, th, om, prev, motor)     # its outcome not yet computed
+        got = fresh.cheapest(cost)
+        want = np.argmin(cost + np.where(res.outcome != 0, 1e6, 0.0), axis=1)
+        assert np.array_equal(got, want)
+        rounds += fresh._outcome is not None
+    assert 0 < rounds < len(costs)            # every column's springs read for some costs only
+    assert springs_out[5].all() and C >= EveryAction.ROUNDS        # state 5: the check of every column
+    if C > 8:       # and states with columns in range whose cheapest ROUNDS take a spring out (the cost before last)
+        assert ((springs_out[2:5].sum(axis=1) > EveryAction.ROUNDS) & (springs_out[2:5] == 0).any(axis=1)).all()
+    lazy = plant.step_every_action(x[6:], th[6:], om[6:], np.zeros(2, dtype=np.int64), motor)
+    lazy.cheapest(rng.uniform(0.0, 1.0, lazy.theta.shape))
+    assert lazy._outcome is None                 # in range: decided without every column's springs
+    with pytest.raises(ValueError, match="cost must be"):
+        res.cheapest(np.zeros((B, C + 1)))
 
 
 @pytest.mark.parametrize("bad", [dict(motor=1.5), dict(motor=math.nan), dict(motor=[]), dict(motor=[0.0, -math.inf]),

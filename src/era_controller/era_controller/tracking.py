@@ -149,9 +149,7 @@ class TrackGreedy(TrackingController):
         res = self.plant.step_every_action(f.spring_displacement, f.angle, f.velocity, prev, self.levels)
         target = f.reference[:, 1] if f.reference.shape[1] > 1 else f.reference[:, 0]
         err = target[:, None] - res.theta
-        cost = err * err + self.params.plant.tracking.energy_weight * res.electrical
-        cost = np.where(res.outcome != 0, cost + 1e6, cost)
-        best = np.argmin(cost, axis=1)
+        best = res.cheapest(err * err + self.params.plant.tracking.energy_weight * res.electrical)
         return self._cand_a[best], self._cand_m[best]
 
 
@@ -456,7 +454,7 @@ class TrackRollout(TrackingController):
         """(B,) the clutch action of a one-step search over all 2^n from each
         state, the motor off, on ``plant`` with no load: the least
         ``(reference[+1] - theta')^2 + weight * E``, steps out of range last."""
-        B, A = len(f.angle), 1 << self.n
+        B = len(f.angle)
         prev = bits_to_action(f.clutches > 0.5)
         out = np.empty(B, dtype=np.int64)
         block = max(1, (1 << 16) >> self.n)          # states a call: at most 2^16 rows (about 0.1 GB)
@@ -465,8 +463,7 @@ class TrackRollout(TrackingController):
             res = plant.step_every_action(f.spring_displacement[s:e], f.angle[s:e], f.velocity[s:e], prev[s:e])
             err = f.reference[s:e, 1:2] - res.theta
             # every step out of range: the least cost anyway (the rollouts then decide)
-            out[s:e] = _cheapest_first_step((err * err + weight * res.electrical).ravel(), res.outcome.ravel(),
-                                            e - s, A)
+            out[s:e] = res.cheapest(err * err + weight * res.electrical)
         return out
 
     def brakes(self, plant, x, th, om, prev, load, any_works: bool = False):

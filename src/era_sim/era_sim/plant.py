@@ -52,7 +52,7 @@ arm gives back while braking feeds the copper loss and, the rest, the brake).
 from __future__ import annotations
 
 import math
-from typing import Dict, NamedTuple, Optional
+from typing import Dict, Optional
 
 import numpy as np
 
@@ -96,14 +96,80 @@ class PlantStep:
         return self.energy["motor_electrical"] + self.energy["clutch_electrical"]
 
 
-class EveryAction(NamedTuple):
-    """:meth:`Plant.step_every_action`: (B, 2^n L) arrays, one row a state."""
+def _angle_out(p: ActuatorParams, th) -> np.ndarray:
+    """Whether each angle ``th`` is out of the actuator's range."""
+    return (th < p.angle_min) | (th > p.angle_max)
 
-    theta: np.ndarray
-    omega: np.ndarray
-    outcome: np.ndarray
-    #: electrical energy drawn in the step: motor plus clutches (J), as :attr:`PlantStep.electrical`
-    electrical: np.ndarray
+
+class EveryAction:
+    """:meth:`Plant.step_every_action`: (B, 2^n L) arrays, one row a state:
+    ``theta``, ``omega``, ``electrical`` (the energy drawn in the step: motor
+    plus clutches, J, as :attr:`PlantStep.electrical`) and ``outcome``, the
+    last computed when first read (each action's new spring displacements:
+    B 2^n L n values). A one-step search needs only :meth:`cheapest`, which
+    reads the springs of the few columns it must."""
+
+    __slots__ = ("theta", "omega", "electrical", "_plant", "_x", "_S", "_L", "_outcome")
+
+    #: columns a state :meth:`cheapest` checks one at a time before it checks all of them
+    ROUNDS = 8
+
+    def __init__(self, plant: "Plant", x, theta, omega, electrical, S, L: int) -> None:
+        self.theta, self.omega, self.electrical = theta, omega, electrical
+        self._plant, self._x, self._S, self._L, self._outcome = plant, x, S, L, None
+
+    def _springs_bad(self, b, c) -> np.ndarray:
+        """(len(b),) whether column ``c`` of state ``b`` (index arrays) takes a spring out of its range:
+        ``x - u r S``, as :attr:`outcome` computes it for every column."""
+        p = self._plant.params
+        moved = self._plant.model.engaged_radius[c // self._L] * self._S[b, c][:, None]     # u r S
+        x_new = np.subtract(self._x[b], moved, out=moved)                                 # x - u r S
+        return ((x_new > p.x_max) | (x_new < p.x_min)).any(axis=1)
+
+    @property
+    def outcome(self) -> np.ndarray:
+        """(B, 2^n L) int8: ANGLE_/SPRING_OUT_OF_RANGE or RUNNING, as :meth:`Plant.step` gives it."""
+        if self._outcome is None:
+            plant, S = self._plant, self._S
+            B, C = S.shape
+            moved = np.repeat(plant.model.engaged_radius, self._L, axis=0)[None] * S.reshape(B, C, 1)   # u r S
+            x_new = np.subtract(self._x[:, None, :], moved, out=moved)                                 # x - u r S
+            self._outcome = plant._outcome(self.theta.ravel(), x_new.reshape(B * C, plant.n)).reshape(B, C)
+        return self._outcome
+
+    def cheapest(self, cost) -> np.ndarray:
+        """(B,) each state's column of the least ``cost`` (B, 2^n L), one in
+        range if any is: ``argmin(cost + 1e6 (outcome != 0), axis=1)``, the
+        same column (the first among equal keys, the first NaN), with the
+        springs read only where they can decide it. The key with the angle's
+        check alone is a lower bound of the key, exact where the angle is out
+        or the springs are in; the least of the lower bounds is the answer
+        once its springs are read, and where they are out its key is made
+        exact and the least taken again (:attr:`ROUNDS` times, then every
+        column of the states left)."""
+        cost = np.asarray(cost, dtype=np.float64)
+        if cost.shape != self.theta.shape:
+            raise ValueError(f"cheapest: cost must be {self.theta.shape} (one per state and column), "
+                             f"got {cost.shape}")
+        angle_bad = _angle_out(self._plant.params, self.theta)
+        key = cost + np.where(angle_bad, 1e6, 0.0)
+        exact = angle_bad.copy()
+        best = np.empty(len(cost), dtype=np.int64)
+        todo = np.arange(len(cost))
+        for _ in range(self.ROUNDS):
+            j = np.argmin(key[todo], axis=1)
+            known = exact[todo, j]
+            found = known.copy()
+            found[~known] = ~self._springs_bad(todo[~known], j[~known])
+            best[todo[found]] = j[found]
+            todo, j = todo[~found], j[~found]
+            if not len(todo):
+                return best
+            key[todo, j] = cost[todo, j] + 1e6        # a spring out: the key is exact now
+            exact[todo, j] = True
+        out = self.outcome[todo] != 0
+        best[todo] = np.argmin(cost[todo] + np.where(out, 1e6, 0.0), axis=1)
+        return best
 
 
 class Plant:
@@ -378,7 +444,7 @@ class Plant:
     def _outcome(self, th, x_new) -> np.ndarray:
         """(R,) int8 outcome of rows with angles ``th`` and displacements ``x_new`` (R, n)."""
         p = self.params
-        angle_bad = (th < p.angle_min) | (th > p.angle_max)
+        angle_bad = _angle_out(p, th)
         out = (x_new > p.x_max) | (x_new < p.x_min)
         spring_bad = out[:, 0].copy()
         for i in range(1, self.n):            # any over the springs, a column at a time (np.any(axis=1) is slow)
@@ -399,8 +465,10 @@ class Plant:
         what does not depend on the action (the springs' torques, the
         argument checks) is computed once a state, the springs' summed
         torques for every action at once (:func:`era_sim.model.subset_sums`,
-        in spring order as :meth:`step` sums them), and neither the new
-        displacements nor their elastic energy are kept."""
+        in spring order as :meth:`step` sums them), the new displacements only
+        where they are read (:attr:`EveryAction.outcome`, all of them;
+        :meth:`EveryAction.cheapest`, a search's few) and their elastic energy
+        never."""
         from .model import subset_sums
 
         x, theta0, omega0, prev, _, _, _ = self._check(x, theta, omega, prev_action, 0, 0.0, None)
@@ -417,13 +485,10 @@ class Plant:
         th, om, S, _, _, W = self._integrate(T0, per(model.stiffness_table), per(self.damping_table),
                                              np.tile(lv, A * B), np.repeat(theta0, C), np.repeat(omega0, C),
                                              None, False)
-        moved = np.repeat(model.engaged_radius, L, axis=0)[None] * S.reshape(B, C, 1)   # u r S
-        x_new = np.subtract(x[:, None, :], moved, out=moved)                             # x - u r S
-        outcome = self._outcome(th, x_new.reshape(B * C, self.n))
         clutch = self.losses.clutch_switch_energy * self._popcount[prev[:, None] ^ np.repeat(np.arange(A), L)]
         shape = (B, C)
-        return EveryAction(th.reshape(shape), om.reshape(shape), outcome.reshape(shape),
-                           W["motor_electrical"].reshape(shape) + clutch)
+        return EveryAction(self, x, th.reshape(shape), om.reshape(shape), W["motor_electrical"].reshape(shape) + clutch,
+                           S.reshape(shape), L)
 
     def step(self, x, theta, omega, prev_action, action, motor=0.0, load=None, *,
              stored: Optional[Dict[str, np.ndarray]] = None, checked: bool = False, books: bool = True) -> PlantStep:
