@@ -269,6 +269,40 @@ def test_a_flipped_length_byte_reads_as_a_state_with_its_own_lengths():
     _flipped_state_reads_as_rclpy_reads_it(bytes(raw), 15)
 
 
+def test_a_string_declared_past_its_nul_reads_as_rclpy_reads_it():
+    """Found by `make fuzz` (seed 773835126838005569): n = 12, frame_id
+    '/\U00054073\U00092175\U000998af\x98\xe3' (17 bytes and its NUL), its length
+    byte 18 flipped to 19: the declared string then ends in the zero padding
+    after its NUL, a valid message. rclpy reads the text up to the first NUL;
+    decode_state kept the NUL in the text. The same for every length the
+    padding allows, for a NUL inside the text (what follows it, UTF-8 or not,
+    is not read), and for a ClutchCommand's frame_id and policy label."""
+    frame = "/\U00054073\U00092175\U000998af\x98\xe3"
+    f = dict(sec=-37026, nanosec=10324242, frame_id=frame, episode=62693, step=5404, angle=0.5, velocity=0.0,
+             goal=0.0, torque=0.0, spring_displacement=[0.0] * 12, spring_force=[0.0] * 12, clutches=[True] * 12,
+             reward=0.0, outcome=0)
+    raw = bytearray(cdr.encode_state(**f))                 # (the nodes' bytes: their padding zeros)
+    assert raw[12] == 18 and raw[16 + 17] == 0 and raw[16 + 18:16 + 20] == b"\x00\x00"     # its length, NUL, padding
+    for length in (19, 20):
+        raw[12] = length
+        assert cdr.decode_state(bytes(raw), 12).frame_id == frame
+        _flipped_state_reads_as_rclpy_reads_it(bytes(raw), 12)
+    raw[12] = 18
+    for inside, after in ((b"\x00", b"x"), (b"\x00", b"\xff")):      # the text's byte 1 a NUL, byte 2 anything
+        raw[17], raw[18] = inside[0], after[0]
+        assert cdr.decode_state(bytes(raw), 12).frame_id == "/"
+        _flipped_state_reads_as_rclpy_reads_it(bytes(raw), 12)
+    c = dict(sec=1, nanosec=2, frame_id="abc", episode=3, step=4, action=5, clutches=[True] * 3, policy="greedy",
+             motor_torque=0.25)
+    cmd = bytearray(cdr.encode_command(**c))
+    p = cmd.find(b"greedy")
+    cmd[p + 2] = 0                                          # 'gr\0edy'
+    cmd[17] = 0                                             # 'a\0c'
+    v, ref = cdr.decode_command(bytes(cmd)), deserialize_message(bytes(cmd), ClutchCommand)
+    assert (v.policy, v.frame_id) == (ref.policy, ref.header.frame_id) == ("gr", "a")
+    assert (v.action, v.motor_torque) == (5, 0.25)
+
+
 @settings(max_examples=examples(200))
 @given(commands(), st.data())
 def test_truncated_or_corrupted_command_bytes_raise_cdr_error_or_decode(f, data):

@@ -125,6 +125,18 @@ def head(sec: int, nanosec: int, frame_id: str) -> bytes:
     return _ENCAPSULATION + _STAMP.pack(sec, nanosec) + frame
 
 
+def _text(data, start: int, length: int, what: str) -> str:
+    """A CDR string's text (``length`` bytes from ``start``, the NUL last) as
+    rclpy reads it: up to its first NUL (a writer may declare more bytes than
+    its text and a NUL), in UTF-8; else :class:`CdrError` naming ``what``."""
+    raw = bytes(data[start:start + length - 1])
+    nul = raw.find(b"\x00")
+    try:
+        return (raw if nul < 0 else raw[:nul]).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CdrError(f"{what} is not UTF-8: {exc}") from None
+
+
 def _skip_header(data, size: int) -> int:
     """Payload offset just after the Header, 8-aligned; validates the string."""
     if size < 4 + 12:
@@ -206,10 +218,7 @@ def decode_state(data, n: Optional[int] = None):
             (h,) = _U32.unpack_from(data, end)
             if v[6] == n and v[7 + n] == n and v[8 + 2 * n] == n and end + 4 + (4 + 8 * h if h else 0) <= size:
                 ahead = struct.unpack_from(f"<{h}d", data, end + 8) if h else ()
-                try:
-                    frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
-                except UnicodeDecodeError as exc:
-                    raise CdrError(f"frame_id is not UTF-8: {exc}") from None
+                frame_id = _text(data, 16, flen, "frame_id")
                 # by position (StateView's order): sec, nanosec, frame_id, episode, step,
                 # angle, velocity, goal, torque, spring_displacement, spring_force, clutches,
                 # reward, outcome, reference, motor_torque, the three energies, reference_ahead
@@ -299,11 +308,8 @@ def decode_command(data):
                 if 1 <= plen and q + 8 <= size and data[p + 4 + plen - 1] == 0:
                     clutches = [b != 0 for b in data[off + 20:off + 20 + n]]
                     sec, nanosec, flen = _HEAD.unpack_from(data, 4)
-                    try:
-                        policy = bytes(data[p + 4:p + 4 + plen - 1]).decode("utf-8")
-                        frame_id = bytes(data[16:16 + flen - 1]).decode("utf-8")
-                    except UnicodeDecodeError as exc:
-                        raise CdrError(f"string is not UTF-8: {exc}") from None
+                    policy = _text(data, p + 4, plen, "string")
+                    frame_id = _text(data, 16, flen, "string")
                     (motor,) = _F64.unpack_from(data, q)
                     return CommandView(sec, nanosec, frame_id, episode, step, action, clutches, policy, motor)
     return _slow("ClutchCommand", data)
