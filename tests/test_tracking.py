@@ -197,6 +197,51 @@ def test_beam_refuses_bad_settings(kw):
         TrackBeam(load_params(16))
 
 
+def test_a_sized_beam_spec_is_the_planner_with_that_width_and_levels_and_a_bad_one_is_one_clear_error(capsys):
+    """beam:WxL is TrackBeam(width=W, levels=L), the same decisions, named
+    by its size (the default size is plain beam); at n = 12, where the
+    default is refused, the refusal names a size that fits, and that size
+    loads; a spec of another shape is no tracking spec (era energy's
+    argument and policy_node's parameter say which there are), and a size
+    out of the planner's ranges is refused by the planner, in both."""
+    import argparse
+
+    from era_controller.cli import main
+    from era_controller.policy_node import PolicySpecError, build_policy
+    from era_controller.tracking import BEAM_SIZED, TrackBeam, is_tracking_spec, tracking_spec
+    p = load_params(5)
+    sized = load_tracking_controller("beam:4x3", params=p)
+    assert isinstance(sized, TrackBeam) and sized.name == "beam:4x3" and sized.width == 4
+    assert load_tracking_controller("beam:16x5", params=p).name == "beam"
+    obs = ERATrackEnv(params=p, reference="sine", load="task").reset(seed=3)[0][None]
+    a1, m1 = sized.act_batch(obs)
+    a2, m2 = TrackBeam(p, width=4, levels=3).act_batch(obs)
+    assert a1 == a2 and m1 == m2
+    with pytest.raises(ValueError, match=r"beam:16x3"):
+        load_tracking_controller("beam", n=12)
+    assert load_tracking_controller("beam:16x3", n=12).width == 16
+    assert tracking_spec("beam:4x3") == "beam:4x3" and build_policy("beam:4x3", "", 0, 5, None, task="track")
+    for bad in ["beam:", "beam:4", "beam:4x", "beam:x3", "beam:4x3x2", "beam:-4x3", "beam:4.0x3", "beam: 4x3",
+                "beam:1e308x3", "beam:1234567x3", "beam:\uff14x3", "beam:4X3", "beam:nanx3", "beam:4x3y"]:
+        assert not is_tracking_spec(bad), bad
+        with pytest.raises(argparse.ArgumentTypeError, match=BEAM_SIZED):
+            tracking_spec(bad)
+        with pytest.raises(PolicySpecError, match=BEAM_SIZED):
+            build_policy(bad, "", 0, 5, None, task="track")
+    for out_of_range in ["beam:0x3", "beam:4x0", "beam:5000x3", "beam:4x2000", "beam:999999x999999"]:
+        assert is_tracking_spec(out_of_range)
+        with pytest.raises(ValueError, match="beam"):
+            load_tracking_controller(out_of_range, params=p)
+        with pytest.raises(PolicySpecError, match="cannot load"):
+            build_policy(out_of_range, "", 0, 5, None, task="track")
+    capsys.readouterr()
+    assert main(["energy", "--n", "3", "--controller", "beam:2x3", "--tasks", "stair", "--episodes", "1",
+                 "--json"]) == 0
+    assert [r["controller"] for r in json.loads(capsys.readouterr().out)] == ["beam:2x3"]
+    assert main(["energy", "--n", "3", "--controller", "beam:0x3", "--tasks", "stair", "--episodes", "1"]) != 0
+    assert "width" in capsys.readouterr().err
+
+
 def test_beam_answers_a_republished_state_as_before_and_skips_its_estimate():
     """sim_node republishes an unanswered state; the beam answers it with the
     same decision and does not read the repeat as a load."""

@@ -391,7 +391,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--controller", nargs="+", default=["greedy", "greedy-clutch"],
                     type=tracking_spec,
-                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, learned (the shipped learned controller), an "
+                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, beam:WxL (the planner with width W and L "
+                         "motor levels: at n = 12 its 16x5 is refused, beam:16x3 fits), learned (the shipped "
+                         "learned controller), an "
                          "era-hybrid artifact path, rollout:learned or rollout:PATH (that controller improved by "
                          "rollouts on the plant model), rollout+greedy:learned or rollout+greedy:PATH (the same "
                          "with the one-step greedy clutch action among the rollouts), rollout+brake:learned or "

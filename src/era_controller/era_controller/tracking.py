@@ -22,7 +22,9 @@ the clutch action and the motor command in [-1, 1].
                    half - 0.5)^2`` (the one-step search fills the springs
                    until they hit their limits); the first pair of the best
                    sequence is taken; ``store_weight`` (0.01) adds the
-                   stored elastic energy (J) to that last cost. Its model: the
+                   stored elastic energy (J) to that last cost; ``beam:WxL``
+                   sets the width W and the motor levels L (at n = 12 the
+                   default 16 x 5 is refused: ``beam:16x3`` fits). Its model: the
                    plant with one RK4 step a control step, and the load its
                    own estimate (``observer``, on by default: the velocity its
                    last prediction missed by, times J / T; so it has state:
@@ -63,6 +65,7 @@ Every controller runs on :attr:`TrackingController.plant_params`, which
 """
 from __future__ import annotations
 
+import re
 from typing import Callable, Dict, Tuple
 
 import numpy as np
@@ -73,7 +76,7 @@ from era_sim.plant import Plant
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
-           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "ROLLOUT_BRAKE",
+           "TRACKING_CONTROLLERS", "LEARNED", "ROLLOUT", "ROLLOUT_GREEDY", "ROLLOUT_BRAKE", "BEAM_SIZED",
            "OTHER_PLANT", "tracking_spec_problem", "tracking_specs_text"]
 
 
@@ -245,6 +248,8 @@ class TrackBeam(TrackingController):
     """Receding-horizon beam search over the hybrid action (see the module table)."""
 
     name = "beam"
+    #: width x 2^n x levels: the most plant steps a depth per arm
+    MAX_ROWS = 200_000
 
     def __init__(self, params: ActuatorParams, horizon: int = 0, width: int = 16, levels: int = 5,
                  margin_weight: float = 1.0, store_weight: float = 0.01, observer: bool = True) -> None:
@@ -261,10 +266,14 @@ class TrackBeam(TrackingController):
         margin_weight, store_weight = _cost_weight("margin_weight", margin_weight), _cost_weight("store_weight",
                                                                                                store_weight)
         per_state = int(width) * (1 << self.n) * (int(levels) if levels > 1 else 1)
-        if per_state > 200_000:
+        if per_state > self.MAX_ROWS:
+            fit = max(1, self.MAX_ROWS // ((1 << self.n) * 3))
             raise ValueError(f"beam: width x 2^n x levels = {per_state:,} plant steps a depth per arm; at most "
-                             f"200,000 (n = {self.n}: a smaller width or fewer levels)")
+                             f"{self.MAX_ROWS:,} (n = {self.n}: a smaller width or fewer levels, beam:WxL, "
+                             f"e.g. beam:{fit}x3)")
         self.horizon, self.width, self.margin_weight = horizon, int(width), float(margin_weight)
+        if (self.width, int(levels)) != (16, 5):
+            self.name = f"beam:{self.width}x{int(levels)}"
         self.store_weight = float(store_weight)
         self.observer = bool(observer)
         # its model: the plant with one RK4 step a control step (a prediction, not the energy books)
@@ -675,6 +684,16 @@ ROLLOUT_GREEDY = "rollout+greedy:"
 ROLLOUT_BRAKE = "rollout+brake:"
 _ROLLOUTS = {ROLLOUT: {}, ROLLOUT_GREEDY: {"greedy_root": True},        # prefix -> TrackRollout's settings
              ROLLOUT_BRAKE: {"greedy_root": True, "stop_steps": BRAKE_STEPS}}
+#: ``beam:WxL``: the planner with width W and L motor levels (:class:`TrackBeam`; whole numbers of
+#: up to 6 digits, their ranges the planner's own)
+BEAM_SIZED = "beam:WxL"
+_BEAM_SIZED = re.compile(r"beam:([0-9]{1,6})x([0-9]{1,6})")
+
+
+def _beam_size(text: str):
+    """(width, levels) of a ``beam:WxL`` spec, or None."""
+    m = _BEAM_SIZED.fullmatch(text)
+    return None if m is None else (int(m.group(1)), int(m.group(2)))
 
 
 def _rollout_of(text: str):
@@ -697,7 +716,7 @@ def is_tracking_spec(text: str) -> bool:
     the last two). An artifact name that is not there (``x.json``) is not one: the
     arguments' and parameters' checks say so (:func:`tracking_spec_problem`), not the load."""
     rollout = _rollout_of(text)
-    if rollout is None and text in TRACKING_CONTROLLERS:
+    if rollout is None and (text in TRACKING_CONTROLLERS or _beam_size(text) is not None):
         return True
     inner = text if rollout is None else rollout[1]
     from .artifacts import artifact_on_disk
@@ -716,7 +735,8 @@ def tracking_specs_text(for_node: bool = False) -> str:
     :data:`OTHER_PLANT`, what policy_node can run) and the learned ones, from
     the names that define them."""
     names = ", ".join(k for k in sorted(TRACKING_CONTROLLERS) if not (for_node and k in OTHER_PLANT))
-    return (f"{names}, {LEARNED}, an era-hybrid artifact path, {ROLLOUT}{LEARNED} or {ROLLOUT}PATH, "
+    return (f"{names}, {BEAM_SIZED} (width, motor levels), {LEARNED}, an era-hybrid artifact path, "
+            f"{ROLLOUT}{LEARNED} or {ROLLOUT}PATH, "
             f"{ROLLOUT_GREEDY}{LEARNED} or {ROLLOUT_GREEDY}PATH, {ROLLOUT_BRAKE}{LEARNED} or {ROLLOUT_BRAKE}PATH")
 
 
@@ -763,6 +783,9 @@ def load_tracking_controller(spec: str, n: int = 5, params_file=None,
         except ValueError:
             raise ValueError(f"motor-only:WN: WN must be a number (rad/s), got {spec!r}") from None
         return TrackMotorOnly(p, wn)
+    sized = _beam_size(spec) if isinstance(spec, str) else None
+    if sized is not None:
+        return TrackBeam(p, width=sized[0], levels=sized[1])
     rollout = _rollout_of(spec) if isinstance(spec, str) else None
     if rollout is not None:
         prefix, inner = rollout
