@@ -221,7 +221,7 @@ def test_every_action_at_once_is_each_action_stepped_alone_bit_for_bit(scheme, n
 
 
 @pytest.mark.parametrize("n, motor", [(3, 0.0), (5, np.linspace(-1.0, 1.0, 9))])
-def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_of_the_key(n, motor):
+def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_of_the_key(n, motor, monkeypatch):
     """EveryAction.cheapest(cost) is argmin(cost + 1e6 (outcome != 0)) per
     state, the same column: with ties, NaN and inf costs, states whose
     cheapest columns take a spring out (more of them than ROUNDS: the check of
@@ -229,6 +229,9 @@ def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_
     full outcome where the first columns it reads decide."""
     p = load_params(n)
     plant = Plant(p)
+    every = []                                    # the states each check of every column read
+    whole = EveryAction._outcome_of
+    monkeypatch.setattr(EveryAction, "_outcome_of", lambda self, rows: every.append(rows) or whole(self, rows))
     rng, x, th, om = _start(p, 8, 5)
     th[:2], om[:2] = [p.angle_max - 0.02, p.angle_min + 0.02], [0.5, -0.5]     # some actions leave by the angle
     th[7], om[7] = p.angle_max - 0.02, 9.0                                    # every action does
@@ -247,20 +250,31 @@ def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_
     with_nan = rng.uniform(0.0, 1.0, (B, C))
     with_nan[:, [3, 7]] = np.nan
     costs.append(with_nan)
+    odd = rng.choice([0.0, -0.0, -np.inf, np.inf, 1e22, -1e22, 1e6, 5e-324, 1.0], (C, B)).T   # (not contiguous)
+    costs += [odd, odd.astype(np.float32)]
     rounds = 0
     for cost in costs:
         fresh = plant.step_every_action(x, th, om, prev, motor)     # its outcome not yet computed
-        got = fresh.cheapest(cost)
         want = np.argmin(cost + np.where(res.outcome != 0, 1e6, 0.0), axis=1)
-        assert np.array_equal(got, want)
-        rounds += fresh._outcome is not None
+        every.clear()
+        assert np.array_equal(fresh.cheapest(cost), want)
+        assert all(not isinstance(r, slice) and 0 < len(r) < B for r in every)   # the states left, never all
+        rounds += bool(every)
     assert 0 < rounds < len(costs)            # every column's springs read for some costs only
     assert springs_out[5].all() and C >= EveryAction.ROUNDS        # state 5: the check of every column
     if C > 8:       # and states with columns in range whose cheapest ROUNDS take a spring out (the cost before last)
         assert ((springs_out[2:5].sum(axis=1) > EveryAction.ROUNDS) & (springs_out[2:5] == 0).any(axis=1)).all()
+    mine = x.copy()
+    kept = plant.step_every_action(mine, th, om, prev, motor)
+    mine[:] = p.x_max + 1.0                       # the caller's array reused: the result is the call's
+    assert np.array_equal(kept.cheapest(costs[0]), np.argmin(costs[0] + np.where(res.outcome != 0, 1e6, 0.0), axis=1))
+    assert np.array_equal(kept.outcome, res.outcome)
+    none = plant.step_every_action(x[:0], th[:0], om[:0], prev[:0], motor)
+    assert none.cheapest(np.zeros((0, C))).shape == (0,)
     lazy = plant.step_every_action(x[6:], th[6:], om[6:], np.zeros(2, dtype=np.int64), motor)
+    every.clear()
     lazy.cheapest(rng.uniform(0.0, 1.0, lazy.theta.shape))
-    assert lazy._outcome is None                 # in range: decided without every column's springs
+    assert not every                            # in range: decided without every column's springs
     with pytest.raises(ValueError, match="cost must be"):
         res.cheapest(np.zeros((B, C + 1)))
 

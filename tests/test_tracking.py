@@ -219,6 +219,8 @@ def test_a_sized_beam_spec_is_the_planner_with_that_width_and_levels_and_a_bad_o
     assert a1 == a2 and m1 == m2
     with pytest.raises(ValueError, match=r"beam:16x3"):
         load_tracking_controller("beam", n=12)
+    with pytest.raises(ValueError, match=r"beam:4096x3"):         # the size it names is one the planner takes
+        load_tracking_controller("beam:4096x5", n=4)
     assert load_tracking_controller("beam:16x3", n=12).width == 16
     assert tracking_spec("beam:4x3") == "beam:4x3" and build_policy("beam:4x3", "", 0, 5, None, task="track")
     for bad in ["beam:", "beam:4", "beam:4x", "beam:x3", "beam:4x3x2", "beam:-4x3", "beam:4.0x3", "beam: 4x3",

@@ -49,7 +49,7 @@ from era_sim.params import load_params, plant_fields
 from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
-from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
+from .tracking import BEAM_SIZED, TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
 __all__ = ["EnergyRow", "TASKS", "run_energy", "ideal_motor_only", "energy_row", "scaled_params", "mismatch_check",
            "preload_controllers", "add_parser"]
@@ -391,9 +391,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--controller", nargs="+", default=["greedy", "greedy-clutch"],
                     type=tracking_spec,
-                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, beam:WxL (the planner with width W and L "
-                         "motor levels: at n = 12 its 16x5 is refused, beam:16x3 fits), learned (the shipped "
-                         "learned controller), an "
+                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, {BEAM_SIZED} (the planner with width W and L "
+                         "motor levels), learned (the shipped learned controller), an "
                          "era-hybrid artifact path, rollout:learned or rollout:PATH (that controller improved by "
                          "rollouts on the plant model), rollout+greedy:learned or rollout+greedy:PATH (the same "
                          "with the one-step greedy clutch action among the rollouts), rollout+brake:learned or "

@@ -21,7 +21,7 @@ from era_sim.plant import DISSIPATION_KEYS
 from era_sim.track_env import ERATrackVectorEnv
 
 from .energy import TASKS
-from .tracking import TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
+from .tracking import BEAM_SIZED, TRACKING_CONTROLLERS, load_tracking_controller, tracking_spec
 
 __all__ = ["episode_trace", "write_fig_energy", "add_parser"]
 
@@ -114,7 +114,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     ap = subparsers.add_parser("fig-energy", help="one tracking episode: angle, clutches, torques, energy")
     ap.add_argument("--task", default="gait", choices=list(TASKS))
     ap.add_argument("--controller", default="greedy", type=tracking_spec,
-                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, or motor-only:WN (bandwidth, rad/s)")
+                    help=f"one of {sorted(TRACKING_CONTROLLERS)}, {BEAM_SIZED} (the planner's width and motor levels), "
+                         "or motor-only:WN (bandwidth, rad/s)")
     ap.add_argument("--n", type=checked_int(1, 16), default=5)
     ap.add_argument("--seed", type=checked_int(0, 2**31 - 1), default=1000)
     ap.add_argument("--params-file", default=None)

@@ -248,8 +248,8 @@ class TrackBeam(TrackingController):
     """Receding-horizon beam search over the hybrid action (see the module table)."""
 
     name = "beam"
-    #: width x 2^n x levels: the most plant steps a depth per arm
-    MAX_ROWS = 200_000
+    #: width x 2^n x levels: the most plant steps a depth per arm; the widest beam, the most levels
+    MAX_ROWS, MAX_WIDTH, MAX_LEVELS = 200_000, 4096, 1025
 
     def __init__(self, params: ActuatorParams, horizon: int = 0, width: int = 16, levels: int = 5,
                  margin_weight: float = 1.0, store_weight: float = 0.01, observer: bool = True) -> None:
@@ -261,13 +261,14 @@ class TrackBeam(TrackingController):
         horizon = int(horizon) or look
         if not 1 <= horizon <= look:
             raise ValueError(f"beam horizon must be within [1, lookahead = {look}], got {horizon}")
-        if not 1 <= int(width) <= 4096 or not 1 <= int(levels) <= 1025:
-            raise ValueError(f"beam width must be within [1, 4096] and levels within [1, 1025], got {width}, {levels}")
+        if not 1 <= int(width) <= self.MAX_WIDTH or not 1 <= int(levels) <= self.MAX_LEVELS:
+            raise ValueError(f"beam width must be within [1, {self.MAX_WIDTH}] and levels within "
+                             f"[1, {self.MAX_LEVELS}], got {width}, {levels}")
         margin_weight, store_weight = _cost_weight("margin_weight", margin_weight), _cost_weight("store_weight",
                                                                                                store_weight)
         per_state = int(width) * (1 << self.n) * (int(levels) if levels > 1 else 1)
         if per_state > self.MAX_ROWS:
-            fit = max(1, self.MAX_ROWS // ((1 << self.n) * 3))
+            fit = max(1, min(self.MAX_WIDTH, self.MAX_ROWS // ((1 << self.n) * 3)))
             raise ValueError(f"beam: width x 2^n x levels = {per_state:,} plant steps a depth per arm; at most "
                              f"{self.MAX_ROWS:,} (n = {self.n}: a smaller width or fewer levels, beam:WxL, "
                              f"e.g. beam:{fit}x3)")

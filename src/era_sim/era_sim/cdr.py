@@ -308,8 +308,8 @@ def decode_command(data):
                 if 1 <= plen and q + 8 <= size and data[p + 4 + plen - 1] == 0:
                     clutches = [b != 0 for b in data[off + 20:off + 20 + n]]
                     sec, nanosec, flen = _HEAD.unpack_from(data, 4)
-                    policy = _text(data, p + 4, plen, "string")
-                    frame_id = _text(data, 16, flen, "string")
+                    policy = _text(data, p + 4, plen, "policy")
+                    frame_id = _text(data, 16, flen, "frame_id")
                     (motor,) = _F64.unpack_from(data, q)
                     return CommandView(sec, nanosec, frame_id, episode, step, action, clutches, policy, motor)
     return _slow("ClutchCommand", data)

@@ -116,7 +116,8 @@ class EveryAction:
 
     def __init__(self, plant: "Plant", x, theta, omega, electrical, S, L: int) -> None:
         self.theta, self.omega, self.electrical = theta, omega, electrical
-        self._plant, self._x, self._S, self._L, self._outcome = plant, x, S, L, None
+        # the states' displacements copied (read later: a caller may reuse its array), B x n values
+        self._plant, self._x, self._S, self._L, self._outcome = plant, np.array(x), S, L, None
 
     def _springs_bad(self, b, c) -> np.ndarray:
         """(len(b),) whether column ``c`` of state ``b`` (index arrays) takes a spring out of its range:
@@ -126,15 +127,19 @@ class EveryAction:
         x_new = np.subtract(self._x[b], moved, out=moved)                                 # x - u r S
         return ((x_new > p.x_max) | (x_new < p.x_min)).any(axis=1)
 
+    def _outcome_of(self, rows) -> np.ndarray:
+        """(R, 2^n L) int8 outcome of the states ``rows`` (an index array or a slice)."""
+        plant, S = self._plant, self._S[rows]
+        R, C = S.shape
+        moved = np.repeat(plant.model.engaged_radius, self._L, axis=0)[None] * S.reshape(R, C, 1)   # u r S
+        x_new = np.subtract(self._x[rows][:, None, :], moved, out=moved)                           # x - u r S
+        return plant._outcome(self.theta[rows].ravel(), x_new.reshape(R * C, plant.n)).reshape(R, C)
+
     @property
     def outcome(self) -> np.ndarray:
         """(B, 2^n L) int8: ANGLE_/SPRING_OUT_OF_RANGE or RUNNING, as :meth:`Plant.step` gives it."""
         if self._outcome is None:
-            plant, S = self._plant, self._S
-            B, C = S.shape
-            moved = np.repeat(plant.model.engaged_radius, self._L, axis=0)[None] * S.reshape(B, C, 1)   # u r S
-            x_new = np.subtract(self._x[:, None, :], moved, out=moved)                                 # x - u r S
-            self._outcome = plant._outcome(self.theta.ravel(), x_new.reshape(B * C, plant.n)).reshape(B, C)
+            self._outcome = self._outcome_of(slice(None))
         return self._outcome
 
     def cheapest(self, cost) -> np.ndarray:
@@ -167,7 +172,7 @@ class EveryAction:
                 return best
             key[todo, j] = cost[todo, j] + 1e6        # a spring out: the key is exact now
             exact[todo, j] = True
-        out = self.outcome[todo] != 0
+        out = (self.outcome[todo] if self._outcome is not None else self._outcome_of(todo)) != 0
         best[todo] = np.argmin(cost[todo] + np.where(out, 1e6, 0.0), axis=1)
         return best
 
