@@ -230,8 +230,8 @@ def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_
     p = load_params(n)
     plant = Plant(p)
     every = []                                    # the states each check of every column read
-    whole = EveryAction._outcome_of
-    monkeypatch.setattr(EveryAction, "_outcome_of", lambda self, rows: every.append(rows) or whole(self, rows))
+    whole = EveryAction._outcome_rows
+    monkeypatch.setattr(EveryAction, "_outcome_rows", lambda self, rows: every.append(rows) or whole(self, rows))
     rng, x, th, om = _start(p, 8, 5)
     th[:2], om[:2] = [p.angle_max - 0.02, p.angle_min + 0.02], [0.5, -0.5]     # some actions leave by the angle
     th[7], om[7] = p.angle_max - 0.02, 9.0                                    # every action does
@@ -258,7 +258,7 @@ def test_the_cheapest_column_reads_the_springs_only_where_it_must_and_is_argmin_
         want = np.argmin(cost + np.where(res.outcome != 0, 1e6, 0.0), axis=1)
         every.clear()
         assert np.array_equal(fresh.cheapest(cost), want)
-        assert all(not isinstance(r, slice) and 0 < len(r) < B for r in every)   # the states left, never all
+        assert all(0 < len(r) < B for r in every)   # the states left, never all
         rounds += bool(every)
     assert 0 < rounds < len(costs)            # every column's springs read for some costs only
     assert springs_out[5].all() and C >= EveryAction.ROUNDS        # state 5: the check of every column

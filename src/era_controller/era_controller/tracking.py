@@ -72,7 +72,7 @@ import numpy as np
 
 from era_sim.layout import action_bits, bits_to_action, tracking_layout
 from era_sim.params import ActuatorParams, is_whole, load_params
-from era_sim.plant import Plant
+from era_sim.plant import Plant, cheapest_in_range
 
 __all__ = ["TrackingController", "LoadObserver", "spring_margin", "TrackGreedy", "TrackBeam", "TrackHold",
            "TrackMotorOnly", "TrackRollout", "tracking_spec", "is_tracking_spec", "load_tracking_controller",
@@ -233,7 +233,7 @@ class LoadObserver:
 def _cheapest_first_step(cost: np.ndarray, outcome: np.ndarray, B: int, C: int) -> np.ndarray:
     """(B,) the index of each arm's cheapest first step of its C, one that stays in range if any
     does: what a look-ahead controller takes when every sequence leaves the range."""
-    return np.argmin((cost + np.where(outcome != 0, 1e6, 0.0)).reshape(B, C), axis=1)
+    return cheapest_in_range(cost.reshape(B, C), (outcome != 0).reshape(B, C))
 
 
 def _cost_weight(name: str, value) -> float:
@@ -250,8 +250,10 @@ class TrackBeam(TrackingController):
     name = "beam"
     #: width x 2^n x levels: the most plant steps a depth per arm; the widest beam, the most levels
     MAX_ROWS, MAX_WIDTH, MAX_LEVELS = 200_000, 4096, 1025
+    #: its size unless given (``beam``; any other is named ``beam:WxL``)
+    WIDTH, LEVELS = 16, 5
 
-    def __init__(self, params: ActuatorParams, horizon: int = 0, width: int = 16, levels: int = 5,
+    def __init__(self, params: ActuatorParams, horizon: int = 0, width: int = WIDTH, levels: int = LEVELS,
                  margin_weight: float = 1.0, store_weight: float = 0.01, observer: bool = True) -> None:
         super().__init__(params)
         from dataclasses import replace
@@ -273,7 +275,7 @@ class TrackBeam(TrackingController):
                              f"{self.MAX_ROWS:,} (n = {self.n}: a smaller width or fewer levels, beam:WxL, "
                              f"e.g. beam:{fit}x3)")
         self.horizon, self.width, self.margin_weight = horizon, int(width), float(margin_weight)
-        if (self.width, int(levels)) != (16, 5):
+        if (self.width, int(levels)) != (self.WIDTH, self.LEVELS):
             self.name = f"beam:{self.width}x{int(levels)}"
         self.store_weight = float(store_weight)
         self.observer = bool(observer)

@@ -59,7 +59,8 @@ import numpy as np
 from .model import ERAModel, Outcome
 from .params import ActuatorParams, load_params
 
-__all__ = ["Plant", "PlantStep", "EveryAction", "ENERGY_KEYS", "DISSIPATION_KEYS", "CONTROL_ENERGY_KEYS", "SCHEMES"]
+__all__ = ["Plant", "PlantStep", "EveryAction", "OUT_OF_RANGE_COST", "cheapest_in_range", "ENERGY_KEYS",
+           "DISSIPATION_KEYS", "CONTROL_ENERGY_KEYS", "SCHEMES"]
 
 #: integrators: the report's explicit Euler (bit-identical to era_sim.model when
 #: everything is off) and classical Runge-Kutta (the energy figures' default)
@@ -96,6 +97,17 @@ class PlantStep:
         return self.energy["motor_electrical"] + self.energy["clutch_electrical"]
 
 
+#: added to the cost of a step that leaves the range, so that a one-step search ranks such steps
+#: after every step in range (and still by cost among themselves)
+OUT_OF_RANGE_COST = 1e6
+
+
+def cheapest_in_range(cost: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """(B,) each row's column of the least ``cost`` (B, C), one in range if any is
+    (``out`` (B, C): the step leaves the range): the first among equal keys."""
+    return np.argmin(cost + np.where(out, OUT_OF_RANGE_COST, 0.0), axis=1)
+
+
 def _angle_out(p: ActuatorParams, th) -> np.ndarray:
     """Whether each angle ``th`` is out of the actuator's range."""
     return (th < p.angle_min) | (th > p.angle_max)
@@ -119,16 +131,18 @@ class EveryAction:
         # the states' displacements copied (read later: a caller may reuse its array), B x n values
         self._plant, self._x, self._S, self._L, self._outcome = plant, np.array(x), S, L, None
 
-    def _springs_bad(self, b, c) -> np.ndarray:
-        """(len(b),) whether column ``c`` of state ``b`` (index arrays) takes a spring out of its range:
-        ``x - u r S``, as :attr:`outcome` computes it for every column."""
-        p = self._plant.params
-        moved = self._plant.model.engaged_radius[c // self._L] * self._S[b, c][:, None]     # u r S
+    def _outcome_at(self, b, c) -> np.ndarray:
+        """(len(b),) int8 outcome of column ``c`` of state ``b`` (index arrays), as :meth:`Plant.step`
+        gives it: the new displacements ``x - u r S`` of those columns alone."""
+        plant = self._plant
+        moved = plant.model.engaged_radius[c // self._L] * self._S[b, c][:, None]      # u r S
         x_new = np.subtract(self._x[b], moved, out=moved)                                 # x - u r S
-        return ((x_new > p.x_max) | (x_new < p.x_min)).any(axis=1)
+        return plant._outcome(self.theta[b, c], x_new)
 
-    def _outcome_of(self, rows) -> np.ndarray:
-        """(R, 2^n L) int8 outcome of the states ``rows`` (an index array or a slice)."""
+    def _outcome_rows(self, rows) -> np.ndarray:
+        """(R, 2^n L) outcome of every column of the states ``rows`` (an index array): the same
+        products as :meth:`_outcome_at`, broadcast over the columns (indexing every column's pair
+        instead took greedy's n = 12 p99 from 38-41 to 46-52 ms in a one-off A/B)."""
         plant, S = self._plant, self._S[rows]
         R, C = S.shape
         moved = np.repeat(plant.model.engaged_radius, self._L, axis=0)[None] * S.reshape(R, C, 1)   # u r S
@@ -139,25 +153,25 @@ class EveryAction:
     def outcome(self) -> np.ndarray:
         """(B, 2^n L) int8: ANGLE_/SPRING_OUT_OF_RANGE or RUNNING, as :meth:`Plant.step` gives it."""
         if self._outcome is None:
-            self._outcome = self._outcome_of(slice(None))
+            self._outcome = self._outcome_rows(np.arange(len(self._S)))
         return self._outcome
 
     def cheapest(self, cost) -> np.ndarray:
         """(B,) each state's column of the least ``cost`` (B, 2^n L), one in
-        range if any is: ``argmin(cost + 1e6 (outcome != 0), axis=1)``, the
-        same column (the first among equal keys, the first NaN), with the
-        springs read only where they can decide it. The key with the angle's
-        check alone is a lower bound of the key, exact where the angle is out
-        or the springs are in; the least of the lower bounds is the answer
-        once its springs are read, and where they are out its key is made
-        exact and the least taken again (:attr:`ROUNDS` times, then every
-        column of the states left)."""
+        range if any is: :func:`cheapest_in_range` of ``cost`` and
+        ``outcome != 0``, the same column (the first among equal keys, the
+        first NaN), with the springs read only where they can decide it. The
+        key with the angle's check alone is a lower bound of the key, exact
+        where the angle is out or the springs are in; the least of the lower
+        bounds is the answer once its springs are read, and where they are
+        out its key is made exact and the least taken again (:attr:`ROUNDS`
+        times, then every column of the states left)."""
         cost = np.asarray(cost, dtype=np.float64)
         if cost.shape != self.theta.shape:
             raise ValueError(f"cheapest: cost must be {self.theta.shape} (one per state and column), "
                              f"got {cost.shape}")
         angle_bad = _angle_out(self._plant.params, self.theta)
-        key = cost + np.where(angle_bad, 1e6, 0.0)
+        key = cost + np.where(angle_bad, OUT_OF_RANGE_COST, 0.0)
         exact = angle_bad.copy()
         best = np.empty(len(cost), dtype=np.int64)
         todo = np.arange(len(cost))
@@ -165,15 +179,15 @@ class EveryAction:
             j = np.argmin(key[todo], axis=1)
             known = exact[todo, j]
             found = known.copy()
-            found[~known] = ~self._springs_bad(todo[~known], j[~known])
+            # where the angle is in, the outcome is the springs'
+            found[~known] = self._outcome_at(todo[~known], j[~known]) == 0
             best[todo[found]] = j[found]
             todo, j = todo[~found], j[~found]
             if not len(todo):
                 return best
-            key[todo, j] = cost[todo, j] + 1e6        # a spring out: the key is exact now
+            key[todo, j] = cost[todo, j] + OUT_OF_RANGE_COST        # a spring out: the key is exact now
             exact[todo, j] = True
-        out = (self.outcome[todo] if self._outcome is not None else self._outcome_of(todo)) != 0
-        best[todo] = np.argmin(cost[todo] + np.where(out, 1e6, 0.0), axis=1)
+        best[todo] = cheapest_in_range(cost[todo], self._outcome_rows(todo) != 0)
         return best
 
 
